@@ -1,0 +1,109 @@
+"""Action modes: how an action becomes actuator targets.
+
+- ``joint_pos``: absolute joint targets [rad] and gripper width [m] (what planners use).
+- ``joint_delta``: normalized [-1, 1]; joint targets move by up to ``max_joint_delta`` [rad]
+  from the current joint positions per control step; the last entry maps to width 0 .. .08 m.
+- ``ee_delta``: normalized [-1, 1]; the TCP moves by up to ``max_ee_delta`` [m] per step,
+  solved by mink differential IK with the gripper held pointing down; last entry: width.
+
+Actions outside the space are clipped to it; NaN or inf raise ``ValueError``.
+"""
+
+from __future__ import annotations
+
+import mink
+import mujoco
+import numpy as np
+from gymnasium import spaces
+
+from manip_env import robot
+from manip_env.errors import check_choice
+
+CONTROL_MODES = ("joint_pos", "joint_delta", "ee_delta")
+
+# TCP orientation held by ee_delta: l_gripper z up (fingers point down), fingers close along world x.
+TOP_DOWN = np.eye(3)
+
+
+def _width_from_unit(a: float) -> float:
+    return (a + 1.0) / 2.0 * robot.GRIPPER_WIDTH_MAX
+
+
+class Controller:
+    """Base: maps an action to the 8 actuator targets (7 joints, gripper width)."""
+
+    action_space: spaces.Box
+
+    def __init__(self, model: mujoco.MjModel) -> None:
+        self.model = model
+
+    def reset(self) -> None:
+        """Forget any internal state at episode start."""
+
+    def ctrl(self, action: np.ndarray, q: np.ndarray) -> np.ndarray:  # pragma: no cover
+        raise NotImplementedError
+
+
+class JointPos(Controller):
+    def __init__(self, model: mujoco.MjModel) -> None:
+        super().__init__(model)
+        self.action_space = spaces.Box(np.append(robot.Q_MIN, 0.0), np.append(robot.Q_MAX, robot.GRIPPER_WIDTH_MAX),
+                                       dtype=np.float64)
+
+    def ctrl(self, action: np.ndarray, q: np.ndarray) -> np.ndarray:
+        return action
+
+
+class JointDelta(Controller):
+    def __init__(self, model: mujoco.MjModel, max_joint_delta: float = 0.1) -> None:
+        super().__init__(model)
+        self.max_joint_delta = max_joint_delta
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(8,), dtype=np.float32)
+
+    def ctrl(self, action: np.ndarray, q: np.ndarray) -> np.ndarray:
+        target = np.clip(q + action[:7] * self.max_joint_delta, robot.Q_MIN, robot.Q_MAX)
+        return np.append(target, _width_from_unit(action[7]))
+
+
+class EEDelta(Controller):
+    """Cartesian TCP deltas through mink differential IK on a robot-only model."""
+
+    def __init__(self, model: mujoco.MjModel, robot_model: mujoco.MjModel, max_ee_delta: float = 0.05,
+                 iterations: int = 3) -> None:
+        super().__init__(model)
+        self.max_ee_delta = max_ee_delta
+        self.iterations = iterations
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(4,), dtype=np.float32)
+        self.configuration = mink.Configuration(robot_model)
+        self.frame_task = mink.FrameTask(robot.TCP_SITE, "site", position_cost=1.0, orientation_cost=0.5)
+        self.posture_task = mink.PostureTask(robot_model, cost=1e-3)
+        posture = np.zeros(robot_model.nq)
+        posture[:7] = robot.HOME_Q
+        self.posture_task.set_target(posture)
+        self.limits = [mink.ConfigurationLimit(robot_model)]
+        self._site = robot_model.site(robot.TCP_SITE).id
+        self._q = np.zeros(robot_model.nq)
+
+    def ctrl(self, action: np.ndarray, q: np.ndarray) -> np.ndarray:
+        self._q[:7] = q
+        cfg = self.configuration
+        cfg.update(self._q)
+        pos = cfg.data.site_xpos[self._site] + action[:3] * self.max_ee_delta
+        self.frame_task.set_target(mink.SE3.from_rotation_and_translation(mink.SO3.from_matrix(TOP_DOWN), pos))
+        dt = 0.1
+        for _ in range(self.iterations):
+            vel = mink.solve_ik(cfg, [self.frame_task, self.posture_task], dt, "daqp", damping=1e-3,
+                                limits=self.limits)
+            cfg.integrate_inplace(vel, dt)
+        target = np.clip(cfg.q[:7], robot.Q_MIN, robot.Q_MAX)
+        return np.append(target, _width_from_unit(action[3]))
+
+
+def make_controller(mode: str, model: mujoco.MjModel, robot_model: mujoco.MjModel) -> Controller:
+    """The controller of a control mode (one of ``CONTROL_MODES``)."""
+    check_choice("control_mode", mode, CONTROL_MODES)
+    if mode == "joint_pos":
+        return JointPos(model)
+    if mode == "joint_delta":
+        return JointDelta(model)
+    return EEDelta(model, robot_model)

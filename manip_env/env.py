@@ -1,0 +1,294 @@
+"""PandaEnv: the Franka Panda on a table, one Gymnasium env for every task."""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+from gymnasium import spaces
+
+from manip_env import robot
+from manip_env.control import CONTROL_MODES, make_controller
+from manip_env.errors import InvalidOptionError, check_choice
+from manip_env.scene import SceneSpec, build_scene
+from manip_env.tasks import TASKS
+
+RENDER_MODES = ("human", "rgb_array", "depth_array")
+CAMERAS = ("front", "side", "top", "wrist")
+_PHYSICS_WARNINGS = (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL,
+                     mujoco.mjtWarning.mjWARN_BADQACC)
+SHAPE_IDS = {"box": 0, "cylinder": 1, "capsule": 2}
+
+
+class PandaEnv(gym.Env):
+    """Franka Panda manipulation on a table (MuJoCo), goal-conditioned as Gymnasium-Robotics.
+
+    Observation: ``Dict(observation, achieved_goal, desired_goal)``; goals are 3-D positions [m]
+    (the TCP for reach, the object's centre otherwise). ``observation`` (float64) holds:
+
+    | slice   | content                                                        | unit  |
+    |---------|----------------------------------------------------------------|-------|
+    | 0:7     | arm joint positions panda_joint1..7                            | rad   |
+    | 7:14    | arm joint velocities                                           | rad/s |
+    | 14      | finger width (both fingers)                                    | m     |
+    | 15:18   | TCP (``l_gripper``) position, world frame                      | m     |
+    | 18:22   | TCP orientation quaternion (w, x, y, z), world frame           |       |
+    | 22:25   | object position (tasks with an object)                         | m     |
+    | 25:29   | object quaternion (w, x, y, z)                                 |       |
+    | 29:32   | object linear velocity, world frame                            | m/s   |
+    | 32:35   | object angular velocity, object frame                          | rad/s |
+    | 35:38   | object extents along its own x, y, z axes (full lengths)       | m     |
+    | 38:41   | object shape one-hot (box, cylinder, capsule)                  |       |
+    | 41:44   | obstacle position (PandaPickAndPlaceObstacle only)             | m     |
+    | 44:47   | obstacle extents (full lengths, axis-aligned)                  | m     |
+
+    Reach observes only 0:22. Actions depend on ``control_mode`` (see ``manip_env.control``):
+    an action outside the space is clipped to it; NaN or inf raises ``ValueError``.
+
+    Args:
+        task: 'reach', 'pick', 'pick_and_place', 'push' or 'pick_and_place_obstacle'.
+        control_mode: 'joint_pos', 'joint_delta' or 'ee_delta'.
+        reward_type: 'sparse' (-1 / 0) or 'dense' (minus goal distance).
+        object_shape: 'box', 'cylinder' or 'capsule'.
+        success_threshold: goal distance counting as success [m].
+        terminate_on_success: end the episode (terminated) at success.
+        render_mode: None, 'rgb_array', 'depth_array' or 'human'.
+        width, height: image size [px]; camera: 'front', 'side', 'top' or 'wrist'.
+        control_freq: control rate [Hz]; physics_dt: physics time step [s].
+        **task_options: fields of the task's config (randomization ranges, e.g. ``object_low``).
+    """
+
+    metadata = {"render_modes": list(RENDER_MODES), "render_fps": 25}
+
+    def __init__(self, task: str = "pick_and_place", *, control_mode: str = "ee_delta",
+                 reward_type: str = "sparse", object_shape: str = "box", success_threshold: float = 0.05,
+                 terminate_on_success: bool = False, render_mode: str | None = None, width: int = 480,
+                 height: int = 360, camera: str = "front", control_freq: float = 25.0,
+                 physics_dt: float = 0.002, **task_options: Any) -> None:
+        check_choice("task", task, tuple(TASKS))
+        check_choice("control_mode", control_mode, CONTROL_MODES)
+        check_choice("render_mode", render_mode, (None,) + RENDER_MODES)
+        check_choice("camera", camera, CAMERAS)
+        for name, value in (("control_freq", control_freq), ("physics_dt", physics_dt)):
+            if not (np.isfinite(value) and value > 0):
+                raise InvalidOptionError(name, value, "a positive number")
+        if int(width) <= 0 or int(height) <= 0:
+            raise InvalidOptionError("width/height", (width, height), "positive pixel counts")
+        self._init_kwargs = dict(task=task, control_mode=control_mode, reward_type=reward_type,
+                                 object_shape=object_shape, success_threshold=success_threshold,
+                                 terminate_on_success=terminate_on_success, render_mode=render_mode,
+                                 width=width, height=height, camera=camera, control_freq=control_freq,
+                                 physics_dt=physics_dt, **task_options)
+        task_cls, config_cls = TASKS[task]
+        fields = {f.name for f in dataclasses.fields(config_cls)}
+        for key in task_options:
+            check_choice(f"option of task {task!r}", key, tuple(sorted(fields - {"reward_type", "object_shape",
+                                                                                  "success_threshold"})))
+        config = config_cls(reward_type=reward_type, object_shape=object_shape,
+                            success_threshold=success_threshold, **task_options)
+        self.task = task_cls(config)
+        self.control_mode = control_mode
+        self.terminate_on_success = terminate_on_success
+        self.render_mode = render_mode
+        self.width, self.height, self.camera = int(width), int(height), camera
+
+        self.scene_spec: SceneSpec = dataclasses.replace(self.task.scene_spec(), timestep=physics_dt)
+        self.scene_xml = build_scene(self.scene_spec).to_xml_string(precision=8)
+        self.model = mujoco.MjModel.from_xml_string(self.scene_xml)
+        self.data = mujoco.MjData(self.model)
+        self.n_substeps = max(1, int(round(1.0 / (control_freq * physics_dt))))
+        self.dt = self.n_substeps * physics_dt  # control period [s], as MujocoEnv.dt
+        self.metadata = {**self.metadata, "render_fps": int(round(1.0 / self.dt))}
+        robot_model = mujoco.MjModel.from_xml_string(build_scene(SceneSpec(cameras=False)).to_xml_string())
+        self.controller = make_controller(control_mode, self.model, robot_model)
+        self.action_space = self.controller.action_space
+
+        m, d = self.model, self.data
+        self._home_key = m.key("home").id
+        self._tcp = m.site(robot.TCP_SITE).id
+        self._has_object = self.task.has_object
+        self._has_obstacle = bool(self.scene_spec.obstacles)
+        self._obj_qadr = m.joint("object_joint").qposadr[0] if self._has_object else 0
+        self._obj_vadr = m.joint("object_joint").dofadr[0] if self._has_object else 0
+        self._obstacle_body = m.body("obstacle").id if self._has_obstacle else -1
+        self._static_obs = self._static_observation()
+        n_obs = 22 + (19 if self._has_object else 0) + (6 if self._has_obstacle else 0)
+        self._obs = np.zeros(n_obs)
+        self._tcp_quat = np.zeros(4)
+        box = spaces.Box(-np.inf, np.inf, shape=(3,), dtype=np.float64)
+        self.observation_space = spaces.Dict({
+            "observation": spaces.Box(-np.inf, np.inf, shape=(n_obs,), dtype=np.float64),
+            "achieved_goal": box, "desired_goal": box})
+        self.goal = np.zeros(3)
+        self._renderer: mujoco.Renderer | None = None
+        self._viewer: Any = None
+        self._state_size = mujoco.mj_stateSize(m, mujoco.mjtState.mjSTATE_INTEGRATION)
+        self._last_good_state = np.zeros(self._state_size)
+
+    # --- observations ------------------------------------------------------------------
+    def _static_observation(self) -> np.ndarray:
+        parts = []
+        if self._has_object:
+            obj = self.scene_spec.objects[0]
+            if obj.shape == "box":
+                extents = np.asarray(obj.size)
+            else:
+                length = obj.size[0] + (2 * obj.size[1] if obj.shape == "capsule" else 0.0)
+                extents = np.array([2 * obj.size[1], 2 * obj.size[1], length])
+            parts += [extents, np.eye(3)[SHAPE_IDS[obj.shape]]]
+        return np.concatenate(parts) if parts else np.zeros(0)
+
+    def _object_pos(self) -> np.ndarray | None:
+        return self.data.qpos[self._obj_qadr:self._obj_qadr + 3] if self._has_object else None
+
+    def _get_obs(self) -> dict[str, np.ndarray]:
+        d, o = self.data, self._obs
+        o[0:7] = d.qpos[0:7]
+        o[7:14] = d.qvel[0:7]
+        o[14] = d.qpos[7] + d.qpos[8]
+        tcp_pos = d.site_xpos[self._tcp]
+        o[15:18] = tcp_pos
+        mujoco.mju_mat2Quat(self._tcp_quat, d.site_xmat[self._tcp])
+        o[18:22] = self._tcp_quat
+        if self._has_object:
+            a, v = self._obj_qadr, self._obj_vadr
+            o[22:29] = d.qpos[a:a + 7]
+            o[29:35] = d.qvel[v:v + 6]
+            o[35:41] = self._static_obs
+        if self._has_obstacle:
+            o[41:44] = self.model.body_pos[self._obstacle_body]
+            o[44:47] = self.scene_spec.obstacles[0].size
+        achieved = self.task.achieved_goal(tcp_pos, self._object_pos())
+        return {"observation": o.copy(), "achieved_goal": achieved, "desired_goal": self.goal.copy()}
+
+    # --- Gymnasium API -----------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        m, d = self.model, self.data
+        sample = self.task.sample(self.np_random)
+        mujoco.mj_resetDataKeyframe(m, d, self._home_key)
+        if self._has_object:
+            a = self._obj_qadr
+            d.qpos[a:a + 3] = sample["object_pos"]
+            d.qpos[a + 3:a + 7] = sample["object_quat"]
+        if self._has_obstacle:
+            m.body_pos[self._obstacle_body] = sample["obstacle_pos"]
+        self.goal = np.array(sample["goal"], dtype=np.float64)
+        self.controller.reset()
+        mujoco.mj_forward(m, d)
+        mujoco.mj_getState(m, d, self._last_good_state, mujoco.mjtState.mjSTATE_INTEGRATION)
+        obs = self._get_obs()
+        if self.render_mode == "human":
+            self.render()
+        return obs, self._info(obs, None)
+
+    def _check_action(self, action: Any) -> np.ndarray:
+        a = np.asarray(action, dtype=np.float64).reshape(-1)
+        if a.shape != self.action_space.shape:
+            raise ValueError(f"action has shape {np.shape(action)}; {self.control_mode} expects "
+                             f"{self.action_space.shape}")
+        bad = np.flatnonzero(~np.isfinite(a))
+        if bad.size:
+            raise ValueError(f"action entry {bad[0]} is {a[bad[0]]}; actions must be finite")
+        return np.clip(a, self.action_space.low, self.action_space.high)
+
+    def _physics_error(self) -> str | None:
+        d = self.data
+        for w in _PHYSICS_WARNINGS:
+            if d.warning[w].number > 0:
+                return f"MuJoCo warning {mujoco.mjtWarning(w).name} at step {d.time:.3f} s"
+        if not (np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))):
+            return "non-finite physics state"
+        return None
+
+    def step(self, action: Any):
+        a = self._check_action(action)
+        m, d = self.model, self.data
+        d.ctrl[:] = self.controller.ctrl(a, d.qpos[0:7])
+        mujoco.mj_step(m, d, nstep=self.n_substeps)
+        error = self._physics_error()
+        if error is not None:  # restore the last sane state and end the episode
+            for w in _PHYSICS_WARNINGS:
+                d.warning[w].number = 0
+            mujoco.mj_setState(m, d, self._last_good_state, mujoco.mjtState.mjSTATE_INTEGRATION)
+            mujoco.mj_forward(m, d)
+        else:
+            mujoco.mj_getState(m, d, self._last_good_state, mujoco.mjtState.mjSTATE_INTEGRATION)
+        obs = self._get_obs()
+        info = self._info(obs, error)
+        reward = float(self.compute_reward(obs["achieved_goal"], obs["desired_goal"], info))
+        terminated = bool(self.compute_terminated(obs["achieved_goal"], obs["desired_goal"], info))
+        truncated = error is not None
+        if self.render_mode == "human":
+            self.render()
+        return obs, reward, terminated, truncated, info
+
+    def _info(self, obs: dict[str, np.ndarray], error: str | None) -> dict[str, Any]:
+        ach, des = obs["achieved_goal"], obs["desired_goal"]
+        info: dict[str, Any] = {"is_success": bool(self.task.is_success(ach, des)),
+                                "goal_distance": float(self.task.goal_distance(ach, des)),
+                                **self.task.reward_terms(ach, des)}
+        if error is not None:
+            info["physics_error"] = error
+        return info
+
+    def compute_reward(self, achieved_goal: np.ndarray, desired_goal: np.ndarray, info: Any) -> np.ndarray:
+        """Reward from goals alone (vectorized over leading axes), as HER needs it."""
+        return self.task.compute_reward(achieved_goal, desired_goal)
+
+    def compute_terminated(self, achieved_goal: np.ndarray, desired_goal: np.ndarray, info: Any) -> np.ndarray:
+        success = self.task.is_success(achieved_goal, desired_goal)
+        return np.logical_and(success, self.terminate_on_success)
+
+    def compute_truncated(self, achieved_goal: np.ndarray, desired_goal: np.ndarray, info: Any) -> np.ndarray:
+        return np.zeros(np.shape(achieved_goal)[:-1], dtype=bool)
+
+    # --- rendering ---------------------------------------------------------------------
+    def render(self) -> np.ndarray | None:
+        if self.render_mode is None:
+            gym.logger.warn("render() called without a render_mode; pass render_mode to gym.make")
+            return None
+        if self.render_mode == "human":
+            import mujoco.viewer
+
+            if self._viewer is None:
+                self._viewer = mujoco.viewer.launch_passive(self.model, self.data)
+            self._viewer.sync()
+            return None
+        if self._renderer is None:
+            self._renderer = mujoco.Renderer(self.model, self.height, self.width)
+            if self.render_mode == "depth_array":
+                self._renderer.enable_depth_rendering()
+        self._renderer.update_scene(self.data, camera=self.camera)
+        return self._renderer.render()
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+        if self._viewer is not None:
+            self._viewer.close()
+            self._viewer = None
+
+    # --- pickling: rebuild from the constructor's arguments, then restore the state ---
+    def __getstate__(self) -> dict[str, Any]:
+        state = np.zeros(self._state_size)
+        mujoco.mj_getState(self.model, self.data, state, mujoco.mjtState.mjSTATE_INTEGRATION)
+        rng = self._np_random.bit_generator.state if self._np_random is not None else None
+        obstacle = self.model.body_pos[self._obstacle_body].copy() if self._has_obstacle else None
+        return {"kwargs": self._init_kwargs, "physics": state, "goal": self.goal, "rng": rng,
+                "obstacle": obstacle}
+
+    def __setstate__(self, s: dict[str, Any]) -> None:
+        self.__init__(**s["kwargs"])
+        if s["rng"] is not None:
+            self._np_random = np.random.Generator(np.random.PCG64())
+            self._np_random.bit_generator.state = s["rng"]
+        if s["obstacle"] is not None:
+            self.model.body_pos[self._obstacle_body] = s["obstacle"]
+        self.goal = s["goal"]
+        mujoco.mj_setState(self.model, self.data, s["physics"], mujoco.mjtState.mjSTATE_INTEGRATION)
+        mujoco.mj_forward(self.model, self.data)

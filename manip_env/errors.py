@@ -1,0 +1,19 @@
+"""Exception types of manip_env: every one names the offending value."""
+
+
+class ManipEnvError(Exception):
+    """Base class of manip_env's errors."""
+
+
+class InvalidOptionError(ManipEnvError, ValueError):
+    """An option value outside the valid ones."""
+
+    def __init__(self, option: str, value: object, valid: object) -> None:
+        super().__init__(f"invalid {option} {value!r}; valid values: {valid}")
+        self.option, self.value, self.valid = option, value, valid
+
+
+def check_choice(option: str, value: object, valid: tuple) -> None:
+    """Raise InvalidOptionError unless ``value`` is one of ``valid``."""
+    if value not in valid:
+        raise InvalidOptionError(option, value, list(valid))

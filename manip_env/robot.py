@@ -1,0 +1,26 @@
+"""Franka Panda constants (Franka datasheet; rai's pandaSingle conventions)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+ARM_JOINTS: tuple[str, ...] = tuple(f"panda_joint{i}" for i in range(1, 8))
+FINGER_JOINTS: tuple[str, ...] = ("l_panda_finger_joint1", "l_panda_finger_joint2")
+ARM_ACTUATORS: tuple[str, ...] = tuple(f"act_joint{i}" for i in range(1, 8))
+GRIPPER_ACTUATOR = "act_gripper"
+TCP_SITE = "l_gripper"
+PALM_GEOM = "l_palm"
+FINGER_BODIES: tuple[str, ...] = ("l_finger1", "l_finger2")
+
+Q_MIN = np.array([-2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973])
+Q_MAX = np.array([2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, 2.8973])
+DQ_MAX = np.array([2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61])  # [rad/s]
+DDQ_MAX = np.array([15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0])  # [rad/s^2]
+TORQUE_MAX = np.array([87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0])  # [Nm]
+HOME_Q = np.array([0.0, -0.5, 0.0, -2.0, 0.0, 2.0, -0.5])  # [rad]
+
+GRIPPER_WIDTH_MAX = 0.08  # [m], both fingers together
+GRIPPER_FORCE_MAX = 70.0  # [N]
+
+BASE_POS = np.array([0.0, -0.2, 0.65])  # [m], on the table top
+BASE_YAW = np.pi / 2  # [rad]

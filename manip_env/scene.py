@@ -1,0 +1,174 @@
+"""Compose MuJoCo scenes: the Panda on a table, objects and obstacles.
+
+Scenes are built with ``dm_control.mjcf`` from a frozen :class:`SceneSpec`. The
+robot keeps its own names (no attachment prefix), so frame names are the same in
+the MJCF and in the planning model (``l_gripper``, ``l_palm``, ``table``, ...).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from dm_control import mjcf
+
+from manip_env import robot
+from manip_env.errors import InvalidOptionError, ManipEnvError, check_choice
+
+ASSETS = Path(__file__).parent / "assets"
+SHAPES = ("box", "cylinder", "capsule")
+
+
+@dataclass(frozen=True)
+class ObjectSpec:
+    """A box, cylinder or capsule on the table.
+
+    Attributes:
+        name: body and geom name (the frame name in the planning model).
+        shape: 'box', 'cylinder' or 'capsule'.
+        size: full lengths [m]: box (sx, sy, sz); cylinder and capsule (length, radius),
+            the length of a capsule being that of its cylindrical part (rai's convention).
+        pos: initial position in the world [m].
+        quat: initial orientation (w, x, y, z).
+        mass: [kg]; ignored for obstacles.
+        friction: sliding friction coefficient.
+        rgba: colour.
+    """
+
+    name: str
+    shape: str = "box"
+    size: tuple[float, ...] = (0.05, 0.05, 0.05)
+    pos: tuple[float, float, float] = (0.0, 0.3, 0.675)
+    quat: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
+    mass: float = 0.1
+    friction: float = 1.0
+    rgba: tuple[float, float, float, float] = (1.0, 0.5, 0.0, 1.0)
+
+    def __post_init__(self) -> None:
+        check_choice("shape", self.shape, SHAPES)
+        n = 3 if self.shape == "box" else 2
+        size = np.asarray(self.size, dtype=float)
+        if size.shape != (n,) or not np.all(np.isfinite(size)) or np.any(size <= 0):
+            raise InvalidOptionError(f"size of {self.shape} {self.name!r}", self.size,
+                                     f"{n} positive lengths [m]")
+        if not (np.isfinite(self.mass) and self.mass > 0):
+            raise InvalidOptionError(f"mass of {self.name!r}", self.mass, "a positive mass [kg]")
+
+    def mujoco_size(self) -> list[float]:
+        """The MuJoCo geom size (half lengths; radius first for round shapes)."""
+        if self.shape == "box":
+            return [s / 2 for s in self.size]
+        return [self.size[1], self.size[0] / 2]
+
+    def half_height(self) -> float:
+        """Half the extent along the object's own z axis [m] (resting height above the table)."""
+        if self.shape == "box":
+            return self.size[2] / 2
+        if self.shape == "cylinder":
+            return self.size[0] / 2
+        return self.size[0] / 2 + self.size[1]
+
+
+@dataclass(frozen=True)
+class SceneSpec:
+    """What a scene holds: the robot on the table, free objects, fixed obstacles."""
+
+    objects: tuple[ObjectSpec, ...] = ()
+    obstacles: tuple[ObjectSpec, ...] = ()
+    table_pos: tuple[float, float, float] = (0.0, 0.0, 0.6)
+    table_size: tuple[float, float, float] = (2.5, 2.5, 0.1)
+    timestep: float = 0.002
+    cameras: bool = True
+
+    def __post_init__(self) -> None:
+        names = [o.name for o in self.objects + self.obstacles]
+        taken = {"table", "floor"} | set(robot.FINGER_BODIES) | {robot.TCP_SITE, robot.PALM_GEOM}
+        for n in names:
+            if n in taken or names.count(n) > 1:
+                raise ManipEnvError(f"object name {n!r} is used twice or by the scene itself")
+        if not self.timestep > 0:
+            raise InvalidOptionError("timestep", self.timestep, "a positive duration [s]")
+
+    @property
+    def table_top(self) -> float:
+        return self.table_pos[2] + self.table_size[2] / 2
+
+
+def _add_body(root: mjcf.RootElement, spec: ObjectSpec, free: bool) -> None:
+    body = root.worldbody.add("body", name=spec.name, pos=spec.pos, quat=spec.quat)
+    if free:
+        body.add("freejoint", name=f"{spec.name}_joint")
+    geom = body.add("geom", name=spec.name, type=spec.shape, size=spec.mujoco_size(), rgba=spec.rgba,
+                    friction=[spec.friction, 0.01, 0.001], condim=4 if free else 3,
+                    solref=[0.01, 1], solimp=[0.95, 0.99, 0.001])
+    if free:
+        geom.mass = spec.mass
+
+
+def build_scene(spec: SceneSpec) -> mjcf.RootElement:
+    """The MJCF model of a scene (robot on the table, objects, obstacles, cameras)."""
+    root = mjcf.from_path(str(ASSETS / "panda.xml"))
+    root.model = "panda_scene"
+    root.option.timestep = spec.timestep
+    base = root.find("body", "panda_base")
+    base.pos = robot.BASE_POS
+    base.quat = [np.cos(robot.BASE_YAW / 2), 0, 0, np.sin(robot.BASE_YAW / 2)]
+    root.visual.headlight.ambient = [0.4, 0.4, 0.4]
+    root.visual.headlight.diffuse = [0.6, 0.6, 0.6]
+    getattr(root.visual, "global").offwidth = 1280
+    getattr(root.visual, "global").offheight = 960
+    root.asset.add("texture", name="grid", type="2d", builtin="checker", width=512, height=512,
+                   rgb1=[0.32, 0.34, 0.38], rgb2=[0.28, 0.3, 0.34])
+    root.asset.add("material", name="table_mat", texture="grid", texrepeat=[10, 10], reflectance=0.05)
+    root.worldbody.add("light", name="top", pos=[0, 0, 3], dir=[0, 0, -1], diffuse=[0.5, 0.5, 0.5])
+    table = root.worldbody.add("body", name="table", pos=spec.table_pos)
+    table.add("geom", name="table", type="box", size=[s / 2 for s in spec.table_size],
+              material="table_mat", friction=[1.0, 0.005, 0.0001])
+    if spec.cameras:
+        root.worldbody.add("camera", name="front", pos=[0, 1.55, 1.45], xyaxes=[-1, 0, 0, 0, -0.6, 0.8])
+        root.worldbody.add("camera", name="side", pos=[1.4, 0.2, 1.3], xyaxes=[0, 1, 0, -0.5, 0, 0.87])
+        root.worldbody.add("camera", name="top", pos=[0, 0.25, 2.2], xyaxes=[1, 0, 0, 0, 1, 0])
+    for obj in spec.objects:
+        _add_body(root, obj, free=True)
+    for obs in spec.obstacles:
+        _add_body(root, obs, free=False)
+    home = np.concatenate([robot.HOME_Q, [0.04, 0.04]])
+    qpos = list(home)
+    for obj in spec.objects:
+        qpos += list(obj.pos) + list(obj.quat)
+    root.keyframe.add("key", name="home", qpos=qpos,
+                      ctrl=list(robot.HOME_Q) + [robot.GRIPPER_WIDTH_MAX])
+    return root
+
+
+def scene_xml(spec: SceneSpec) -> str:
+    """The MJCF text of a scene."""
+    return build_scene(spec).to_xml_string(precision=8)
+
+
+NAMED_SCENES: dict[str, SceneSpec] = {
+    "panda_single": SceneSpec(),
+    "panda_single_box": SceneSpec(objects=(ObjectSpec("box", size=(0.06, 0.06, 0.06),
+                                                      pos=(-0.25, 0.1, 0.68)),)),
+}
+
+
+def scene_path(name: str) -> Path:
+    """Path of the MJCF file of a named scene (written once into a cache folder).
+
+    Args:
+        name: one of ``NAMED_SCENES`` ('panda_single': the Panda on the table, gripper open).
+    """
+    check_choice("scene name", name, tuple(NAMED_SCENES))
+    xml = scene_xml(NAMED_SCENES[name])
+    digest = hashlib.sha1(xml.encode()).hexdigest()[:12]
+    path = Path(tempfile.gettempdir()) / "manip_env_scenes" / f"{name}_{digest}.xml"
+    if not path.exists():
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(f".{np.random.randint(1 << 30)}.tmp")
+        tmp.write_text(xml)
+        tmp.replace(path)
+    return path

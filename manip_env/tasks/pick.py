@@ -1,0 +1,35 @@
+"""Pick: lift the object to a target height above where it lies."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from manip_env.tasks.base import Task, TaskConfig, check_range
+
+
+@dataclass(frozen=True)
+class PickConfig(TaskConfig):
+    """Object placement box (x, y) [m], yaw range [rad], lift height range [m]."""
+
+    object_low: tuple[float, float] = (-0.25, 0.1)
+    object_high: tuple[float, float] = (0.25, 0.4)
+    object_yaw_range: tuple[float, float] = (-np.pi / 4, np.pi / 4)
+    lift_range: tuple[float, float] = (0.1, 0.25)
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        check_range("object range", self.object_low, self.object_high)
+        check_range("object_yaw_range", self.object_yaw_range[:1], self.object_yaw_range[1:])
+        check_range("lift_range", self.lift_range[:1], self.lift_range[1:])
+
+
+class Pick(Task):
+    name = "pick"
+
+    def sample(self, rng: np.random.Generator) -> dict[str, np.ndarray]:
+        c = self.config
+        pos, quat = self.sample_object_xy_quat(rng, c.object_low, c.object_high, c.object_yaw_range)
+        goal = pos + np.array([0.0, 0.0, rng.uniform(*c.lift_range)])
+        return {"object_pos": pos, "object_quat": quat, "goal": goal}

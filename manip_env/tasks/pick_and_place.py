@@ -1,0 +1,82 @@
+"""Pick and place: bring the object to a goal on the table or in the air; optionally over an obstacle."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from manip_env.scene import ObjectSpec, SceneSpec
+from manip_env.tasks.base import TABLE_TOP, Task, TaskConfig, check_range
+
+
+@dataclass(frozen=True)
+class PickAndPlaceConfig(TaskConfig):
+    """Object and goal boxes (x, y) [m]; goals in the air with probability ``goal_in_air_prob``."""
+
+    object_low: tuple[float, float] = (-0.25, 0.1)
+    object_high: tuple[float, float] = (0.25, 0.4)
+    object_yaw_range: tuple[float, float] = (-np.pi / 4, np.pi / 4)
+    goal_low: tuple[float, float] = (-0.25, 0.1)
+    goal_high: tuple[float, float] = (0.25, 0.4)
+    goal_in_air_prob: float = 0.5
+    goal_air_range: tuple[float, float] = (0.05, 0.2)
+    min_goal_distance: float = 0.1
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        check_range("object range", self.object_low, self.object_high)
+        check_range("goal range", self.goal_low, self.goal_high)
+        check_range("goal_air_range", self.goal_air_range[:1], self.goal_air_range[1:])
+        check_range("goal_in_air_prob", (0.0,), (self.goal_in_air_prob,))
+        check_range("goal_in_air_prob", (self.goal_in_air_prob,), (1.0,))
+
+
+class PickAndPlace(Task):
+    name = "pick_and_place"
+
+    def sample_goal_xy(self, rng: np.random.Generator, object_xy: np.ndarray) -> np.ndarray:
+        c = self.config
+        for _ in range(100):
+            xy = rng.uniform(c.goal_low, c.goal_high)
+            if np.linalg.norm(xy - object_xy) >= c.min_goal_distance:
+                return xy
+        return xy
+
+    def sample(self, rng: np.random.Generator) -> dict[str, np.ndarray]:
+        c = self.config
+        pos, quat = self.sample_object_xy_quat(rng, c.object_low, c.object_high, c.object_yaw_range)
+        goal = np.append(self.sample_goal_xy(rng, pos[:2]), pos[2])
+        if rng.uniform() < c.goal_in_air_prob:
+            goal[2] += rng.uniform(*c.goal_air_range)
+        return {"object_pos": pos, "object_quat": quat, "goal": goal}
+
+
+@dataclass(frozen=True)
+class PickAndPlaceObstacleConfig(PickAndPlaceConfig):
+    """The object on the left (x < 0), the goal on the right, a wall at x = 0 between them."""
+
+    object_low: tuple[float, float] = (-0.3, 0.15)
+    object_high: tuple[float, float] = (-0.15, 0.35)
+    goal_low: tuple[float, float] = (0.15, 0.15)
+    goal_high: tuple[float, float] = (0.3, 0.35)
+    goal_in_air_prob: float = 0.0
+    obstacle_size: tuple[float, float, float] = (0.04, 0.2, 0.15)
+
+
+class PickAndPlaceObstacle(PickAndPlace):
+    name = "pick_and_place_obstacle"
+
+    def obstacle_spec(self, pos: tuple[float, float, float] = (0.0, 0.25, 0.0)) -> ObjectSpec:
+        size = self.config.obstacle_size
+        return ObjectSpec("obstacle", "box", size, pos=(pos[0], pos[1], TABLE_TOP + size[2] / 2),
+                          rgba=(0.3, 0.3, 0.35, 1.0))
+
+    def scene_spec(self) -> SceneSpec:
+        return SceneSpec(objects=(self.object_spec(),), obstacles=(self.obstacle_spec(),))
+
+    def sample(self, rng: np.random.Generator) -> dict[str, np.ndarray]:
+        out = super().sample(rng)
+        y = (out["object_pos"][1] + out["goal"][1]) / 2
+        out["obstacle_pos"] = np.array([0.0, y, TABLE_TOP + self.config.obstacle_size[2] / 2])
+        return out
