@@ -21,6 +21,8 @@ CAMERAS = ("front", "side", "top", "wrist")
 _PHYSICS_WARNINGS = (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL,
                      mujoco.mjtWarning.mjWARN_BADQACC)
 SHAPE_IDS = {"box": 0, "cylinder": 1, "capsule": 2}
+OBS_POS_BOUND = 10.0  # [m]: observations are clipped into the observation space's bounds
+OBS_VEL_BOUND = 100.0  # [m/s], [rad/s]
 
 
 class PandaEnv(gym.Env):
@@ -45,7 +47,8 @@ class PandaEnv(gym.Env):
     | 41:44   | obstacle position (PandaPickAndPlaceObstacle only)             | m     |
     | 44:47   | obstacle extents (full lengths, axis-aligned)                  | m     |
 
-    Reach observes only 0:22. Actions depend on ``control_mode`` (see ``manip_env.control``):
+    Reach observes only 0:22. Entries are clipped into the space's finite bounds (positions
+    +-10 m, velocities +-100, quaternions +-1), which only a physics blow-up can reach. Actions depend on ``control_mode`` (see ``manip_env.control``):
     an action outside the space is clipped to it; NaN or inf raises ``ValueError``.
 
     Args:
@@ -95,7 +98,8 @@ class PandaEnv(gym.Env):
         self.render_mode = render_mode
         self.width, self.height, self.camera = int(width), int(height), camera
 
-        self.scene_spec: SceneSpec = dataclasses.replace(self.task.scene_spec(), timestep=physics_dt)
+        self.scene_spec: SceneSpec = dataclasses.replace(self.task.scene_spec(), timestep=physics_dt,
+                                                         goal_marker=True)
         self.scene_xml = build_scene(self.scene_spec).to_xml_string(precision=8)
         self.model = mujoco.MjModel.from_xml_string(self.scene_xml)
         self.data = mujoco.MjData(self.model)
@@ -109,6 +113,7 @@ class PandaEnv(gym.Env):
         m, d = self.model, self.data
         self._home_key = m.key("home").id
         self._tcp = m.site(robot.TCP_SITE).id
+        self._goal_site = m.site("goal").id
         self._has_object = self.task.has_object
         self._has_obstacle = bool(self.scene_spec.obstacles)
         self._obj_qadr = m.joint("object_joint").qposadr[0] if self._has_object else 0
@@ -118,9 +123,10 @@ class PandaEnv(gym.Env):
         n_obs = 22 + (19 if self._has_object else 0) + (6 if self._has_obstacle else 0)
         self._obs = np.zeros(n_obs)
         self._tcp_quat = np.zeros(4)
-        box = spaces.Box(-np.inf, np.inf, shape=(3,), dtype=np.float64)
+        self._obs_high = self._observation_bounds(n_obs)
+        box = spaces.Box(-OBS_POS_BOUND, OBS_POS_BOUND, shape=(3,), dtype=np.float64)
         self.observation_space = spaces.Dict({
-            "observation": spaces.Box(-np.inf, np.inf, shape=(n_obs,), dtype=np.float64),
+            "observation": spaces.Box(-self._obs_high, self._obs_high, dtype=np.float64),
             "achieved_goal": box, "desired_goal": box})
         self.goal = np.zeros(3)
         self._renderer: mujoco.Renderer | None = None
@@ -129,6 +135,17 @@ class PandaEnv(gym.Env):
         self._last_good_state = np.zeros(self._state_size)
 
     # --- observations ------------------------------------------------------------------
+    @staticmethod
+    def _observation_bounds(n_obs: int) -> np.ndarray:
+        high = np.full(n_obs, OBS_POS_BOUND)
+        high[0:7] = np.pi + 1.0  # joint positions [rad] (limits are within +-3.1)
+        high[7:14] = OBS_VEL_BOUND
+        high[18:22] = 1.0
+        if n_obs > 22:
+            high[25:29] = 1.0
+            high[29:35] = OBS_VEL_BOUND
+        return high
+
     def _static_observation(self) -> np.ndarray:
         parts = []
         if self._has_object:
@@ -161,7 +178,8 @@ class PandaEnv(gym.Env):
         if self._has_obstacle:
             o[41:44] = self.model.body_pos[self._obstacle_body]
             o[44:47] = self.scene_spec.obstacles[0].size
-        achieved = self.task.achieved_goal(tcp_pos, self._object_pos())
+        np.clip(o, -self._obs_high, self._obs_high, out=o)
+        achieved = np.clip(self.task.achieved_goal(tcp_pos, self._object_pos()), -OBS_POS_BOUND, OBS_POS_BOUND)
         return {"observation": o.copy(), "achieved_goal": achieved, "desired_goal": self.goal.copy()}
 
     # --- Gymnasium API -----------------------------------------------------------------
@@ -177,6 +195,7 @@ class PandaEnv(gym.Env):
         if self._has_obstacle:
             m.body_pos[self._obstacle_body] = sample["obstacle_pos"]
         self.goal = np.array(sample["goal"], dtype=np.float64)
+        m.site_pos[self._goal_site] = self.goal
         self.controller.reset()
         mujoco.mj_forward(m, d)
         mujoco.mj_getState(m, d, self._last_good_state, mujoco.mjtState.mjSTATE_INTEGRATION)
@@ -252,10 +271,10 @@ class PandaEnv(gym.Env):
             gym.logger.warn("render() called without a render_mode; pass render_mode to gym.make")
             return None
         if self.render_mode == "human":
-            import mujoco.viewer
-
             if self._viewer is None:
-                self._viewer = mujoco.viewer.launch_passive(self.model, self.data)
+                from mujoco import viewer
+
+                self._viewer = viewer.launch_passive(self.model, self.data)
             self._viewer.sync()
             return None
         if self._renderer is None:
@@ -290,5 +309,6 @@ class PandaEnv(gym.Env):
         if s["obstacle"] is not None:
             self.model.body_pos[self._obstacle_body] = s["obstacle"]
         self.goal = s["goal"]
+        self.model.site_pos[self._goal_site] = self.goal
         mujoco.mj_setState(self.model, self.data, s["physics"], mujoco.mjtState.mjSTATE_INTEGRATION)
         mujoco.mj_forward(self.model, self.data)

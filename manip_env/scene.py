@@ -82,6 +82,7 @@ class SceneSpec:
     table_size: tuple[float, float, float] = (2.5, 2.5, 0.1)
     timestep: float = 0.002
     cameras: bool = True
+    goal_marker: bool = False
 
     def __post_init__(self) -> None:
         names = [o.name for o in self.objects + self.obstacles]
@@ -122,15 +123,17 @@ def build_scene(spec: SceneSpec) -> mjcf.RootElement:
     getattr(root.visual, "global").offheight = 960
     root.asset.add("texture", name="grid", type="2d", builtin="checker", width=512, height=512,
                    rgb1=[0.32, 0.34, 0.38], rgb2=[0.28, 0.3, 0.34])
-    root.asset.add("material", name="table_mat", texture="grid", texrepeat=[10, 10], reflectance=0.05)
+    root.asset.add("material", name="table_mat", texture="grid", texrepeat=[10, 10])
     root.worldbody.add("light", name="top", pos=[0, 0, 3], dir=[0, 0, -1], diffuse=[0.5, 0.5, 0.5])
     table = root.worldbody.add("body", name="table", pos=spec.table_pos)
     table.add("geom", name="table", type="box", size=[s / 2 for s in spec.table_size],
               material="table_mat", friction=[1.0, 0.005, 0.0001])
     if spec.cameras:
-        root.worldbody.add("camera", name="front", pos=[0, 1.55, 1.45], xyaxes=[-1, 0, 0, 0, -0.6, 0.8])
+        root.worldbody.add("camera", name="front", pos=[0, 1.5, 1.6], xyaxes=[-1, 0, 0, 0, -0.447, 0.894])
         root.worldbody.add("camera", name="side", pos=[1.4, 0.2, 1.3], xyaxes=[0, 1, 0, -0.5, 0, 0.87])
         root.worldbody.add("camera", name="top", pos=[0, 0.25, 2.2], xyaxes=[1, 0, 0, 0, 1, 0])
+    if spec.goal_marker:  # visual only: moved to the goal at reset
+        root.worldbody.add("site", name="goal", pos=[0, 0.3, 0.8], size=[0.02], rgba=[0.1, 0.8, 0.2, 0.5])
     for obj in spec.objects:
         _add_body(root, obj, free=True)
     for obs in spec.obstacles:

@@ -92,7 +92,7 @@
                         <geom name="l_hand_coll" type="box" pos="0 0 0.025" size="0.025 0.1 0.025"/>
                         <!-- TCP: x along the finger closing axis, z from the fingertips back into the hand -->
                         <site name="l_gripper" pos="0 0 0.1034" quat="0 0.70710678 0.70710678 0"/>
-                        <camera name="wrist" pos="0.06 0 0.03" xyaxes="0 -1 0 0.5 0 -0.87" fovy="70"/>
+                        <camera name="wrist" pos="0.06 0 0.03" xyaxes="0 1 0 0.95 0 0.3" fovy="70"/>
                         <body name="l_finger1" pos="0 0 0.0584" gravcomp="1">
                           <inertial pos="0 0.01 0.03" mass="0.015" diaginertia="2.4e-6 2.4e-6 7e-7"/>
                           <joint name="l_panda_finger_joint1" class="finger"/>
