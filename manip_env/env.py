@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Any
 
 import gymnasium as gym
@@ -109,6 +110,8 @@ class PandaEnv(gym.Env):
         robot_model = mujoco.MjModel.from_xml_string(build_scene(SceneSpec(cameras=False)).to_xml_string())
         self.controller = make_controller(control_mode, self.model, robot_model)
         self.action_space = self.controller.action_space
+        self._act_low = self.action_space.low.astype(np.float64)
+        self._act_high = self.action_space.high.astype(np.float64)
 
         m, d = self.model, self.data
         self._home_key = m.key("home").id
@@ -205,23 +208,26 @@ class PandaEnv(gym.Env):
         return obs, self._info(obs, None)
 
     def _check_action(self, action: Any) -> np.ndarray:
-        a = np.asarray(action, dtype=np.float64).reshape(-1)
+        a = np.asarray(action, dtype=np.float64)
         if a.shape != self.action_space.shape:
-            raise ValueError(f"action has shape {np.shape(action)}; {self.control_mode} expects "
-                             f"{self.action_space.shape}")
-        bad = np.flatnonzero(~np.isfinite(a))
-        if bad.size:
-            raise ValueError(f"action entry {bad[0]} is {a[bad[0]]}; actions must be finite")
-        return np.clip(a, self.action_space.low, self.action_space.high)
+            a = a.reshape(-1)
+            if a.shape != self.action_space.shape:
+                raise ValueError(f"action has shape {np.shape(action)}; {self.control_mode} expects "
+                                 f"{self.action_space.shape}")
+        if not math.isfinite(a.sum()):
+            bad = np.flatnonzero(~np.isfinite(a))[0]
+            raise ValueError(f"action entry {bad} is {a[bad]}; actions must be finite")
+        return np.minimum(np.maximum(a, self._act_low), self._act_high)
 
     def _physics_error(self) -> str | None:
         d = self.data
+        warned = any(d.warning[w].number for w in _PHYSICS_WARNINGS)
+        if not warned and math.isfinite(d.qvel.sum() + d.qpos.sum()):
+            return None  # the common case, checked cheaply
         for w in _PHYSICS_WARNINGS:
             if d.warning[w].number > 0:
-                return f"MuJoCo warning {mujoco.mjtWarning(w).name} at step {d.time:.3f} s"
-        if not (np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))):
-            return "non-finite physics state"
-        return None
+                return f"MuJoCo warning {mujoco.mjtWarning(w).name} at t = {d.time:.3f} s"
+        return "non-finite physics state"
 
     def step(self, action: Any):
         a = self._check_action(action)
@@ -238,18 +244,18 @@ class PandaEnv(gym.Env):
             mujoco.mj_getState(m, d, self._last_good_state, mujoco.mjtState.mjSTATE_INTEGRATION)
         obs = self._get_obs()
         info = self._info(obs, error)
-        reward = float(self.compute_reward(obs["achieved_goal"], obs["desired_goal"], info))
-        terminated = bool(self.compute_terminated(obs["achieved_goal"], obs["desired_goal"], info))
+        reward = sum(v for k, v in info.items() if k in self.task.reward_term_names)
+        terminated = self.terminate_on_success and info["is_success"]
         truncated = error is not None
         if self.render_mode == "human":
             self.render()
         return obs, reward, terminated, truncated, info
 
     def _info(self, obs: dict[str, np.ndarray], error: str | None) -> dict[str, Any]:
-        ach, des = obs["achieved_goal"], obs["desired_goal"]
-        info: dict[str, Any] = {"is_success": bool(self.task.is_success(ach, des)),
-                                "goal_distance": float(self.task.goal_distance(ach, des)),
-                                **self.task.reward_terms(ach, des)}
+        diff = obs["achieved_goal"] - obs["desired_goal"]
+        distance = math.sqrt(diff @ diff)
+        info: dict[str, Any] = {"is_success": distance < self.task.config.success_threshold,
+                                "goal_distance": distance, **self.task.reward_terms(distance)}
         if error is not None:
             info["physics_error"] = error
         return info

@@ -107,11 +107,16 @@ class Task:
             return -(d >= self.config.success_threshold).astype(np.float64)
         return -d
 
-    def reward_terms(self, achieved: np.ndarray, desired: np.ndarray) -> dict[str, float]:
-        d = float(self.goal_distance(achieved, desired))
+    @property
+    def reward_term_names(self) -> tuple[str, ...]:
+        """The info keys whose values add up to the reward."""
+        return ("success",) if self.config.reward_type == "sparse" else ("goal_distance_penalty",)
+
+    def reward_terms(self, distance: float) -> dict[str, float]:
+        """Named reward terms at a goal distance [m]; their sum is the reward."""
         if self.config.reward_type == "sparse":
-            return {"success": -float(d >= self.config.success_threshold)}
-        return {"goal_distance": -d}
+            return {"success": -float(distance >= self.config.success_threshold)}
+        return {"goal_distance_penalty": -distance}
 
     def sample_object_xy_quat(self, rng: np.random.Generator, low: tuple, high: tuple,
                               yaw_range: tuple[float, float]) -> tuple[np.ndarray, np.ndarray]:
