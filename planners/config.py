@@ -1,0 +1,642 @@
+"""Config: the planning model, a tree of frames with joints and shapes (rai's Config).
+
+Frames carry a pose relative to their parent, an optional joint applied after that pose,
+and optionally a shape (type, size, colour, contact flag, mass). ``add_file`` reads any MJCF
+(bodies, joints, geoms, sites become frames, joints and shapes) through MuJoCo's compiler.
+Forward kinematics and Jacobians are computed here for many configurations at once
+(``Kinematics``), which is what KOMO evaluates every iteration; distances between shapes come
+from coal.
+"""
+
+from __future__ import annotations
+
+import copy as _copy
+from dataclasses import dataclass, field
+from enum import Enum
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from planners.errors import InvalidArgumentError, UnknownNameError
+
+
+class ST(Enum):
+    """Shape types (rai's spellings). Sizes are full lengths: box [sx, sy, sz], ssBox [sx, sy, sz, r],
+    capsule / cylinder / ssCylinder [length, radius], sphere [r], marker [size]."""
+
+    box = 0
+    sphere = 1
+    capsule = 2
+    cylinder = 3
+    ssBox = 4
+    ssCylinder = 5
+    marker = 6
+    mesh = 7
+
+
+class JT(Enum):
+    """Joint types (rai's spellings)."""
+
+    none = 0
+    rigid = 1
+    hingeX = 2
+    hingeY = 3
+    hingeZ = 4
+    transX = 5
+    transY = 6
+    transZ = 7
+    transXY = 8
+    transXYPhi = 9
+    free = 10
+    quatBall = 11
+
+
+SIZE_LENGTHS = {ST.box: (3,), ST.ssBox: (4,), ST.capsule: (2,), ST.cylinder: (2,), ST.ssCylinder: (2, 3),
+                ST.sphere: (1,), ST.marker: (1,), ST.mesh: (0, 1, 2, 3, 4)}
+
+# Each joint type as a list of DOFs: (kind, local axis), kind 't' translation or 'r' rotation.
+_X, _Y, _Z = np.eye(3)
+JOINT_DOFS: dict[JT, list[tuple[str, np.ndarray]]] = {
+    JT.none: [], JT.rigid: [],
+    JT.hingeX: [("r", _X)], JT.hingeY: [("r", _Y)], JT.hingeZ: [("r", _Z)],
+    JT.transX: [("t", _X)], JT.transY: [("t", _Y)], JT.transZ: [("t", _Z)],
+    JT.transXY: [("t", _X), ("t", _Y)],
+    JT.transXYPhi: [("t", _X), ("t", _Y), ("r", _Z)],
+    JT.free: [("t", _X), ("t", _Y), ("t", _Z), ("v", _X), ("v", _Y), ("v", _Z)],  # v: rotation vector
+    JT.quatBall: [("v", _X), ("v", _Y), ("v", _Z)],
+}
+
+
+# --- rotation helpers (quaternions are (w, x, y, z)) ------------------------------------
+def quat_to_mat(q: np.ndarray) -> np.ndarray:
+    q = np.asarray(q, dtype=float)
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    w, x, y, z = np.moveaxis(q, -1, 0)
+    return np.stack([
+        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1)], -2)
+
+
+def mat_to_quat(R: np.ndarray) -> np.ndarray:
+    """Rotation matrices [..., 3, 3] to unit quaternions [..., 4] with w >= 0."""
+    R = np.asarray(R, dtype=float)
+    m00, m11, m22 = R[..., 0, 0], R[..., 1, 1], R[..., 2, 2]
+    q = np.stack([1 + m00 + m11 + m22, 1 + m00 - m11 - m22, 1 - m00 + m11 - m22, 1 - m00 - m11 + m22], -1)
+    i = np.argmax(q, axis=-1)
+    out = np.empty(R.shape[:-2] + (4,))
+    s = np.sqrt(np.maximum(np.take_along_axis(q, i[..., None], -1)[..., 0], 1e-12)) * 2
+    r21, r12, r02, r20, r10, r01 = R[..., 2, 1], R[..., 1, 2], R[..., 0, 2], R[..., 2, 0], R[..., 1, 0], R[..., 0, 1]
+    cand = np.stack([
+        np.stack([s / 4, (r21 - r12) / s, (r02 - r20) / s, (r10 - r01) / s], -1),
+        np.stack([(r21 - r12) / s, s / 4, (r01 + r10) / s, (r02 + r20) / s], -1),
+        np.stack([(r02 - r20) / s, (r01 + r10) / s, s / 4, (r12 + r21) / s], -1),
+        np.stack([(r10 - r01) / s, (r02 + r20) / s, (r12 + r21) / s, s / 4], -1)], -2)
+    out = np.take_along_axis(cand, i[..., None, None], -2)[..., 0, :]
+    out *= np.where(out[..., :1] < 0, -1.0, 1.0)
+    return out / np.linalg.norm(out, axis=-1, keepdims=True)
+
+
+def skew(v: np.ndarray) -> np.ndarray:
+    v = np.asarray(v, dtype=float)
+    o = np.zeros(v.shape[:-1] + (3, 3))
+    o[..., 0, 1], o[..., 0, 2], o[..., 1, 2] = -v[..., 2], v[..., 1], -v[..., 0]
+    o[..., 1, 0], o[..., 2, 0], o[..., 2, 1] = v[..., 2], -v[..., 1], v[..., 0]
+    return o
+
+
+def axis_angle_mat(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
+    """Rotations about unit axes [..., 3] by angles [...] (Rodrigues)."""
+    K = skew(axis)
+    s, c = np.sin(angle)[..., None, None], np.cos(angle)[..., None, None]
+    return np.eye(3) + s * K + (1 - c) * (K @ K)
+
+
+def rotvec_mat(v: np.ndarray) -> np.ndarray:
+    th = np.linalg.norm(v, axis=-1)
+    safe = np.where(th < 1e-12, 1.0, th)
+    return axis_angle_mat(v / safe[..., None], th)
+
+
+def rotvec_left_jacobian(v: np.ndarray) -> np.ndarray:
+    """J with  d exp(v) exp(v)^T = skew(J dv): world angular velocity per rotation-vector rate."""
+    th = np.linalg.norm(v, axis=-1)[..., None, None]
+    K = skew(v)
+    small = th < 1e-6
+    th_s = np.where(small, 1.0, th)
+    a = np.where(small, 0.5, (1 - np.cos(th_s)) / th_s**2)
+    b = np.where(small, 1.0 / 6.0, (th_s - np.sin(th_s)) / th_s**3)
+    return np.eye(3) + a * K + b * (K @ K)
+
+
+# --- frames ------------------------------------------------------------------------------
+@dataclass
+class FrameData:
+    name: str
+    parent: str | None
+    pos: np.ndarray = field(default_factory=lambda: np.zeros(3))  # relative to parent, before the joint
+    quat: np.ndarray = field(default_factory=lambda: np.array([1.0, 0, 0, 0]))
+    joint: JT = JT.none
+    q: np.ndarray = field(default_factory=lambda: np.zeros(0))  # joint values
+    limits: np.ndarray | None = None  # [dofs, 2]
+    active: bool = True
+    shape: ST | None = None
+    size: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    color: np.ndarray = field(default_factory=lambda: np.array([0.7, 0.7, 0.7, 1.0]))
+    contact: int = 0
+    mass: float = 0.0
+
+
+class Frame:
+    """A handle to one frame of a Config; setters return the frame for chaining (as rai)."""
+
+    def __init__(self, config: "Config", name: str) -> None:
+        self._C, self.name = config, name
+
+    @property
+    def _d(self) -> FrameData:
+        return self._C._frame_data(self.name)
+
+    # setters ---------------------------------------------------------------------------
+    def set_position(self, pos: Sequence[float]) -> "Frame":
+        """Set the world position [m] (the relative pose is adjusted)."""
+        pos = _vec(pos, 3, "position")
+        R, p = self._C._world_of(self._d.parent)
+        self._d.pos = R.T @ (pos - p)
+        return self
+
+    def set_quaternion(self, quat: Sequence[float]) -> "Frame":
+        """Set the world orientation (w, x, y, z)."""
+        quat = _vec(quat, 4, "quaternion")
+        R, _ = self._C._world_of(self._d.parent)
+        self._d.quat = mat_to_quat(R.T @ quat_to_mat(quat))
+        return self
+
+    def set_relative_position(self, pos: Sequence[float]) -> "Frame":
+        self._d.pos = _vec(pos, 3, "relative position")
+        return self
+
+    def set_relative_quaternion(self, quat: Sequence[float]) -> "Frame":
+        q = _vec(quat, 4, "relative quaternion")
+        if np.linalg.norm(q) < 1e-9:
+            raise InvalidArgumentError(f"relative quaternion {list(quat)} has zero norm")
+        self._d.quat = q / np.linalg.norm(q)
+        return self
+
+    def set_shape(self, shape: ST, size: Sequence[float]) -> "Frame":
+        if not isinstance(shape, ST):
+            raise UnknownNameError("shape type", shape, [s.name for s in ST])
+        size = np.asarray(size, dtype=float).reshape(-1)
+        if len(size) not in SIZE_LENGTHS[shape] or not np.all(np.isfinite(size)) or np.any(size < 0):
+            raise InvalidArgumentError(f"size {size.tolist()} of {shape.name} {self.name!r}: expected "
+                                       f"{' or '.join(map(str, SIZE_LENGTHS[shape]))} non-negative lengths [m]")
+        self._d.shape, self._d.size = shape, size
+        return self
+
+    def set_color(self, color: Sequence[float]) -> "Frame":
+        c = np.asarray(color, dtype=float).reshape(-1)
+        if len(c) == 1:
+            c = np.array([c[0], c[0], c[0], 1.0])
+        elif len(c) == 3:
+            c = np.append(c, 1.0)
+        elif len(c) != 4:
+            raise InvalidArgumentError(f"color {list(color)}: expected 1 (grey), 3 (rgb) or 4 (rgba) values")
+        self._d.color = c
+        return self
+
+    def set_contact(self, contact: int) -> "Frame":
+        self._d.contact = int(contact)
+        return self
+
+    def set_mass(self, mass: float) -> "Frame":
+        if not (np.isfinite(mass) and mass >= 0):
+            raise InvalidArgumentError(f"mass {mass} of {self.name!r}: expected a non-negative mass [kg]")
+        self._d.mass = float(mass)
+        return self
+
+    def set_joint(self, joint: JT, limits: Sequence[float] | None = None) -> "Frame":
+        if not isinstance(joint, JT):
+            raise UnknownNameError("joint type", joint, [j.name for j in JT])
+        d = self._d
+        d.joint = joint
+        n = len(JOINT_DOFS[joint])
+        d.q = np.zeros(n)
+        d.limits = None if limits is None else np.asarray(limits, dtype=float).reshape(n, 2)
+        self._C._changed()
+        return self
+
+    def set_joint_state(self, q: Sequence[float]) -> "Frame":
+        d = self._d
+        q = np.asarray(q, dtype=float).reshape(-1)
+        if q.shape != d.q.shape:
+            raise InvalidArgumentError(f"joint state of {self.name!r} has {len(d.q)} values, got {q.tolist()}")
+        d.q = q.copy()
+        return self
+
+    # getters ---------------------------------------------------------------------------
+    def get_position(self) -> np.ndarray:
+        return self._C._world_of(self.name)[1].copy()
+
+    def get_rotation_matrix(self) -> np.ndarray:
+        return self._C._world_of(self.name)[0].copy()
+
+    def get_quaternion(self) -> np.ndarray:
+        return mat_to_quat(self._C._world_of(self.name)[0])
+
+    def get_pose(self) -> np.ndarray:
+        """World pose (x, y, z, qw, qx, qy, qz)."""
+        return np.concatenate([self.get_position(), self.get_quaternion()])
+
+    def get_relative_position(self) -> np.ndarray:
+        return self._d.pos.copy()
+
+    def get_relative_quaternion(self) -> np.ndarray:
+        return self._d.quat.copy()
+
+    def get_size(self) -> np.ndarray:
+        return self._d.size.copy()
+
+    def get_shape_type(self) -> ST | None:
+        return self._d.shape
+
+    def get_joint_state(self) -> np.ndarray:
+        return self._d.q.copy()
+
+    def get_parent(self) -> str | None:
+        return self._d.parent
+
+    def __repr__(self) -> str:
+        return f"Frame({self.name!r}, parent={self._d.parent!r}, joint={self._d.joint.name}, shape={self._d.shape})"
+
+
+def _vec(v: Sequence[float], n: int, what: str) -> np.ndarray:
+    a = np.asarray(v, dtype=float).reshape(-1)
+    if a.shape != (n,) or not np.all(np.isfinite(a)):
+        raise InvalidArgumentError(f"{what} {list(np.atleast_1d(v))}: expected {n} finite numbers")
+    return a
+
+
+class Config:
+    """The planning model: frames (tree), joints, shapes. See the module docstring."""
+
+    def __init__(self) -> None:
+        self._frames: dict[str, FrameData] = {}
+        self.collision_excludes: set[frozenset[str]] = set()  # pairs of frame names (links)
+        self._joint_aliases: dict[str, str] = {}  # MJCF joint name -> frame name
+        self._version = 0
+
+    # --- construction ------------------------------------------------------------------
+    def _changed(self) -> None:
+        self._version += 1
+
+    def add_frame(self, name: str, parent: str | None = None) -> Frame:
+        """Add a frame (at the parent's origin, or the world's)."""
+        if not isinstance(name, str) or not name:
+            raise InvalidArgumentError(f"frame name {name!r}: expected a non-empty string")
+        if name in self._frames:
+            raise InvalidArgumentError(f"frame {name!r} exists already")
+        if parent is not None and parent != "":
+            self._frame_data(parent)
+        self._frames[name] = FrameData(name, parent or None)
+        self._changed()
+        return Frame(self, name)
+
+    def del_frame(self, name: str) -> None:
+        """Delete a frame; its children are re-parented to its parent keeping their world poses."""
+        d = self._frame_data(name)
+        for child in [c for c in self._frames.values() if c.parent == name]:
+            self._reparent(child.name, d.parent)
+        del self._frames[name]
+        self.collision_excludes = {p for p in self.collision_excludes if name not in p}
+        self._changed()
+
+    def add_file(self, path: str | Path) -> "Config":
+        """Add the bodies, joints, geoms and sites of an MJCF file as frames, joints and shapes."""
+        add_mjcf(self, Path(path))
+        self._changed()
+        return self
+
+    def copy(self) -> "Config":
+        return _copy.deepcopy(self)
+
+    # --- access ------------------------------------------------------------------------
+    def _frame_data(self, name: str) -> FrameData:
+        try:
+            return self._frames[self._joint_aliases.get(name, name)]
+        except (KeyError, TypeError):
+            raise UnknownNameError("frame", name, list(self._frames)) from None
+
+    def get_frame(self, name: str, warn_if_missing: bool = True) -> Frame | None:
+        """The frame called ``name``; raises UnknownNameError listing the frames (or None if not warn)."""
+        name = self._joint_aliases.get(name, name)
+        if name not in self._frames:
+            if not warn_if_missing:
+                return None
+            self._frame_data(name)
+        return Frame(self, name)
+
+    def has_frame(self, name: str) -> bool:
+        return name in self._frames
+
+    def get_frame_names(self) -> list[str]:
+        return list(self._frames)
+
+    def frames(self) -> list[FrameData]:
+        return list(self._frames.values())
+
+    # --- joints --------------------------------------------------------------------------
+    def active_joint_frames(self) -> list[FrameData]:
+        return [d for d in self._frames.values() if d.active and JOINT_DOFS[d.joint]]
+
+    def get_joint_names(self) -> list[str]:
+        return [d.name for d in self.active_joint_frames()]
+
+    def get_joint_state(self) -> np.ndarray:
+        frames = self.active_joint_frames()
+        return np.concatenate([d.q for d in frames]) if frames else np.zeros(0)
+
+    def set_joint_state(self, q: Sequence[float], joints: Sequence[str] | None = None) -> "Config":
+        frames = self.active_joint_frames() if joints is None else [self._frame_data(j) for j in joints]
+        q = np.asarray(q, dtype=float).reshape(-1)
+        n = sum(len(d.q) for d in frames)
+        if q.shape != (n,):
+            raise InvalidArgumentError(f"joint state has {q.size} values; the joints {[d.name for d in frames]} "
+                                       f"have {n} DOFs")
+        if not np.all(np.isfinite(q)):
+            raise InvalidArgumentError(f"joint state {q.tolist()} is not finite")
+        i = 0
+        for d in frames:
+            d.q = q[i:i + len(d.q)].copy()
+            i += len(d.q)
+        return self
+
+    def get_joint_limits(self) -> tuple[np.ndarray, np.ndarray]:
+        """(lower, upper) limits of the active DOFs; -inf/inf where a DOF has none."""
+        lo, hi = [], []
+        for d in self.active_joint_frames():
+            n = len(d.q)
+            lim = d.limits if d.limits is not None else np.tile([-np.inf, np.inf], (n, 1))
+            lo += list(lim[:, 0])
+            hi += list(lim[:, 1])
+        return np.array(lo), np.array(hi)
+
+    # --- poses -------------------------------------------------------------------------
+    def _local(self, d: FrameData) -> tuple[np.ndarray, np.ndarray]:
+        R, p = quat_to_mat(d.quat), d.pos.copy()
+        Rj, pj = joint_transform(d.joint, d.q)
+        return R @ Rj, p + R @ pj
+
+    def _world_of(self, name: str | None) -> tuple[np.ndarray, np.ndarray]:
+        if name is None:
+            return np.eye(3), np.zeros(3)
+        d = self._frame_data(name)
+        R0, p0 = self._world_of(d.parent)
+        R, p = self._local(d)
+        return R0 @ R, R0 @ p + p0
+
+    def _reparent(self, name: str, new_parent: str | None) -> None:
+        """Change a frame's parent keeping its world pose; its joint becomes rigid."""
+        R, p = self._world_of(name)
+        d = self._frame_data(name)
+        Rp, pp = self._world_of(new_parent)
+        d.parent = new_parent
+        d.joint, d.q, d.limits = JT.none, np.zeros(0), None
+        d.pos = Rp.T @ (p - pp)
+        d.quat = mat_to_quat(Rp.T @ R)
+
+    def attach(self, parent: str, child: str) -> "Config":
+        """Re-parent ``child`` to ``parent`` keeping its world pose (kinematic grasp or release)."""
+        self._frame_data(parent)
+        self._frame_data(child)
+        if parent in self._ancestors(parent) | {child} or child in self._ancestors(parent):
+            raise InvalidArgumentError(f"attaching {child!r} to {parent!r} would make a cycle")
+        self._reparent(child, parent)
+        self._changed()
+        return self
+
+    def _ancestors(self, name: str) -> set[str]:
+        out, d = set(), self._frame_data(name)
+        while d.parent is not None:
+            out.add(d.parent)
+            d = self._frame_data(d.parent)
+        return out
+
+    # --- viewing -----------------------------------------------------------------------
+    def view(self, pause: bool = False, message: str | None = None, *, path: str | Path | None = None,
+             width: int = 480, height: int = 360, camera: str | None = None):
+        """Render the configuration; returns the image [H, W, 3] and saves it where ``path`` is given.
+
+        Headless (no screen) this only renders; ``pause`` is accepted for the seed's signature.
+        """
+        img = render_config(self, width=width, height=height, camera=camera)
+        if path is not None:
+            import imageio.v2 as imageio
+
+            imageio.imwrite(path, img)
+        return img
+
+    def eval_frame(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+        """World (rotation matrix, position) of a frame."""
+        R, p = self._world_of(name)
+        return R.copy(), p.copy()
+
+
+def joint_transform(joint: JT, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Local (R, p) of a joint at values q (unbatched)."""
+    R, p = joint_transform_batch(joint, np.asarray(q, dtype=float)[None])
+    return R[0], p[0]
+
+
+def joint_transform_batch(joint: JT, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(R [B,3,3], p [B,3]) of a joint for values q [B, dofs]: translations first, then the rotation."""
+    B = q.shape[0]
+    R = np.broadcast_to(np.eye(3), (B, 3, 3)).copy()
+    p = np.zeros((B, 3))
+    dofs = JOINT_DOFS[joint]
+    rotvec_cols = [i for i, (k, _) in enumerate(dofs) if k == "v"]
+    for i, (kind, axis) in enumerate(dofs):
+        if kind == "t":
+            p += q[:, i:i + 1] * axis
+        elif kind == "r":
+            R = axis_angle_mat(np.broadcast_to(axis, (B, 3)), q[:, i])
+    if rotvec_cols:
+        R = rotvec_mat(q[:, rotvec_cols])
+    return R, p
+
+
+# --- MJCF import ---------------------------------------------------------------------------
+def _axis_alignment(axis: np.ndarray) -> np.ndarray:
+    """A rotation taking local z onto ``axis`` (unit)."""
+    z = np.array([0.0, 0.0, 1.0])
+    v, c = np.cross(z, axis), float(z @ axis)
+    if np.linalg.norm(v) < 1e-12:
+        return np.eye(3) if c > 0 else np.diag([1.0, -1.0, -1.0])
+    return axis_angle_mat(v / np.linalg.norm(v), np.arccos(np.clip(c, -1, 1)))
+
+
+def add_mjcf(C: Config, path: Path) -> None:
+    """Frames from an MJCF model compiled by MuJoCo, at its 'home' keyframe if it has one.
+
+    Bodies become frames (a hinge/slide joint becomes hingeZ/transZ after turning the frame so
+    that z is the joint axis; free-jointed bodies become fixed frames at their current pose);
+    a geom becomes a shape on its body's frame when it has the body's name (or is the body's only
+    unnamed geom) and sits at the body origin, else a child frame; sites and cameras become marker
+    frames. Joints coupled by an equality constraint (the gripper's fingers) are passive.
+    """
+    import mujoco
+
+    if not path.exists():
+        raise InvalidArgumentError(f"MJCF file {str(path)!r} does not exist")
+    m = mujoco.MjModel.from_xml_path(str(path))
+    d = mujoco.MjData(m)
+    key = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_KEY, "home")
+    if key >= 0:
+        mujoco.mj_resetDataKeyframe(m, d, key)
+    mujoco.mj_forward(m, d)
+    coupled = set()
+    for e in range(m.neq):
+        if m.eq_type[e] == mujoco.mjtEq.mjEQ_JOINT:
+            coupled |= {int(m.eq_obj1id[e]), int(m.eq_obj2id[e])}
+
+    def body_name(b: int) -> str:
+        return m.body(b).name or f"body{b}"
+
+    # frame of each body: rotation applied to its children's coordinates (axis alignment), anchor offset
+    child_rot: dict[int, np.ndarray] = {0: np.eye(3)}
+    child_off: dict[int, np.ndarray] = {0: np.zeros(3)}
+    for b in range(1, m.nbody):
+        name = body_name(b)
+        if name in C._frames:
+            raise InvalidArgumentError(f"MJCF body {name!r} clashes with an existing frame")
+        par = int(m.body_parentid[b])
+        Rpar_fix, off = child_rot[par], child_off[par]
+        R = Rpar_fix.T @ quat_to_mat(m.body_quat[b])
+        p = Rpar_fix.T @ (m.body_pos[b] - off)
+        jnts = [j for j in range(m.njnt) if m.jnt_bodyid[j] == b]
+        free = any(int(m.jnt_type[j]) == int(mujoco.mjtJoint.mjJNT_FREE) for j in jnts)
+        fd = C.add_frame(name, None if (par == 0 or free) else body_name(par))._d
+        fix, anchor = np.eye(3), np.zeros(3)
+        if free:
+            R, p = d.xmat[b].reshape(3, 3).copy(), d.xpos[b].copy()
+        elif jnts:
+            if len(jnts) > 1:
+                raise InvalidArgumentError(f"MJCF body {name!r} has {len(jnts)} joints; one per body is supported")
+            j = jnts[0]
+            jt = int(m.jnt_type[j])
+            anchor = m.jnt_pos[j].copy()
+            p = p + R @ anchor
+            qadr = m.jnt_qposadr[j]
+            if jt in (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE)):
+                fix = _axis_alignment(m.jnt_axis[j] / np.linalg.norm(m.jnt_axis[j]))
+                R = R @ fix
+                fd.joint = JT.hingeZ if jt == int(mujoco.mjtJoint.mjJNT_HINGE) else JT.transZ
+                fd.q = np.array([d.qpos[qadr]])
+                if m.jnt_limited[j]:
+                    fd.limits = m.jnt_range[j].reshape(1, 2).copy()
+            else:  # ball
+                fd.joint, fd.q = JT.quatBall, np.zeros(3)
+            fd.active = j not in coupled
+            jname = m.joint(j).name
+            if jname and jname != name and jname not in C._frames:
+                C._joint_aliases[jname] = name
+        fd.pos, fd.quat = p, mat_to_quat(R)
+        fd.mass = float(m.body_mass[b])
+        child_rot[b], child_off[b] = fix, anchor
+
+    for g in range(m.ngeom):
+        b = int(m.geom_bodyid[g])
+        shape = _mj_shape(m, g)
+        if shape is None:
+            continue
+        st, size = shape
+        gname = m.geom(g).name
+        R = child_rot[b].T @ quat_to_mat(m.geom_quat[g])
+        p = child_rot[b].T @ (m.geom_pos[g] - child_off[b])
+        at_origin = np.allclose(p, 0, atol=1e-9) and np.allclose(R, np.eye(3), atol=1e-9)
+        owner = body_name(b) if b > 0 else None
+        unnamed_only = not gname and sum(m.geom_bodyid == b) == 1
+        if owner is not None and at_origin and (gname == owner or unnamed_only) and C._frames[owner].shape is None:
+            f = C._frames[owner]
+        else:
+            fname = gname or f"{owner or 'world'}_geom{g}"
+            if fname in C._frames:
+                fname = f"{fname}_shape"
+            f = C.add_frame(fname, owner)._d
+            f.pos, f.quat = p, mat_to_quat(R)
+        f.shape, f.size = st, size
+        f.color = m.geom_rgba[g].copy()
+        f.contact = int(bool(m.geom_contype[g] or m.geom_conaffinity[g]))
+
+    for kind, n, bodyid, pos, quat in (("site", m.nsite, m.site_bodyid, m.site_pos, m.site_quat),
+                                       ("camera", m.ncam, m.cam_bodyid, m.cam_pos, m.cam_quat)):
+        for i in range(n):
+            b = int(bodyid[i])
+            obj = m.site(i) if kind == "site" else m.cam(i)
+            name = obj.name or f"{kind}{i}"
+            if name in C._frames:
+                continue
+            f = C.add_frame(name, body_name(b) if b > 0 else None)._d
+            f.pos = child_rot[b].T @ (pos[i] - child_off[b])
+            f.quat = mat_to_quat(child_rot[b].T @ quat_to_mat(quat[i]))
+            f.shape, f.size, f.contact = ST.marker, np.array([0.03]), 0
+
+    for sig in m.exclude_signature:
+        b1, b2 = int(sig) >> 16, int(sig) & 0xFFFF
+        C.collision_excludes.add(frozenset((body_name(b1), body_name(b2))))
+
+
+def _mj_shape(m, g: int) -> tuple[ST, np.ndarray] | None:
+    import mujoco
+
+    t, s = int(m.geom_type[g]), m.geom_size[g]
+    if t == int(mujoco.mjtGeom.mjGEOM_BOX):
+        return ST.box, 2 * s[:3]
+    if t == int(mujoco.mjtGeom.mjGEOM_CAPSULE):
+        return ST.capsule, np.array([2 * s[1], s[0]])
+    if t == int(mujoco.mjtGeom.mjGEOM_CYLINDER):
+        return ST.cylinder, np.array([2 * s[1], s[0]])
+    if t == int(mujoco.mjtGeom.mjGEOM_SPHERE):
+        return ST.sphere, np.array([s[0]])
+    if t == int(mujoco.mjtGeom.mjGEOM_ELLIPSOID):
+        return ST.sphere, np.array([float(np.max(s[:3]))])
+    return None  # planes, meshes, height fields: not part of the planning model
+
+
+# --- rendering ---------------------------------------------------------------------------
+def config_to_mjcf(C: Config, markers: bool = False) -> str:
+    """A static MJCF scene with every shape of the Config at its current world pose."""
+    geoms = []
+    for d in C.frames():
+        if d.shape is None or (d.shape == ST.marker and not markers) or d.shape == ST.mesh:
+            continue
+        R, p = C._world_of(d.name)
+        q = mat_to_quat(R)
+        s = d.size
+        if d.shape in (ST.box, ST.ssBox):
+            typ, size = "box", s[:3] / 2
+        elif d.shape in (ST.capsule, ST.cylinder, ST.ssCylinder):
+            typ, size = ("capsule" if d.shape == ST.capsule else "cylinder"), [s[1], s[0] / 2]
+        elif d.shape == ST.sphere:
+            typ, size = "sphere", [s[0]]
+        else:
+            typ, size = "sphere", [0.005]
+        rgba = " ".join(f"{c:.3f}" for c in d.color)
+        geoms.append(f'<geom type="{typ}" size="{" ".join(f"{v:.6f}" for v in size)}" '
+                     f'pos="{p[0]:.6f} {p[1]:.6f} {p[2]:.6f}" quat="{q[0]:.6f} {q[1]:.6f} {q[2]:.6f} {q[3]:.6f}" '
+                     f'rgba="{rgba}" contype="0" conaffinity="0"/>')
+    return ("<mujoco><visual><global offwidth=\"1280\" offheight=\"960\"/></visual><worldbody>"
+            '<light pos="0 0 3" dir="0 0 -1" diffuse=".6 .6 .6"/>'
+            '<camera name="view" pos="0 1.5 1.6" xyaxes="-1 0 0 0 -0.447 0.894"/>'
+            + "".join(geoms) + "</worldbody></mujoco>")
+
+
+def render_config(C: Config, width: int = 480, height: int = 360, camera: str | None = None) -> np.ndarray:
+    import mujoco
+
+    m = mujoco.MjModel.from_xml_string(config_to_mjcf(C))
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)
+    with mujoco.Renderer(m, height, width) as r:
+        r.update_scene(d, camera=camera or "view")
+        return r.render().copy()
