@@ -640,3 +640,320 @@ def render_config(C: Config, width: int = 480, height: int = 360, camera: str | 
     with mujoco.Renderer(m, height, width) as r:
         r.update_scene(d, camera=camera or "view")
         return r.render().copy()
+
+
+# --- batched kinematics ---------------------------------------------------------------
+@dataclass
+class _Mode:
+    parent: np.ndarray  # [F] parent index, F for the world
+    rel_R: np.ndarray  # [F, 3, 3] pose relative to the parent, before the joint
+    rel_p: np.ndarray  # [F, 3]
+    anc: np.ndarray  # [F, D] bool: DOF d moves frame f
+    pairs: np.ndarray  # [P, 2] collision candidates (frame indices)
+    # link form: every frame = (nearest joint-frame ancestor-or-self, or the world) o fixed transform
+    joint_order: np.ndarray  # [J] positions into joint_frames, parents first
+    joint_link: np.ndarray  # [J] link (position into joint_frames, J_all for the world) above each joint frame
+    joint_pre_R: np.ndarray  # [J, 3, 3] fixed transform from that link to the joint frame's pre-joint pose
+    joint_pre_p: np.ndarray  # [J, 3]
+    frame_link: np.ndarray  # [F] link of each frame (J_all for the world)
+    frame_fix_R: np.ndarray  # [F, 3, 3] fixed transform from the link's post-joint pose to the frame
+    frame_fix_p: np.ndarray  # [F, 3]
+
+
+class KinematicModel:
+    """Compiled kinematics of a Config over many slices: poses of every frame and Jacobians.
+
+    DOFs: the Config's active joints (``n`` per slice) followed by the DOFs of ``stable`` frames
+    (``m``, shared by all slices). ``switches`` (slice, parent, child) re-parent ``child`` to
+    ``parent`` with zero relative transform from that slice on. Slice index 0 of every array is the
+    prefix (the Config's own state, a constant), slice t of the problem is index t + 1.
+    """
+
+    def __init__(self, C: Config, n_slices: int, stable: Sequence[str] = (),
+                 switches: Sequence[tuple[int, str, str]] = ()) -> None:
+        frames = C.frames()
+        self.names = [d.name for d in frames]
+        self.index = {n: i for i, n in enumerate(self.names)}
+        F = self.F = len(frames)
+        stable = [s for s in stable if JOINT_DOFS[C._frame_data(s).joint]]
+        active = [d for d in frames if d.active and JOINT_DOFS[d.joint] and d.name not in stable]
+        self.active_names = [d.name for d in active]
+        dofs: list[tuple[int, str, np.ndarray, int]] = []  # frame, kind, axis, value index
+        self.joint_frames: list[tuple[int, JT, np.ndarray]] = []  # frame, type, columns into [q | z]
+        col = 0
+        for d in active + [C._frame_data(s) for s in stable]:
+            k = self.index[d.name]
+            cols = np.arange(col, col + len(JOINT_DOFS[d.joint]))
+            self.joint_frames.append((k, d.joint, cols))
+            for (kind, axis), c in zip(JOINT_DOFS[d.joint], cols):
+                dofs.append((k, kind, axis, c))
+            col += len(cols)
+        self.n = sum(len(d.q) for d in active)
+        self.m = col - self.n
+        self.D = col
+        self.dofs = dofs
+        self.dof_rot = np.array([k != "t" for _, k, _, _ in dofs], dtype=bool)
+        self.q0 = np.concatenate([d.q for d in active]) if active else np.zeros(0)
+        self.z0 = np.concatenate([C._frame_data(s).q for s in stable]) if stable else np.zeros(0)
+        self.n_slices = n_slices
+
+        # base mode; passive joints are folded into the relative pose
+        joint_of = {k: True for k, _, _ in self.joint_frames}
+        parent = np.array([self.index[d.parent] if d.parent is not None else F for d in frames], dtype=int)
+        rel_R = np.stack([quat_to_mat(d.quat) for d in frames]) if F else np.zeros((0, 3, 3))
+        rel_p = np.stack([d.pos for d in frames]) if F else np.zeros((0, 3))
+        for i, d in enumerate(frames):
+            if JOINT_DOFS[d.joint] and i not in joint_of:
+                Rj, pj = joint_transform(d.joint, d.q)
+                rel_p[i] = rel_p[i] + rel_R[i] @ pj
+                rel_R[i] = rel_R[i] @ Rj
+        self._compile_groups()
+        self.shapes = _collision_shapes(frames)
+        self._link_info = (frames, C.collision_excludes)
+        modes = [self._make_mode(parent, rel_R, rel_p)]
+        self.slice_mode = np.zeros(n_slices + 1, dtype=int)
+        for t0, par, child in sorted(switches, key=lambda s: s[0]):
+            p2, R2, pp2 = modes[-1].parent.copy(), modes[-1].rel_R.copy(), modes[-1].rel_p.copy()
+            c = self.index[child]
+            p2[c] = self.index[par]
+            R2[c], pp2[c] = np.eye(3), np.zeros(3)
+            modes.append(self._make_mode(p2, R2, pp2))
+            self.slice_mode[t0 + 1:] = len(modes) - 1
+        self.modes = modes
+
+    def _make_mode(self, parent: np.ndarray, rel_R: np.ndarray, rel_p: np.ndarray) -> _Mode:
+        F = self.F
+        jpos = {k: i for i, (k, _, _) in enumerate(self.joint_frames)}
+        Jn = len(self.joint_frames)
+        anc = np.zeros((F, self.D), dtype=bool)
+        frame_link = np.full(F, Jn)
+        fix_R = np.empty((F, 3, 3))
+        fix_p = np.empty((F, 3))
+        pre_R = np.empty((Jn, 3, 3))
+        pre_p = np.empty((Jn, 3))
+        joint_link = np.full(Jn, Jn)
+        depth = np.zeros(Jn, dtype=int)
+        for i in range(F):
+            # walk up to the nearest joint frame, composing fixed transforms
+            R, p, j = np.eye(3), np.zeros(3), i
+            own_joint = j in jpos
+            if own_joint:  # a joint frame's own pose is post-joint: its fixed transform is identity
+                frame_link[i], fix_R[i], fix_p[i] = jpos[i], np.eye(3), np.zeros(3)
+                R, p = rel_R[j], rel_p[j]
+                j = parent[j]
+            while j != F and j not in jpos:
+                R, p = rel_R[j] @ R, rel_R[j] @ p + rel_p[j]
+                j = parent[j]
+            link = jpos[j] if j != F else Jn
+            if own_joint:
+                pre_R[jpos[i]], pre_p[jpos[i]], joint_link[jpos[i]] = R, p, link
+            else:
+                frame_link[i], fix_R[i], fix_p[i] = link, R, p
+            k = i
+            while k != F:
+                if k in jpos:
+                    anc[i, self.joint_frames[jpos[k]][2]] = True
+                k = parent[k]
+        for ji in range(Jn):
+            d, l = 0, joint_link[ji]
+            while l != Jn:
+                d, l = d + 1, joint_link[l]
+            depth[ji] = d
+        mode = _Mode(parent, rel_R, rel_p, anc, np.zeros((0, 2), dtype=int), np.argsort(depth, kind="stable"),
+                     joint_link, pre_R, pre_p, frame_link, fix_R, fix_p)
+        mode.pairs = self._collision_pairs(mode)
+        return mode
+
+    def link_of(self, mode: _Mode, i: int) -> int:
+        """The nearest ancestor-or-self frame with a joint (DOFs of any kind), or the root."""
+        frames = self._link_info[0]
+        j = i
+        while True:
+            if JOINT_DOFS[frames[j].joint] or mode.parent[j] == self.F:
+                return j
+            j = mode.parent[j]
+
+    def _collision_pairs(self, mode: _Mode) -> np.ndarray:
+        frames, excludes = self._link_info
+        cand = [i for i in range(self.F) if frames[i].contact != 0 and i in self.shapes]
+        link = {i: self.link_of(mode, i) for i in cand}
+        moving = {i: bool(mode.anc[i].any()) for i in cand}
+        out = []
+        for a_i, a in enumerate(cand):
+            for b in cand[a_i + 1:]:
+                la, lb = link[a], link[b]
+                if la == lb or not (moving[a] or moving[b]):
+                    continue
+                pa = self.link_of(mode, mode.parent[la]) if mode.parent[la] != self.F else -1
+                pb = self.link_of(mode, mode.parent[lb]) if mode.parent[lb] != self.F else -1
+                if pa == lb or pb == la:
+                    continue
+                if frozenset((self.names[la], self.names[lb])) in excludes:
+                    continue
+                out.append((a, b))
+        return np.array(out, dtype=int).reshape(-1, 2)
+
+    # --- forward kinematics -------------------------------------------------------------
+    def forward(self, Q: np.ndarray, z: np.ndarray | None = None) -> "KinState":
+        """Poses of all frames for slice configurations Q [S, n] (row 0 the prefix) and stable DOFs z."""
+        Q = np.asarray(Q, dtype=float)
+        S, F, Jn = Q.shape[0], self.F, len(self.joint_frames)
+        z = self.z0 if z is None else np.asarray(z, dtype=float)
+        vals = np.concatenate([Q, np.broadcast_to(z, (S, self.m))], axis=1) if self.m else Q
+        Rj = np.empty((S, Jn, 3, 3))
+        pj = np.zeros((S, Jn, 3))
+        for jt, pos, cols in self._joint_groups:
+            Rj[:, pos], pj[:, pos] = _joint_group_transform(jt, vals[:, cols])
+        RL = np.empty((S, Jn + 1, 3, 3))  # post-joint world poses of the joint frames, then the world
+        pL = np.empty((S, Jn + 1, 3))
+        RL[:, Jn], pL[:, Jn] = np.eye(3), 0.0
+        Rpre = np.empty((S, Jn, 3, 3))
+        R = np.empty((S, F, 3, 3))
+        p = np.empty((S, F, 3))
+        for mi, mode in enumerate(self.modes):
+            sl = np.flatnonzero(self.slice_mode[:S] == mi) if len(self.modes) > 1 else slice(None)
+            RLs, pLs, Rps = RL[sl], pL[sl], Rpre[sl]
+            Rjs, pjs = Rj[sl], pj[sl]
+            for ji in mode.joint_order:
+                l = mode.joint_link[ji]
+                Rl = RLs[:, l]
+                Rp = Rl @ mode.joint_pre_R[ji]
+                pp = Rl @ mode.joint_pre_p[ji] + pLs[:, l]
+                Rps[:, ji] = Rp
+                RLs[:, ji] = Rp @ Rjs[:, ji]
+                pLs[:, ji] = pp + (Rp @ pjs[:, ji, :, None])[..., 0]
+            Rf = RLs[:, mode.frame_link]
+            R[sl] = Rf @ mode.frame_fix_R
+            p[sl] = (Rf @ mode.frame_fix_p[..., None])[..., 0] + pLs[:, mode.frame_link]
+            RL[sl], pL[sl], Rpre[sl] = RLs, pLs, Rps
+        # world axes and origins of every DOF
+        dof_a = np.einsum("sdij,dj->sdi", Rpre[:, self._dof_joint], self._dof_axis)
+        if self._rotvec_dofs:
+            for pos, cols, dcols in self._rotvec_dofs:
+                Jl = rotvec_left_jacobian(vals[:, cols])
+                dof_a[:, dcols] = np.swapaxes(Rpre[:, pos] @ Jl, 1, 2)
+        dof_o = pL[:, self._dof_joint]
+        return KinState(self, R, p, dof_a, dof_o, vals)
+
+    def _compile_groups(self) -> None:
+        groups: dict[JT, list[int]] = {}
+        for i, (_, jt, _) in enumerate(self.joint_frames):
+            groups.setdefault(jt, []).append(i)
+        self._joint_groups = [(jt, np.array(pos), np.stack([self.joint_frames[i][2] for i in pos]))
+                              for jt, pos in groups.items()]
+        pos_of_col = {}
+        for i, (_, _, cols) in enumerate(self.joint_frames):
+            for c in cols:
+                pos_of_col[c] = i
+        self._dof_joint = np.array([pos_of_col[c] for _, _, _, c in self.dofs], dtype=int)
+        self._dof_axis = np.array([axis for _, _, axis, _ in self.dofs]).reshape(-1, 3)
+        self._rotvec_dofs = []
+        for i, (_, jt, cols) in enumerate(self.joint_frames):
+            vcols = [c for (kind, _), c in zip(JOINT_DOFS[jt], cols) if kind == "v"]
+            if vcols:
+                self._rotvec_dofs.append((i, np.array(vcols), np.array(vcols)))
+
+
+def _joint_group_transform(jt: JT, vals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(R [S, G, 3, 3], p [S, G, 3]) of G joints of one type, values [S, G, dofs]."""
+    S, G = vals.shape[:2]
+    if jt in (JT.hingeX, JT.hingeY, JT.hingeZ):
+        c, s = np.cos(vals[..., 0]), np.sin(vals[..., 0])
+        R = np.zeros((S, G, 3, 3))
+        a = {JT.hingeX: 0, JT.hingeY: 1, JT.hingeZ: 2}[jt]
+        i, j = [(1, 2), (2, 0), (0, 1)][a]
+        R[..., a, a] = 1.0
+        R[..., i, i], R[..., j, j], R[..., i, j], R[..., j, i] = c, c, -s, s
+        return R, np.zeros((S, G, 3))
+    R, p = joint_transform_batch(jt, vals.reshape(S * G, -1))
+    return R.reshape(S, G, 3, 3), p.reshape(S, G, 3)
+
+
+class KinState:
+    """Frame poses of all slices and the DOF axes that Jacobians are built from."""
+
+    def __init__(self, model: KinematicModel, R, p, dof_a, dof_o, vals) -> None:
+        self.model, self.R, self.p, self.dof_a, self.dof_o, self.vals = model, R, p, dof_a, dof_o, vals
+
+    def jac_pos(self, s: np.ndarray, f: np.ndarray, x: np.ndarray) -> np.ndarray:
+        """Jacobians [N, 3, D] of world points x [N, 3] fixed on frames f at slice indices s."""
+        M = self.model
+        a, o = self.dof_a[s], self.dof_o[s]
+        lin = np.where(M.dof_rot[None, :, None], np.cross(a, x[:, None, :] - o), a)
+        mask = np.stack([M.modes[mi].anc[fi] for mi, fi in zip(M.slice_mode[s], f)]) if len(M.modes) > 1 \
+            else M.modes[0].anc[f]
+        return np.swapaxes(lin * mask[..., None], 1, 2)
+
+    def jac_rot(self, s: np.ndarray, f: np.ndarray) -> np.ndarray:
+        """Angular-velocity Jacobians [N, 3, D] of frames f at slice indices s."""
+        M = self.model
+        ang = np.where(M.dof_rot[None, :, None], self.dof_a[s], 0.0)
+        mask = np.stack([M.modes[mi].anc[fi] for mi, fi in zip(M.slice_mode[s], f)]) if len(M.modes) > 1 \
+            else M.modes[0].anc[f]
+        return np.swapaxes(ang * mask[..., None], 1, 2)
+
+
+# --- shapes for distances (coal) ------------------------------------------------------
+@dataclass
+class _Shape:
+    geom: object  # coal geometry
+    inflate: float  # sphere-swept radius added to the coal geometry (ssBox, ssCylinder)
+    radius: float  # bounding-sphere radius about the frame origin
+
+
+def _collision_shapes(frames: list[FrameData]) -> dict[int, _Shape]:
+    import coal
+
+    out = {}
+    for i, d in enumerate(frames):
+        s = d.size
+        if d.shape in (ST.box, ST.ssBox):
+            r = float(s[3]) if d.shape == ST.ssBox and len(s) > 3 else 0.0
+            inner = np.maximum(s[:3] - 2 * r, 1e-6)
+            out[i] = _Shape(coal.Box(*inner), r, float(np.linalg.norm(s[:3]) / 2))
+        elif d.shape == ST.capsule:
+            out[i] = _Shape(coal.Capsule(float(s[1]), float(s[0])), 0.0, float(s[0] / 2 + s[1]))
+        elif d.shape in (ST.cylinder, ST.ssCylinder):
+            r = float(s[2]) if d.shape == ST.ssCylinder and len(s) > 2 else 0.0
+            out[i] = _Shape(coal.Cylinder(max(float(s[1]) - r, 1e-6), max(float(s[0]) - 2 * r, 1e-6)), r,
+                            float(np.hypot(s[0] / 2, s[1])))
+        elif d.shape == ST.sphere:
+            out[i] = _Shape(coal.Sphere(float(s[0])), 0.0, float(s[0]))
+    return out
+
+
+def pair_distances(ks: KinState, s: np.ndarray, a: np.ndarray, b: np.ndarray,
+                   with_jacobian: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
+    """Signed distances [N] between shapes of frames a and b at slice indices s, and their
+    Jacobians [N, D] (from the witness points: d(dist) = n . (dp_b - dp_a))."""
+    import coal
+
+    M = ks.model
+    N = len(s)
+    dist = np.zeros(N)
+    pa, pb, nrm = np.zeros((N, 3)), np.zeros((N, 3)), np.zeros((N, 3))
+    req = coal.DistanceRequest()
+    req.enable_signed_distance = True
+    res = coal.DistanceResult()
+    T1, T2 = coal.Transform3s(), coal.Transform3s()
+    for i in range(N):
+        sa, sb = M.shapes[a[i]], M.shapes[b[i]]
+        T1.setRotation(ks.R[s[i], a[i]])
+        T1.setTranslation(ks.p[s[i], a[i]])
+        T2.setRotation(ks.R[s[i], b[i]])
+        T2.setTranslation(ks.p[s[i], b[i]])
+        res.clear()
+        d = coal.distance(sa.geom, T1, sb.geom, T2, req, res)
+        n = np.asarray(res.normal, dtype=float)
+        if not np.all(np.isfinite(n)) or np.linalg.norm(n) < 0.5:
+            n = ks.p[s[i], b[i]] - ks.p[s[i], a[i]]
+            n = n / max(np.linalg.norm(n), 1e-12)
+        dist[i] = d - sa.inflate - sb.inflate
+        pa[i] = np.asarray(res.getNearestPoint1()) + sa.inflate * n
+        pb[i] = np.asarray(res.getNearestPoint2()) - sb.inflate * n
+        nrm[i] = n
+    if not with_jacobian or N == 0:
+        return dist, None
+    Ja = ks.jac_pos(s, a, pa)
+    Jb = ks.jac_pos(s, b, pb)
+    return dist, np.einsum("ni,nid->nd", nrm, Jb - Ja)

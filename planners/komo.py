@@ -1,0 +1,487 @@
+"""KOMO: k-order motion optimization over time slices (rai's KOMO semantics, DESIGN.md).
+
+Timing: K phases of S slices each (``set_timing``), slices t = 0..K*S-1, the Config's state as the
+fixed prefix. Objectives select slices by times in phase units ([] all; [t] slice round(t*S)-1;
+[t0, t1] the slices in between) and have order k: finite differences over k+1 consecutive slices,
+divided by tau^k (tau = duration / S). Decision variables: each slice's active joint DOFs, plus
+the DOFs of stable frames (``add_frame_dof``), shared by all slices.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import Enum
+from typing import Sequence
+
+import numpy as np
+import scipy.sparse
+
+from planners.config import (JOINT_DOFS, JT, Config, KinematicModel, joint_transform, mat_to_quat,
+                             quat_to_mat)
+from planners.errors import InvalidArgumentError, NoDecisionVariablesError, UnknownNameError
+from planners.features import FEATURES, FS, Ctx
+from planners.nlp import EQ, INEQ, SOS, SolverOptions, SolverReturn, solve
+
+DENSE_MAX_VARS = 160  # above this many variables the Jacobian is assembled sparse
+
+
+class OT(Enum):
+    """Objective types: eq (= 0), ineq (<= 0), sos (squared cost)."""
+
+    eq = EQ
+    ineq = INEQ
+    sos = SOS
+
+
+@dataclass
+class Objective:
+    feature: FS
+    frames: tuple[str, ...]
+    type: OT
+    scale: np.ndarray  # [] scalar, [d] vector or [rows, d] matrix
+    target: np.ndarray | None
+    order: int
+    times: tuple[float, ...]
+    slices: np.ndarray
+    name: str
+    dim: int = 0  # feature dimension
+    rows: int = 0  # rows after scaling
+    data: dict = field(default_factory=dict)
+
+
+@dataclass
+class FramePose:
+    """A frame's world pose at some slice (what ``KOMO.get_frame`` returns)."""
+
+    name: str
+    position: np.ndarray
+    rotation: np.ndarray
+
+    def get_position(self) -> np.ndarray:
+        return self.position.copy()
+
+    def get_rotation_matrix(self) -> np.ndarray:
+        return self.rotation.copy()
+
+    def get_quaternion(self) -> np.ndarray:
+        return mat_to_quat(self.rotation)
+
+
+def _coeffs(order: int) -> list[float]:
+    return {0: [1.0], 1: [1.0, -1.0], 2: [1.0, -2.0, 1.0]}[order]
+
+
+class KOMO:
+    """The optimizer. Typical use: ``set_config``, ``set_timing``, objectives, ``solve``."""
+
+    def __init__(self) -> None:
+        self.C = Config()
+        self.K, self.S, self.duration, self.k_order = 1.0, 1, 1.0, 1
+        self.objectives: list[Objective] = []
+        self.stable: list[str] = []
+        self.switches: list[tuple[int, str, str]] = []
+        self._model: KinematicModel | None = None
+        self._x: np.ndarray | None = None
+        self.ret: SolverReturn | None = None
+
+    # --- setup -------------------------------------------------------------------------
+    def set_config(self, C: Config, enable_collisions: bool = True) -> "KOMO":
+        """Take a copy of ``C``: its state is the prefix, its active joints the slice DOFs."""
+        self.C = C.copy()
+        self.enable_collisions = enable_collisions
+        self._invalidate()
+        return self
+
+    def set_timing(self, phases: float, slices_per_phase: int, duration_per_phase: float, k_order: int) -> "KOMO":
+        if not (np.isfinite(phases) and phases > 0):
+            raise InvalidArgumentError(f"phases {phases}: expected a positive number")
+        if int(slices_per_phase) != slices_per_phase or slices_per_phase < 1:
+            raise InvalidArgumentError(f"slices_per_phase {slices_per_phase}: expected a positive integer")
+        if not (np.isfinite(duration_per_phase) and duration_per_phase > 0):
+            raise InvalidArgumentError(f"duration_per_phase {duration_per_phase}: expected a positive duration [s]")
+        if k_order not in (0, 1, 2):
+            raise InvalidArgumentError(f"k_order {k_order}: expected 0, 1 or 2")
+        self.K, self.S, self.duration, self.k_order = float(phases), int(slices_per_phase), float(duration_per_phase), k_order
+        self._invalidate()
+        return self
+
+    @property
+    def T(self) -> int:
+        return int(round(self.K * self.S))
+
+    @property
+    def tau(self) -> float:
+        return self.duration / self.S
+
+    def _invalidate(self) -> None:
+        self._model = None
+        self._x = None
+
+    def time_to_slices(self, times: Sequence[float] | None) -> np.ndarray:
+        """Slices an objective's times select (DESIGN.md's semantics)."""
+        T = self.T
+        if times is None or len(times) == 0:
+            return np.arange(T)
+        times = [float(t) for t in times]
+        if len(times) > 2 or not all(np.isfinite(times)):
+            raise InvalidArgumentError(f"times {times}: expected [], [t] or [t0, t1] in phase units")
+
+        def slice_of(t: float) -> int:
+            if t < -1e-9 or t > self.K + 1e-9:
+                raise InvalidArgumentError(f"time {t} outside the problem's phases [0, {self.K:g}]")
+            return int(np.floor(t * self.S + 0.5)) - 1
+
+        if len(times) == 1:
+            return np.array([max(slice_of(times[0]), 0)])
+        a = max(slice_of(times[0]), 0)
+        b = T - 1 if times[1] < 0 else slice_of(times[1])
+        if b < a:
+            raise InvalidArgumentError(f"times {times} select no slice")
+        return np.arange(a, b + 1)
+
+    def add_objective(self, times: Sequence[float] | None, feature: FS, frames: Sequence[str], type: OT,
+                      scale: Sequence[float] | float | np.ndarray = (1.0,), target: Sequence[float] | None = None,
+                      order: int = 0) -> Objective:
+        """Add ``scale @ (phi(frames) - target)`` over the selected slices as eq, ineq or sos."""
+        if not isinstance(feature, FS):
+            raise UnknownNameError("feature", feature, [f.name for f in FS])
+        if not isinstance(type, OT):
+            raise UnknownNameError("objective type", type, [t.name for t in OT])
+        spec = FEATURES[feature]
+        frames = tuple(frames or ())
+        if len(frames) not in spec.n_frames:
+            raise InvalidArgumentError(f"{feature.name} takes {' or '.join(map(str, spec.n_frames))} frames, "
+                                       f"got {list(frames)}")
+        for f in frames:
+            self.C._frame_data(f)
+        if spec.needs_shapes:
+            for f in frames:
+                if self.C._frame_data(f).shape is None:
+                    shaped = [d.name for d in self.C.frames() if d.shape is not None]
+                    raise UnknownNameError(f"shape frame for {feature.name}", f, shaped)
+        if order not in (0, 1, 2):
+            raise InvalidArgumentError(f"order {order}: expected 0, 1 or 2")
+        data = self._feature_data(feature, frames)
+        dim = spec.dim if spec.dim is not None else data["dim"]
+        scale = np.asarray(scale, dtype=float)
+        if scale.ndim == 0:
+            scale = scale.reshape(1)
+        if not np.all(np.isfinite(scale)):
+            raise InvalidArgumentError(f"scale of {feature.name} {frames} is not finite: {scale.tolist()}")
+        if scale.ndim == 1 and scale.size not in (1, dim):
+            raise InvalidArgumentError(f"scale {scale.tolist()} does not match {feature.name}'s dimension {dim}")
+        if scale.ndim == 2 and scale.shape[1] != dim:
+            raise InvalidArgumentError(f"scale matrix {scale.shape} does not match {feature.name}'s dimension {dim}")
+        if scale.ndim > 2:
+            raise InvalidArgumentError(f"scale with shape {scale.shape}: expected a scalar, vector or matrix")
+        tgt = None
+        if target is not None and np.size(target) > 0:
+            tgt = np.asarray(target, dtype=float).reshape(-1)
+            if tgt.size != dim:
+                raise InvalidArgumentError(f"target {tgt.tolist()} has {tgt.size} entries; {feature.name} has {dim}")
+            if not np.all(np.isfinite(tgt)):
+                raise InvalidArgumentError(f"target of {feature.name} {frames} is not finite: {tgt.tolist()}")
+        slices = self.time_to_slices(times)
+        rows = scale.shape[0] if scale.ndim == 2 else dim
+        name = f"{feature.name}{list(frames)}@{list(times or [])}" + (f"/order{order}" if order else "")
+        obj = Objective(feature, frames, type, scale, tgt, order, tuple(times or ()), slices, name, dim, rows, data)
+        self.objectives.append(obj)
+        return obj
+
+    def _feature_data(self, feature: FS, frames: tuple[str, ...]) -> dict:
+        if feature in (FS.qItself, FS.jointLimits):
+            joint_frames = self.C.active_joint_frames()
+            cols, c = {}, 0
+            for d in joint_frames:
+                cols[d.name] = list(range(c, c + len(d.q)))
+                c += len(d.q)
+            if frames:
+                sel = []
+                for f in frames:
+                    name = self.C._joint_aliases.get(f, f)
+                    if name not in cols:
+                        raise UnknownNameError("active joint", f, list(cols))
+                    sel += cols[name]
+            else:
+                sel = list(range(c))
+            if feature == FS.jointLimits:
+                lo, hi = self.C.get_joint_limits()
+                sel = [i for i in sel if np.isfinite(lo[i]) and np.isfinite(hi[i])]
+                return {"cols": np.array(sel, dtype=int), "lo": lo[sel], "hi": hi[sel], "dim": 2 * len(sel)}
+            return {"cols": np.array(sel, dtype=int), "dim": len(sel)}
+        return {}
+
+    def add_control_objective(self, times: Sequence[float] | None, order: int, scale: float = 1.0,
+                              target: Sequence[float] | None = None) -> Objective | None:
+        """Squared cost on joint positions (order 0, homing to the prefix), velocities (1) or accelerations (2)."""
+        if scale == 0:
+            return None
+        if order == 0 and target is None:
+            target = self.C.get_joint_state()
+        return self.add_objective(times, FS.qItself, [], OT.sos, [scale], target, order)
+
+    def add_quaternion_norms(self) -> None:
+        """No-op: free and ball joints are parameterized by rotation vectors, which need no norm constraint."""
+
+    def add_frame_dof(self, name: str, parent: str | None, joint_type: JT, stable: bool = True,
+                      init_name: str | None = None, init_frame: FramePose | None = None):
+        """A new frame with a joint whose DOFs are decision variables; ``stable``: one value shared
+        by all slices. Initialized at the world pose of frame ``init_name`` or ``init_frame``."""
+        f = self.C.add_frame(name, parent or None)
+        if init_name is not None or init_frame is not None:
+            if init_name is not None:
+                R, p = self.C.eval_frame(init_name)
+            else:
+                R, p = init_frame.rotation, init_frame.position
+            Rp, pp = self.C._world_of(parent or None)
+            f._d.pos, f._d.quat = Rp.T @ (p - pp), mat_to_quat(Rp.T @ R)
+        f._d.joint = joint_type
+        f._d.q = np.zeros(len(JOINT_DOFS[joint_type]))
+        f._d.active = not stable
+        if stable and JOINT_DOFS[joint_type]:
+            self.stable.append(name)
+        self._invalidate()
+        return f
+
+    def add_rigid_switch(self, time: float, frames: Sequence[str]) -> None:
+        """From ``time`` on, ``frames[1]`` is attached to ``frames[0]`` with zero relative transform."""
+        if len(frames) != 2:
+            raise InvalidArgumentError(f"a rigid switch takes [parent, child], got {list(frames)}")
+        for f in frames:
+            self.C._frame_data(f)
+        self.switches.append((int(self.time_to_slices([time])[0]), frames[0], frames[1]))
+        self._invalidate()
+
+    # --- decision variables --------------------------------------------------------------
+    def _compile(self) -> KinematicModel:
+        if self._model is None:
+            self._model = KinematicModel(self.C, self.T, self.stable, self.switches)
+            if self._x is None:
+                self._x = np.concatenate([np.tile(self._model.q0, self.T), self._model.z0])
+        return self._model
+
+    @property
+    def n_vars(self) -> int:
+        M = self._compile()
+        return self.T * M.n + M.m
+
+    def init_with_constant(self, q: Sequence[float]) -> None:
+        M = self._compile()
+        q = np.asarray(q, dtype=float).reshape(-1)
+        if q.shape != (M.n,):
+            raise InvalidArgumentError(f"init configuration has {q.size} values; the problem has {M.n} DOFs")
+        self._x[:self.T * M.n] = np.tile(q, self.T)
+
+    def init_with_path(self, path: np.ndarray) -> None:
+        M = self._compile()
+        path = np.asarray(path, dtype=float)
+        if path.shape != (self.T, M.n):
+            raise InvalidArgumentError(f"path has shape {path.shape}; expected ({self.T}, {M.n})")
+        self._x[:self.T * M.n] = path.ravel()
+
+    def init_with_waypoints(self, waypoints: Sequence[Sequence[float]], waypoint_slices: int = 1,
+                            interpolate: bool = True, q_home_interpolate: float = 0.0) -> None:
+        """Waypoint i at phase i+1's last slice; slices between are interpolated (or held)."""
+        M = self._compile()
+        q_prev = M.q0.copy()
+        path = self.get_path()
+        t_prev = -1
+        for i, w in enumerate(waypoints):
+            w = np.asarray(w, dtype=float).reshape(-1)
+            if w.shape != (M.n,):
+                raise InvalidArgumentError(f"waypoint {i} has {w.size} values; the problem has {M.n} DOFs")
+            t = min(int(round((i + 1) * waypoint_slices * self.S / waypoint_slices)) - 1, self.T - 1)
+            for s in range(t_prev + 1, t + 1):
+                a = (s - t_prev) / (t - t_prev) if interpolate else 1.0
+                q = (1 - a) * q_prev + a * w
+                if q_home_interpolate > 0:
+                    q = q + q_home_interpolate * np.sin(np.pi * a) * (M.q0 - q)
+                path[s] = q
+            q_prev, t_prev = w, t
+        path[t_prev + 1:] = q_prev
+        self._x[:self.T * M.n] = path.ravel()
+
+    def get_path(self, joints: Sequence[str] | None = None) -> np.ndarray:
+        """The path [slices x DOFs] (the solution after ``solve``), optionally only some joints."""
+        M = self._compile()
+        path = self._x[:self.T * M.n].reshape(self.T, M.n).copy()
+        if joints is None:
+            return path
+        names = M.active_names
+        cols = []
+        for j in joints:
+            j = self.C._joint_aliases.get(j, j)
+            if j not in names:
+                raise UnknownNameError("active joint", j, names)
+            cols.append(names.index(j))
+        return path[:, cols]
+
+    def _state(self, x: np.ndarray):
+        M = self._compile()
+        Q = np.vstack([M.q0[None], x[:self.T * M.n].reshape(self.T, M.n)])
+        return M.forward(Q, x[self.T * M.n:])
+
+    def get_frame(self, name: str, time: float) -> FramePose:
+        """World pose of a frame at a time (0: the prefix) under the current solution or initialization."""
+        M = self._compile()
+        if name not in M.index:
+            raise UnknownNameError("frame", name, M.names)
+        s = 0 if time <= 0 else int(self.time_to_slices([time])[0]) + 1
+        ks = self._state(self._x)
+        i = M.index[name]
+        return FramePose(name, ks.p[s, i].copy(), ks.R[s, i].copy())
+
+    # --- evaluation --------------------------------------------------------------------
+    def _evaluate_objectives(self, x: np.ndarray):
+        """Per objective: (values [N, rows], [(slice indices, J [N, rows, D])])."""
+        M = self._compile()
+        ks = self._state(x)
+        out = []
+        radius = np.zeros(M.F)
+        for i, sh in M.shapes.items():
+            radius[i] = sh.radius
+        for obj in self.objectives:
+            spec = FEATURES[obj.feature]
+            fr = tuple(M.index[self.C._joint_aliases.get(f, f)] if obj.feature not in (FS.qItself,) else 0
+                       for f in obj.frames)
+            data = dict(obj.data, radius=radius)
+            s = obj.slices + 1
+            coeffs = _coeffs(obj.order)
+            phi = 0.0
+            blocks = []
+            for j, c in enumerate(coeffs):
+                sj = np.maximum(s - j, 0)
+                val, bl = spec.fn(Ctx(ks, sj, fr, data))
+                if obj.target is not None and j == 0 and obj.order == 0:
+                    val = val - obj.target
+                phi = phi + c * val
+                for off, J in bl:
+                    blocks.append((sj + off, c * J))
+            if obj.order:
+                phi = phi / self.tau**obj.order
+                blocks = [(sl, J / self.tau**obj.order) for sl, J in blocks]
+                if obj.target is not None:
+                    phi = phi - obj.target
+            sc = obj.scale
+            if sc.ndim == 2:
+                phi = phi @ sc.T
+                blocks = [(sl, np.einsum("rd,ndk->nrk", sc, J)) for sl, J in blocks]
+            else:
+                phi = phi * sc
+                blocks = [(sl, J * sc[None, :, None]) for sl, J in blocks]
+            out.append((phi, blocks))
+        return out
+
+    def kinds(self) -> np.ndarray:
+        return np.concatenate([np.full(len(o.slices) * o.rows, o.type.value) for o in self.objectives]) \
+            if self.objectives else np.zeros(0, dtype=int)
+
+    def evaluate(self, x: np.ndarray):
+        """Stacked residuals [rows] and Jacobian [rows, vars] (dense or sparse) at x."""
+        M = self._compile()
+        n, T = M.n, self.T
+        nv = T * n + M.m
+        res = self._evaluate_objectives(x)
+        R = sum(phi.size for phi, _ in res)
+        r = np.concatenate([phi.ravel() for phi, _ in res]) if res else np.zeros(0)
+        dense = nv <= DENSE_MAX_VARS
+        Jd = np.zeros((R, nv)) if dense else None
+        rows_l, cols_l, vals_l = [], [], []
+        row0 = 0
+        zcols = T * n + np.arange(M.m)
+        for phi, blocks in res:
+            N, rows = phi.shape
+            rid = row0 + np.arange(N * rows).reshape(N, rows)
+            for sl, J in blocks:
+                valid = sl >= 1
+                if not valid.any():
+                    continue
+                Jv, rv, sv = J[valid], rid[valid], sl[valid] - 1
+                qcols = sv[:, None] * n + np.arange(n)[None]
+                if dense:
+                    Jd[rv[:, :, None], qcols[:, None, :]] += Jv[:, :, :n]
+                    if M.m:
+                        Jd[rv[:, :, None], zcols[None, None, :]] += Jv[:, :, n:]
+                else:
+                    rows_l.append(np.broadcast_to(rv[:, :, None], Jv[:, :, :n].shape).ravel())
+                    cols_l.append(np.broadcast_to(qcols[:, None, :], Jv[:, :, :n].shape).ravel())
+                    vals_l.append(Jv[:, :, :n].ravel())
+                    if M.m:
+                        rows_l.append(np.broadcast_to(rv[:, :, None], Jv[:, :, n:].shape).ravel())
+                        cols_l.append(np.broadcast_to(zcols[None, None, :], Jv[:, :, n:].shape).ravel())
+                        vals_l.append(Jv[:, :, n:].ravel())
+            row0 += N * rows
+        if dense:
+            return r, Jd
+        J = scipy.sparse.coo_matrix((np.concatenate(vals_l), (np.concatenate(rows_l), np.concatenate(cols_l))),
+                                    shape=(R, nv)).tocsr() if vals_l else scipy.sparse.csr_matrix((R, nv))
+        return r, J
+
+    # --- solving -----------------------------------------------------------------------
+    def solve(self, options: SolverOptions = SolverOptions()) -> np.ndarray:
+        """Optimize; returns the path [slices x DOFs] and sets ``ret`` (never raises on infeasibility)."""
+        M = self._compile()
+        if self.T * M.n + M.m == 0:
+            raise NoDecisionVariablesError("the problem has no decision variables: the Config has no active "
+                                           "joints and no stable frame DOFs were added")
+        problem = _Problem(self)
+        self.ret = solve(problem, self._x, options)
+        self._x = self.ret.x.copy()
+        return self.get_path()
+
+    def report(self) -> list[dict]:
+        """Each objective with its violation (eq: sum |h|, ineq: sum max(0, g), sos: sum of squares),
+        worst first."""
+        if self._x is None:
+            self._compile()
+        out = []
+        for obj, (phi, _) in zip(self.objectives, self._evaluate_objectives(self._x)):
+            if obj.type == OT.eq:
+                v = float(np.abs(phi).sum())
+            elif obj.type == OT.ineq:
+                v = float(np.maximum(phi, 0).sum())
+            else:
+                v = float((phi**2).sum())
+            out.append({"name": obj.name, "type": obj.type.name, "violation": v,
+                        "max": float(np.abs(phi).max() if obj.type != OT.ineq else phi.max()),
+                        "feasible": obj.type == OT.sos or (np.abs(phi).max() if obj.type == OT.eq else phi.max()) <= 1e-3})
+        out.sort(key=lambda d: (d["type"] == "sos", -d["violation"]))
+        return out
+
+    def get_sub_problem(self, phase: int) -> tuple[Config, np.ndarray, np.ndarray]:
+        """(Config at the start of the phase with that phase's attachments and stable frames fixed, q0, q1)."""
+        M = self._compile()
+        if int(phase) != phase or not 0 <= phase < self.K:
+            raise InvalidArgumentError(f"phase {phase}: the problem has phases 0..{int(np.ceil(self.K)) - 1}")
+        t0 = int(phase) * self.S - 1
+        t1 = min((int(phase) + 1) * self.S - 1, self.T - 1)
+        path = self.get_path()
+        q0 = M.q0.copy() if t0 < 0 else path[t0]
+        q1 = path[t1]
+        C = self.C.copy()
+        z = self._x[self.T * M.n:]
+        zi = 0
+        for name in self.stable:  # bake the solved stable DOFs into fixed relative poses
+            d = C._frame_data(name)
+            k = len(JOINT_DOFS[d.joint])
+            Rj, pj = joint_transform(d.joint, z[zi:zi + k])
+            R = quat_to_mat(d.quat)
+            d.pos, d.quat = d.pos + R @ pj, mat_to_quat(R @ Rj)
+            d.joint, d.q, d.active = JT.none, np.zeros(0), True
+            zi += k
+        for t_sw, par, child in sorted(self.switches):
+            if t_sw <= t0:
+                d = C._frame_data(child)
+                d.parent, d.pos, d.quat = par, np.zeros(3), np.array([1.0, 0, 0, 0])
+                d.joint, d.q = JT.none, np.zeros(0)
+        C.set_joint_state(q0, M.active_names)
+        return C, q0, q1
+
+
+class _Problem:
+    def __init__(self, komo: KOMO) -> None:
+        self.komo = komo
+        self.kinds = komo.kinds()
+
+    def evaluate(self, x: np.ndarray):
+        return self.komo.evaluate(x)

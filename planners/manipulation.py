@@ -1,0 +1,337 @@
+"""ManipulationModelling: the seed's vocabulary of manipulation constraints on top of KOMO.
+
+Each method only adds KOMO objectives (and helper frames); the meaning of every constraint
+follows rai's manipulation helper, names and argument order follow the seed in snake_case.
+"""
+
+from __future__ import annotations
+
+import time as _time
+from typing import Sequence
+
+import numpy as np
+
+from planners.config import JT, ST, Config
+from planners.errors import InvalidArgumentError, UnknownNameError
+from planners.features import FS
+from planners.komo import KOMO, OT
+from planners.nlp import SolverOptions, SolverReturn
+
+TOP_GRASPS = {
+    "xz": (FS.scalarProductXY, FS.scalarProductXZ, FS.scalarProductYZ),
+    "yz": (FS.scalarProductYY, FS.scalarProductXZ, FS.scalarProductYZ),
+    "xy": (FS.scalarProductXY, FS.scalarProductXZ, FS.scalarProductZZ),
+    "zy": (FS.scalarProductXX, FS.scalarProductXZ, FS.scalarProductZZ),
+    "yx": (FS.scalarProductYY, FS.scalarProductYZ, FS.scalarProductZZ),
+    "zx": (FS.scalarProductYX, FS.scalarProductYZ, FS.scalarProductZZ),
+}
+BOX_GRASPS = {
+    "x": (np.array([[1.0, 0, 0]]), np.array([[0, 1.0, 0], [0, 0, 1.0]]), (FS.scalarProductXY, FS.scalarProductXZ)),
+    "y": (np.array([[0, 1.0, 0]]), np.array([[1.0, 0, 0], [0, 0, 1.0]]), (FS.scalarProductXX, FS.scalarProductXZ)),
+    "z": (np.array([[0, 0, 1.0]]), np.array([[1.0, 0, 0], [0, 1.0, 0]]), (FS.scalarProductXX, FS.scalarProductXY)),
+}
+PLACEMENTS = {  # direction: (size index, vector feature, sign of the world-z target, alignment features)
+    "x": (0, FS.vectorX, 1.0, (FS.scalarProductXX, FS.scalarProductYX)),
+    "y": (1, FS.vectorY, 1.0, (FS.scalarProductXY, FS.scalarProductYY)),
+    "z": (2, FS.vectorZ, 1.0, (FS.scalarProductXZ, FS.scalarProductYZ)),
+    "xNeg": (0, FS.vectorX, -1.0, (FS.scalarProductXX, FS.scalarProductYX)),
+    "yNeg": (1, FS.vectorY, -1.0, (FS.scalarProductXY, FS.scalarProductYY)),
+    "zNeg": (2, FS.vectorZ, -1.0, (FS.scalarProductXZ, FS.scalarProductYZ)),
+}
+
+
+def _check_direction(kind: str, value: str, valid: dict) -> None:
+    if value not in valid:
+        raise UnknownNameError(kind, value, list(valid))
+
+
+class ManipulationModelling:
+    """Builds KOMO problems from manipulation primitives (see the seed tutorial)."""
+
+    def __init__(self, info: str = "", *, options: SolverOptions | None = None) -> None:
+        self.info = info
+        self.komo = KOMO()
+        self.ret: SolverReturn | None = None
+        self.path: np.ndarray | None = None
+        self.options = options or SolverOptions()
+
+    # --- setups ------------------------------------------------------------------------
+    def _common(self, C: Config, accumulated_collisions: bool, joint_limits: bool) -> None:
+        self.komo.set_config(C, accumulated_collisions)
+        if accumulated_collisions:
+            self.komo.add_objective([], FS.accumulatedCollisions, [], OT.eq, [1e0])
+        if joint_limits:
+            self.komo.add_objective([], FS.jointLimits, [], OT.ineq, [1e0])
+
+    def setup_inverse_kinematics(self, C: Config, homing_scale: float = 1e-1, accumulated_collisions: bool = True,
+                                 joint_limits: bool = True, quaternion_norms: bool = True) -> None:
+        """One phase, one slice."""
+        self.komo.set_timing(1.0, 1, 1.0, 0)
+        self._common(C, accumulated_collisions, joint_limits)
+        self.komo.add_control_objective([], 0, homing_scale)
+
+    def setup_sequence(self, C: Config, K: int, homing_scale: float = 1e-2, velocity_scale: float = 1e-1,
+                       accumulated_collisions: bool = True, joint_limits: bool = True,
+                       quaternion_norms: bool = True) -> None:
+        """K phases of one slice each (waypoints), with homing and velocity costs."""
+        self.komo.set_timing(float(K), 1, 1.0, 1)
+        self._common(C, accumulated_collisions, joint_limits)
+        self.komo.add_control_objective([], 0, homing_scale)
+        self.komo.add_control_objective([], 1, velocity_scale)
+
+    def setup_motion(self, C: Config, K: int, steps_per_phase: int, homing_scale: float = 0.0,
+                     acceleration_scale: float = 1e-1, accumulated_collisions: bool = True,
+                     joint_limits: bool = True, quaternion_norms: bool = True) -> None:
+        """K phases of ``steps_per_phase`` slices, acceleration costs, zero velocity at the end."""
+        self.komo.set_timing(float(K), steps_per_phase, 1.0, 2)
+        self._common(C, accumulated_collisions, joint_limits)
+        if homing_scale > 0:
+            self.komo.add_control_objective([], 0, homing_scale)
+        self.komo.add_control_objective([], 2, acceleration_scale)
+        self.komo.add_objective([float(K)], FS.qItself, [], OT.eq, [1e0], None, 1)
+
+    def setup_pick_and_place_waypoints(self, C: Config, gripper: str, obj: str, homing_scale: float = 1e-2,
+                                       velocity_scale: float = 1e-1, accumulated_collisions: bool = True,
+                                       joint_limits: bool = True, quaternion_norms: bool = False) -> None:
+        """Two waypoints: grasp at 1 (the object snaps to a stable free frame under the gripper), place at 2."""
+        self.setup_sequence(C, 2, homing_scale, velocity_scale, accumulated_collisions, joint_limits,
+                            quaternion_norms)
+        self.add_stable_frame(JT.free, gripper, "obj_grasp", init_frame=obj)
+        self.snap_switch(1.0, "obj_grasp", obj)
+
+    def setup_point_to_point_motion(self, C: Config, q1: Sequence[float], homing_scale: float = 1e-2,
+                                    acceleration_scale: float = 1e-1, accumulated_collisions: bool = True,
+                                    joint_limits: bool = True, quaternion_norms: bool = False) -> None:
+        """One phase of 50 slices from C's state to q1 with acceleration costs."""
+        self.setup_motion(C, 1, 50, homing_scale, acceleration_scale, accumulated_collisions, joint_limits,
+                          quaternion_norms)
+        self.komo.init_with_waypoints([q1], 1, interpolate=True,
+                                      q_home_interpolate=0.2 if homing_scale > 1e-2 else 0.0)
+        self.komo.add_objective([1.0], FS.qItself, [], OT.eq, [1e0], q1)
+
+    def add_stable_frame(self, joint_type: JT, parent: str, name: str, init_frame=None,
+                         marker_size: float = -1.0):
+        """A frame with stable (shared, optimized) DOFs; ``init_frame`` a frame name or a FramePose."""
+        if isinstance(init_frame, str):
+            f = self.komo.add_frame_dof(name, parent, joint_type, True, init_name=init_frame)
+        else:
+            f = self.komo.add_frame_dof(name, parent, joint_type, True, init_frame=init_frame)
+        if marker_size > 0:
+            f.set_shape(ST.marker, [marker_size]).set_color([1.0, 0.0, 1.0])
+        return f
+
+    # --- grasps ------------------------------------------------------------------------
+    def grasp_top_box(self, time: float, gripper: str, obj: str, grasp_direction: str = "xz") -> None:
+        """Centered, axis-aligned grasp of a box ('xz', 'yz', 'xy', 'zy', 'yx', 'zx')."""
+        _check_direction("grasp direction", grasp_direction, TOP_GRASPS)
+        align = TOP_GRASPS[grasp_direction]
+        self.komo.add_objective([time], FS.positionDiff, [gripper, obj], OT.eq, [1e1])
+        for feature in align:
+            self.komo.add_objective([time - 0.2, time], feature, [obj, gripper], OT.eq, [1e0])
+
+    def _box_size(self, obj: str) -> np.ndarray:
+        f = self.komo.C.get_frame(obj)
+        st, size = f.get_shape_type(), f.get_size()
+        if st in (ST.box, ST.ssBox):
+            return size[:3].copy()
+        if st in (ST.cylinder, ST.ssCylinder, ST.capsule):
+            return np.array([2 * size[1], 2 * size[1], size[0] + (2 * size[1] if st == ST.capsule else 0.0)])
+        raise InvalidArgumentError(f"frame {obj!r} has shape {st}; expected a box, cylinder or capsule")
+
+    def grasp_box(self, time: float, gripper: str, obj: str, palm: str, grasp_direction: str = "x",
+                  margin: float = 0.02) -> None:
+        """Squeeze a box along its x, y or z axis, anywhere within ``margin`` [m] of its faces."""
+        _check_direction("grasp direction", grasp_direction, BOX_GRASPS)
+        x_line, yz_plane, align = BOX_GRASPS[grasp_direction]
+        size = self._box_size(obj)
+        self.komo.add_objective([time], FS.positionRel, [gripper, obj], OT.eq, x_line * 1e1)
+        self.komo.add_objective([time], FS.positionRel, [gripper, obj], OT.ineq, yz_plane * 1e1, 0.5 * size - margin)
+        self.komo.add_objective([time], FS.positionRel, [gripper, obj], OT.ineq, yz_plane * -1e1,
+                                -0.5 * size + margin)
+        for feature in align:
+            self.komo.add_objective([time - 0.2, time], feature, [gripper, obj], OT.eq, [1e0])
+        self.komo.add_objective([time - 0.3, time], FS.distance, [palm, obj], OT.ineq, [1e1], [-0.001])
+
+    def grasp_cylinder(self, time: float, gripper: str, obj: str, palm: str, margin: float = 0.02) -> None:
+        """Squeeze a cylinder or capsule normal to its axis, within ``margin`` of its ends."""
+        size = self.komo.C.get_frame(obj).get_size()
+        self.komo.add_objective([time], FS.positionRel, [gripper, obj], OT.eq, np.array([[1.0, 0, 0], [0, 1.0, 0]]) * 1e1)
+        self.komo.add_objective([time], FS.positionRel, [gripper, obj], OT.ineq, np.array([[0, 0, 1.0]]) * 1e1,
+                                [0.0, 0.0, 0.5 * size[0] - margin])
+        self.komo.add_objective([time], FS.positionRel, [gripper, obj], OT.ineq, np.array([[0, 0, 1.0]]) * -1e1,
+                                [0.0, 0.0, -0.5 * size[0] + margin])
+        self.komo.add_objective([time - 0.2, time], FS.scalarProductXZ, [gripper, obj], OT.eq, [1e0])
+        self.komo.add_objective([time - 0.3, time], FS.distance, [palm, obj], OT.ineq, [1e1], [-0.001])
+
+    # --- placing and pushing ----------------------------------------------------------
+    def place_box(self, time: float, obj: str, table: str, palm: str | None, place_direction: str = "z",
+                  margin: float = 0.02) -> None:
+        """Place a box (or cylinder) on a table resting on the face ``place_direction`` points away from."""
+        _check_direction("place direction", place_direction, PLACEMENTS)
+        idx, vec, sign, align = PLACEMENTS[place_direction]
+        size = self._box_size(obj)
+        table_size = self.komo.C.get_frame(table).get_size()[:3]
+        rel = 0.5 * (size[idx] + table_size[2])
+        self.komo.add_objective([time], FS.positionDiff, [obj, table], OT.eq, 1e1 * np.array([[0, 0, 1.0]]),
+                                [0.0, 0.0, rel])
+        self.komo.add_objective([time], FS.positionRel, [obj, table], OT.ineq, 1e1 * np.array([[1.0, 0, 0], [0, 1.0, 0]]),
+                                0.5 * table_size - margin)
+        self.komo.add_objective([time], FS.positionRel, [obj, table], OT.ineq, -1e1 * np.array([[1.0, 0, 0], [0, 1.0, 0]]),
+                                -0.5 * table_size + margin)
+        self.komo.add_objective([time - 0.2, time], vec, [obj], OT.eq, [0.5], [0.0, 0.0, sign])
+        for feature in align:
+            self.komo.add_objective([time - 0.2, time], feature, [table, obj], OT.eq, [1e0])
+        if palm is not None:
+            self.komo.add_objective([time - 0.3, time], FS.distance, [palm, table], OT.ineq, [1e1], [-0.001])
+
+    def straight_push(self, time_interval: Sequence[float], obj: str, gripper: str, table: str) -> str:
+        """Push ``obj`` in a straight line over the interval; returns the helper frame at the push start."""
+        helper = f"_straight_pushStart_{gripper}_{obj}_{time_interval[0]}"
+        if not self.komo.C.has_frame(helper):
+            self.komo.add_frame_dof(helper, obj, JT.hingeZ, True)
+        self.komo.add_objective([time_interval[1]], FS.AlignYWithDiff, [helper, obj], OT.eq, [1e0], None, 1)
+        self.komo.add_objective([time_interval[0]], FS.negDistance, [gripper, obj], OT.eq, [1e1], [-0.025])
+        self.komo.add_objective([time_interval[0]], FS.positionRel, [gripper, helper], OT.eq,
+                                1e1 * np.array([[1.0, 0, 0], [0, 0, 1.0]]))
+        self.komo.add_objective([time_interval[0]], FS.positionRel, [gripper, helper], OT.ineq,
+                                1e1 * np.array([[0, 1.0, 0]]), [0.0, -0.02, 0.0])
+        self.komo.add_objective([time_interval[0]], FS.scalarProductYY, [gripper, helper], OT.ineq, [-1e0], [0.2])
+        self.komo.add_objective([time_interval[0]], FS.scalarProductYZ, [gripper, helper], OT.ineq, [-1e0], [0.2])
+        self.komo.add_objective([time_interval[0]], FS.vectorXDiff, [gripper, helper], OT.eq, [1e0])
+        self.freeze_relative_pose([time_interval[1]], gripper, obj)
+        return helper
+
+    def pull(self, times: Sequence[float], obj: str, gripper: str, table: str) -> None:
+        """Pull ``obj`` over the table with a top-down gripper pressing on it."""
+        self.komo.add_frame_dof("_pull_end", table, JT.transXYPhi, True, init_name=obj)
+        up = np.array([0.0, 0.0, 1.0])
+        for t in times[:2]:
+            self.komo.add_objective([t], FS.vectorZ, [gripper], OT.eq, [1e1], up)
+            self.komo.add_objective([t], FS.vectorZ, [obj], OT.eq, [1e1], up)
+        self.komo.add_objective([times[1]], FS.positionDiff, [obj, "_pull_end"], OT.eq, [1e1])
+        self.komo.add_objective([times[0]], FS.positionRel, [gripper, obj], OT.eq, 1e1 * np.array([[1.0, 0, 0], [0, 1.0, 0]]))
+        self.komo.add_objective([times[0]], FS.negDistance, [gripper, obj], OT.eq, [1e1], [-0.005])
+
+    # --- generic -----------------------------------------------------------------------
+    def no_collisions(self, time_interval: Sequence[float], objs: Sequence[str], margin: float = 0.001,
+                      scale: float = 1e1) -> None:
+        """Distance at least ``margin`` [m] between each consecutive pair of ``objs``."""
+        if len(objs) % 2:
+            raise InvalidArgumentError(f"no_collisions takes pairs of frames, got {list(objs)}")
+        for i in range(0, len(objs), 2):
+            self.komo.add_objective(time_interval, FS.negDistance, [objs[i], objs[i + 1]], OT.ineq, [scale], [-margin])
+
+    def freeze_joint(self, time_interval: Sequence[float], joints: Sequence[str]) -> None:
+        self.komo.add_objective(time_interval, FS.qItself, joints, OT.eq, [1e1], None, 1)
+
+    def freeze_relative_pose(self, time_interval: Sequence[float], obj: str, rel_from: str) -> None:
+        self.komo.add_objective(time_interval, FS.poseRel, [obj, rel_from], OT.eq, [1e1], None, 1)
+
+    def snap_switch(self, time: float, parent: str, obj: str) -> None:
+        self.komo.add_rigid_switch(time, [parent, obj])
+
+    def target_relative_xy_position(self, time: float, obj: str, relative_to: str, pos: Sequence[float]) -> None:
+        """Place ``obj`` at (x, y) in ``relative_to``'s coordinates (the caller's list is not modified)."""
+        target = list(pos) + [0.0] * (3 - len(pos))
+        if len(target) != 3:
+            raise InvalidArgumentError(f"position {list(pos)}: expected 2 or 3 values")
+        self.komo.add_objective([time], FS.positionRel, [obj, relative_to], OT.eq,
+                                1e1 * np.array([[1.0, 0, 0], [0, 1.0, 0]]), target)
+
+    def target_x_orientation(self, time: float, obj: str, x_vector: Sequence[float]) -> None:
+        self.komo.add_objective([time], FS.vectorX, [obj], OT.eq, [1e1], x_vector)
+
+    def bias(self, time: float, q_bias: Sequence[float], scale: float = 1e0) -> None:
+        """A squared potential pulling the joint state toward ``q_bias``."""
+        self.komo.add_objective([time], FS.qItself, [], OT.sos, [scale], q_bias)
+
+    def _helper_at(self, time: float, gripper: str, kind: str) -> str:
+        helper = f"_{gripper}_{kind}_{time}"
+        self.add_stable_frame(JT.none, "", helper, self.komo.get_frame(gripper, time))
+        return helper
+
+    def retract(self, time_interval: Sequence[float], gripper: str, dist: float = 0.03) -> None:
+        """Move back along the gripper's z by at least ``dist`` [m], keeping orientation and lateral position."""
+        helper = self._helper_at(time_interval[0], gripper, "retract")
+        self.komo.add_objective(time_interval, FS.positionRel, [gripper, helper], OT.eq, 1e2 * np.array([[1.0, 0, 0]]))
+        self.komo.add_objective(time_interval, FS.quaternionDiff, [gripper, helper], OT.eq, [1e2])
+        self.komo.add_objective([time_interval[1]], FS.positionRel, [gripper, helper], OT.ineq,
+                                -1e2 * np.array([[0, 0, 1.0]]), [0.0, 0.0, dist])
+
+    def approach(self, time_interval: Sequence[float], gripper: str, dist: float = 0.03) -> None:
+        """Come in along the gripper's final z from at least ``dist`` [m] away."""
+        helper = self._helper_at(time_interval[1], gripper, "approach")
+        self.komo.add_objective(time_interval, FS.positionRel, [gripper, helper], OT.eq, 1e2 * np.array([[1.0, 0, 0]]))
+        self.komo.add_objective(time_interval, FS.quaternionDiff, [gripper, helper], OT.eq, [1e2])
+        self.komo.add_objective([time_interval[0]], FS.positionRel, [gripper, helper], OT.ineq,
+                                -1e2 * np.array([[0, 0, 1.0]]), [0.0, 0.0, dist])
+
+    def retract_push(self, time_interval: Sequence[float], gripper: str, dist: float) -> None:
+        helper = self._helper_at(time_interval[0], gripper, "retractPush")
+        self.komo.add_objective(time_interval, FS.positionRel, [gripper, helper], OT.eq, np.array([[1.0, 0, 0]]))
+        self.komo.add_objective([time_interval[1]], FS.positionRel, [gripper, helper], OT.ineq,
+                                np.array([[0, 1.0, 0]]), [0.0, -dist, 0.0])
+        self.komo.add_objective([time_interval[1]], FS.positionRel, [gripper, helper], OT.ineq,
+                                -1e2 * np.array([[0, 0, 1.0]]), [0.0, 0.0, dist])
+
+    def approach_push(self, time_interval: Sequence[float], gripper: str, dist: float) -> None:
+        helper = self._helper_at(time_interval[1], gripper, "approachPush")
+        self.komo.add_objective(time_interval, FS.positionRel, [gripper, helper], OT.eq, np.array([[1.0, 0, 0]]))
+        self.komo.add_objective([time_interval[0]], FS.positionRel, [gripper, helper], OT.ineq,
+                                np.array([[0, 1.0, 0]]), [0.0, -dist, 0.0])
+        self.komo.add_objective([time_interval[0]], FS.positionRel, [gripper, helper], OT.ineq,
+                                -1e2 * np.array([[0, 0, 1.0]]), [0.0, 0.0, dist])
+
+    # --- solving and using solutions --------------------------------------------------------
+    def solve(self, verbose: int = 0) -> np.ndarray:
+        """Solve; returns the path [slices x DOFs] (also on failure: check ``feasible``)."""
+        path = self.komo.solve(self.options)
+        self.ret = self.komo.ret
+        self.path = path
+        if verbose > 0:
+            print(f"  -- {'feasible' if self.ret.feasible else 'infeasible'}: {self.info}\n     {self.ret}")
+            if verbose > 1 and not self.ret.feasible:
+                self.report(print_out=True)
+        return path
+
+    @property
+    def feasible(self) -> bool:
+        return bool(self.ret is not None and self.ret.feasible)
+
+    def report(self, print_out: bool = False) -> list[dict]:
+        """Objectives with their violations, worst first (see ``KOMO.report``)."""
+        rep = self.komo.report()
+        if print_out:
+            for r in rep:
+                print(f"  {r['type']:5s} {r['violation']:10.4g}  {r['name']}")
+        return rep
+
+    def play(self, C: Config, duration: float = 1.0, *, frames: list | None = None) -> None:
+        """Step ``C`` through the solution path (it ends at the last configuration); with ``frames``
+        a list, a rendered image of each step is appended to it."""
+        if self.path is None:
+            raise InvalidArgumentError(f"{self.info or 'problem'} has not been solved")
+        joints = self.komo._compile().active_names
+        for q in self.komo.get_path(joints):
+            C.set_joint_state(q, joints)
+            if frames is not None:
+                frames.append(C.view())
+        if frames is None and duration > 0:
+            _time.sleep(0)  # headless: nothing to show, the state is what matters
+
+    def sub_motion(self, phase: int, fix_end: bool = True, homing_scale: float = 1e-2,
+                   acceleration_scale: float = 1e-1, accumulated_collisions: bool = True,
+                   quaternion_norms: bool = False) -> "ManipulationModelling":
+        """A point-to-point motion problem for one phase of this (waypoint) problem."""
+        C, q0, q1 = self.komo.get_sub_problem(phase)
+        sub = ManipulationModelling(f"sub_motion_{phase}--{self.info}", options=self.options)
+        sub.setup_point_to_point_motion(C, q1, homing_scale, acceleration_scale, accumulated_collisions,
+                                        quaternion_norms=quaternion_norms)
+        return sub
+
+    def sub_rrt(self, phase: int, explicit_collision_pairs: Sequence[str] = ()):
+        """A PathFinder (RRTConnect) for one phase's sub-problem."""
+        from planners.rrt import PathFinder
+
+        C, q0, q1 = self.komo.get_sub_problem(phase)
+        return PathFinder(C, q0, q1, explicit_collision_pairs=list(explicit_collision_pairs) or None)

@@ -1,0 +1,181 @@
+"""Our augmented-Lagrangian NLP solver with Gauss-Newton / Levenberg-Marquardt inner steps.
+
+Problem: minimize sum of squares ||r(x)||^2 subject to h(x) = 0 and g(x) <= 0, where a problem
+object returns all rows stacked with their kinds (``SOS``, ``EQ``, ``INEQ``) and the Jacobian
+(dense, or scipy sparse for long trajectories). Inner steps solve
+``(J^T W J + damping I) dx = -grad`` of the augmented Lagrangian; the normal matrix is banded
+for trajectories (solved with ``scipy.linalg.solveh_banded``), or sparse with stable DOFs
+(``scipy.sparse.linalg.spsolve``), dense only for small problems.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+import scipy.linalg
+import scipy.sparse
+import scipy.sparse.linalg
+
+SOS, EQ, INEQ = 0, 1, 2
+FEASIBILITY_TOLERANCE = 1e-3  # scaled |h| and g, as DESIGN.md defines feasibility
+
+
+@dataclass(frozen=True)
+class SolverOptions:
+    """Options with rai's meaning.
+
+    Attributes:
+        damping: initial Levenberg-Marquardt damping.
+        stop_tolerance: inner loop ends when the step's largest entry is below this.
+        lambda_max: cap on the magnitude of Lagrange multipliers.
+        stop_inners: most inner (Newton) steps per outer iteration.
+        stop_evals: most evaluations overall.
+        mu_init, mu_inc, mu_max: penalty weight, its growth per outer iteration, and cap.
+        max_step: trust-region cap on a step's largest entry.
+    """
+
+    damping: float = 1e-1
+    stop_tolerance: float = 1e-3
+    lambda_max: float = 100.0
+    stop_inners: int = 20
+    stop_evals: int = 200
+    mu_init: float = 1.0
+    mu_inc: float = 5.0
+    mu_max: float = 1e4
+    max_step: float = 0.5
+
+
+@dataclass
+class SolverReturn:
+    """Result of a solve: ``feasible`` (every scaled |h| and g within 1e-3), the summed
+    violations ``eq`` (sum |h|) and ``ineq`` (sum max(0, g)), ``sos`` (sum of squares),
+    ``f`` (the final augmented objective), ``evals``, ``time`` [s], and ``x``."""
+
+    feasible: bool = False
+    eq: float = 0.0
+    ineq: float = 0.0
+    sos: float = 0.0
+    f: float = 0.0
+    evals: int = 0
+    time: float = 0.0
+    x: np.ndarray = field(default_factory=lambda: np.zeros(0), repr=False)
+    max_eq: float = 0.0
+    max_ineq: float = 0.0
+
+    def __str__(self) -> str:
+        return (f"{{feasible: {self.feasible}, eq: {self.eq:.4g}, ineq: {self.ineq:.4g}, sos: {self.sos:.4g}, "
+                f"f: {self.f:.4g}, evals: {self.evals}, time: {self.time * 1e3:.2f} ms}}")
+
+
+class Problem(Protocol):
+    kinds: np.ndarray  # [rows] SOS / EQ / INEQ
+
+    def evaluate(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray | scipy.sparse.spmatrix]: ...
+
+
+class _Merit:
+    def __init__(self, kinds: np.ndarray, opt: SolverOptions) -> None:
+        self.sos, self.eq, self.ineq = kinds == SOS, kinds == EQ, kinds == INEQ
+        self.lam = np.zeros(len(kinds))
+        self.mu = opt.mu_init
+
+    def active(self, r: np.ndarray) -> np.ndarray:
+        return self.ineq & ((r > 0) | (self.lam > 0))
+
+    def value(self, r: np.ndarray) -> float:
+        act = self.active(r)
+        c = self.eq | act
+        return float(r[self.sos] @ r[self.sos] + self.mu * (r[c] @ r[c]) + self.lam[c] @ r[c])
+
+    def weights(self, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(w, b): merit = sum w r^2 + b r, restricted to the rows that count."""
+        act = self.active(r)
+        w = np.where(self.sos, 1.0, np.where(self.eq | act, self.mu, 0.0))
+        b = np.where(self.eq | act, self.lam, 0.0)
+        return w, b
+
+
+def _normal_solve(J, w: np.ndarray, grad: np.ndarray, damping: float) -> np.ndarray:
+    n = grad.shape[0]
+    if not scipy.sparse.issparse(J):
+        H = (J.T * w) @ J
+        H[np.diag_indices(n)] += damping
+        try:
+            return scipy.linalg.solve(H, -grad, assume_a="pos")
+        except (np.linalg.LinAlgError, ValueError):
+            return np.linalg.lstsq(H, -grad, rcond=None)[0]
+    H = (J.T.multiply(w) @ J).tocsr() if hasattr(J.T, "multiply") else (J.T @ scipy.sparse.diags(w) @ J)
+    H = (H + damping * scipy.sparse.identity(n, format="csr")).tocoo()
+    upper = H.col >= H.row
+    u = int(np.max(H.col[upper] - H.row[upper])) if upper.any() else 0
+    if u < n // 4:  # banded: trajectories without stable DOFs
+        ab = np.zeros((u + 1, n))
+        ab[u + H.row[upper] - H.col[upper], H.col[upper]] = H.data[upper]
+        try:
+            return scipy.linalg.solveh_banded(ab, -grad, check_finite=False)
+        except np.linalg.LinAlgError:
+            pass
+    return scipy.sparse.linalg.spsolve(H.tocsc(), -grad)
+
+
+def solve(problem: Problem, x0: np.ndarray, options: SolverOptions = SolverOptions()) -> SolverReturn:
+    """Minimize the problem from x0; never raises on infeasibility (``feasible`` says it)."""
+    t0 = time.perf_counter()
+    x = np.array(x0, dtype=float)
+    kinds = problem.kinds
+    merit = _Merit(kinds, options)
+    r, J = problem.evaluate(x)
+    evals = 1
+    damping = options.damping
+    prev_violation = np.inf
+    while True:
+        # --- inner: damped Gauss-Newton on the augmented Lagrangian ---------------------
+        F = merit.value(r)
+        for _ in range(options.stop_inners):
+            w, b = merit.weights(r)
+            grad = J.T @ (2 * w * r + b)
+            step = _normal_solve(J, 2 * w, grad, damping)
+            big = np.max(np.abs(step)) if step.size else 0.0
+            if big > options.max_step:
+                step *= options.max_step / big
+            accepted = False
+            alpha = 1.0
+            while evals < options.stop_evals:
+                r_new, J_new = problem.evaluate(x + alpha * step)
+                evals += 1
+                F_new = merit.value(r_new)
+                if F_new <= F - 1e-4 * alpha * abs(grad @ step) or F_new < F - 1e-12:
+                    x, r, J, F = x + alpha * step, r_new, J_new, F_new
+                    accepted = True
+                    damping = max(damping * 0.5, 1e-4)
+                    break
+                damping *= 4.0
+                alpha *= 0.5
+                if alpha < 1e-3:
+                    break
+            if not accepted or alpha * big < options.stop_tolerance or evals >= options.stop_evals:
+                break
+        # --- outer: multipliers and penalty ------------------------------------------------
+        h = r[merit.eq]
+        g = r[merit.ineq]
+        violation = max(np.max(np.abs(h), initial=0.0), np.max(g, initial=0.0))
+        if violation <= FEASIBILITY_TOLERANCE or evals >= options.stop_evals:
+            break
+        c = merit.eq | merit.ineq
+        merit.lam[c] += 2 * merit.mu * r[c]
+        merit.lam[merit.ineq] = np.maximum(merit.lam[merit.ineq], 0.0)
+        np.clip(merit.lam, -options.lambda_max, options.lambda_max, out=merit.lam)
+        if violation > 0.25 * prev_violation:
+            merit.mu = min(merit.mu * options.mu_inc, options.mu_max)
+        prev_violation = violation
+        damping = max(damping, options.damping * 0.1)
+    h, g, s = r[merit.eq], r[merit.ineq], r[merit.sos]
+    max_eq = float(np.max(np.abs(h), initial=0.0))
+    max_ineq = float(np.max(g, initial=0.0))
+    return SolverReturn(feasible=bool(max_eq <= FEASIBILITY_TOLERANCE and max_ineq <= FEASIBILITY_TOLERANCE),
+                        eq=float(np.abs(h).sum()), ineq=float(np.maximum(g, 0).sum()), sos=float(s @ s),
+                        f=float(merit.value(r)), evals=evals, time=time.perf_counter() - t0, x=x,
+                        max_eq=max_eq, max_ineq=max_ineq)
