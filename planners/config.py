@@ -709,6 +709,14 @@ class KinematicModel:
                 rel_R[i] = rel_R[i] @ Rj
         self._compile_groups()
         self.shapes = _collision_shapes(frames)
+        self.shape_radius = np.zeros(F)
+        self.shape_half = np.zeros((F, 3))
+        self.shape_is_box = np.zeros(F, dtype=bool)
+        for i, sh in self.shapes.items():
+            self.shape_radius[i] = sh.radius
+            if frames[i].shape in (ST.box, ST.ssBox):
+                self.shape_is_box[i] = True
+                self.shape_half[i] = frames[i].size[:3] / 2
         self._link_info = (frames, C.collision_excludes)
         modes = [self._make_mode(parent, rel_R, rel_p)]
         self.slice_mode = np.zeros(n_slices + 1, dtype=int)
@@ -874,23 +882,42 @@ class KinState:
 
     def __init__(self, model: KinematicModel, R, p, dof_a, dof_o, vals) -> None:
         self.model, self.R, self.p, self.dof_a, self.dof_o, self.vals = model, R, p, dof_a, dof_o, vals
+        self._cache: dict = {}
+
+    def _mask(self, s: np.ndarray, f: np.ndarray) -> np.ndarray:
+        M = self.model
+        if len(M.modes) == 1:
+            return M.modes[0].anc[f]
+        return np.stack([M.modes[mi].anc[fi] for mi, fi in zip(M.slice_mode[s], f)])
 
     def jac_pos(self, s: np.ndarray, f: np.ndarray, x: np.ndarray) -> np.ndarray:
         """Jacobians [N, 3, D] of world points x [N, 3] fixed on frames f at slice indices s."""
         M = self.model
         a, o = self.dof_a[s], self.dof_o[s]
-        lin = np.where(M.dof_rot[None, :, None], np.cross(a, x[:, None, :] - o), a)
-        mask = np.stack([M.modes[mi].anc[fi] for mi, fi in zip(M.slice_mode[s], f)]) if len(M.modes) > 1 \
-            else M.modes[0].anc[f]
-        return np.swapaxes(lin * mask[..., None], 1, 2)
+        lin = np.where(M.dof_rot[None, :, None], cross(a, x[:, None, :] - o), a)
+        return np.swapaxes(lin * self._mask(s, f)[..., None], 1, 2)
 
     def jac_rot(self, s: np.ndarray, f: np.ndarray) -> np.ndarray:
         """Angular-velocity Jacobians [N, 3, D] of frames f at slice indices s."""
-        M = self.model
-        ang = np.where(M.dof_rot[None, :, None], self.dof_a[s], 0.0)
-        mask = np.stack([M.modes[mi].anc[fi] for mi, fi in zip(M.slice_mode[s], f)]) if len(M.modes) > 1 \
-            else M.modes[0].anc[f]
-        return np.swapaxes(ang * mask[..., None], 1, 2)
+        key = ("r", s.tobytes(), f.tobytes())
+        if key not in self._cache:
+            ang = np.where(self.model.dof_rot[None, :, None], self.dof_a[s], 0.0)
+            self._cache[key] = np.swapaxes(ang * self._mask(s, f)[..., None], 1, 2)
+        return self._cache[key]
+
+    def jac_origin(self, s: np.ndarray, f: np.ndarray) -> np.ndarray:
+        """Jacobians [N, 3, D] of the origins of frames f (cached per evaluation)."""
+        key = ("p", s.tobytes(), f.tobytes())
+        if key not in self._cache:
+            self._cache[key] = self.jac_pos(s, f, self.p[s, f])
+        return self._cache[key]
+
+
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Cross products along the last axis (faster than np.cross for small arrays)."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], -1)
 
 
 # --- shapes for distances (coal) ------------------------------------------------------

@@ -15,7 +15,7 @@ from typing import Callable
 
 import numpy as np
 
-from planners.config import KinState, mat_to_quat, pair_distances, skew
+from planners.config import KinState, cross, mat_to_quat, pair_distances, skew
 
 
 class FS(Enum):
@@ -71,9 +71,7 @@ class Ctx:
 
 
 def _pos(c: Ctx, k: int) -> tuple[np.ndarray, np.ndarray]:
-    f = c.frames[k]
-    x = c.ks.p[c.s, f]
-    return x, c.ks.jac_pos(c.s, c.full(k), x)
+    return c.ks.p[c.s, c.frames[k]], c.ks.jac_origin(c.s, c.full(k))
 
 
 def _rot(c: Ctx, k: int) -> tuple[np.ndarray, np.ndarray]:
@@ -94,8 +92,7 @@ def f_position_diff(c: Ctx) -> tuple[np.ndarray, Blocks]:
 def _position_rel(c: Ctx, a: int, b: int) -> tuple[np.ndarray, np.ndarray]:
     """Position of frame a in frame b's coordinates, and its Jacobian."""
     xa, Ja = _pos(c, a)
-    xb = c.ks.p[c.s, c.frames[b]]
-    Jb = c.ks.jac_pos(c.s, c.full(b), xb)
+    xb, Jb = _pos(c, b)
     Rb, Wb = _rot(c, b)
     v = xa - xb
     RbT = np.swapaxes(Rb, 1, 2)
@@ -221,16 +218,13 @@ def f_accumulated_collisions(c: Ctx) -> tuple[np.ndarray, Blocks]:
     val = np.zeros((N, 1))
     J = np.zeros((N, 1, D))
     margin = c.data.get("margin", 0.0)
-    rad = c.data["radius"]
     ss, aa, bb = [], [], []
     for mode_id in np.unique(M.slice_mode[c.s]):
         rows = np.flatnonzero(M.slice_mode[c.s] == mode_id)
         pairs = M.modes[mode_id].pairs
         if len(pairs) == 0:
             continue
-        sl = c.s[rows]
-        gap = (np.linalg.norm(ks.p[sl][:, pairs[:, 0]] - ks.p[sl][:, pairs[:, 1]], axis=-1)
-               - rad[pairs[:, 0]] - rad[pairs[:, 1]])
+        gap = lower_bound_gaps(ks, c.s[rows], pairs)
         r_i, p_i = np.nonzero(gap < margin)
         ss.append(rows[r_i])
         aa.append(pairs[p_i, 0])
@@ -245,6 +239,25 @@ def f_accumulated_collisions(c: Ctx) -> tuple[np.ndarray, Blocks]:
     return val, [(0, J)]
 
 
+def lower_bound_gaps(ks: KinState, s: np.ndarray, pairs: np.ndarray) -> np.ndarray:
+    """Cheap lower bounds [len(s), P] of the distances of shape pairs: bounding spheres, or a
+    sphere against an oriented box where one shape is a box (tables are large and flat)."""
+    M = ks.model
+    rad, half, is_box = M.shape_radius, M.shape_half, M.shape_is_box
+    a, b = pairs[:, 0], pairs[:, 1]
+    pa, pb = ks.p[s][:, a], ks.p[s][:, b]
+    gap = np.linalg.norm(pa - pb, axis=-1) - rad[a] - rad[b]
+    for box, other in ((a, b), (b, a)):
+        sel = np.flatnonzero(is_box[box])
+        if len(sel) == 0:
+            continue
+        Rb = ks.R[s][:, box[sel]]
+        local = np.einsum("spji,spj->spi", Rb, ks.p[s][:, other[sel]] - ks.p[s][:, box[sel]])
+        out = np.linalg.norm(np.maximum(np.abs(local) - half[box[sel]], 0.0), axis=-1) - rad[other[sel]]
+        gap[:, sel] = np.maximum(gap[:, sel], out)
+    return gap
+
+
 def f_align_y_with_diff(c: Ctx) -> tuple[np.ndarray, Blocks]:
     """y axis of frame 0 (at slice s) cross the displacement of frame 1 from slice s-1 to s: zero
     when frame 1 moves along frame 0's y axis (rai's AlignYWithDiff)."""
@@ -253,10 +266,10 @@ def f_align_y_with_diff(c: Ctx) -> tuple[np.ndarray, Blocks]:
     f1 = c.frames[1]
     prev = np.maximum(c.s - 1, 0)
     x1, x0 = ks.p[c.s, f1], ks.p[prev, f1]
-    J1 = ks.jac_pos(c.s, c.full(1), x1)
-    J0 = ks.jac_pos(prev, c.full(1), x0)
+    J1 = ks.jac_origin(c.s, c.full(1))
+    J0 = ks.jac_origin(prev, c.full(1))
     v = x1 - x0
-    val = np.cross(y, v)
+    val = cross(y, v)
     # d(y x v) = -[v]x dy + [y]x dv
     return val, [(0, -skew(v) @ Jy + skew(y) @ J1), (-1, -skew(y) @ J0)]
 

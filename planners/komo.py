@@ -337,26 +337,26 @@ class KOMO:
         M = self._compile()
         ks = self._state(x)
         out = []
-        radius = np.zeros(M.F)
-        for i, sh in M.shapes.items():
-            radius[i] = sh.radius
+        memo: dict = {}  # the same feature on the same frames and slices is evaluated once
         for obj in self.objectives:
             spec = FEATURES[obj.feature]
             fr = tuple(M.index[self.C._joint_aliases.get(f, f)] if obj.feature not in (FS.qItself,) else 0
                        for f in obj.frames)
-            data = dict(obj.data, radius=radius)
             s = obj.slices + 1
             coeffs = _coeffs(obj.order)
             phi = 0.0
             blocks = []
             for j, c in enumerate(coeffs):
                 sj = np.maximum(s - j, 0)
-                val, bl = spec.fn(Ctx(ks, sj, fr, data))
+                key = (obj.feature, fr, sj.tobytes(), id(obj.data) if obj.data else 0)
+                if key not in memo:
+                    memo[key] = spec.fn(Ctx(ks, sj, fr, obj.data))
+                val, bl = memo[key]
                 if obj.target is not None and j == 0 and obj.order == 0:
                     val = val - obj.target
                 phi = phi + c * val
                 for off, J in bl:
-                    blocks.append((sj + off, c * J))
+                    blocks.append((sj + off, c * J if c != 1.0 else J))
             if obj.order:
                 phi = phi / self.tau**obj.order
                 blocks = [(sl, J / self.tau**obj.order) for sl, J in blocks]
@@ -365,12 +365,25 @@ class KOMO:
             sc = obj.scale
             if sc.ndim == 2:
                 phi = phi @ sc.T
-                blocks = [(sl, np.einsum("rd,ndk->nrk", sc, J)) for sl, J in blocks]
+                blocks = [(sl, sc @ J) for sl, J in blocks]
             else:
                 phi = phi * sc
                 blocks = [(sl, J * sc[None, :, None]) for sl, J in blocks]
             out.append((phi, blocks))
         return out
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Variable bounds: the active joints' limits in every slice; stable DOFs are unbounded."""
+        M = self._compile()
+        lo, hi = [], []
+        for d in self.C.active_joint_frames():
+            if d.name in M.active_names:
+                lim = d.limits if d.limits is not None else np.tile([-np.inf, np.inf], (len(d.q), 1))
+                lo += list(lim[:, 0])
+                hi += list(lim[:, 1])
+        lo, hi = np.array(lo), np.array(hi)
+        return (np.concatenate([np.tile(lo, self.T), np.full(M.m, -np.inf)]),
+                np.concatenate([np.tile(hi, self.T), np.full(M.m, np.inf)]))
 
     def kinds(self) -> np.ndarray:
         return np.concatenate([np.full(len(o.slices) * o.rows, o.type.value) for o in self.objectives]) \
@@ -391,25 +404,28 @@ class KOMO:
         zcols = T * n + np.arange(M.m)
         for phi, blocks in res:
             N, rows = phi.shape
-            rid = row0 + np.arange(N * rows).reshape(N, rows)
             for sl, J in blocks:
                 valid = sl >= 1
                 if not valid.any():
                     continue
+                if dense:
+                    for i in np.flatnonzero(valid):
+                        a = row0 + i * rows
+                        c = (sl[i] - 1) * n
+                        Jd[a:a + rows, c:c + n] += J[i, :, :n]
+                        if M.m:
+                            Jd[a:a + rows, T * n:] += J[i, :, n:]
+                    continue
+                rid = row0 + np.arange(N * rows).reshape(N, rows)
                 Jv, rv, sv = J[valid], rid[valid], sl[valid] - 1
                 qcols = sv[:, None] * n + np.arange(n)[None]
-                if dense:
-                    Jd[rv[:, :, None], qcols[:, None, :]] += Jv[:, :, :n]
-                    if M.m:
-                        Jd[rv[:, :, None], zcols[None, None, :]] += Jv[:, :, n:]
-                else:
-                    rows_l.append(np.broadcast_to(rv[:, :, None], Jv[:, :, :n].shape).ravel())
-                    cols_l.append(np.broadcast_to(qcols[:, None, :], Jv[:, :, :n].shape).ravel())
-                    vals_l.append(Jv[:, :, :n].ravel())
-                    if M.m:
-                        rows_l.append(np.broadcast_to(rv[:, :, None], Jv[:, :, n:].shape).ravel())
-                        cols_l.append(np.broadcast_to(zcols[None, None, :], Jv[:, :, n:].shape).ravel())
-                        vals_l.append(Jv[:, :, n:].ravel())
+                rows_l.append(np.broadcast_to(rv[:, :, None], Jv[:, :, :n].shape).ravel())
+                cols_l.append(np.broadcast_to(qcols[:, None, :], Jv[:, :, :n].shape).ravel())
+                vals_l.append(Jv[:, :, :n].ravel())
+                if M.m:
+                    rows_l.append(np.broadcast_to(rv[:, :, None], Jv[:, :, n:].shape).ravel())
+                    cols_l.append(np.broadcast_to(zcols[None, None, :], Jv[:, :, n:].shape).ravel())
+                    vals_l.append(Jv[:, :, n:].ravel())
             row0 += N * rows
         if dense:
             return r, Jd
@@ -482,6 +498,7 @@ class _Problem:
     def __init__(self, komo: KOMO) -> None:
         self.komo = komo
         self.kinds = komo.kinds()
+        self.bounds = komo.bounds()
 
     def evaluate(self, x: np.ndarray):
         return self.komo.evaluate(x)

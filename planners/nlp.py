@@ -1,6 +1,7 @@
 """Our augmented-Lagrangian NLP solver with Gauss-Newton / Levenberg-Marquardt inner steps.
 
-Problem: minimize sum of squares ||r(x)||^2 subject to h(x) = 0 and g(x) <= 0, where a problem
+Problem: minimize sum of squares ||r(x)||^2 subject to h(x) = 0, g(x) <= 0 and variable bounds
+(joint limits; steps are projected onto them, as rai's solver does), where a problem
 object returns all rows stacked with their kinds (``SOS``, ``EQ``, ``INEQ``) and the Jacobian
 (dense, or scipy sparse for long trajectories). Inner steps solve
 ``(J^T W J + damping I) dx = -grad`` of the augmented Lagrangian; the normal matrix is banded
@@ -35,6 +36,7 @@ class SolverOptions:
         stop_evals: most evaluations overall.
         mu_init, mu_inc, mu_max: penalty weight, its growth per outer iteration, and cap.
         max_step: trust-region cap on a step's largest entry.
+        inner_rel_decrease: an inner loop also ends when a step lowers the merit by less than this fraction.
     """
 
     damping: float = 1e-1
@@ -42,10 +44,11 @@ class SolverOptions:
     lambda_max: float = 100.0
     stop_inners: int = 20
     stop_evals: int = 200
-    mu_init: float = 1.0
+    mu_init: float = 10.0
     mu_inc: float = 5.0
     mu_max: float = 1e4
     max_step: float = 0.5
+    inner_rel_decrease: float = 1e-2
 
 
 @dataclass
@@ -72,6 +75,7 @@ class SolverReturn:
 
 class Problem(Protocol):
     kinds: np.ndarray  # [rows] SOS / EQ / INEQ
+    bounds: tuple[np.ndarray, np.ndarray] | None  # variable bounds (steps are projected onto them)
 
     def evaluate(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray | scipy.sparse.spmatrix]: ...
 
@@ -124,7 +128,9 @@ def _normal_solve(J, w: np.ndarray, grad: np.ndarray, damping: float) -> np.ndar
 def solve(problem: Problem, x0: np.ndarray, options: SolverOptions = SolverOptions()) -> SolverReturn:
     """Minimize the problem from x0; never raises on infeasibility (``feasible`` says it)."""
     t0 = time.perf_counter()
-    x = np.array(x0, dtype=float)
+    bounds = getattr(problem, "bounds", None)
+    lo, hi = bounds if bounds is not None else (np.full(len(x0), -np.inf), np.full(len(x0), np.inf))
+    x = np.clip(np.array(x0, dtype=float), lo, hi)
     kinds = problem.kinds
     merit = _Merit(kinds, options)
     r, J = problem.evaluate(x)
@@ -135,15 +141,18 @@ def solve(problem: Problem, x0: np.ndarray, options: SolverOptions = SolverOptio
         # --- inner: damped Gauss-Newton on the augmented Lagrangian ---------------------
         F = merit.value(r)
         for _ in range(options.stop_inners):
+            F_prev = F
             w, b = merit.weights(r)
             grad = J.T @ (2 * w * r + b)
             step = _normal_solve(J, 2 * w, grad, damping)
             big = np.max(np.abs(step)) if step.size else 0.0
             if big > options.max_step:
                 step *= options.max_step / big
+            step = np.clip(x + step, lo, hi) - x  # projected onto the bounds
+            big = np.max(np.abs(step)) if step.size else 0.0
             accepted = False
             alpha = 1.0
-            while evals < options.stop_evals:
+            while evals < options.stop_evals and big > 0:
                 r_new, J_new = problem.evaluate(x + alpha * step)
                 evals += 1
                 F_new = merit.value(r_new)
@@ -157,6 +166,8 @@ def solve(problem: Problem, x0: np.ndarray, options: SolverOptions = SolverOptio
                 if alpha < 1e-3:
                     break
             if not accepted or alpha * big < options.stop_tolerance or evals >= options.stop_evals:
+                break
+            if F_prev - F < options.inner_rel_decrease * abs(F_prev):  # inexact inner solve: move on
                 break
         # --- outer: multipliers and penalty ------------------------------------------------
         h = r[merit.eq]
