@@ -232,6 +232,8 @@ class Frame:
         if q.shape != d.q.shape:
             raise InvalidArgumentError(f"joint state of {self.name!r} has {len(d.q)} values, got {q.tolist()}")
         d.q = q.copy()
+        for other in self._C._coupled.get(self.name, []):
+            self._C._frames[other].q = q.copy()
         return self
 
     # getters ---------------------------------------------------------------------------
@@ -284,6 +286,7 @@ class Config:
         self._frames: dict[str, FrameData] = {}
         self.collision_excludes: set[frozenset[str]] = set()  # pairs of frame names (links)
         self._joint_aliases: dict[str, str] = {}  # MJCF joint name -> frame name
+        self._coupled: dict[str, list[str]] = {}  # joint frame -> frames that mirror its state (gripper)
         self._version = 0
 
     # --- construction ------------------------------------------------------------------
@@ -496,7 +499,7 @@ def add_mjcf(C: Config, path: Path) -> None:
     mujoco.mj_forward(m, d)
     coupled = set()
     for e in range(m.neq):
-        if m.eq_type[e] == mujoco.mjtEq.mjEQ_JOINT:
+        if int(m.eq_type[e]) == int(mujoco.mjtEq.mjEQ_JOINT):
             coupled |= {int(m.eq_obj1id[e]), int(m.eq_obj2id[e])}
 
     def body_name(b: int) -> str:
@@ -581,6 +584,11 @@ def add_mjcf(C: Config, path: Path) -> None:
             f.quat = mat_to_quat(child_rot[b].T @ quat_to_mat(quat[i]))
             f.shape, f.size, f.contact = ST.marker, np.array([0.03]), 0
 
+    for e in range(m.neq):  # joint equalities: the second joint mirrors the first
+        if int(m.eq_type[e]) == int(mujoco.mjtEq.mjEQ_JOINT):
+            a, b = (body_name(int(m.jnt_bodyid[m.eq_obj1id[e]])), body_name(int(m.jnt_bodyid[m.eq_obj2id[e]])))
+            C._coupled.setdefault(a, []).append(b)
+            C._coupled.setdefault(b, []).append(a)
     for sig in m.exclude_signature:
         b1, b2 = int(sig) >> 16, int(sig) & 0xFFFF
         C.collision_excludes.add(frozenset((body_name(b1), body_name(b2))))

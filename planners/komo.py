@@ -89,7 +89,7 @@ class KOMO:
         """Take a copy of ``C``: its state is the prefix, its active joints the slice DOFs."""
         self.C = C.copy()
         self.enable_collisions = enable_collisions
-        self._invalidate()
+        self._invalidate(keep_path=False)
         return self
 
     def set_timing(self, phases: float, slices_per_phase: int, duration_per_phase: float, k_order: int) -> "KOMO":
@@ -102,7 +102,7 @@ class KOMO:
         if k_order not in (0, 1, 2):
             raise InvalidArgumentError(f"k_order {k_order}: expected 0, 1 or 2")
         self.K, self.S, self.duration, self.k_order = float(phases), int(slices_per_phase), float(duration_per_phase), k_order
-        self._invalidate()
+        self._invalidate(keep_path=False)
         return self
 
     @property
@@ -113,9 +113,11 @@ class KOMO:
     def tau(self) -> float:
         return self.duration / self.S
 
-    def _invalidate(self) -> None:
+    def _invalidate(self, keep_path: bool = True) -> None:
+        """Recompile before the next use; the current path (initialization) is kept where its layout allows."""
         self._model = None
-        self._x = None
+        if not keep_path:
+            self._x = None
 
     def time_to_slices(self, times: Sequence[float] | None) -> np.ndarray:
         """Slices an objective's times select (DESIGN.md's semantics)."""
@@ -213,12 +215,15 @@ class KOMO:
 
     def add_control_objective(self, times: Sequence[float] | None, order: int, scale: float = 1.0,
                               target: Sequence[float] | None = None) -> Objective | None:
-        """Squared cost on joint positions (order 0, homing to the prefix), velocities (1) or accelerations (2)."""
+        """Squared cost on joint positions (order 0, homing to the prefix), velocities (1) or accelerations (2).
+
+        The residual is scaled by sqrt(tau), so that the summed cost approximates a time integral
+        and does not grow with the number of slices."""
         if scale == 0:
             return None
         if order == 0 and target is None:
             target = self.C.get_joint_state()
-        return self.add_objective(times, FS.qItself, [], OT.sos, [scale], target, order)
+        return self.add_objective(times, FS.qItself, [], OT.sos, [scale * np.sqrt(self.tau)], target, order)
 
     def add_quaternion_norms(self) -> None:
         """No-op: free and ball joints are parameterized by rotation vectors, which need no norm constraint."""
@@ -255,9 +260,12 @@ class KOMO:
     # --- decision variables --------------------------------------------------------------
     def _compile(self) -> KinematicModel:
         if self._model is None:
-            self._model = KinematicModel(self.C, self.T, self.stable, self.switches)
-            if self._x is None:
-                self._x = np.concatenate([np.tile(self._model.q0, self.T), self._model.z0])
+            M = self._model = KinematicModel(self.C, self.T, self.stable, self.switches)
+            nq = self.T * M.n
+            if self._x is not None and len(self._x) >= nq:  # keep the path, take new stable DOFs' values
+                self._x = np.concatenate([self._x[:nq], self._x[nq:nq + M.m], M.z0[len(self._x) - nq:]])
+            if self._x is None or len(self._x) != nq + M.m:
+                self._x = np.concatenate([np.tile(M.q0, self.T), M.z0])
         return self._model
 
     @property

@@ -21,6 +21,7 @@ import scipy.sparse
 import scipy.sparse.linalg
 
 SOS, EQ, INEQ = 0, 1, 2
+TRACE = False  # print one line per outer iteration
 FEASIBILITY_TOLERANCE = 1e-3  # scaled |h| and g, as DESIGN.md defines feasibility
 
 
@@ -33,7 +34,7 @@ class SolverOptions:
         stop_tolerance: inner loop ends when the step's largest entry is below this.
         lambda_max: cap on the magnitude of Lagrange multipliers.
         stop_inners: most inner (Newton) steps per outer iteration.
-        stop_evals: most evaluations overall.
+        stop_evals: most evaluations overall; stop_outers: most outer (multiplier) iterations.
         mu_init, mu_inc, mu_max: penalty weight, its growth per outer iteration, and cap.
         max_step: trust-region cap on a step's largest entry.
         inner_rel_decrease: an inner loop also ends when a step lowers the merit by less than this fraction.
@@ -49,6 +50,7 @@ class SolverOptions:
     mu_max: float = 1e4
     max_step: float = 0.5
     inner_rel_decrease: float = 1e-2
+    stop_outers: int = 50
 
 
 @dataclass
@@ -137,8 +139,9 @@ def solve(problem: Problem, x0: np.ndarray, options: SolverOptions = SolverOptio
     evals = 1
     damping = options.damping
     prev_violation = np.inf
-    while True:
+    for _outer in range(options.stop_outers):
         # --- inner: damped Gauss-Newton on the augmented Lagrangian ---------------------
+        evals_before = evals
         F = merit.value(r)
         for _ in range(options.stop_inners):
             F_prev = F
@@ -173,8 +176,12 @@ def solve(problem: Problem, x0: np.ndarray, options: SolverOptions = SolverOptio
         h = r[merit.eq]
         g = r[merit.ineq]
         violation = max(np.max(np.abs(h), initial=0.0), np.max(g, initial=0.0))
+        if TRACE:
+            print(f"outer {_outer}: evals {evals} mu {merit.mu:g} violation {violation:.3g} F {F:.5g} damping {damping:.2g}")
         if violation <= FEASIBILITY_TOLERANCE or evals >= options.stop_evals:
             break
+        if evals == evals_before and merit.mu >= options.mu_max:
+            break  # no step is possible any more
         c = merit.eq | merit.ineq
         merit.lam[c] += 2 * merit.mu * r[c]
         merit.lam[merit.ineq] = np.maximum(merit.lam[merit.ineq], 0.0)

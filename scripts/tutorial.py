@@ -1,0 +1,298 @@
+#!/usr/bin/env python
+"""The seed tutorial (komo3_manipulation_tutorial), cell by cell, headless.
+
+For every cell: how many of its problems were feasible and the median solve time; a picture of
+one solution per cell goes to --out. Kinematic "execution" as in the seed (``play`` sets the
+Config's joint state); the physics versions of the integrated cells run through SimBot.
+
+    python scripts/tutorial.py [--out tutorial_out] [--seed 0] [--no-images]
+"""
+
+from __future__ import annotations
+
+import argparse
+import random
+import time
+from pathlib import Path
+
+import numpy as np
+
+from manip_env import scene_path
+from planners import JT, ST, Config
+from planners.features import FS
+from planners.komo import OT
+from planners.manipulation import ManipulationModelling
+
+GRIPPER, PALM, BOX, TABLE = "l_gripper", "l_palm", "box", "table"
+
+
+def seed_bias(limits: tuple[np.ndarray, np.ndarray], q_home: np.ndarray) -> np.ndarray:
+    """The seed's random bias, literally: lo + uniform(q_home.shape) % (hi - lo)."""
+    return limits[0] + np.random.uniform(q_home.shape) % (limits[1] - limits[0])
+
+
+class Cell:
+    def __init__(self, name: str, out: Path | None) -> None:
+        self.name, self.out = name, out
+        self.total = self.feasible = 0
+        self.times: list[float] = []
+        self.saved = False
+
+    def solve(self, man: ManipulationModelling) -> np.ndarray:
+        t = time.perf_counter()
+        path = man.solve()
+        self.times.append(time.perf_counter() - t)
+        self.total += 1
+        self.feasible += man.feasible
+        return path
+
+    def picture(self, C: Config) -> None:
+        if self.out is not None and not self.saved:
+            C.view(path=self.out / f"{self.name}.png")
+            self.saved = True
+
+    def line(self) -> str:
+        med = np.median(self.times) * 1e3 if self.times else float("nan")
+        return f"{self.name:34s} {self.feasible:3d}/{self.total:<3d} feasible, median solve {med:7.1f} ms"
+
+
+def base_config() -> Config:
+    C = Config()
+    C.add_file(scene_path("panda_single"))
+    C.add_frame("box").set_position([-0.25, 0.1, 1.0]).set_shape(ST.ssBox, size=[0.06, 0.06, 0.06, 0.005]) \
+        .set_color([1, 0.5, 0]).set_contact(1)
+    C.add_frame("capsule").set_shape(ST.capsule, [0.2, 0.02]).set_position([0.25, 0.1, 1.0]) \
+        .set_color([1, 0.5, 0]).set_contact(1)
+    return C
+
+
+def integrated_config() -> Config:
+    C = Config()
+    C.add_file(scene_path("panda_single"))
+    C.add_frame("box", "table").set_joint(JT.rigid).set_shape(ST.ssBox, [0.15, 0.06, 0.06, 0.005]) \
+        .set_relative_position([-0.0, 0.3 - 0.055, 0.095]).set_contact(1).set_mass(0.1)
+    C.add_frame("obstacle", "table").set_shape(ST.ssBox, [0.06, 0.15, 0.06, 0.005]).set_color([0.1]) \
+        .set_relative_position([-0.15, 0.3 - 0.055, 0.095]).set_contact(1)
+    if C.has_frame("panda_collCameraWrist"):  # rai's wrist-camera collision body; ours has none
+        C.del_frame("panda_collCameraWrist")
+    return C
+
+
+def run(out: Path | None) -> list[Cell]:
+    cells = []
+    # --- manipulation modelling ---------------------------------------------------------
+    C = base_config()
+    q_home = C.get_joint_state()
+    cell = Cell("grasp_top_box", out)
+    for orientation in ["xy", "xz", "yx", "yz", "zx", "zy"]:
+        man = ManipulationModelling()
+        man.setup_inverse_kinematics(C)
+        man.grasp_top_box(1.0, GRIPPER, BOX, orientation)
+        pose = cell.solve(man)
+        if man.feasible:
+            C.set_joint_state(pose[0])
+            cell.picture(C)
+    cells.append(cell)
+
+    C.set_joint_state(q_home)
+    limits = C.get_joint_limits()
+    cell = Cell("grasp_box", out)
+    for orientation in ["x", "y", "z"]:
+        for _ in range(10):
+            man = ManipulationModelling()
+            man.setup_inverse_kinematics(C)
+            man.bias(1.0, seed_bias(limits, q_home), 1e0)
+            man.grasp_box(1.0, GRIPPER, BOX, PALM, orientation, margin=0.02)
+            pose = cell.solve(man)
+            if man.feasible:
+                C.set_joint_state(pose[0])
+                cell.picture(C)
+                C.set_joint_state(q_home)
+    cells.append(cell)
+
+    cell = Cell("grasp_cylinder", out)
+    for _ in range(10):
+        man = ManipulationModelling()
+        man.setup_inverse_kinematics(C)
+        man.bias(1.0, seed_bias(limits, q_home), 1e0)
+        man.grasp_cylinder(1.0, GRIPPER, "capsule", PALM)
+        pose = cell.solve(man)
+        if man.feasible:
+            C.set_joint_state(pose[0])
+            cell.picture(C)
+            C.set_joint_state(q_home)
+    cells.append(cell)
+
+    cell = Cell("pick_and_place_waypoints", out)
+    for i in range(10):
+        grasp_ori = random.choice(["x", "y", "z"])
+        man = ManipulationModelling(f"pnp {i}")
+        man.setup_pick_and_place_waypoints(C, GRIPPER, BOX)
+        man.grasp_box(1.0, GRIPPER, BOX, PALM, grasp_ori)
+        man.place_box(2.0, BOX, TABLE, PALM, "z")
+        man.target_relative_xy_position(2.0, BOX, TABLE, [(i % 5) * 0.1 - 0.2, 0.2])
+        q = cell.solve(man)
+        if man.feasible:
+            C.set_joint_state(q[0])
+            C.attach(GRIPPER, BOX)
+            C.set_joint_state(q[1])
+            cell.picture(C)
+            C.attach(TABLE, BOX)
+            C.set_joint_state(q_home)
+    C.get_frame(BOX).set_position([-0.25, 0.1, 1.0])
+    cells.append(cell)
+
+    # --- path generation --------------------------------------------------------------------
+    C.set_joint_state(q_home)
+    ik_cell, cell = Cell("p2p: grasp IK", out), Cell("point_to_point_motion", out)
+    for _ in range(20):
+        orientation = random.choice(["x", "y", "z"])
+        man = ManipulationModelling()
+        man.setup_inverse_kinematics(C, accumulated_collisions=True)
+        man.grasp_box(1.0, GRIPPER, BOX, PALM, orientation)
+        pose = ik_cell.solve(man)
+        if not man.feasible:
+            continue
+        man = ManipulationModelling()
+        man.setup_point_to_point_motion(C, pose[0])
+        man.retract([0.0, 0.2], GRIPPER)
+        path = cell.solve(man)
+        if man.feasible:
+            C.set_joint_state(path[-1])
+            cell.picture(C)
+            C.set_joint_state(q_home)
+    cells += [ik_cell, cell]
+
+    # --- integrated examples ------------------------------------------------------------------
+    C = integrated_config()
+    q_home = C.get_joint_state()
+    wp, m2, m3 = Cell("obstacle pnp: waypoints", out), Cell("obstacle pnp: motion to grasp", out), \
+        Cell("obstacle pnp: motion to place", out)
+    C.get_frame(BOX).set_relative_position([-0.0, 0.3 - 0.055, 0.095]).set_relative_quaternion([1.0, 0, 0, 0])
+    for i in range(7):
+        place_position = [(i % 3) * 0.3 - 0.3, 0.2]
+        place_orientation = [-(i % 2), ((i + 1) % 2), 0.0]
+        M = ManipulationModelling(f"placement {i}")
+        M.setup_pick_and_place_waypoints(C, GRIPPER, BOX, homing_scale=1e-1, joint_limits=False)
+        M.grasp_top_box(1.0, GRIPPER, BOX, "yz")
+        M.place_box(2.0, BOX, TABLE, PALM, "z")
+        M.target_relative_xy_position(2.0, BOX, TABLE, place_position)
+        M.target_x_orientation(2.0, BOX, place_orientation)
+        wp.solve(M)
+        if not M.feasible:
+            continue
+        M2 = M.sub_motion(0)
+        M2.retract([0.0, 0.2], GRIPPER)
+        M2.approach([0.8, 1.0], GRIPPER)
+        m2.solve(M2)
+        if not M2.feasible:
+            continue
+        M3 = M.sub_motion(1)
+        M3.no_collisions([], [TABLE, BOX])
+        M3.no_collisions([], [BOX, "obstacle"])
+        M3.bias(0.5, q_home, 1e0)
+        m3.solve(M3)
+        if not M3.feasible:
+            continue
+        M2.play(C)
+        C.attach(GRIPPER, BOX)
+        M3.play(C)
+        C.attach(TABLE, BOX)
+        m3.picture(C)
+    cells += [wp, m2, m3]
+
+    C.del_frame("obstacle")
+    C.set_joint_state(q_home)
+    wp, m2, m3 = Cell("endless pnp: waypoints", out), Cell("endless pnp: motion to grasp", out), \
+        Cell("endless pnp: motion to place", out)
+    for _ in range(20):
+        grasp_direction = random.choice(["y", "z"])  # 'x' not possible: box too large
+        place_direction = random.choice(["x", "y", "z", "xNeg", "yNeg", "zNeg"])
+        M = ManipulationModelling(f"grasp {grasp_direction} place {place_direction}")
+        M.setup_pick_and_place_waypoints(C, GRIPPER, BOX, homing_scale=1e-1)
+        M.grasp_box(1.0, GRIPPER, BOX, PALM, grasp_direction)
+        M.place_box(2.0, BOX, TABLE, PALM, place_direction)
+        M.no_collisions([], [PALM, TABLE])
+        M.target_relative_xy_position(2.0, BOX, TABLE, [0.2, 0.3])
+        wp.solve(M)
+        if not M.feasible:
+            continue
+        M2 = M.sub_motion(0)
+        M2.no_collisions([0.3, 0.7], [PALM, BOX], margin=0.05)
+        M2.retract([0.0, 0.2], GRIPPER)
+        M2.approach([0.8, 1.0], GRIPPER)
+        m2.solve(M2)
+        if not M2.feasible:
+            continue
+        M3 = M.sub_motion(1)
+        M3.no_collisions([], [TABLE, BOX])
+        m3.solve(M3)
+        if not M3.feasible:
+            continue
+        M2.play(C)
+        C.attach(GRIPPER, BOX)
+        M3.play(C)
+        C.attach(TABLE, BOX)
+        m3.picture(C)
+    cells += [wp, m2, m3]
+
+    C.get_frame("l_panda_finger_joint1").set_joint_state(np.array([0.0]))
+    C.get_frame(BOX).set_relative_position([-0.0, 0.3 - 0.055, 0.095]).set_relative_quaternion([1.0, 0, 0, 0])
+    wp, m1, m2 = Cell("push: waypoints", out), Cell("push: motion to push start", out), \
+        Cell("push: pushing motion", out)
+    for i in range(30):
+        M = ManipulationModelling(f"push {i}")
+        M.setup_pick_and_place_waypoints(C, GRIPPER, BOX, 1e-1, accumulated_collisions=False)
+        push_start = M.straight_push([1.0, 2.0], BOX, GRIPPER, TABLE)
+        M.komo.add_objective([2.0], FS.position, [BOX], OT.eq, 1e1 * np.array([[1, 0, 0], [0, 1, 0]]),
+                             0.4 * np.random.rand(3) - 0.2 + np.array([0.0, 0.3, 0.0]))
+        wp.solve(M)
+        if not M.feasible:
+            continue
+        M1 = M.sub_motion(0, accumulated_collisions=False)
+        M1.retract_push([0.0, 0.15], GRIPPER, 0.03)
+        M1.approach_push([0.85, 1.0], GRIPPER, 0.03)
+        M1.no_collisions([0.15, 0.85], [BOX, "l_finger1_coll"], 0.02)
+        M1.no_collisions([0.15, 0.85], [BOX, "l_finger2_coll"], 0.02)
+        M1.no_collisions([0.15, 0.85], [BOX, "l_palm"], 0.02)
+        M1.no_collisions([], [TABLE, "l_finger1_coll"], 0.0)
+        M1.no_collisions([], [TABLE, "l_finger2_coll"], 0.0)
+        m1.solve(M1)
+        if not M1.feasible:
+            continue
+        M2 = M.sub_motion(1, accumulated_collisions=False)
+        M2.komo.add_objective([], FS.positionRel, [GRIPPER, push_start], OT.eq, 1e1 * np.array([[1, 0, 0], [0, 0, 1]]))
+        m2.solve(M2)
+        if not M2.feasible:
+            continue
+        M1.play(C, 1.0)
+        C.attach(GRIPPER, BOX)
+        M2.play(C, 1.0)
+        C.attach(TABLE, BOX)
+        m2.picture(C)
+    cells += [wp, m1, m2]
+    return cells
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--out", type=Path, default=Path("tutorial_out"))
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--no-images", action="store_true")
+    args = ap.parse_args()
+    random.seed(args.seed)
+    np.random.seed(args.seed)
+    out = None if args.no_images else args.out
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+    t = time.perf_counter()
+    cells = run(out)
+    print(f"\nseed tutorial, seed {args.seed} ({time.perf_counter() - t:.1f} s):")
+    for cell in cells:
+        print("  " + cell.line())
+    if out is not None:
+        print(f"pictures: {out}/")
+
+
+if __name__ == "__main__":
+    main()
