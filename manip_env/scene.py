@@ -175,3 +175,29 @@ def scene_path(name: str) -> Path:
         tmp.write_text(xml)
         tmp.replace(path)
     return path
+
+
+def penetrations(q: np.ndarray, objects: tuple[ObjectSpec, ...] = (), obstacles: tuple[ObjectSpec, ...] = (),
+                 gripper_width: float = robot.GRIPPER_WIDTH_MAX, tolerance: float = 0.001) -> list[tuple[str, str, float]]:
+    """Contacts deeper than ``tolerance`` [m] between the robot and anything else, in MuJoCo itself,
+    with the arm at ``q`` and objects at the poses of their specs (an independent check of plans).
+
+    Returns (robot geom, other geom, depth [m]) for each offending contact.
+    """
+    import mujoco
+
+    m = mujoco.MjModel.from_xml_string(scene_xml(SceneSpec(objects=tuple(objects), obstacles=tuple(obstacles),
+                                                           cameras=False)))
+    d = mujoco.MjData(m)
+    mujoco.mj_resetDataKeyframe(m, d, m.key("home").id)
+    d.qpos[:7] = q
+    d.qpos[7:9] = gripper_width / 2
+    mujoco.mj_forward(m, d)
+    base = m.body("panda_base").id
+    is_robot = m.body_rootid[m.geom_bodyid] == base
+    out = []
+    for c in d.contact[:d.ncon]:
+        if c.dist < -tolerance and is_robot[c.geom1] != is_robot[c.geom2]:
+            g_r, g_o = (c.geom1, c.geom2) if is_robot[c.geom1] else (c.geom2, c.geom1)
+            out.append((m.geom(g_r).name or f"geom{g_r}", m.geom(g_o).name or f"geom{g_o}", float(-c.dist)))
+    return out

@@ -954,6 +954,8 @@ def _collision_shapes(frames: list[FrameData]) -> dict[int, _Shape]:
                             float(np.hypot(s[0] / 2, s[1])))
         elif d.shape == ST.sphere:
             out[i] = _Shape(coal.Sphere(float(s[0])), 0.0, float(s[0]))
+        elif d.shape == ST.marker:  # a point: distances to markers are distances to their origin
+            out[i] = _Shape(coal.Sphere(1e-6), 0.0, 1e-6)
     return out
 
 

@@ -16,7 +16,7 @@ from typing import Sequence
 import numpy as np
 import scipy.sparse
 
-from planners.config import (JOINT_DOFS, JT, Config, KinematicModel, joint_transform, mat_to_quat,
+from planners.config import (JOINT_DOFS, JT, ST, Config, KinematicModel, joint_transform, mat_to_quat,
                              quat_to_mat)
 from planners.errors import InvalidArgumentError, NoDecisionVariablesError, UnknownNameError
 from planners.features import FEATURES, FS, Ctx
@@ -158,8 +158,8 @@ class KOMO:
             self.C._frame_data(f)
         if spec.needs_shapes:
             for f in frames:
-                if self.C._frame_data(f).shape is None:
-                    shaped = [d.name for d in self.C.frames() if d.shape is not None]
+                if self.C._frame_data(f).shape in (None, ST.mesh):
+                    shaped = [d.name for d in self.C.frames() if d.shape not in (None, ST.mesh)]
                     raise UnknownNameError(f"shape frame for {feature.name}", f, shaped)
         if order not in (0, 1, 2):
             raise InvalidArgumentError(f"order {order}: expected 0, 1 or 2")

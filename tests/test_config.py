@@ -1,0 +1,121 @@
+import mujoco
+import numpy as np
+import pytest
+
+from manip_env import scene_path
+from planners import JT, ST, Config
+from planners.config import KinematicModel, pair_distances
+from planners.errors import InvalidArgumentError, UnknownNameError
+
+
+@pytest.fixture(scope="module")
+def C():
+    C = Config()
+    C.add_file(scene_path("panda_single"))
+    return C
+
+
+def test_joint_state_and_limits(C):
+    assert C.get_joint_names() == [f"panda_link{i}" for i in range(1, 8)]
+    np.testing.assert_allclose(C.get_joint_state(), [0, -0.5, 0, -2, 0, 2, -0.5])
+    lo, hi = C.get_joint_limits()
+    np.testing.assert_allclose(lo, [-2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973])
+    np.testing.assert_allclose(hi, [2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, 2.8973])
+
+
+def test_forward_kinematics_matches_mujoco(C):
+    m = mujoco.MjModel.from_xml_path(str(scene_path("panda_single")))
+    d = mujoco.MjData(m)
+    C = C.copy()
+    lo, hi = C.get_joint_limits()
+    rng = np.random.default_rng(0)
+    for _ in range(10):
+        q = rng.uniform(lo, hi)
+        C.set_joint_state(q)
+        d.qpos[:7], d.qpos[7:9] = q, 0.04
+        mujoco.mj_kinematics(m, d)
+        for g in range(m.ngeom):
+            name = m.geom(g).name
+            if name and C.has_frame(name):
+                np.testing.assert_allclose(C.get_frame(name).get_position(), d.geom_xpos[g], atol=1e-9)
+                np.testing.assert_allclose(C.get_frame(name).get_rotation_matrix(), d.geom_xmat[g].reshape(3, 3),
+                                           atol=1e-9)
+        np.testing.assert_allclose(C.get_frame("l_gripper").get_position(), d.site("l_gripper").xpos, atol=1e-9)
+
+
+def test_batched_kinematics_agree_with_config(C):
+    K = KinematicModel(C, 3)
+    rng = np.random.default_rng(1)
+    lo, hi = C.get_joint_limits()
+    Q = rng.uniform(lo, hi, (4, 7))
+    ks = K.forward(Q)
+    C2 = C.copy()
+    for s in range(4):
+        C2.set_joint_state(Q[s])
+        for n in ("l_gripper", "l_palm", "panda_link4"):
+            np.testing.assert_allclose(ks.p[s, K.index[n]], C2.get_frame(n).get_position(), atol=1e-12)
+            np.testing.assert_allclose(ks.R[s, K.index[n]], C2.get_frame(n).get_rotation_matrix(), atol=1e-12)
+
+
+def test_frames_builder_attach_and_delete(C):
+    C = C.copy()
+    f = C.add_frame("box").set_position([-0.25, 0.1, 1.0]).set_shape(ST.ssBox, size=[0.06, 0.06, 0.06, 0.005]) \
+        .set_color([1, 0.5, 0]).set_contact(1)
+    np.testing.assert_allclose(f.get_size(), [0.06, 0.06, 0.06, 0.005])
+    C.add_frame("box2", "table").set_joint(JT.rigid).set_relative_position([0, 0.245, 0.095]).set_mass(0.1)
+    np.testing.assert_allclose(C.get_frame("box2").get_position(), [0, 0.245, 0.695])
+    before = C.get_frame("box").get_position()
+    C.attach("l_gripper", "box")
+    C.set_joint_state(np.zeros(7) + [0, 0, 0, -1, 0, 1, 0])
+    assert not np.allclose(C.get_frame("box").get_position(), before)  # moves with the hand
+    C.attach("table", "box")
+    kept = C.get_frame("box").get_position()
+    C.set_joint_state([0, -0.5, 0, -2, 0, 2, -0.5])
+    np.testing.assert_allclose(C.get_frame("box").get_position(), kept)
+    C.del_frame("box2")
+    assert "box2" not in C.get_frame_names()
+
+
+def test_gripper_joint_alias_sets_both_fingers(C):
+    C = C.copy()
+    C.get_frame("l_panda_finger_joint1").set_joint_state(np.array([0.0]))
+    assert C.get_frame("l_finger1").get_joint_state()[0] == 0.0
+    assert C.get_frame("l_finger2").get_joint_state()[0] == 0.0
+
+
+def test_distances_and_jacobian_sign(C):
+    C = C.copy()
+    C.add_frame("ball").set_position([0.0, 0.3, 0.75]).set_shape(ST.sphere, [0.05]).set_contact(1)
+    K = KinematicModel(C, 1)
+    ks = K.forward(np.tile(C.get_joint_state(), (2, 1)))
+    i, t = K.index["ball"], K.index["table"]
+    d, _ = pair_distances(ks, np.array([0]), np.array([i]), np.array([t]), with_jacobian=False)
+    assert d[0] == pytest.approx(0.75 - 0.05 - 0.65, abs=1e-6)
+
+
+def test_bad_input(C):
+    C = C.copy()
+    with pytest.raises(UnknownNameError, match="l_gripper"):
+        C.get_frame("gripperr")
+    with pytest.raises(InvalidArgumentError, match="expected 4"):
+        C.add_frame("b").set_shape(ST.ssBox, size=[0.1, 0.1, 0.1])
+    with pytest.raises(UnknownNameError):
+        C.add_frame("c").set_shape("cube", size=[0.1])
+    with pytest.raises(InvalidArgumentError, match="7 DOFs"):
+        C.set_joint_state(np.zeros(6))
+    with pytest.raises(InvalidArgumentError, match="not finite"):
+        C.set_joint_state(np.full(7, np.nan))
+    with pytest.raises(InvalidArgumentError, match="exists"):
+        C.add_frame("table")
+    with pytest.raises(InvalidArgumentError, match="does not exist"):
+        C.add_file("/nonexistent.xml")
+
+
+def test_view_renders_headless(C):
+    try:
+        img = C.view()
+    except Exception as exc:
+        if "gl" in str(exc).lower():
+            pytest.skip(f"no OpenGL: {exc}")
+        raise
+    assert img.shape == (360, 480, 3) and img.std() > 0

@@ -1,0 +1,78 @@
+"""Finite-difference checks of every feature's Jacobian over random configurations."""
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from manip_env import scene_path
+from planners import FS, JT, KOMO, OT, ST, Config
+
+C0 = Config()
+C0.add_file(scene_path("panda_single"))
+C0.add_frame("box").set_position([-0.25, 0.3, 0.8]).set_shape(ST.ssBox, size=[0.06, 0.06, 0.06, 0.005]).set_contact(1)
+C0.add_frame("cyl").set_position([0.1, 0.3, 0.7]).set_shape(ST.cylinder, size=[0.1, 0.03]).set_contact(1)
+C0.add_frame("cam").set_position([0.0, 1.0, 1.5]).set_quaternion([0.0, 0.0, 0.7071, 0.7071])
+
+PAIR = ["l_gripper", "panda_link3"]
+CASES = [(f, ["l_gripper"], 0) for f in (FS.position, FS.quaternion, FS.vectorX, FS.vectorY, FS.vectorZ)] + \
+    [(f, PAIR, 0) for f in (FS.positionDiff, FS.positionRel, FS.quaternionDiff, FS.quaternionRel, FS.poseRel,
+                            FS.vectorXDiff, FS.vectorYDiff, FS.vectorZDiff, FS.planarMotion, FS.AlignYWithDiff)] + \
+    [(FS[f"scalarProduct{a}{b}"], PAIR, 0) for a in "XYZ" for b in "XYZ"] + \
+    [(FS.cameraLookAt, ["cam", "l_gripper"], 0), (FS.qItself, [], 0), (FS.qItself, [], 1), (FS.qItself, [], 2),
+     (FS.qItself, ["panda_joint2"], 0), (FS.positionRel, ["l_gripper", "box"], 1), (FS.jointLimits, [], 0),
+     (FS.distance, ["l_palm", "box"], 0), (FS.negDistance, ["panda_link3_coll", "table"], 0),
+     (FS.distance, ["l_finger1_coll", "cyl"], 0), (FS.accumulatedCollisions, [], 0)]
+
+
+def jacobian_error(feature, frames, order, x_seed, stable=False, config=C0):
+    komo = KOMO()
+    komo.set_config(config)
+    komo.set_timing(3, 1, 1.0, 2)
+    if stable:
+        komo.add_frame_dof("grasp", "l_gripper", JT.free, True, init_name="box")
+        komo.add_rigid_switch(2.0, ["grasp", "box"])
+    komo.add_objective([], feature, frames, OT.eq, [1.0], None, order)
+    M = komo._compile()
+    rng = np.random.default_rng(x_seed)
+    lo, hi = config.get_joint_limits()
+    x = np.concatenate([(rng.uniform(lo, hi, (3, 7)) * 0.6).ravel(), rng.normal(size=M.m) * 0.1])
+    r, J = komo.evaluate(x)
+    J = J.toarray() if hasattr(J, "toarray") else J
+    Jn = np.zeros_like(J)
+    eps = 1e-6
+    for i in range(len(x)):
+        dx = np.zeros_like(x)
+        dx[i] = eps
+        Jn[:, i] = (komo.evaluate(x + dx)[0] - komo.evaluate(x - dx)[0]) / (2 * eps)
+    return np.abs(J - Jn).max(), r
+
+
+@pytest.mark.parametrize("feature, frames, order", CASES, ids=lambda v: getattr(v, "name", str(v)))
+@settings(max_examples=4, deadline=None)
+@given(seed=st.integers(0, 10_000))
+def test_feature_jacobian(feature, frames, order, seed):
+    err, _ = jacobian_error(feature, frames, order, seed)
+    tol = 5e-4 if "cyl" in frames else 1e-5  # GJK on cylinders is only accurate to ~1e-5 m
+    assert err < tol
+
+
+@pytest.mark.parametrize("feature, frames", [(FS.positionRel, ["box", "l_gripper"]), (FS.poseRel, ["box", "table"]),
+                                             (FS.distance, ["box", "table"]), (FS.accumulatedCollisions, [])])
+def test_jacobian_with_stable_frame_and_switch(feature, frames):
+    err, _ = jacobian_error(feature, frames, 0, 3, stable=True)
+    assert err < 1e-5
+
+
+def test_accumulated_collisions_jacobian_in_contact():
+    C = C0.copy()
+    C.add_frame("wall").set_position([0.0, 0.28, 1.27]).set_shape(ST.box, [0.3, 0.04, 0.3]).set_contact(1)
+    komo = KOMO()
+    komo.set_config(C)
+    komo.set_timing(1, 1, 1.0, 0)
+    komo.add_objective([], FS.accumulatedCollisions, [], OT.eq)
+    x = C.get_joint_state()
+    r, J = komo.evaluate(x)
+    assert r[0] > 0.01  # the hand is inside the wall
+    Jn = np.array([(komo.evaluate(x + e * 1e-6)[0] - komo.evaluate(x - e * 1e-6)[0]) / 2e-6 for e in np.eye(7)]).T
+    np.testing.assert_allclose(J, Jn, atol=1e-5)

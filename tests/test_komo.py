@@ -1,0 +1,110 @@
+import numpy as np
+import pytest
+
+from manip_env import scene_path
+from planners import FS, JT, KOMO, OT, ST, Config
+from planners.errors import InvalidArgumentError, NoDecisionVariablesError, UnknownNameError
+
+
+@pytest.fixture(scope="module")
+def C():
+    C = Config()
+    C.add_file(scene_path("panda_single"))
+    C.add_frame("box").set_position([-0.25, 0.1, 1.0]).set_shape(ST.ssBox, size=[0.06, 0.06, 0.06, 0.005]) \
+        .set_contact(1)
+    return C
+
+
+def komo(C, K=2.0, S=1, k=1):
+    k_ = KOMO()
+    k_.set_config(C)
+    k_.set_timing(K, S, 1.0, k)
+    return k_
+
+
+@pytest.mark.parametrize("K, S, times, expected", [
+    (2, 1, [1.0], [0]), (2, 1, [2.0], [1]), (2, 1, [], [0, 1]), (2, 1, [0.8, 1.0], [0]),
+    (1, 50, [0.0, 0.2], list(range(10))), (1, 50, [0.8, 1.0], list(range(39, 50))), (1, 50, [1.0], [49]),
+    (3, 4, [1.0, 2.0], [3, 4, 5, 6, 7]), (3, 4, [2.0, -1], list(range(7, 12))),
+])
+def test_time_to_slices(C, K, S, times, expected):
+    assert komo(C, K, S).time_to_slices(times).tolist() == expected
+
+
+def test_times_outside_phases_rejected(C):
+    with pytest.raises(InvalidArgumentError, match="outside"):
+        komo(C).time_to_slices([2.5])
+
+
+def test_order_semantics_use_prefix(C):
+    k = komo(C, 2, 1, 2)
+    k.add_objective([1.0], FS.qItself, [], OT.sos, [1.0], None, 1)
+    q0 = C.get_joint_state()
+    x = np.concatenate([q0 + 0.1, q0 + 0.3])
+    r, _ = k.evaluate(x)
+    np.testing.assert_allclose(r, 0.1)  # slice 0 minus the prefix, over tau = 1
+
+
+def test_matrix_scale_and_target(C):
+    k = komo(C, 1, 1, 0)
+    o = k.add_objective([], FS.position, ["l_gripper"], OT.eq, 2 * np.array([[1.0, 0, 0], [0, 1.0, 0]]), [0, 0.2, 0])
+    r, J = k.evaluate(k._compile() and k._x)
+    p = C.get_frame("l_gripper").get_position()
+    np.testing.assert_allclose(r, 2 * (p[:2] - [0, 0.2]), atol=1e-12)
+    assert o.rows == 2 and J.shape == (2, 7)
+
+
+@pytest.mark.parametrize("call, error, match", [
+    (lambda k: k.add_objective([], FS.position, ["nope"], OT.eq), UnknownNameError, "l_gripper"),
+    (lambda k: k.add_objective([], "position", ["l_gripper"], OT.eq), UnknownNameError, "positionRel"),
+    (lambda k: k.add_objective([], FS.position, ["l_gripper"], "eq"), UnknownNameError, "ineq"),
+    (lambda k: k.add_objective([], FS.position, ["l_gripper", "box"], OT.eq), InvalidArgumentError, "takes 1"),
+    (lambda k: k.add_objective([], FS.position, ["l_gripper"], OT.eq, [1, 2]), InvalidArgumentError, "dimension 3"),
+    (lambda k: k.add_objective([], FS.position, ["l_gripper"], OT.eq, np.ones((2, 4))), InvalidArgumentError, "matrix"),
+    (lambda k: k.add_objective([], FS.position, ["l_gripper"], OT.eq, [1], [np.nan, 0, 0]), InvalidArgumentError,
+     "not finite"),
+    (lambda k: k.add_objective([], FS.position, ["l_gripper"], OT.eq, [1], [0, 0]), InvalidArgumentError, "has 3"),
+    (lambda k: k.add_objective([], FS.position, ["l_gripper"], OT.eq, [np.inf]), InvalidArgumentError, "not finite"),
+    (lambda k: k.add_objective([], FS.distance, ["l_palm", "panda_link3"], OT.ineq), UnknownNameError, "shape"),
+    (lambda k: k.add_objective([], FS.qItself, ["table"], OT.eq), UnknownNameError, "active joint"),
+    (lambda k: k.set_timing(1, 0, 1.0, 1), InvalidArgumentError, "slices_per_phase"),
+    (lambda k: k.set_timing(1, 1, 1.0, 3), InvalidArgumentError, "k_order"),
+])
+def test_bad_input_fails_at_construction(C, call, error, match):
+    with pytest.raises(error, match=match):
+        call(komo(C))
+
+
+def test_no_decision_variables():
+    C = Config()
+    C.add_frame("a").set_shape(ST.sphere, [0.1])
+    k = komo(C, 1, 1, 0)
+    k.add_objective([], FS.position, ["a"], OT.sos)
+    with pytest.raises(NoDecisionVariablesError):
+        k.solve()
+
+
+def test_infeasible_solve_reports_instead_of_raising(C):
+    k = komo(C, 1, 1, 0)
+    k.add_objective([], FS.position, ["l_gripper"], OT.eq, [1e1], [3.0, 0, 1.0])  # out of reach
+    k.solve()
+    assert not k.ret.feasible
+    report = k.report()
+    assert report[0]["name"].startswith("position['l_gripper']") and report[0]["violation"] > 1
+
+
+def test_stable_frame_and_switch_sub_problem(C):
+    k = komo(C, 2, 1, 1)
+    k.add_frame_dof("obj_grasp", "l_gripper", JT.free, True, init_name="box")
+    k.add_rigid_switch(1.0, ["obj_grasp", "box"])
+    k.add_objective([1.0], FS.positionDiff, ["l_gripper", "box"], OT.eq, [1e1])
+    k.add_objective([2.0], FS.position, ["box"], OT.eq, [1e1], [0.1, 0.3, 0.9])
+    k.add_control_objective([], 1, 1e-1)
+    k.solve()
+    assert k.ret.feasible
+    assert k.get_path().shape == (2, 7) and k._compile().m == 6
+    C1, q0, q1 = k.get_sub_problem(1)
+    C1.set_joint_state(q1)
+    np.testing.assert_allclose(C1.get_frame("box").get_position(), [0.1, 0.3, 0.9], atol=2e-4)
+    C0, _, _ = k.get_sub_problem(0)
+    np.testing.assert_allclose(C0.get_frame("box").get_position(), [-0.25, 0.1, 1.0], atol=1e-9)
