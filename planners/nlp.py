@@ -104,7 +104,7 @@ class _Merit:
         return w, b
 
 
-def _normal_solve(J, w: np.ndarray, grad: np.ndarray, damping: float) -> np.ndarray:
+def _normal_solve(J, w: np.ndarray, grad: np.ndarray, damping: float | np.ndarray) -> np.ndarray:
     n = grad.shape[0]
     if not scipy.sparse.issparse(J):
         H = (J.T * w) @ J
@@ -114,7 +114,7 @@ def _normal_solve(J, w: np.ndarray, grad: np.ndarray, damping: float) -> np.ndar
         except (np.linalg.LinAlgError, ValueError):
             return np.linalg.lstsq(H, -grad, rcond=None)[0]
     H = (J.T.multiply(w) @ J).tocsr() if hasattr(J.T, "multiply") else (J.T @ scipy.sparse.diags(w) @ J)
-    H = (H + damping * scipy.sparse.identity(n, format="csr")).tocoo()
+    H = (H + scipy.sparse.diags(np.broadcast_to(damping, (n,)).astype(float), format="csr")).tocoo()
     upper = H.col >= H.row
     u = int(np.max(H.col[upper] - H.row[upper])) if upper.any() else 0
     if u < n // 4:  # banded: trajectories without stable DOFs
@@ -147,7 +147,9 @@ def solve(problem: Problem, x0: np.ndarray, options: SolverOptions = SolverOptio
             F_prev = F
             w, b = merit.weights(r)
             grad = J.T @ (2 * w * r + b)
-            step = _normal_solve(J, 2 * w, grad, damping)
+            # projected Newton: variables at a bound that the gradient pushes outward stay fixed
+            fixed = ((x <= lo + 1e-9) & (grad > 0)) | ((x >= hi - 1e-9) & (grad < 0))
+            step = _normal_solve(J, 2 * w, np.where(fixed, 0.0, grad), damping + 1e12 * fixed)
             big = np.max(np.abs(step)) if step.size else 0.0
             if big > options.max_step:
                 step *= options.max_step / big
