@@ -83,6 +83,7 @@ class KOMO:
         self._model: KinematicModel | None = None
         self._x: np.ndarray | None = None
         self.ret: SolverReturn | None = None
+        self.fixed_end: np.ndarray | None = None  # a configuration the last slice is held at
 
     # --- setup -------------------------------------------------------------------------
     def set_config(self, C: Config, enable_collisions: bool = True) -> "KOMO":
@@ -249,13 +250,17 @@ class KOMO:
         return f
 
     def add_rigid_switch(self, time: float, frames: Sequence[str]) -> None:
-        """From ``time`` on, ``frames[1]`` is attached to ``frames[0]`` with zero relative transform."""
+        """From ``time`` on, ``frames[1]`` is attached to ``frames[0]`` with zero relative transform;
+        at ``time`` it does not move (its pose equals the previous slice's: the grasp happens in place)."""
         if len(frames) != 2:
             raise InvalidArgumentError(f"a rigid switch takes [parent, child], got {list(frames)}")
         for f in frames:
             self.C._frame_data(f)
         self.switches.append((int(self.time_to_slices([time])[0]), frames[0], frames[1]))
         self._invalidate()
+        # no jump at the switch: the child's world pose at the switch slice equals the slice before
+        for feature in (FS.position, FS.vectorX, FS.vectorZ):
+            self.add_objective([time], feature, [frames[1]], OT.eq, [1e1], None, 1)
 
     # --- decision variables --------------------------------------------------------------
     def _compile(self) -> KinematicModel:
@@ -350,7 +355,10 @@ class KOMO:
             spec = FEATURES[obj.feature]
             fr = tuple(M.index[self.C._joint_aliases.get(f, f)] if obj.feature not in (FS.qItself,) else 0
                        for f in obj.frames)
-            s = obj.slices + 1
+            s = self._eval_slices(obj) + 1
+            if len(s) == 0:
+                out.append((np.zeros((0, obj.rows)), []))
+                continue
             coeffs = _coeffs(obj.order)
             phi = 0.0
             blocks = []
@@ -390,11 +398,28 @@ class KOMO:
                 lo += list(lim[:, 0])
                 hi += list(lim[:, 1])
         lo, hi = np.array(lo), np.array(hi)
-        return (np.concatenate([np.tile(lo, self.T), np.full(M.m, -np.inf)]),
-                np.concatenate([np.tile(hi, self.T), np.full(M.m, np.inf)]))
+        lo, hi = np.tile(lo, self.T), np.tile(hi, self.T)
+        if self.fixed_end is not None:
+            lo[-M.n:] = hi[-M.n:] = self.fixed_end
+        return (np.concatenate([lo, np.full(M.m, -np.inf)]), np.concatenate([hi, np.full(M.m, np.inf)]))
+
+    def fix_end(self, q: Sequence[float]) -> None:
+        """Hold the last slice at q: a boundary condition like the prefix. Order-0 objectives are
+        not evaluated there (it is constant); finite differences reaching into it are."""
+        M = self._compile()
+        q = np.asarray(q, dtype=float).reshape(-1)
+        if q.shape != (M.n,):
+            raise InvalidArgumentError(f"end configuration has {q.size} values; the problem has {M.n} DOFs")
+        self.fixed_end = q.copy()
+        self._x[(self.T - 1) * M.n:self.T * M.n] = q
+
+    def _eval_slices(self, obj: Objective) -> np.ndarray:
+        if self.fixed_end is not None and obj.order == 0:
+            return obj.slices[obj.slices < self.T - 1]
+        return obj.slices
 
     def kinds(self) -> np.ndarray:
-        return np.concatenate([np.full(len(o.slices) * o.rows, o.type.value) for o in self.objectives]) \
+        return np.concatenate([np.full(len(self._eval_slices(o)) * o.rows, o.type.value) for o in self.objectives]) \
             if self.objectives else np.zeros(0, dtype=int)
 
     def evaluate(self, x: np.ndarray):

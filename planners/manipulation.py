@@ -101,13 +101,19 @@ class ManipulationModelling:
 
     def setup_point_to_point_motion(self, C: Config, q1: Sequence[float], homing_scale: float = 1e-2,
                                     acceleration_scale: float = 1e-1, accumulated_collisions: bool = True,
-                                    joint_limits: bool = True, quaternion_norms: bool = False) -> None:
-        """One phase of 50 slices from C's state to q1 with acceleration costs."""
+                                    joint_limits: bool = True, quaternion_norms: bool = False, *,
+                                    fix_end: bool = False) -> None:
+        """One phase of 50 slices from C's state to q1 with acceleration costs. ``fix_end``: hold the
+        last slice at q1 as a boundary condition (constraints there are the waypoint problem's),
+        instead of an equality constraint."""
         self.setup_motion(C, 1, 50, homing_scale, acceleration_scale, accumulated_collisions, joint_limits,
                           quaternion_norms)
         self.komo.init_with_waypoints([q1], 1, interpolate=True,
                                       q_home_interpolate=0.2 if homing_scale > 1e-2 else 0.0)
-        self.komo.add_objective([1.0], FS.qItself, [], OT.eq, [1e0], q1)
+        if fix_end:
+            self.komo.fix_end(q1)
+        else:
+            self.komo.add_objective([1.0], FS.qItself, [], OT.eq, [1e0], q1)
 
     def add_stable_frame(self, joint_type: JT, parent: str, name: str, init_frame=None,
                          marker_size: float = -1.0):
@@ -322,11 +328,12 @@ class ManipulationModelling:
     def sub_motion(self, phase: int, fix_end: bool = True, homing_scale: float = 1e-2,
                    acceleration_scale: float = 1e-1, accumulated_collisions: bool = True,
                    quaternion_norms: bool = False) -> "ManipulationModelling":
-        """A point-to-point motion problem for one phase of this (waypoint) problem."""
+        """A point-to-point motion problem for one phase of this (waypoint) problem; with ``fix_end``
+        its last slice is the waypoint itself (see ``setup_point_to_point_motion``)."""
         C, q0, q1 = self.komo.get_sub_problem(phase)
         sub = ManipulationModelling(f"sub_motion_{phase}--{self.info}", options=self.options)
         sub.setup_point_to_point_motion(C, q1, homing_scale, acceleration_scale, accumulated_collisions,
-                                        quaternion_norms=quaternion_norms)
+                                        quaternion_norms=quaternion_norms, fix_end=fix_end)
         return sub
 
     def sub_rrt(self, phase: int, explicit_collision_pairs: Sequence[str] = ()):

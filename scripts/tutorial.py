@@ -24,6 +24,11 @@ from planners.komo import OT
 from planners.manipulation import ManipulationModelling
 
 GRIPPER, PALM, BOX, TABLE = "l_gripper", "l_palm", "box", "table"
+# The seed keeps the carried box 1 mm (no_collisions' default margin) off the table over the whole
+# placing motion, whose last slices put it down in contact (distance 0) with zero velocity: under
+# our feasibility (every scaled residual within 1e-3) that is a contradiction, which rai's looser
+# test lets pass. The equivalent here: no penetration (margin 0) for the pair that ends in contact.
+PLACED_MARGIN = 0.0
 
 
 def seed_bias(limits: tuple[np.ndarray, np.ndarray], q_home: np.ndarray) -> np.ndarray:
@@ -188,7 +193,7 @@ def run(out: Path | None) -> list[Cell]:
         if not M2.feasible:
             continue
         M3 = M.sub_motion(1)
-        M3.no_collisions([], [TABLE, BOX])
+        M3.no_collisions([], [TABLE, BOX], PLACED_MARGIN)
         M3.no_collisions([], [BOX, "obstacle"])
         M3.bias(0.5, q_home, 1e0)
         m3.solve(M3)
@@ -225,7 +230,7 @@ def run(out: Path | None) -> list[Cell]:
         if not M2.feasible:
             continue
         M3 = M.sub_motion(1)
-        M3.no_collisions([], [TABLE, BOX])
+        M3.no_collisions([], [TABLE, BOX], PLACED_MARGIN)
         m3.solve(M3)
         if not M3.feasible:
             continue

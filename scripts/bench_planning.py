@@ -1,0 +1,246 @@
+#!/usr/bin/env python
+"""The seed's planning problems solved by us and, when `robotic` is installed, by rai in the same run.
+
+    python scripts/bench_planning.py [--seed 0] [--variants 20] [--no-rai]
+
+Per category: feasible count, median and 95th-percentile solve time, and the ratio to rai.
+Every solution we call feasible is checked independently in MuJoCo (the scene's own MJCF):
+no robot penetration beyond 1 mm, joint limits held, and the grasp geometry right.
+Variants: the box grasps again with random box sizes, positions and yaw.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from manip_env import ObjectSpec, scene_path
+from manip_env.scene import penetrations
+from planners import ST, Config, ManipulationModelling
+
+sys.path.insert(0, str(Path(__file__).parent))
+
+GRIPPER, PALM, BOX, CAPSULE, TABLE = "l_gripper", "l_palm", "box", "capsule", "table"
+
+
+@dataclass
+class Problem:
+    category: str
+    box_size: tuple = (0.06, 0.06, 0.06)
+    box_pos: tuple = (-0.25, 0.1, 1.0)
+    box_yaw: float = 0.0
+    build: object = None  # (man, C) -> None
+    kind: str = "ik"  # ik, pnp or motion (motion: build returns the grasp problem, then a p2p motion)
+
+
+@dataclass
+class Stats:
+    feasible: int = 0
+    total: int = 0
+    times: list = field(default_factory=list)
+    check_failures: list = field(default_factory=list)
+
+    def row(self) -> str:
+        t = np.array(self.times) * 1e3
+        med = np.median(t) if len(t) else float("nan")
+        p95 = np.percentile(t, 95) if len(t) else float("nan")
+        return f"{self.feasible:3d}/{self.total:<3d} {med:8.1f} {p95:8.1f}"
+
+
+def seed_problems(rng: np.random.Generator, variants: int) -> list[Problem]:
+    out = []
+    lo = np.array([-2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973])
+    hi = np.array([2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, 2.8973])
+    for o in ["xy", "xz", "yx", "yz", "zx", "zy"]:
+        out.append(Problem("top-box grasps", build=lambda m, C, o=o: (m.setup_inverse_kinematics(C),
+                                                                      m.grasp_top_box(1.0, GRIPPER, BOX, o))))
+    for o in ["x", "y", "z"]:
+        for _ in range(10):
+            qb = lo + rng.uniform(1, 7) % (hi - lo)  # the seed's bias: one scalar modulo each range
+            out.append(Problem("box grasps", build=lambda m, C, o=o, qb=qb: (
+                m.setup_inverse_kinematics(C), m.bias(1.0, qb, 1e0), m.grasp_box(1.0, GRIPPER, BOX, PALM, o, margin=0.02))))
+    for _ in range(10):
+        qb = lo + rng.uniform(1, 7) % (hi - lo)
+        out.append(Problem("cylinder grasps", build=lambda m, C, qb=qb: (
+            m.setup_inverse_kinematics(C), m.bias(1.0, qb, 1e0), m.grasp_cylinder(1.0, GRIPPER, CAPSULE, PALM))))
+    for i in range(10):
+        g = ["x", "y", "z"][rng.integers(3)]
+        out.append(Problem("pick-and-place waypoints", kind="pnp", build=lambda m, C, g=g, i=i: (
+            m.setup_pick_and_place_waypoints(C, GRIPPER, BOX), m.grasp_box(1.0, GRIPPER, BOX, PALM, g),
+            m.place_box(2.0, BOX, TABLE, PALM, "z"), m.target_relative_xy_position(2.0, BOX, TABLE, [(i % 5) * 0.1 - 0.2, 0.2]))))
+    for _ in range(20):
+        g = ["x", "y", "z"][rng.integers(3)]
+        out.append(Problem("point-to-point motions", kind="motion", build=lambda m, C, g=g: (
+            m.setup_inverse_kinematics(C, accumulated_collisions=True), m.grasp_box(1.0, GRIPPER, BOX, PALM, g))))
+    for _ in range(variants):
+        size = tuple(rng.uniform(0.03, 0.07, 3))
+        pos = (rng.uniform(-0.35, 0.35), rng.uniform(0.0, 0.45), rng.uniform(0.7, 1.1))
+        g = ["x", "y", "z"][rng.integers(3)]
+        out.append(Problem("box grasps, random variants", box_size=size, box_pos=pos, box_yaw=rng.uniform(-np.pi, np.pi),
+                           build=lambda m, C, g=g: (m.setup_inverse_kinematics(C), m.grasp_box(1.0, GRIPPER, BOX, PALM, g, margin=0.01))))
+    return out
+
+
+def our_config(p: Problem) -> Config:
+    C = Config()
+    C.add_file(scene_path("panda_single"))
+    q = [np.cos(p.box_yaw / 2), 0, 0, np.sin(p.box_yaw / 2)]
+    C.add_frame(BOX).set_position(list(p.box_pos)).set_quaternion(q).set_shape(ST.ssBox, size=list(p.box_size) + [0.005]) \
+        .set_color([1, 0.5, 0]).set_contact(1)
+    C.add_frame(CAPSULE).set_shape(ST.capsule, [0.2, 0.02]).set_position([0.25, 0.1, 1.0]).set_contact(1)
+    return C
+
+
+def rai_config(ry, p: Problem):
+    C = ry.Config()
+    C.addFile(ry.raiPath("scenarios/pandaSingle.g"))
+    q = [np.cos(p.box_yaw / 2), 0, 0, np.sin(p.box_yaw / 2)]
+    C.addFrame(BOX).setPosition(list(p.box_pos)).setQuaternion(q).setShape(ry.ST.ssBox, size=list(p.box_size) + [0.005]) \
+        .setColor([1, 0.5, 0]).setContact(1)
+    C.addFrame(CAPSULE).setShape(ry.ST.capsule, [0.2, 0.02]).setPosition([0.25, 0.1, 1.0]).setContact(1)
+    return C
+
+
+def objects_of(C: Config) -> tuple[ObjectSpec, ...]:
+    b, c = C.get_frame(BOX), C.get_frame(CAPSULE)
+    return (ObjectSpec(BOX, "box", tuple(b.get_size()[:3]), tuple(b.get_position()), tuple(b.get_quaternion())),
+            ObjectSpec(CAPSULE, "capsule", tuple(c.get_size()), tuple(c.get_position()), tuple(c.get_quaternion())))
+
+
+def check(C: Config, q: np.ndarray, grasp: bool) -> str | None:
+    """Independent check of one configuration in MuJoCo; None when it passes, else the reason."""
+    lo, hi = C.get_joint_limits()
+    if np.any(q < lo - 1e-6) or np.any(q > hi + 1e-6):
+        return f"joint limits violated: {q.round(3).tolist()}"
+    C = C.copy()
+    C.set_joint_state(q)
+    bad = penetrations(q, objects_of(C))
+    if bad:
+        return f"penetration {bad[0]}"
+    if grasp:  # TCP between the box faces along the squeeze axis (the gripper's x)
+        Rb, pb = C.eval_frame(BOX)
+        Rg, pg = C.eval_frame(GRIPPER)
+        rel = Rb.T @ (pg - pb)
+        axis = int(np.argmax(np.abs(Rb.T @ Rg[:, 0])))
+        if abs(abs(Rb[:, axis] @ Rg[:, 0]) - 1) > 2e-3 or abs(rel[axis]) > 2e-3 or \
+                np.any(np.abs(rel) > np.asarray(C.get_frame(BOX).get_size()[:3]) / 2 + 1e-3):
+            return f"grasp geometry off: TCP in box frame {rel.round(4).tolist()}, squeeze axis {axis}"
+    return None
+
+
+def solve_ours(p: Problem) -> tuple[bool, float, str | None]:
+    C = our_config(p)
+    man = ManipulationModelling()
+    p.build(man, C)
+    t = time.perf_counter()
+    path = man.solve()
+    dt = time.perf_counter() - t
+    if not man.feasible:
+        return False, dt, None
+    if p.kind == "ik":
+        return True, dt, check(C, path[0], grasp="grasp" in p.category and "cylinder" not in p.category)
+    if p.kind == "pnp":
+        reason = check(C, path[0], grasp=True)
+        return True, dt, reason
+    motion = ManipulationModelling()
+    motion.setup_point_to_point_motion(C, path[0])
+    motion.retract([0.0, 0.2], GRIPPER)
+    t = time.perf_counter()
+    traj = motion.solve()
+    dt = time.perf_counter() - t
+    if not motion.feasible:
+        return False, dt, None
+    for q in traj[::5]:
+        reason = check(C, q, grasp=False)
+        if reason:
+            return True, dt, reason
+    return True, dt, None
+
+
+def solve_rai(ry, helper, p: Problem) -> tuple[bool, float]:
+    C = rai_config(ry, p)
+    man = helper()
+    p.build(man, C)
+    t = time.perf_counter()
+    man.solve(verbose=0)
+    dt = time.perf_counter() - t
+    if p.kind != "motion" or not man.ret.feasible:
+        return bool(man.ret.feasible), dt
+    motion = helper()
+    motion.setup_point_to_point_motion(C, man.path[0])
+    motion.retract([0.0, 0.2], GRIPPER)
+    t = time.perf_counter()
+    motion.solve(verbose=0)
+    return bool(motion.ret.feasible), time.perf_counter() - t
+
+
+def load_rai():
+    try:
+        import robotic as ry
+        from robotic import manipulation as manip
+    except Exception as exc:  # not installed, or liblapack3 missing
+        print(f"robotic not available ({exc.__class__.__name__}: {exc}); ours only\n")
+        return None, None
+    ry.params_add({"rai/verbose": 0})
+
+    class RaiHelper(manip.KOMO_ManipulationHelper):
+        """rai's helper with KOMO.initWithWaypoints (segfaults in robotic 0.4.2) replaced by initWithPath."""
+
+        def setup_point_to_point_motion(self, C, q1, homing_scale=1e-2, acceleration_scale=1e-1,
+                                        accumulated_collisions=True, joint_limits=True, quaternion_norms=False):
+            q0 = C.getJointState()
+            self.setup_motion(C, 1, 50, homing_scale, acceleration_scale, accumulated_collisions, joint_limits,
+                              quaternion_norms)
+            self.komo.initWithPath(np.array([q0 + (q1 - q0) * (t + 1) / 50 for t in range(50)]))
+            self.komo.addObjective([1.0], ry.FS.qItself, [], ry.OT.eq, scale=[1e0], target=q1)
+
+    return ry, RaiHelper
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--variants", type=int, default=20)
+    ap.add_argument("--no-rai", action="store_true")
+    args = ap.parse_args()
+    problems = seed_problems(np.random.default_rng(args.seed), args.variants)
+    ry, helper = (None, None) if args.no_rai else load_rai()
+    ours: dict[str, Stats] = {}
+    rai: dict[str, Stats] = {}
+    for p in problems:
+        s = ours.setdefault(p.category, Stats())
+        ok, dt, reason = solve_ours(p)
+        s.total += 1
+        s.feasible += ok
+        s.times.append(dt)
+        if reason:
+            s.check_failures.append(reason)
+        if ry is not None:
+            r = rai.setdefault(p.category, Stats())
+            ok, dt = solve_rai(ry, helper, p)
+            r.total += 1
+            r.feasible += ok
+            r.times.append(dt)
+    head = f"{'category':30s} {'ours: feas':>10s} {'median':>8s} {'p95 ms':>8s} {'checked':>8s}"
+    if rai:
+        head += f" | {'rai: feas':>9s} {'median':>8s} {'p95 ms':>8s} | {'speed-up':>8s}"
+    print(head)
+    print("-" * len(head))
+    for cat, s in ours.items():
+        line = f"{cat:30s} {s.row()} {s.feasible - len(s.check_failures):4d}/{s.feasible:<3d}"
+        if cat in rai:
+            r = rai[cat]
+            line += f" | {r.row()} | {np.median(r.times) / np.median(s.times):7.2f}x"
+        print(line)
+    for cat, s in ours.items():
+        for reason in s.check_failures:
+            print(f"  check failed ({cat}): {reason}")
+
+
+if __name__ == "__main__":
+    main()

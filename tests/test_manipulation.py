@@ -1,0 +1,171 @@
+"""The seed's cells as tests (fixed seeds), each solution checked independently in MuJoCo."""
+
+import numpy as np
+import pytest
+
+from manip_env import ObjectSpec, scene_path
+from manip_env.scene import penetrations
+from planners import FS, JT, OT, ST, Config, ManipulationModelling
+from planners.errors import InvalidArgumentError, UnknownNameError
+
+GRIPPER, PALM, BOX, TABLE = "l_gripper", "l_palm", "box", "table"
+LO = np.array([-2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973])
+HI = np.array([2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, 2.8973])
+
+
+@pytest.fixture
+def C():
+    C = Config()
+    C.add_file(scene_path("panda_single"))
+    C.add_frame(BOX).set_position([-0.25, 0.1, 1.0]).set_shape(ST.ssBox, size=[0.06, 0.06, 0.06, 0.005]).set_contact(1)
+    C.add_frame("capsule").set_shape(ST.capsule, [0.2, 0.02]).set_position([0.25, 0.1, 1.0]).set_contact(1)
+    return C
+
+
+def independent_check(C, q, squeeze=True):
+    """Joint limits, no robot penetration beyond 1 mm in MuJoCo, TCP between the box faces."""
+    assert np.all(q >= LO - 1e-6) and np.all(q <= HI + 1e-6)
+    C = C.copy()
+    C.set_joint_state(q)
+    b, c = C.get_frame(BOX), C.get_frame("capsule")
+    objects = (ObjectSpec(BOX, "box", tuple(b.get_size()[:3]), tuple(b.get_position()), tuple(b.get_quaternion())),
+               ObjectSpec("capsule", "capsule", tuple(c.get_size()), tuple(c.get_position()), tuple(c.get_quaternion())))
+    assert penetrations(q, objects) == []
+    if squeeze:
+        Rb, pb = C.eval_frame(BOX)
+        Rg, pg = C.eval_frame(GRIPPER)
+        rel = Rb.T @ (pg - pb)
+        axis = int(np.argmax(np.abs(Rb.T @ Rg[:, 0])))
+        assert abs(abs(Rb[:, axis] @ Rg[:, 0]) - 1) < 2e-3 and abs(rel[axis]) < 2e-3
+        assert np.all(np.abs(rel) <= b.get_size()[:3] / 2 + 1e-3)
+
+
+@pytest.mark.parametrize("direction", ["xy", "xz", "yx", "yz", "zx", "zy"])
+def test_grasp_top_box(C, direction):
+    man = ManipulationModelling()
+    man.setup_inverse_kinematics(C)
+    man.grasp_top_box(1.0, GRIPPER, BOX, direction)
+    pose = man.solve()
+    assert man.feasible, man.report()
+    independent_check(C, pose[0])
+    np.testing.assert_allclose(C.copy().set_joint_state(pose[0]).get_frame(GRIPPER).get_position(),
+                               C.get_frame(BOX).get_position(), atol=2e-3)
+
+
+@pytest.mark.parametrize("direction", ["x", "y", "z"])
+def test_grasp_box_with_bias(C, direction):
+    rng = np.random.default_rng(7)
+    for _ in range(3):
+        man = ManipulationModelling()
+        man.setup_inverse_kinematics(C)
+        man.bias(1.0, LO + rng.uniform(1, 7) % (HI - LO), 1e0)
+        man.grasp_box(1.0, GRIPPER, BOX, PALM, direction, margin=0.02)
+        pose = man.solve()
+        assert man.feasible, man.report()
+        independent_check(C, pose[0])
+
+
+def test_grasp_cylinder(C):
+    man = ManipulationModelling()
+    man.setup_inverse_kinematics(C)
+    man.grasp_cylinder(1.0, GRIPPER, "capsule", PALM)
+    pose = man.solve()
+    assert man.feasible
+    independent_check(C, pose[0], squeeze=False)
+    C2 = C.copy().set_joint_state(pose[0])
+    Rc, pc = C2.eval_frame("capsule")
+    Rg, pg = C2.eval_frame(GRIPPER)
+    assert abs(Rg[:, 0] @ Rc[:, 2]) < 2e-3  # fingers squeeze normal to the axis
+    assert np.linalg.norm((Rc.T @ (pg - pc))[:2]) < 2e-3  # TCP on the axis
+
+
+def test_pick_and_place_waypoints_and_motions(C):
+    man = ManipulationModelling()
+    man.setup_pick_and_place_waypoints(C, GRIPPER, BOX)
+    man.grasp_box(1.0, GRIPPER, BOX, PALM, "y")
+    man.place_box(2.0, BOX, TABLE, PALM, "z")
+    man.target_relative_xy_position(2.0, BOX, TABLE, [0.1, 0.2])
+    q = man.solve()
+    assert man.feasible, man.report()
+    independent_check(C, q[0])
+    C2 = C.copy()
+    C2.set_joint_state(q[0])
+    C2.attach(GRIPPER, BOX)
+    C2.set_joint_state(q[1])
+    box = C2.get_frame(BOX)
+    np.testing.assert_allclose(box.get_position(), [0.1, 0.2, 0.65 + 0.03], atol=2e-3)
+    assert abs(box.get_rotation_matrix()[2, 2]) > 0.999
+    m2 = man.sub_motion(0)
+    m2.retract([0.0, 0.2], GRIPPER)
+    m2.approach([0.8, 1.0], GRIPPER)
+    path = m2.solve()
+    assert m2.feasible and path.shape == (50, 7)
+    np.testing.assert_allclose(path[-1], q[0], atol=2e-3)
+    for qt in path[::7]:
+        independent_check(C, qt, squeeze=False)
+    m3 = man.sub_motion(1)
+    m3.no_collisions([], [TABLE, BOX], 0.0)
+    path = m3.solve()
+    assert m3.feasible
+    np.testing.assert_allclose(path[-1], q[1], atol=2e-3)
+
+
+def test_point_to_point_retract(C):
+    man = ManipulationModelling()
+    man.setup_inverse_kinematics(C)
+    man.grasp_box(1.0, GRIPPER, BOX, PALM, "x")
+    pose = man.solve()
+    motion = ManipulationModelling()
+    motion.setup_point_to_point_motion(C, pose[0])
+    motion.retract([0.0, 0.2], GRIPPER)
+    path = motion.solve()
+    assert motion.feasible
+    start = C.get_frame(GRIPPER)
+    C2 = C.copy().set_joint_state(path[9])
+    back = start.get_rotation_matrix().T @ (C2.get_frame(GRIPPER).get_position() - start.get_position())
+    assert back[2] >= 0.03 - 1e-3  # moved back along the gripper's z by the retract distance
+
+
+def test_push_waypoints(C):
+    C.get_frame("l_panda_finger_joint1").set_joint_state([0.0])
+    C.get_frame(BOX).set_position([0.0, 0.3, 0.68])
+    man = ManipulationModelling()
+    man.setup_pick_and_place_waypoints(C, GRIPPER, BOX, 1e-1, accumulated_collisions=False)
+    helper = man.straight_push([1.0, 2.0], BOX, GRIPPER, TABLE)
+    man.komo.add_objective([2.0], FS.position, [BOX], OT.eq, 1e1 * np.array([[1, 0, 0], [0, 1, 0]]), [0.1, 0.35, 0])
+    man.solve()
+    assert man.feasible, man.report()
+    sub = man.sub_motion(1, accumulated_collisions=False)
+    sub.komo.add_objective([], FS.positionRel, [GRIPPER, helper], OT.eq, 1e1 * np.array([[1, 0, 0], [0, 0, 1]]))
+    sub.solve()
+    assert sub.feasible
+
+
+def test_target_relative_xy_position_does_not_mutate(C):
+    pos = [0.1, 0.2]
+    man = ManipulationModelling()
+    man.setup_pick_and_place_waypoints(C, GRIPPER, BOX)
+    man.target_relative_xy_position(2.0, BOX, TABLE, pos)
+    assert pos == [0.1, 0.2]
+
+
+def test_bad_directions_list_valid(C):
+    man = ManipulationModelling()
+    man.setup_inverse_kinematics(C)
+    with pytest.raises(UnknownNameError, match="'xz'"):
+        man.grasp_top_box(1.0, GRIPPER, BOX, "xx")
+    with pytest.raises(UnknownNameError, match="'yNeg'"):
+        man.place_box(1.0, BOX, TABLE, PALM, "up")
+    with pytest.raises(UnknownNameError, match="'y'"):
+        man.grasp_box(1.0, GRIPPER, BOX, PALM, "w")
+    with pytest.raises(UnknownNameError, match="l_gripper"):
+        man.grasp_top_box(1.0, "hand", BOX, "xz")
+    with pytest.raises(InvalidArgumentError, match="pairs"):
+        man.no_collisions([], [BOX])
+
+
+def test_stable_frame_rejects_unknown_parent(C):
+    man = ManipulationModelling()
+    man.setup_inverse_kinematics(C)
+    with pytest.raises(UnknownNameError):
+        man.add_stable_frame(JT.free, "nowhere", "g", init_frame=BOX)
