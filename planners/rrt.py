@@ -1,0 +1,219 @@
+"""PathFinder: RRTConnect on OMPL in the space of the Config's active joints, plus smoothing.
+
+Validity: joint limits and no collision in the planning model (held objects included: a frame
+attached to the gripper moves with it). Edges are checked at a joint-space resolution that keeps
+every point of the robot within ``step`` [m] of travel between checks (a bound from the robot's
+reach), and all configurations of an edge are validated in one batched numpy pass (a custom OMPL
+motion validator), so that checks are not dominated by Python call overhead.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Sequence
+
+import numpy as np
+
+from planners.config import Config, KinematicModel, pair_distances
+from planners.errors import InvalidArgumentError, PlanningFailed, UnknownNameError
+from planners.features import lower_bound_gaps
+
+REACH = 1.2  # [m]: no point of the arm (and a held object) is farther than this from any joint axis
+
+
+class PathFinder:
+    """Bi-directional RRT (OMPL's RRTConnect) from q0 to q1 for a Config (rai's RRT_PathFinder).
+
+    Args:
+        C: the planning model (its attachments are respected).
+        q0, q1: start and goal [rad], one value per active joint.
+        explicit_collision_pairs: frame names [a1, b1, a2, b2, ...] to check instead of all pairs.
+        max_time: planning time limit [s].
+        step: largest travel [m] of any robot point between two checks along an edge.
+        margin: required clearance [m]; tolerance: penetration [m] still accepted (the contact of a
+            placed object with the table at a waypoint, solved to DESIGN.md's feasibility tolerance).
+        seed: OMPL's random seed (set once per process: OMPL seeds its generator only before first use).
+    """
+
+    def __init__(self, C: Config, q0: Sequence[float], q1: Sequence[float], *,
+                 explicit_collision_pairs: Sequence[str] | None = None, max_time: float = 1.0,
+                 step: float = 0.01, margin: float = 0.0, tolerance: float = 1e-3, seed: int = 0) -> None:
+        self.C = C.copy()
+        self.names = self.C.get_joint_names()
+        self.lo, self.hi = self.C.get_joint_limits()
+        self.q0 = self._check_q(q0, "start")
+        self.q1 = self._check_q(q1, "goal")
+        self.max_time, self.step, self.seed = float(max_time), float(step), seed
+        self.margin = float(margin) - float(tolerance)  # the distance below which a pair collides
+        self.model = KinematicModel(self.C, 1024)
+        M = self.model
+        if explicit_collision_pairs:
+            names = list(explicit_collision_pairs)
+            if len(names) % 2:
+                raise InvalidArgumentError(f"explicit_collision_pairs {names}: expected pairs of frame names")
+            shaped = [M.names[i] for i in M.shapes]
+            for n in names:
+                if n not in M.index or M.index[n] not in M.shapes:
+                    raise UnknownNameError("frame with a shape", n, shaped)
+            self.pairs = np.array([[M.index[a], M.index[b]] for a, b in zip(names[::2], names[1::2])], dtype=int)
+        else:
+            self.pairs = M.modes[0].pairs
+        self.checks = 0
+        self.plan_time = self.simplify_time = 0.0
+        self.raw_path: np.ndarray | None = None
+
+    def _check_q(self, q: Sequence[float], what: str) -> np.ndarray:
+        q = np.asarray(q, dtype=float).reshape(-1)
+        n = len(self.names)
+        if q.shape != (n,):
+            raise InvalidArgumentError(f"{what} has {q.size} values; the joints {self.names} are {n}")
+        for i, v in enumerate(q):
+            if not np.isfinite(v):
+                raise InvalidArgumentError(f"{what} value of joint {self.names[i]!r} is {v}")
+            if v < self.lo[i] - 1e-9 or v > self.hi[i] + 1e-9:
+                raise InvalidArgumentError(f"{what} value {v:.4f} of joint {self.names[i]!r} is outside its limits "
+                                           f"[{self.lo[i]:.4f}, {self.hi[i]:.4f}]")
+        return q
+
+    # --- validity ------------------------------------------------------------------------
+    def collisions(self, Q: np.ndarray) -> list[list[tuple[str, str, float]]]:
+        """Per configuration, the colliding pairs (names and penetration [m])."""
+        d_all, rows, pairs = self._distances(np.atleast_2d(Q))
+        out = [[] for _ in range(len(np.atleast_2d(Q)))]
+        for d, r, (a, b) in zip(d_all, rows, pairs):
+            if d < self.margin:
+                out[r].append((self.model.names[a], self.model.names[b], float(-d)))
+        return out
+
+    def _distances(self, Q: np.ndarray):
+        M = self.model
+        ks = M.forward(Q)
+        s = np.arange(len(Q))
+        gap = lower_bound_gaps(ks, s, self.pairs)
+        r, p = np.nonzero(gap < self.margin)
+        if len(r) == 0:
+            return np.zeros(0), r, self.pairs[p]
+        d, _ = pair_distances(ks, r, self.pairs[p, 0], self.pairs[p, 1], with_jacobian=False)
+        return d, r, self.pairs[p]
+
+    def valid(self, Q: np.ndarray) -> np.ndarray:
+        """Validity [B] of configurations Q [B, n]: inside the limits and collision-free."""
+        Q = np.atleast_2d(Q)
+        self.checks += len(Q)
+        ok = np.all((Q >= self.lo) & (Q <= self.hi), axis=1)
+        d, r, _ = self._distances(Q)
+        bad = np.unique(r[d < self.margin])
+        ok[bad] = False
+        return ok
+
+    def n_checks(self, qa: np.ndarray, qb: np.ndarray) -> int:
+        return max(1, int(np.ceil(np.abs(qb - qa).sum() * REACH / self.step)))
+
+    def edge_valid(self, qa: np.ndarray, qb: np.ndarray) -> bool:
+        k = self.n_checks(qa, qb)
+        t = np.arange(1, k + 1)[:, None] / k
+        return bool(np.all(self.valid(qa + t * (qb - qa))))
+
+    def path_valid(self, path: np.ndarray) -> bool:
+        return all(self.edge_valid(a, b) for a, b in zip(path[:-1], path[1:]))
+
+    # --- planning --------------------------------------------------------------------------
+    def solve(self) -> np.ndarray:
+        """A collision-free path [waypoints x DOFs] from q0 to q1, simplified and smoothed.
+
+        Raises:
+            PlanningFailed: start or goal in collision (naming the pair), or no path in max_time.
+        """
+        from ompl import base as ob
+        from ompl import geometric as og
+        from ompl import util as ou
+
+        query = {"q0": self.q0.tolist(), "q1": self.q1.tolist(), "max_time": self.max_time}
+        for what, q in (("start", self.q0), ("goal", self.q1)):
+            hits = self.collisions(q[None])[0]
+            if hits:
+                a, b, depth = max(hits, key=lambda h: h[2])
+                raise PlanningFailed(f"{what} configuration in collision: {a!r} and {b!r} at distance {-depth * 1e3:.1f} mm",
+                                     query)
+        t0 = time.perf_counter()
+        if self.edge_valid(self.q0, self.q1):  # the straight line is free: no search needed
+            self.raw_path = np.stack([self.q0, self.q1])
+            self.plan_time = time.perf_counter() - t0
+            return self.raw_path.copy()
+        ou.setLogLevel(ou.LogLevel.LOG_WARN)
+        _seed_ompl(self.seed)
+        n = len(self.names)
+        space = ob.RealVectorStateSpace(n)
+        bounds = ob.RealVectorBounds(n)
+        for i in range(n):
+            bounds.setLow(i, float(self.lo[i]))
+            bounds.setHigh(i, float(self.hi[i]))
+        space.setBounds(bounds)
+        ss = og.SimpleSetup(space)
+        si = ss.getSpaceInformation()
+        finder = self
+
+        def state_valid(s) -> bool:
+            return bool(finder.valid(np.array([s[i] for i in range(n)])[None])[0])
+
+        class BatchMotionValidator(ob.MotionValidator):
+            def checkMotion(self, s1, s2, *args) -> bool:
+                return finder.edge_valid(np.array([s1[i] for i in range(n)]), np.array([s2[i] for i in range(n)]))
+
+        ss.setStateValidityChecker(state_valid)
+        mv = BatchMotionValidator(si)
+        si.setMotionValidator(mv)
+        start, goal = si.allocState(), si.allocState()
+        for i in range(n):
+            start[i], goal[i] = float(self.q0[i]), float(self.q1[i])
+        ss.setStartAndGoalStates(start, goal)
+        ss.setPlanner(og.RRTConnect(si))
+        solved = ss.solve(self.max_time)
+        self.plan_time = time.perf_counter() - t0
+        if not solved or not ss.haveExactSolutionPath():
+            raise PlanningFailed(f"RRTConnect found no path in {self.max_time} s", query)
+        path = ss.getSolutionPath()
+        self.raw_path = np.array([[path.getState(k)[i] for i in range(n)] for k in range(path.getStateCount())])
+        t1 = time.perf_counter()
+        ps = ss.getPathSimplifier()  # OMPL's vertex reduction and rope shortcutting
+        ps.reduceVertices(path, 20, 5)
+        ps.ropeShortcutPath(path)
+        simplified = np.array([[path.getState(k)[i] for i in range(n)] for k in range(path.getStateCount())])
+        smoothed = self.shortcut(simplified)
+        if not self.path_valid(smoothed):  # never hand out an unchecked path
+            smoothed = simplified if self.path_valid(simplified) else self.raw_path
+        self.simplify_time = time.perf_counter() - t1
+        return smoothed
+
+    def shortcut(self, path: np.ndarray, rounds: int = 30) -> np.ndarray:
+        """Our smoothing: deterministic pairwise shortcuts, each edge validated in one batch."""
+        path = path.copy()
+        rng = np.random.default_rng(self.seed)
+        for _ in range(rounds):
+            if len(path) <= 2:
+                break
+            i, j = sorted(rng.choice(len(path), 2, replace=False))
+            if j - i < 2:
+                continue
+            if self.edge_valid(path[i], path[j]):
+                path = np.concatenate([path[:i + 1], path[j:]])
+        return path
+
+
+_SEEDED = False
+
+
+def _seed_ompl(seed: int) -> None:
+    """OMPL takes a seed only before its generator is first used: the first PathFinder's seed
+    holds for the whole process, so the same queries in the same order give the same paths."""
+    global _SEEDED
+    if not _SEEDED:
+        from ompl import util as ou
+
+        ou.RNG.setSeed(int(seed) + 1)
+        _SEEDED = True
+
+
+def path_length(path: np.ndarray) -> float:
+    """Joint-space length [rad] of a piecewise-linear path."""
+    return float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum())

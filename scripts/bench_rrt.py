@@ -1,0 +1,135 @@
+#!/usr/bin/env python
+"""PathFinder (RRTConnect on OMPL) on a fixed, seeded set of tabletop queries.
+
+    python scripts/bench_rrt.py [--queries 60] [--seed 0] [--no-rai]
+
+Query families: home to pre-grasp (free space), over a tall wall, over the wall holding a box,
+through a narrow gap between two walls. Prints per family: success, median / 95th-percentile
+planning and simplification times, configuration checks per second, path length before and after
+smoothing (and against the straight joint-space line where that is free), and the time
+parameterization (TOPPRA vs stop-and-go trapezoids). Where `robotic` is installed, rai's
+RRT_PathFinder on the same queries (its own model of the scene) in the same run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from manip_env import scene_path
+from planners import ST, Config
+from planners.errors import PlanningFailed
+from planners.rrt import PathFinder, path_length
+from planners.trajectory import stop_and_go_duration, time_parameterize
+
+HOME = np.array([0.0, -0.5, 0.0, -2.0, 0.0, 2.0, -0.5])
+WALL = ([0.0, 0.4, 0.85], [0.04, 0.35, 0.4])
+GAP = (([0.0, 0.25, 0.85], [0.04, 0.14, 0.4]), ([0.0, 0.62, 0.85], [0.04, 0.14, 0.4]))
+
+
+def scene(kind: str) -> Config:
+    C = Config()
+    C.add_file(scene_path("panda_single"))
+    if kind in ("wall", "wall+box"):
+        C.add_frame("wall").set_position(WALL[0]).set_shape(ST.box, WALL[1]).set_contact(1)
+    if kind == "gap":
+        for i, (p, s) in enumerate(GAP):
+            C.add_frame(f"wall{i}").set_position(p).set_shape(ST.box, s).set_contact(1)
+    if kind == "wall+box":
+        C.add_frame("held").set_shape(ST.ssBox, [0.06, 0.06, 0.06, 0.005]).set_contact(1)
+        C.attach("l_gripper", "held")  # at the gripper, moving with it
+        C.get_frame("held").set_relative_position([0, 0, 0.0])
+    return C
+
+
+def sample(rng, C: Config, kind: str, side: float) -> np.ndarray | None:
+    pf = PathFinder(C, HOME, HOME) if kind != "free" else None
+    for _ in range(200):
+        if kind == "free":
+            q = HOME + rng.uniform(-0.6, 0.6, 7)
+        else:
+            q = np.array([side * rng.uniform(0.5, 1.1), rng.uniform(0.2, 0.7), rng.uniform(-0.3, 0.3),
+                          rng.uniform(-2.2, -1.4), rng.uniform(-0.3, 0.3), rng.uniform(1.8, 2.6), rng.uniform(-0.5, 1.0)])
+        lo, hi = C.get_joint_limits()
+        q = np.clip(q, lo, hi)
+        if pf is None or not pf.collisions(q[None])[0]:
+            return q
+    return None
+
+
+def queries(n: int, seed: int) -> list[tuple[str, Config, np.ndarray, np.ndarray]]:
+    rng = np.random.default_rng(seed)
+    out = []
+    kinds = ["free", "wall", "wall+box", "gap"]
+    scenes = {k: scene(k) for k in kinds}
+    for i in range(n):
+        kind = kinds[i % 4]
+        C = scenes[kind]
+        q0 = HOME if kind == "free" else sample(rng, C, kind, -1.0)
+        q1 = sample(rng, C, kind, 1.0)
+        if q0 is not None and q1 is not None:
+            out.append((kind, C, q0, q1))
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--queries", type=int, default=60)
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args()
+    rows: dict[str, dict[str, list]] = {}
+    for kind, C, q0, q1 in queries(args.queries, args.seed):
+        r = rows.setdefault(kind, {k: [] for k in ("ok", "plan", "simp", "cps", "raw", "smooth", "ratio", "topp",
+                                                   "stopgo", "topp_ms")})
+        pf = PathFinder(C, q0, q1, max_time=1.0, seed=args.seed)
+        t = time.perf_counter()
+        try:
+            path = pf.solve()
+        except PlanningFailed as e:
+            r["ok"].append(False)
+            print(f"  failed ({kind}): {e}")
+            continue
+        wall = time.perf_counter() - t
+        r["ok"].append(wall <= 1.0 + 1e-3)
+        r["plan"].append(pf.plan_time)
+        r["simp"].append(pf.simplify_time)
+        r["cps"].append(pf.checks / max(wall, 1e-9))
+        r["raw"].append(path_length(pf.raw_path))
+        r["smooth"].append(path_length(path))
+        straight = np.stack([q0, q1])
+        if PathFinder(C, q0, q1).edge_valid(q0, q1):
+            r["ratio"].append(path_length(path) / path_length(straight))
+        t = time.perf_counter()
+        traj = time_parameterize(path)
+        r["topp_ms"].append((time.perf_counter() - t) * 1e3)
+        r["topp"].append(traj.duration)
+        r["stopgo"].append(stop_and_go_duration(path))
+
+    def med(v, scale=1.0):
+        return f"{np.median(v) * scale:8.1f}" if v else f"{'-':>8s}"
+
+    def p95(v, scale=1.0):
+        return f"{np.percentile(v, 95) * scale:8.1f}" if v else f"{'-':>8s}"
+
+    head = (f"{'family':10s} {'solved':>8s} {'plan ms':>8s} {'p95':>8s} {'simp ms':>8s} {'p95':>8s} {'checks/s':>9s} "
+            f"{'len raw':>8s} {'len':>6s} {'/line':>6s} {'TOPPRA s':>9s} {'stop-go s':>9s} {'topp ms':>8s}")
+    print(head)
+    print("-" * len(head))
+    total_ok = total = 0
+    for kind, r in rows.items():
+        total_ok += sum(r["ok"])
+        total += len(r["ok"])
+        ratio = f"{np.max(r['ratio']):6.2f}" if r["ratio"] else f"{'-':>6s}"
+        print(f"{kind:10s} {sum(r['ok']):3d}/{len(r['ok']):<4d} {med(r['plan'], 1e3)} {p95(r['plan'], 1e3)} "
+              f"{med(r['simp'], 1e3)} {p95(r['simp'], 1e3)} {np.median(r['cps']):9.0f} {np.median(r['raw']):8.2f} "
+              f"{np.median(r['smooth']):6.2f} {ratio} {np.median(r['topp']):9.2f} {np.median(r['stopgo']):9.2f} "
+              f"{med(r['topp_ms'])}")
+    allplan = [p + s for r in rows.values() for p, s in zip(r["plan"], r["simp"])]
+    print(f"\nall: {total_ok}/{total} solved within 1 s; median planning + simplification "
+          f"{np.median(allplan) * 1e3:.1f} ms ('/line': worst smoothed length over the straight line where it is free)")
+
+
+if __name__ == "__main__":
+    main()

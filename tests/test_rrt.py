@@ -1,0 +1,133 @@
+import subprocess
+import sys
+
+import mujoco
+import numpy as np
+import pytest
+
+from manip_env import ObjectSpec, scene_path
+from manip_env.scene import SceneSpec, scene_xml
+from planners import ST, Config, ManipulationModelling
+from planners.errors import InvalidArgumentError, PlanningFailed, UnknownNameError
+from planners.rrt import PathFinder, path_length
+from planners.trajectory import DDQ_MAX, DQ_MAX, time_parameterize
+
+WALL_POS, WALL_SIZE = [0.0, 0.4, 0.85], [0.04, 0.35, 0.4]
+Q0 = np.array([-0.8, 0.5, 0.0, -1.7, 0.0, 2.2, 0.5])
+Q1 = np.array([0.8, 0.5, 0.0, -1.7, 0.0, 2.2, 0.5])
+
+
+def wall_config(held: bool = False) -> Config:
+    C = Config()
+    C.add_file(scene_path("panda_single"))
+    C.add_frame("wall").set_position(WALL_POS).set_shape(ST.box, WALL_SIZE).set_contact(1)
+    if held:
+        C.add_frame("held").set_shape(ST.box, [0.06, 0.06, 0.06]).set_contact(1)
+        C.attach("l_gripper", "held")
+    return C
+
+
+class MujocoChecker:
+    """Dense re-check in MuJoCo itself: robot and held box against the wall and the table."""
+
+    def __init__(self, held: bool) -> None:
+        wall = ObjectSpec("wall", "box", tuple(WALL_SIZE), tuple(WALL_POS))
+        objects = (ObjectSpec("held", "box", (0.06, 0.06, 0.06)),) if held else ()
+        self.m = mujoco.MjModel.from_xml_string(scene_xml(SceneSpec(objects=objects, obstacles=(wall,), cameras=False)))
+        self.d = mujoco.MjData(self.m)
+        self.held = held
+        self.robot = self.m.body_rootid[self.m.geom_bodyid] == self.m.body("panda_base").id
+        if held:
+            self.robot[self.m.geom("held").id] = True  # the held box counts as part of the robot
+
+    def collides(self, q: np.ndarray) -> bool:
+        m, d = self.m, self.d
+        d.qpos[:7], d.qpos[7:9] = q, 0.04
+        if self.held:
+            mujoco.mj_kinematics(m, d)
+            d.qpos[9:12] = d.site("l_gripper").xpos
+            mujoco.mju_mat2Quat(d.qpos[12:16], d.site("l_gripper").xmat)
+        mujoco.mj_forward(m, d)
+        return any(c.dist < -1e-3 and self.robot[c.geom1] != self.robot[c.geom2] for c in d.contact[:d.ncon])
+
+
+@pytest.mark.parametrize("held", [False, True])
+def test_path_is_collision_free_in_mujoco(held):
+    C = wall_config(held)
+    pf = PathFinder(C, Q0, Q1, max_time=2.0)
+    assert not pf.edge_valid(Q0, Q1)  # the straight line hits the wall
+    path = pf.solve()
+    np.testing.assert_allclose(path[0], Q0)
+    np.testing.assert_allclose(path[-1], Q1)
+    check = MujocoChecker(held)
+    for a, b in zip(path[:-1], path[1:]):  # 10x denser than the planner's own resolution
+        k = pf.n_checks(a, b) * 10
+        for t in np.linspace(0, 1, k + 1):
+            assert not check.collides(a + t * (b - a))
+    assert path_length(path) <= path_length(pf.raw_path) + 1e-9
+
+
+def test_goal_inside_obstacle_raises_with_pair():
+    C = wall_config()
+    C.add_frame("block").set_position([0.39, 0.37, 0.83]).set_shape(ST.box, [0.2, 0.2, 0.2]).set_contact(1)
+    q_goal = np.array([-0.6, 0.6, 0, -1.6, 0, 2.2, 0.8])
+    with pytest.raises(PlanningFailed, match="goal configuration in collision") as exc:
+        PathFinder(C, Q1, q_goal).solve()
+    assert exc.value.query["q1"] == pytest.approx(q_goal.tolist())
+
+
+def test_bad_queries_name_the_joint():
+    C = wall_config()
+    with pytest.raises(InvalidArgumentError, match="7"):
+        PathFinder(C, Q0[:6], Q1)
+    bad = Q1.copy()
+    bad[3] = 0.5
+    with pytest.raises(InvalidArgumentError, match="panda_link4"):
+        PathFinder(C, Q0, bad)
+    bad[3] = np.nan
+    with pytest.raises(InvalidArgumentError, match="panda_link4"):
+        PathFinder(C, Q0, bad)
+    with pytest.raises(UnknownNameError, match="l_palm"):
+        PathFinder(C, Q0, Q1, explicit_collision_pairs=["l_palm", "nowall"])
+
+
+DETERMINISM = """
+import numpy as np, sys
+sys.path.insert(0, "tests")
+from test_rrt import wall_config, Q0, Q1
+from planners.rrt import PathFinder
+print(PathFinder(wall_config(), Q0, Q1, max_time=2.0, seed=3).solve().round(9).tolist())
+"""
+
+
+def test_same_seed_same_path():
+    runs = [subprocess.run([sys.executable, "-c", DETERMINISM], capture_output=True, text=True, timeout=120).stdout
+            .strip().splitlines()[-1] for _ in range(2)]
+    assert runs[0] == runs[1]
+
+
+def test_time_parameterization_respects_limits():
+    path = PathFinder(wall_config(), Q0, Q1, max_time=2.0).solve()
+    for speed in (1.0, 0.5):
+        traj = time_parameterize(path, dt=0.01, speed=speed)
+        assert np.all(np.abs(traj.dq) <= DQ_MAX * speed + 1e-6)
+        assert np.all(np.abs(traj.ddq) <= DDQ_MAX * speed**2 + 1e-6)
+        np.testing.assert_allclose(traj.q[0], path[0], atol=1e-6)
+        np.testing.assert_allclose(traj.q[-1], path[-1], atol=1e-6)
+    with pytest.raises(InvalidArgumentError, match="speed"):
+        time_parameterize(path, speed=1.5)
+
+
+def test_sub_rrt_for_a_phase():
+    C = wall_config()
+    C.add_frame("box").set_position([-0.35, 0.3, 0.68]).set_shape(ST.ssBox, [0.05, 0.05, 0.05, 0.005]).set_contact(1)
+    man = ManipulationModelling()
+    man.setup_pick_and_place_waypoints(C, "l_gripper", "box")
+    man.grasp_box(1.0, "l_gripper", "box", "l_palm", "y")
+    man.place_box(2.0, "box", "table", "l_palm", "z")
+    man.target_relative_xy_position(2.0, "box", "table", [0.35, 0.3])
+    man.solve()
+    assert man.feasible
+    pf = man.sub_rrt(1)
+    path = pf.solve()
+    assert pf.path_valid(path) and "box" in pf.C.get_frame_names()
