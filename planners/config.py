@@ -287,6 +287,7 @@ class Config:
         self.collision_excludes: set[frozenset[str]] = set()  # pairs of frame names (links)
         self._joint_aliases: dict[str, str] = {}  # MJCF joint name -> frame name
         self._coupled: dict[str, list[str]] = {}  # joint frame -> frames that mirror its state (gripper)
+        self.mjcf_paths: list[Path] = []  # the files added (ik.py builds its mink model from them)
         self._version = 0
 
     # --- construction ------------------------------------------------------------------
@@ -317,6 +318,7 @@ class Config:
     def add_file(self, path: str | Path) -> "Config":
         """Add the bodies, joints, geoms and sites of an MJCF file as frames, joints and shapes."""
         add_mjcf(self, Path(path))
+        self.mjcf_paths.append(Path(path))
         self._changed()
         return self
 

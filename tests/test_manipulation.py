@@ -126,19 +126,34 @@ def test_point_to_point_retract(C):
     assert back[2] >= 0.03 - 1e-3  # moved back along the gripper's z by the retract distance
 
 
-def test_push_waypoints(C):
+def test_push_waypoints_and_pushing_motion():
+    """The seed's random pushes (its box on its table spot, targets within 20 cm): most succeed."""
+    C = Config()
+    C.add_file(scene_path("panda_single"))
+    C.add_frame(BOX, TABLE).set_joint(JT.rigid).set_shape(ST.ssBox, [0.15, 0.06, 0.06, 0.005]) \
+        .set_relative_position([0.0, 0.245, 0.095]).set_contact(1)
     C.get_frame("l_panda_finger_joint1").set_joint_state([0.0])
-    C.get_frame(BOX).set_position([0.0, 0.3, 0.68])
-    man = ManipulationModelling()
-    man.setup_pick_and_place_waypoints(C, GRIPPER, BOX, 1e-1, accumulated_collisions=False)
-    helper = man.straight_push([1.0, 2.0], BOX, GRIPPER, TABLE)
-    man.komo.add_objective([2.0], FS.position, [BOX], OT.eq, 1e1 * np.array([[1, 0, 0], [0, 1, 0]]), [0.1, 0.35, 0])
-    man.solve()
-    assert man.feasible, man.report()
-    sub = man.sub_motion(1, accumulated_collisions=False)
-    sub.komo.add_objective([], FS.positionRel, [GRIPPER, helper], OT.eq, 1e1 * np.array([[1, 0, 0], [0, 0, 1]]))
-    sub.solve()
-    assert sub.feasible
+    rng = np.random.default_rng(3)
+    solved = 0
+    for _ in range(5):
+        man = ManipulationModelling()
+        man.setup_pick_and_place_waypoints(C, GRIPPER, BOX, 1e-1, accumulated_collisions=False)
+        helper = man.straight_push([1.0, 2.0], BOX, GRIPPER, TABLE)
+        target = 0.4 * rng.random(3) - 0.2 + np.array([0.0, 0.3, 0.0])
+        man.komo.add_objective([2.0], FS.position, [BOX], OT.eq, 1e1 * np.array([[1, 0, 0], [0, 1, 0]]), target)
+        man.solve()
+        if not man.feasible:
+            continue
+        sub = man.sub_motion(1, accumulated_collisions=False)
+        sub.komo.add_objective([], FS.positionRel, [GRIPPER, helper], OT.eq, 1e1 * np.array([[1, 0, 0], [0, 0, 1]]))
+        path = sub.solve()
+        if not sub.feasible:
+            continue
+        C2, _, _ = man.komo.get_sub_problem(1)
+        C2.set_joint_state(path[-1])
+        np.testing.assert_allclose(C2.get_frame(BOX).get_position()[:2], target[:2], atol=2e-3)
+        solved += 1
+    assert solved >= 3
 
 
 def test_target_relative_xy_position_does_not_mutate(C):
