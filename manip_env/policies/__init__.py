@@ -1,5 +1,6 @@
 """Policies that act in PandaEnv."""
 
+from manip_env.policies.planner import PlannerPolicy, PlannerPolicyConfig
 from manip_env.policies.scripted import ScriptedPickPlace
 
-__all__ = ["ScriptedPickPlace"]
+__all__ = ["PlannerPolicy", "PlannerPolicyConfig", "ScriptedPickPlace"]

@@ -1,0 +1,199 @@
+"""PlannerPolicy: the seed's sense-plan-act loop as a Gymnasium policy (observation in, action out).
+
+Perception: the planning Config is built once from the env's own scene MJCF; at each (re)plan the
+robot state and the object pose are synced from the observation alone. Decision: grasps tried in
+a fixed order (top grasps for boxes, the cylinder grasp for round objects). Waypoints: KOMO
+pick-and-place (grasp at 1, object at the goal at 2); motions: ``sub_motion`` with retract and
+approach, ``sub_rrt`` where a motion is infeasible. Execution: TOPPRA-timed joint targets streamed
+at the control rate in ``joint_pos`` mode; the gripper closes with force; a missed grasp (fingers
+closed on nothing) triggers a replan.
+"""
+
+from __future__ import annotations
+
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from manip_env import robot
+from manip_env.errors import ManipEnvError
+from planners import FS, OT, Config, ManipulationModelling
+from planners.config import mat_to_quat, quat_to_mat
+from planners.errors import PlanningFailed
+from planners.trajectory import time_parameterize
+
+GRIPPER, PALM, OBJ, TABLE = "l_gripper", "l_palm", "object", "table"
+
+
+@dataclass(frozen=True)
+class PlannerPolicyConfig:
+    """Settings of the scripted policy.
+
+    Attributes:
+        top_grasps: grasp directions tried for boxes, in order.
+        speed: trajectory speed scale in (0, 1].
+        settle_steps: control steps holding a target before the gripper acts.
+        close_steps: control steps to close (or open) the gripper.
+        max_replans: replans allowed per episode after a failed grasp.
+        lift: height [m] of the approach / retract moves.
+    """
+
+    top_grasps: tuple[str, ...] = ("xz", "yz")
+    speed: float = 0.8
+    settle_steps: int = 3
+    close_steps: int = 6
+    max_replans: int = 2
+    lift: float = 0.05
+
+
+@dataclass
+class EpisodeDiagnostics:
+    phase: str = "start"
+    planning_time: dict = field(default_factory=dict)
+    failure: str | None = None
+    replans: int = 0
+
+
+class PlannerPolicy:
+    """``action = policy(obs)`` for PandaEnv tasks with an object, in ``joint_pos`` mode."""
+
+    def __init__(self, env, config: PlannerPolicyConfig | None = None) -> None:
+        u = env.unwrapped
+        if u.control_mode != "joint_pos" or not u.task.has_object:
+            raise ManipEnvError(f"PlannerPolicy needs an object task in joint_pos mode; got task {u.task.name!r}, "
+                                f"control_mode {u.control_mode!r}")
+        self.config = config or PlannerPolicyConfig()
+        self.dt = u.dt
+        self.shape = u.scene_spec.objects[0].shape
+        self.goal_in_air_above = u.task.object_rest_height() + 0.01
+        path = Path(tempfile.gettempdir()) / f"manip_env_policy_{id(self)}.xml"
+        path.write_text(u.scene_xml)
+        self.C0 = Config()
+        self.C0.add_file(path)  # perception's model of the world, built once from the env's scene
+        self.has_obstacle = bool(u.scene_spec.obstacles)
+        self.reset()
+
+    def reset(self) -> None:
+        self.queue: list[np.ndarray] = []
+        self.diag = EpisodeDiagnostics()
+        self.grasp_check_at: int | None = None
+        self.done = False
+
+    # --- perception ------------------------------------------------------------------------
+    def perceive(self, obs: dict[str, np.ndarray]) -> Config:
+        o = obs["observation"]
+        C = self.C0.copy()
+        C.set_joint_state(o[0:7])
+        C.get_frame("l_panda_finger_joint1").set_joint_state([o[14] / 2])
+        f = C.get_frame(OBJ)
+        f.set_position(o[22:25]).set_quaternion(o[25:29])
+        if self.has_obstacle:
+            C.get_frame("obstacle").set_position(o[41:44])
+        return C
+
+    # --- planning ----------------------------------------------------------------------------
+    def _waypoints(self, C: Config, goal: np.ndarray) -> ManipulationModelling | None:
+        in_air = goal[2] > self.goal_in_air_above
+        grasps = self.config.top_grasps if self.shape == "box" else ("cylinder",)
+        for grasp in grasps:
+            M = ManipulationModelling(f"pick-and-place {grasp}")
+            M.setup_pick_and_place_waypoints(C, GRIPPER, OBJ, homing_scale=1e-1)
+            if grasp == "cylinder":
+                M.grasp_cylinder(1.0, GRIPPER, OBJ, PALM, margin=0.005)
+            else:
+                M.grasp_top_box(1.0, GRIPPER, OBJ, grasp)
+            M.komo.add_objective([2.0], FS.position, [OBJ], OT.eq, [1e1], goal)
+            up = C.get_frame(OBJ).get_rotation_matrix()[:, 2]
+            M.komo.add_objective([2.0], FS.vectorZ, [OBJ], OT.eq, [1e0], up)  # keep the resting orientation
+            if not in_air:
+                M.no_collisions([2.0], [PALM, TABLE], 0.01)
+            M.solve()
+            if M.feasible:
+                return M
+        return None
+
+    def _motion(self, M: ManipulationModelling, phase: int, attached: bool) -> np.ndarray:
+        sub = M.sub_motion(phase)
+        if phase == 0:
+            sub.retract([0.0, 0.2], GRIPPER, self.config.lift)
+            sub.approach([0.7, 1.0], GRIPPER, self.config.lift)
+        else:
+            sub.retract([0.0, 0.25], GRIPPER, self.config.lift)
+            sub.no_collisions([], [TABLE, OBJ], 0.0)
+            if self.has_obstacle:
+                sub.no_collisions([], [OBJ, "obstacle"], 0.01)
+        path = sub.solve()
+        if sub.feasible:
+            return path
+        rrt = M.sub_rrt(phase)
+        q0 = rrt.q0
+        try:
+            return np.vstack([q0[None], rrt.solve()])
+        except PlanningFailed as exc:
+            raise PlanningFailed(f"phase {phase}: KOMO motion infeasible and {exc}", exc.query) from exc
+
+    def plan(self, obs: dict[str, np.ndarray]) -> None:
+        t = time.perf_counter()
+        C = self.perceive(obs)
+        goal = np.asarray(obs["desired_goal"], dtype=float)
+        M = self._waypoints(C, goal)
+        self.diag.planning_time["waypoints"] = self.diag.planning_time.get("waypoints", 0.0) + time.perf_counter() - t
+        if M is None:
+            self.diag.failure = "no feasible pick-and-place waypoints"
+            self.done = True
+            return
+        t = time.perf_counter()
+        try:
+            reach = self._motion(M, 0, False)
+            carry = self._motion(M, 1, True)
+        except PlanningFailed as exc:
+            self.diag.failure = str(exc)
+            self.done = True
+            return
+        self.diag.planning_time["motions"] = self.diag.planning_time.get("motions", 0.0) + time.perf_counter() - t
+        c = self.config
+        open_w, closed_w = robot.GRIPPER_WIDTH_MAX, 0.0
+        q_start = obs["observation"][0:7]
+        traj_reach = time_parameterize(np.vstack([q_start, reach]), self.dt, c.speed).q
+        traj_carry = time_parameterize(carry, self.dt, c.speed).q
+        queue = [np.append(q, open_w) for q in traj_reach]
+        queue += [np.append(traj_reach[-1], open_w)] * c.settle_steps
+        queue += [np.append(traj_reach[-1], closed_w)] * c.close_steps
+        self.grasp_check_at = len(queue)
+        queue += [np.append(q, closed_w) for q in traj_carry]
+        queue += [np.append(traj_carry[-1], closed_w)] * c.settle_steps
+        in_air = goal[2] > self.goal_in_air_above
+        queue += [np.append(traj_carry[-1], closed_w if in_air else open_w)] * c.close_steps
+        self.queue = queue
+        self.diag.phase = "executing"
+
+    # --- acting ------------------------------------------------------------------------------
+    def __call__(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        o = obs["observation"]
+        if not self.queue and not self.done:
+            if self.diag.phase == "executing":  # the plan ran out: hold the last target
+                self.done = True
+                self.diag.phase = "done"
+            else:
+                self.plan(obs)
+        if self.grasp_check_at is not None and self.grasp_check_at == 0:
+            self.grasp_check_at = None
+            if o[14] < 0.005:  # fingers closed on nothing: the grasp failed
+                self.diag.replans += 1
+                if self.diag.replans > self.config.max_replans:
+                    self.diag.failure = "grasp failed after replanning"
+                    self.done = True
+                    self.queue = []
+                else:
+                    self.queue = []
+                    self.diag.phase = "replan"
+                    return np.append(o[0:7], robot.GRIPPER_WIDTH_MAX)
+        if self.queue:
+            if self.grasp_check_at is not None:
+                self.grasp_check_at -= 1
+            self.last = self.queue.pop(0)
+            return self.last
+        return getattr(self, "last", np.append(o[0:7], robot.GRIPPER_WIDTH_MAX))
