@@ -39,6 +39,7 @@ class PlannerPolicyConfig:
         close_steps: control steps to close (or open) the gripper.
         max_replans: replans allowed per episode after a failed grasp.
         lift: height [m] of the approach / retract moves.
+        min_grasp_width: finger width [m] below which a closed gripper holds nothing.
     """
 
     top_grasps: tuple[str, ...] = ("xz", "yz")
@@ -47,6 +48,7 @@ class PlannerPolicyConfig:
     close_steps: int = 6
     max_replans: int = 2
     lift: float = 0.05
+    min_grasp_width: float = 0.01
 
 
 @dataclass
@@ -101,8 +103,10 @@ class PlannerPolicy:
         for grasp in grasps:
             M = ManipulationModelling(f"pick-and-place {grasp}")
             M.setup_pick_and_place_waypoints(C, GRIPPER, OBJ, homing_scale=1e-1)
-            if grasp == "cylinder":
-                M.grasp_cylinder(1.0, GRIPPER, OBJ, PALM, margin=0.005)
+            if grasp == "cylinder":  # an upright cylinder: squeeze within 1 cm of its middle, where the pads hold
+                half = 0.5 * C.get_frame(OBJ).get_size()[0]
+                margin = max(0.005, half - 0.01) if self.shape == "cylinder" else 0.005
+                M.grasp_cylinder(1.0, GRIPPER, OBJ, PALM, margin=margin)
             else:
                 M.grasp_top_box(1.0, GRIPPER, OBJ, grasp)
             M.komo.add_objective([2.0], FS.position, [OBJ], OT.eq, [1e1], goal)
@@ -181,7 +185,7 @@ class PlannerPolicy:
                 self.plan(obs)
         if self.grasp_check_at is not None and self.grasp_check_at == 0:
             self.grasp_check_at = None
-            if o[14] < 0.005:  # fingers closed on nothing: the grasp failed
+            if o[14] < self.config.min_grasp_width:  # fingers closed on (almost) nothing: the grasp failed
                 self.diag.replans += 1
                 if self.diag.replans > self.config.max_replans:
                     self.diag.failure = "grasp failed after replanning"

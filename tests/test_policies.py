@@ -1,0 +1,65 @@
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from manip_env.errors import ManipEnvError
+from manip_env.policies import PlannerPolicy
+
+
+def run_episode(env, policy, seed):
+    obs, _ = env.reset(seed=seed)
+    policy.reset()
+    done = False
+    while not done:
+        obs, _, terminated, truncated, info = env.step(policy(obs))
+        done = terminated or truncated
+    return info
+
+
+@pytest.mark.parametrize("shape", ["box", "cylinder"])
+def test_planner_pick_and_place_succeeds_in_physics(shape):
+    env = gym.make("manip_env/PandaPickAndPlace-v0", control_mode="joint_pos", object_shape=shape)
+    policy = PlannerPolicy(env)
+    results = [run_episode(env, policy, seed)["is_success"] for seed in (11, 12, 13)]
+    assert sum(results) >= 2, policy.diag
+
+
+def test_perception_reads_the_observation():
+    env = gym.make("manip_env/PandaPickAndPlace-v0", control_mode="joint_pos")
+    policy = PlannerPolicy(env)
+    obs, _ = env.reset(seed=5)
+    C = policy.perceive(obs)
+    np.testing.assert_allclose(C.get_frame("object").get_position(), obs["observation"][22:25])
+    moved = {k: v.copy() for k, v in obs.items()}
+    moved["observation"][22] += 0.05  # a perturbed observation moves the plan with it
+    C2 = policy.perceive(moved)
+    np.testing.assert_allclose(C2.get_frame("object").get_position()[0], obs["observation"][22] + 0.05)
+    M1, M2 = policy._waypoints(C, obs["desired_goal"]), policy._waypoints(C2, moved["desired_goal"])
+    C.set_joint_state(M1.path[0])
+    C2.set_joint_state(M2.path[0])
+    dx = C2.get_frame("l_gripper").get_position() - C.get_frame("l_gripper").get_position()
+    assert abs(dx[0] - 0.05) < 3e-3  # the grasp follows the perceived object
+
+
+def test_failed_grasp_triggers_replan():
+    env = gym.make("manip_env/PandaPickAndPlace-v0", control_mode="joint_pos", goal_in_air_prob=0.0)
+    policy = PlannerPolicy(env)
+    obs, _ = env.reset(seed=21)
+    policy.reset()
+    u = env.unwrapped
+    steps = 0
+    while policy.grasp_check_at is None or policy.grasp_check_at > 0:
+        obs, *_ = env.step(policy(obs))
+        steps += 1
+        if policy.grasp_check_at is not None and policy.grasp_check_at == policy.config.close_steps:
+            u.data.qpos[u._obj_qadr:u._obj_qadr + 2] += [0.3, 0.0]  # snatch the object before the fingers close
+            u.data.qvel[:] = 0
+        assert steps < 200
+    for _ in range(policy.config.close_steps + 2):
+        obs, *_ = env.step(policy(obs))
+    assert policy.diag.replans >= 1
+
+
+def test_planner_needs_joint_pos():
+    with pytest.raises(ManipEnvError, match="joint_pos"):
+        PlannerPolicy(gym.make("manip_env/PandaPickAndPlace-v0", control_mode="ee_delta"))
