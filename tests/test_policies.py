@@ -63,3 +63,26 @@ def test_failed_grasp_triggers_replan():
 def test_planner_needs_joint_pos():
     with pytest.raises(ManipEnvError, match="joint_pos"):
         PlannerPolicy(gym.make("manip_env/PandaPickAndPlace-v0", control_mode="ee_delta"))
+
+
+def test_simbot_moves_within_limits_and_syncs():
+    from manip_env.policies import SimBot
+    from planners.trajectory import DDQ_MAX, DQ_MAX
+
+    env = gym.make("manip_env/PandaPick-v0", control_mode="joint_pos", max_episode_steps=1000)
+    env.reset(seed=0)
+    bot = SimBot(env)
+    target = np.array([0.5, 0.0, 0.3, -1.8, 0.2, 2.2, 0.0])
+    traj = bot.move_to(target)
+    assert np.all(np.abs(traj.dq) <= DQ_MAX * bot.speed + 1e-6)
+    assert np.all(np.abs(traj.ddq) <= DDQ_MAX * bot.speed**2 + 1e-6)
+    bot.wait(15)
+    np.testing.assert_allclose(bot.q, target, atol=2e-2)  # the servos track the streamed targets
+    bot.gripper_close()
+    assert bot.gripper_width() < 1e-3
+    from planners import Config
+    from manip_env import scene_path
+    C = Config()
+    C.add_file(scene_path("panda_single"))
+    bot.sync(C)
+    np.testing.assert_allclose(C.get_joint_state(), bot.q)
