@@ -113,7 +113,7 @@ class PandaEnv(gym.Env):
         self._act_low = self.action_space.low.astype(np.float64)
         self._act_high = self.action_space.high.astype(np.float64)
 
-        m, d = self.model, self.data
+        m = self.model
         self._home_key = m.key("home").id
         self._tcp = m.site(robot.TCP_SITE).id
         self._goal_site = m.site("goal").id

@@ -773,9 +773,9 @@ class KinematicModel:
                     anc[i, self.joint_frames[jpos[k]][2]] = True
                 k = parent[k]
         for ji in range(Jn):
-            d, l = 0, joint_link[ji]
-            while l != Jn:
-                d, l = d + 1, joint_link[l]
+            d, link = 0, joint_link[ji]
+            while link != Jn:
+                d, link = d + 1, joint_link[link]
             depth[ji] = d
         mode = _Mode(parent, rel_R, rel_p, anc, np.zeros((0, 2), dtype=int), np.argsort(depth, kind="stable"),
                      joint_link, pre_R, pre_p, frame_link, fix_R, fix_p)
@@ -833,10 +833,10 @@ class KinematicModel:
             RLs, pLs, Rps = RL[sl], pL[sl], Rpre[sl]
             Rjs, pjs = Rj[sl], pj[sl]
             for ji in mode.joint_order:
-                l = mode.joint_link[ji]
-                Rl = RLs[:, l]
+                link = mode.joint_link[ji]
+                Rl = RLs[:, link]
                 Rp = Rl @ mode.joint_pre_R[ji]
-                pp = Rl @ mode.joint_pre_p[ji] + pLs[:, l]
+                pp = Rl @ mode.joint_pre_p[ji] + pLs[:, link]
                 Rps[:, ji] = Rp
                 RLs[:, ji] = Rp @ Rjs[:, ji]
                 pLs[:, ji] = pp + (Rp @ pjs[:, ji, :, None])[..., 0]

@@ -16,8 +16,7 @@ from typing import Sequence
 import numpy as np
 import scipy.sparse
 
-from planners.config import (JOINT_DOFS, JT, ST, Config, KinematicModel, joint_transform, mat_to_quat,
-                             quat_to_mat)
+from planners.config import JOINT_DOFS, JT, ST, Config, KinematicModel, joint_transform, mat_to_quat, quat_to_mat
 from planners.errors import InvalidArgumentError, NoDecisionVariablesError, UnknownNameError
 from planners.features import FEATURES, FS, Ctx
 from planners.nlp import EQ, INEQ, SOS, SolverOptions, SolverReturn, solve

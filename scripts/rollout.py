@@ -46,7 +46,7 @@ def make_policy(name: str, env: gym.Env):
     path = Path(name)
     if not path.exists():
         raise SystemExit(f"unknown policy {name!r}: use 'random', 'scripted' or the path of an SB3 model")
-    from stable_baselines3 import HerReplayBuffer, SAC  # noqa: F401  (HER models need the class importable)
+    from stable_baselines3 import SAC, HerReplayBuffer  # noqa: F401  (HER models need the class importable)
     from stable_baselines3.common.base_class import BaseAlgorithm
 
     model = BaseAlgorithm.load.__func__(SAC, str(path), env=env)  # SAC is the default trainer

@@ -80,8 +80,8 @@ def test_simbot_moves_within_limits_and_syncs():
     np.testing.assert_allclose(bot.q, target, atol=2e-2)  # the servos track the streamed targets
     bot.gripper_close()
     assert bot.gripper_width() < 1e-3
-    from planners import Config
     from manip_env import scene_path
+    from planners import Config
     C = Config()
     C.add_file(scene_path("panda_single"))
     bot.sync(C)

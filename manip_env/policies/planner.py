@@ -21,7 +21,6 @@ import numpy as np
 from manip_env import robot
 from manip_env.errors import ManipEnvError
 from planners import FS, OT, Config, ManipulationModelling
-from planners.config import mat_to_quat, quat_to_mat
 from planners.errors import PlanningFailed
 from planners.trajectory import time_parameterize
 

@@ -2,8 +2,12 @@
 
 from manip_env.tasks.base import OBJECT_SHAPES, REWARD_TYPES, Task, TaskConfig
 from manip_env.tasks.pick import Pick, PickConfig
-from manip_env.tasks.pick_and_place import (PickAndPlace, PickAndPlaceConfig, PickAndPlaceObstacle,
-                                            PickAndPlaceObstacleConfig)
+from manip_env.tasks.pick_and_place import (
+                                            PickAndPlace,
+                                            PickAndPlaceConfig,
+                                            PickAndPlaceObstacle,
+                                            PickAndPlaceObstacleConfig,
+)
 from manip_env.tasks.push import Push, PushConfig
 from manip_env.tasks.reach import Reach, ReachConfig
 

@@ -12,7 +12,8 @@ from manip_env.tasks.base import TABLE_TOP, Task, TaskConfig, check_range
 
 @dataclass(frozen=True)
 class PickAndPlaceConfig(TaskConfig):
-    """Object and goal boxes (x, y) [m]; goals in the air with probability ``goal_in_air_prob``."""
+    """Object and goal boxes (x, y) [m]; goals in the air with probability ``goal_in_air_prob``,
+    between ``min_goal_distance`` and ``max_goal_distance`` [m] from the object (xy)."""
 
     object_low: tuple[float, float] = (-0.25, 0.1)
     object_high: tuple[float, float] = (0.25, 0.4)
@@ -22,6 +23,7 @@ class PickAndPlaceConfig(TaskConfig):
     goal_in_air_prob: float = 0.5
     goal_air_range: tuple[float, float] = (0.05, 0.2)
     min_goal_distance: float = 0.1
+    max_goal_distance: float = float("inf")
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -39,7 +41,7 @@ class PickAndPlace(Task):
         c = self.config
         for _ in range(100):
             xy = rng.uniform(c.goal_low, c.goal_high)
-            if np.linalg.norm(xy - object_xy) >= c.min_goal_distance:
+            if c.min_goal_distance <= np.linalg.norm(xy - object_xy) <= c.max_goal_distance:
                 return xy
         return xy
 

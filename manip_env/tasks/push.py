@@ -4,8 +4,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numpy as np
-
 from manip_env.tasks.pick_and_place import PickAndPlace, PickAndPlaceConfig
 
 
@@ -19,11 +17,3 @@ class PushConfig(PickAndPlaceConfig):
 
 class Push(PickAndPlace):
     name = "push"
-
-    def sample_goal_xy(self, rng: np.random.Generator, object_xy: np.ndarray) -> np.ndarray:
-        c = self.config
-        for _ in range(100):
-            xy = rng.uniform(c.goal_low, c.goal_high)
-            if c.min_goal_distance <= np.linalg.norm(xy - object_xy) <= c.max_goal_distance:
-                return xy
-        return xy
