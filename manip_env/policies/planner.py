@@ -102,10 +102,11 @@ class PlannerPolicy:
         for grasp in grasps:
             M = ManipulationModelling(f"pick-and-place {grasp}")
             M.setup_pick_and_place_waypoints(C, GRIPPER, OBJ, homing_scale=1e-1)
-            if grasp == "cylinder":  # an upright cylinder: squeeze within 1 cm of its middle, where the pads hold
+            if grasp == "cylinder":  # squeeze within 1 cm of the middle, where the finger pads hold
                 half = 0.5 * C.get_frame(OBJ).get_size()[0]
-                margin = max(0.005, half - 0.01) if self.shape == "cylinder" else 0.005
-                M.grasp_cylinder(1.0, GRIPPER, OBJ, PALM, margin=margin)
+                M.grasp_cylinder(1.0, GRIPPER, OBJ, PALM, margin=max(0.005, half - 0.01))
+                if self.shape == "capsule":  # lying: squeeze it from above, not on its rounded flank
+                    M.komo.add_objective([1.0], FS.vectorZ, [GRIPPER], OT.eq, [1e0], [0.0, 0.0, 1.0])
             else:
                 M.grasp_top_box(1.0, GRIPPER, OBJ, grasp)
             M.komo.add_objective([2.0], FS.position, [OBJ], OT.eq, [1e1], goal)
@@ -164,7 +165,8 @@ class PlannerPolicy:
         traj_carry = time_parameterize(carry, self.dt, c.speed).q
         queue = [np.append(q, open_w) for q in traj_reach]
         queue += [np.append(traj_reach[-1], open_w)] * c.settle_steps
-        queue += [np.append(traj_reach[-1], closed_w)] * c.close_steps
+        # close along a ramp: fast fingers would tunnel into thin objects within one physics step
+        queue += [np.append(traj_reach[-1], w) for w in np.linspace(open_w, closed_w, c.close_steps)]
         self.grasp_check_at = len(queue)
         queue += [np.append(q, closed_w) for q in traj_carry]
         queue += [np.append(traj_carry[-1], closed_w)] * c.settle_steps
