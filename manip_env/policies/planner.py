@@ -39,6 +39,7 @@ class PlannerPolicyConfig:
         max_replans: replans allowed per episode after a failed grasp.
         lift: height [m] of the approach / retract moves.
         min_grasp_width: finger width [m] below which a closed gripper holds nothing.
+        obstacle_margin: clearance [m] kept between hand, object and obstacles while moving.
     """
 
     top_grasps: tuple[str, ...] = ("xz", "yz")
@@ -48,6 +49,7 @@ class PlannerPolicyConfig:
     max_replans: int = 2
     lift: float = 0.05
     min_grasp_width: float = 0.01
+    obstacle_margin: float = 0.03
 
 
 @dataclass
@@ -127,8 +129,10 @@ class PlannerPolicy:
         else:
             sub.retract([0.0, 0.25], GRIPPER, self.config.lift)
             sub.no_collisions([], [TABLE, OBJ], 0.0)
-            if self.has_obstacle:
-                sub.no_collisions([], [OBJ, "obstacle"], 0.01)
+        if self.has_obstacle:  # keep a tracking margin around the obstacle: servos lag the plan a little
+            m = self.config.obstacle_margin
+            for part in (OBJ, PALM, "l_hand_coll", "l_finger1_coll", "l_finger2_coll"):
+                sub.no_collisions([], [part, "obstacle"], m)
         path = sub.solve()
         if sub.feasible:
             return path
