@@ -65,9 +65,9 @@ class PlannerPolicy:
 
     def __init__(self, env, config: PlannerPolicyConfig | None = None) -> None:
         u = env.unwrapped
-        if u.control_mode != "joint_pos" or not u.task.has_object:
-            raise ManipEnvError(f"PlannerPolicy needs an object task in joint_pos mode; got task {u.task.name!r}, "
-                                f"control_mode {u.control_mode!r}")
+        if u.control_mode != "joint_pos" or u.task.name not in ("pick", "pick_and_place", "pick_and_place_obstacle"):
+            raise ManipEnvError(f"PlannerPolicy handles the pick and pick-and-place tasks in joint_pos mode (push: "
+                                f"not yet); got task {u.task.name!r}, control_mode {u.control_mode!r}")
         self.config = config or PlannerPolicyConfig()
         self.dt = u.dt
         self.shape = u.scene_spec.objects[0].shape
