@@ -6,7 +6,6 @@ follows rai's manipulation helper, names and argument order follow the seed in s
 
 from __future__ import annotations
 
-import time as _time
 from typing import Sequence
 
 import numpy as np
@@ -314,7 +313,8 @@ class ManipulationModelling:
 
     def play(self, C: Config, duration: float = 1.0, *, frames: list | None = None) -> None:
         """Step ``C`` through the solution path (it ends at the last configuration); with ``frames``
-        a list, a rendered image of each step is appended to it."""
+        a list, a rendered image of each step is appended to it. ``duration`` is the seed's
+        argument; headless there is nothing to wait for."""
         if self.path is None:
             raise InvalidArgumentError(f"{self.info or 'problem'} has not been solved")
         joints = self.komo._compile().active_names
@@ -322,8 +322,6 @@ class ManipulationModelling:
             C.set_joint_state(q, joints)
             if frames is not None:
                 frames.append(C.view())
-        if frames is None and duration > 0:
-            _time.sleep(0)  # headless: nothing to show, the state is what matters
 
     def sub_motion(self, phase: int, fix_end: bool = True, homing_scale: float = 1e-2,
                    acceleration_scale: float = 1e-1, accumulated_collisions: bool = True,

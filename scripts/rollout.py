@@ -5,7 +5,7 @@
         --policy scripted --video out.mp4 --summary out.json
 
 Policies: 'planner' (PlannerPolicy: KOMO waypoints and motions, joint_pos), 'scripted' (Cartesian
-pick-and-place, ee_delta), 'random', or a path to an SB3 model (.zip).
+pick-and-place, ee_delta), 'random', or a path to an SB3 SAC model (.zip).
 """
 
 from __future__ import annotations

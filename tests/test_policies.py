@@ -86,3 +86,19 @@ def test_simbot_moves_within_limits_and_syncs():
     C.add_file(scene_path("panda_single"))
     bot.sync(C)
     np.testing.assert_allclose(C.get_joint_state(), bot.q)
+
+
+def test_policy_config_from_yaml(tmp_path):
+    from manip_env.errors import InvalidOptionError
+    from manip_env.policies import PlannerPolicyConfig
+    from manip_env.policies.planner import DEFAULT_CONFIG
+
+    assert PlannerPolicyConfig.from_yaml(DEFAULT_CONFIG) == PlannerPolicyConfig()  # the file states the defaults
+    good = tmp_path / "good.yaml"
+    good.write_text("speed: 0.9\ntasks: {pick_and_place_obstacle: {speed: 0.6}}\n")
+    assert PlannerPolicyConfig.from_yaml(good).speed == 0.9
+    assert PlannerPolicyConfig.from_yaml(good, "pick_and_place_obstacle").speed == 0.6
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("sped: 0.5\n")
+    with pytest.raises(InvalidOptionError, match="speed"):
+        PlannerPolicyConfig.from_yaml(bad)

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from manip_env import robot
-from manip_env.errors import ManipEnvError
+from manip_env.errors import ManipEnvError, check_choice
 from planners import FS, OT, Config, ManipulationModelling
 from planners.errors import PlanningFailed
 from planners.trajectory import time_parameterize
@@ -52,6 +52,28 @@ class PlannerPolicyConfig:
     obstacle_margin: float = 0.03
 
 
+    @classmethod
+    def from_yaml(cls, path: str | Path, task: str | None = None) -> "PlannerPolicyConfig":
+        """Settings from a YAML file (``configs/planner_policy.yaml``), with its ``tasks[task]`` overrides."""
+        import dataclasses
+
+        import yaml
+
+        data = yaml.safe_load(Path(path).read_text()) or {}
+        overrides = (data.pop("tasks", None) or {}).get(task, {}) if task else {}
+        data.pop("tasks", None)
+        data.update(overrides)
+        valid = {f.name for f in dataclasses.fields(cls)}
+        for key in data:
+            check_choice(f"PlannerPolicy setting in {path}", key, tuple(sorted(valid)))
+        if "top_grasps" in data:
+            data["top_grasps"] = tuple(data["top_grasps"])
+        return cls(**data)
+
+
+DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "configs" / "planner_policy.yaml"
+
+
 @dataclass
 class EpisodeDiagnostics:
     phase: str = "start"
@@ -68,7 +90,10 @@ class PlannerPolicy:
         if u.control_mode != "joint_pos" or u.task.name not in ("pick", "pick_and_place", "pick_and_place_obstacle"):
             raise ManipEnvError(f"PlannerPolicy handles the pick and pick-and-place tasks in joint_pos mode (push: "
                                 f"not yet); got task {u.task.name!r}, control_mode {u.control_mode!r}")
-        self.config = config or PlannerPolicyConfig()
+        if config is None:  # the repository's configs/ when present, else the dataclass defaults
+            config = PlannerPolicyConfig.from_yaml(DEFAULT_CONFIG, u.task.name) if DEFAULT_CONFIG.exists() \
+                else PlannerPolicyConfig()
+        self.config = config
         self.dt = u.dt
         self.shape = u.scene_spec.objects[0].shape
         self.goal_in_air_above = u.task.object_rest_height() + 0.01
@@ -84,6 +109,7 @@ class PlannerPolicy:
         self.diag = EpisodeDiagnostics()
         self.grasp_check_at: int | None = None
         self.done = False
+        self.last: np.ndarray | None = None  # the last action, held once the plan has run out
 
     # --- perception ------------------------------------------------------------------------
     def perceive(self, obs: dict[str, np.ndarray]) -> Config:
@@ -205,4 +231,4 @@ class PlannerPolicy:
                 self.grasp_check_at -= 1
             self.last = self.queue.pop(0)
             return self.last
-        return getattr(self, "last", np.append(o[0:7], robot.GRIPPER_WIDTH_MAX))
+        return self.last if self.last is not None else np.append(o[0:7], robot.GRIPPER_WIDTH_MAX)

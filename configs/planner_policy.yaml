@@ -1,0 +1,10 @@
+# PlannerPolicy settings (manip_env.policies.PlannerPolicyConfig); per-task overrides under `tasks`.
+top_grasps: [xz, yz]   # grasp directions tried for boxes, in order
+speed: 0.8             # trajectory speed scale in (0, 1]
+settle_steps: 3        # control steps holding a target before the gripper acts
+close_steps: 6         # control steps of the gripper's closing ramp
+max_replans: 2         # replans after a failed grasp
+lift: 0.05             # [m] retract / approach distance
+min_grasp_width: 0.01  # [m] finger width below which the gripper holds nothing
+obstacle_margin: 0.03  # [m] clearance around obstacles while moving
+tasks: {}             # per-task overrides, e.g. {pick_and_place_obstacle: {speed: 0.6}}
