@@ -710,7 +710,7 @@ class KinematicModel:
         # base mode; passive joints are folded into the relative pose
         joint_of = {k: True for k, _, _ in self.joint_frames}
         parent = np.array([self.index[d.parent] if d.parent is not None else F for d in frames], dtype=int)
-        rel_R = np.stack([quat_to_mat(d.quat) for d in frames]) if F else np.zeros((0, 3, 3))
+        rel_R = quat_to_mat(np.stack([d.quat for d in frames])) if F else np.zeros((0, 3, 3))
         rel_p = np.stack([d.pos for d in frames]) if F else np.zeros((0, 3))
         for i, d in enumerate(frames):
             if JOINT_DOFS[d.joint] and i not in joint_of:
