@@ -975,6 +975,17 @@ def pair_distances(ks: KinState, s: np.ndarray, a: np.ndarray, b: np.ndarray,
     req.enable_signed_distance = True
     res = coal.DistanceResult()
     T1, T2 = coal.Transform3s(), coal.Transform3s()
+    if not with_jacobian:  # distances only (validity checks): no witness points
+        Ra, pa_, Rb, pb_ = ks.R[s, a], ks.p[s, a], ks.R[s, b], ks.p[s, b]
+        for i in range(N):
+            sa, sb = M.shapes[a[i]], M.shapes[b[i]]
+            T1.setRotation(Ra[i])
+            T1.setTranslation(pa_[i])
+            T2.setRotation(Rb[i])
+            T2.setTranslation(pb_[i])
+            res.clear()
+            dist[i] = coal.distance(sa.geom, T1, sb.geom, T2, req, res) - sa.inflate - sb.inflate
+        return dist, None
     for i in range(N):
         sa, sb = M.shapes[a[i]], M.shapes[b[i]]
         T1.setRotation(ks.R[s[i], a[i]])
@@ -991,7 +1002,7 @@ def pair_distances(ks: KinState, s: np.ndarray, a: np.ndarray, b: np.ndarray,
         pa[i] = np.asarray(res.getNearestPoint1()) + sa.inflate * n
         pb[i] = np.asarray(res.getNearestPoint2()) - sb.inflate * n
         nrm[i] = n
-    if not with_jacobian or N == 0:
+    if N == 0:
         return dist, None
     Ja = ks.jac_pos(s, a, pa)
     Jb = ks.jac_pos(s, b, pb)

@@ -240,21 +240,23 @@ def f_accumulated_collisions(c: Ctx) -> tuple[np.ndarray, Blocks]:
 
 
 def lower_bound_gaps(ks: KinState, s: np.ndarray, pairs: np.ndarray) -> np.ndarray:
-    """Cheap lower bounds [len(s), P] of the distances of shape pairs: bounding spheres, or a
-    sphere against an oriented box where one shape is a box (tables are large and flat)."""
+    """Cheap lower bounds [len(s), P] of the distances of shape pairs: bounding spheres, refined
+    for a sphere against an oriented box where one shape is a box (tables are large and flat)."""
     M = ks.model
     rad, half, is_box = M.shape_radius, M.shape_half, M.shape_is_box
     a, b = pairs[:, 0], pairs[:, 1]
-    pa, pb = ks.p[s][:, a], ks.p[s][:, b]
-    gap = np.linalg.norm(pa - pb, axis=-1) - rad[a] - rad[b]
-    for box, other in ((a, b), (b, a)):
+    S = s[:, None]
+    pa, pb = ks.p[S, a[None]], ks.p[S, b[None]]
+    diff = pa - pb
+    gap = np.sqrt(np.einsum("spi,spi->sp", diff, diff)) - rad[a] - rad[b]
+    for box, other, sign in ((a, b, -1.0), (b, a, 1.0)):
         sel = np.flatnonzero(is_box[box])
         if len(sel) == 0:
             continue
-        Rb = ks.R[s][:, box[sel]]
-        local = np.einsum("spji,spj->spi", Rb, ks.p[s][:, other[sel]] - ks.p[s][:, box[sel]])
-        out = np.linalg.norm(np.maximum(np.abs(local) - half[box[sel]], 0.0), axis=-1) - rad[other[sel]]
-        gap[:, sel] = np.maximum(gap[:, sel], out)
+        Rb = ks.R[S, box[sel][None]]
+        local = np.einsum("spji,spj->spi", Rb, sign * diff[:, sel])  # other's centre in the box frame
+        out = np.maximum(np.abs(local) - half[box[sel]], 0.0)
+        gap[:, sel] = np.maximum(gap[:, sel], np.sqrt(np.einsum("spi,spi->sp", out, out)) - rad[other[sel]])
     return gap
 
 
