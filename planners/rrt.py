@@ -176,7 +176,7 @@ class PathFinder:
         self.raw_path = np.array([[path.getState(k)[i] for i in range(n)] for k in range(path.getStateCount())])
         t1 = time.perf_counter()
         ps = ss.getPathSimplifier()  # OMPL's vertex reduction and rope shortcutting
-        ps.reduceVertices(path, 20, 5)
+        ps.reduceVertices(path, 10, 3)
         ps.ropeShortcutPath(path)
         simplified = np.array([[path.getState(k)[i] for i in range(n)] for k in range(path.getStateCount())])
         smoothed = self.shortcut(simplified)
@@ -185,7 +185,7 @@ class PathFinder:
         self.simplify_time = time.perf_counter() - t1
         return smoothed
 
-    def shortcut(self, path: np.ndarray, rounds: int = 30) -> np.ndarray:
+    def shortcut(self, path: np.ndarray, rounds: int = 12) -> np.ndarray:
         """Our smoothing: deterministic pairwise shortcuts, each edge validated in one batch."""
         path = path.copy()
         rng = np.random.default_rng(self.seed)
