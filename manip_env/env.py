@@ -91,6 +91,8 @@ class PandaEnv(gym.Env):
         for key in task_options:
             check_choice(f"option of task {task!r}", key, tuple(sorted(fields - {"reward_type", "object_shape",
                                                                                   "success_threshold"})))
+        if task_options.get("object_size") is not None:
+            task_options["object_size"] = tuple(task_options["object_size"])
         config = config_cls(reward_type=reward_type, object_shape=object_shape,
                             success_threshold=success_threshold, **task_options)
         self.task = task_cls(config)

@@ -64,7 +64,12 @@ def time_parameterize(path: np.ndarray, dt: float = 0.04, speed: float = 1.0, *,
         raise InvalidArgumentError(f"speed {speed}: expected a value in (0, 1]")
     if not dt > 0:
         raise InvalidArgumentError(f"dt {dt}: expected a positive period [s]")
-    keep = np.concatenate([[True], np.abs(np.diff(path, axis=0)).max(axis=1) > 1e-9])
+    keep = [0]  # drop points within 0.1 mrad of the previous kept one (TOPPRA fails on them)
+    for i in range(1, len(path)):
+        if np.abs(path[i] - path[keep[-1]]).max() > 1e-4:
+            keep.append(i)
+    if keep[-1] != len(path) - 1:
+        keep[-1] = len(path) - 1
     path = path[keep]
     if len(path) == 1:
         z = np.zeros((1, path.shape[1]))
@@ -79,8 +84,8 @@ def time_parameterize(path: np.ndarray, dt: float = 0.04, speed: float = 1.0, *,
                         constraint.JointAccelerationConstraint(np.stack([-alim, alim], 1))], spline,
                        parametrizer="ParametrizeConstAccel", gridpt_min_nb_points=max(100, 4 * len(dense)))
     traj = inst.compute_trajectory()
-    if traj is None:
-        raise InvalidArgumentError("TOPPRA found no parameterization of the path")
+    if traj is None:  # TOPPRA can fail on degenerate splines: the stop-and-go profiles always exist
+        return stop_and_go(path, dt, speed, dq_max=dq_max, ddq_max=ddq_max)
     # TOPPRA holds the limits at its grid points; between them the spline's curvature can exceed
     # them slightly: slow the whole trajectory down until every output sample is within limits
     c = 1.0
@@ -106,3 +111,36 @@ def stop_and_go_duration(path: np.ndarray, speed: float = 1.0) -> float:
         t_trap = d / v + v / acc
         total += float(np.max(np.where(d < v * v / acc, t_tri, t_trap)))
     return total
+
+
+def stop_and_go(path: np.ndarray, dt: float = 0.04, speed: float = 1.0, *, dq_max: np.ndarray = DQ_MAX,
+                ddq_max: np.ndarray = DDQ_MAX) -> Trajectory:
+    """Synchronized trapezoidal velocity profiles along each straight segment, stopping at every
+    waypoint: slower than TOPPRA, but within the limits for any path."""
+    v, a = dq_max * speed, ddq_max * speed**2
+    segs = []
+    for p0, p1 in zip(path[:-1], path[1:]):
+        d = np.abs(p1 - p0)
+        # the slowest joint sets the profile; time-scale the others into it (a common s(t) in [0, 1])
+        t_acc = np.where(d < v * v / a, np.sqrt(d / a), v / a)
+        t_total = np.where(d < v * v / a, 2 * t_acc, d / v + v / a)
+        k = int(np.argmax(t_total))
+        segs.append((p0, p1, float(t_total[k]), float(t_acc[k])))
+    T = sum(s[2] for s in segs)
+    times = np.append(np.arange(0.0, T, dt), T)
+    q, dq, ddq = (np.zeros((len(times), path.shape[1])) for _ in range(3))
+    t0 = 0.0
+    for p0, p1, tt, ta in segs:
+        sel = (times >= t0 - 1e-12) & (times <= t0 + tt + 1e-12)
+        t = np.clip(times[sel] - t0, 0, tt)
+        peak = 1.0 / (tt - ta) if tt > ta else 0.0  # s'(t) at cruise, s in [0, 1]
+        acc = peak / ta if ta > 0 else 0.0
+        s = np.where(t < ta, 0.5 * acc * t**2, np.where(t > tt - ta, 1 - 0.5 * acc * (tt - t) ** 2,
+                                                         0.5 * acc * ta**2 + peak * (t - ta)))
+        sd = np.where(t < ta, acc * t, np.where(t > tt - ta, acc * (tt - t), peak))
+        sdd = np.where(t < ta, acc, np.where(t > tt - ta, -acc, 0.0))
+        q[sel] = p0 + s[:, None] * (p1 - p0)
+        dq[sel] = sd[:, None] * (p1 - p0)
+        ddq[sel] = sdd[:, None] * (p1 - p0)
+        t0 += tt
+    return Trajectory(times, q, dq, ddq)

@@ -3,7 +3,8 @@
 
 For every cell: how many of its problems were feasible and the median solve time; a picture of
 one solution per cell goes to --out. Kinematic "execution" as in the seed (``play`` sets the
-Config's joint state); the physics versions of the integrated cells run through SimBot.
+Config's joint state); ``--physics N`` also executes the endless pick-and-place cell in MuJoCo
+through SimBot (the cell's line then counts placements within 2 cm and times the execution).
 
     python scripts/tutorial.py [--out tutorial_out] [--seed 0] [--no-images]
 """
@@ -58,7 +59,7 @@ class Cell:
 
     def line(self) -> str:
         med = np.median(self.times) * 1e3 if self.times else float("nan")
-        return f"{self.name:34s} {self.feasible:3d}/{self.total:<3d} feasible, median solve {med:7.1f} ms"
+        return f"{self.name:34s} {self.feasible:3d}/{self.total:<3d} feasible, median {med:7.1f} ms"
 
 
 def base_config() -> Config:
@@ -279,11 +280,75 @@ def run(out: Path | None) -> list[Cell]:
     return cells
 
 
+def run_physics(iterations: int = 20) -> Cell:
+    """The endless pick-and-place cell executed in physics through SimBot: perception by
+    ``bot.sync(C)``, KOMO waypoints and motions as in the seed, TOPPRA-timed joint targets,
+    force-closed gripper. A placement counts when the box rests within 2 cm of the planned pose."""
+    import tempfile
+
+    import gymnasium as gym
+
+    from manip_env.policies import SimBot
+
+    env = gym.make("manip_env/PandaPickAndPlace-v0", control_mode="joint_pos", object_size=(0.15, 0.06, 0.06),
+                   object_low=(0.0, 0.245), object_high=(0.0, 0.245), object_yaw_range=(0.0, 0.0),
+                   max_episode_steps=10**6)
+    env.reset(seed=0)
+    u = env.unwrapped
+    scene = Path(tempfile.mkdtemp()) / "tutorial_scene.xml"
+    scene.write_text(u.scene_xml)
+    C = Config()
+    C.add_file(scene)
+    bot = SimBot(env)
+    obj = "object"
+    cell = Cell("physics: endless pnp placements", None)
+    for _ in range(iterations):
+        bot.sync(C)
+        grasp_direction = random.choice(["y", "z"])
+        place_direction = random.choice(["x", "y", "z", "xNeg", "yNeg", "zNeg"])
+        M = ManipulationModelling(f"grasp {grasp_direction} place {place_direction}")
+        M.setup_pick_and_place_waypoints(C, GRIPPER, obj, homing_scale=1e-1)
+        M.grasp_box(1.0, GRIPPER, obj, PALM, grasp_direction)
+        M.place_box(2.0, obj, TABLE, PALM, place_direction)
+        M.no_collisions([], [PALM, TABLE])
+        M.target_relative_xy_position(2.0, obj, TABLE, [0.2, 0.3])
+        M.solve()
+        if not M.feasible:
+            continue
+        M2 = M.sub_motion(0)
+        M2.no_collisions([0.3, 0.7], [PALM, obj], margin=0.05)
+        M2.retract([0.0, 0.2], GRIPPER)
+        M2.approach([0.8, 1.0], GRIPPER)
+        M2.solve()
+        M3 = M.sub_motion(1)
+        M3.no_collisions([], [TABLE, obj], PLACED_MARGIN)
+        M3.solve()
+        if not (M2.feasible and M3.feasible):
+            continue
+        C_end, _, _ = M.komo.get_sub_problem(1)
+        C_end.set_joint_state(M3.path[-1])
+        planned = C_end.get_frame(obj).get_position()
+        t = time.perf_counter()
+        bot.move(M2.path)
+        bot.gripper_close()
+        bot.move(M3.path)
+        bot.gripper_open()
+        bot.wait(10)
+        cell.times.append(time.perf_counter() - t)
+        cell.total += 1
+        error = float(np.linalg.norm(u.data.body(obj).xpos - planned))
+        cell.feasible += error < 0.02
+        print(f"  physics placement ({grasp_direction} -> {place_direction}): error {error * 1e3:.1f} mm")
+    return cell
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", type=Path, default=Path("tutorial_out"))
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--no-images", action="store_true")
+    ap.add_argument("--physics", type=int, default=20, metavar="N",
+                    help="iterations of the endless pick-and-place cell executed in physics (0: skip)")
     args = ap.parse_args()
     random.seed(args.seed)
     np.random.seed(args.seed)
@@ -292,6 +357,8 @@ def main() -> None:
         out.mkdir(parents=True, exist_ok=True)
     t = time.perf_counter()
     cells = run(out)
+    if args.physics:
+        cells.append(run_physics(args.physics))
     print(f"\nseed tutorial, seed {args.seed} ({time.perf_counter() - t:.1f} s):")
     for cell in cells:
         print("  " + cell.line())

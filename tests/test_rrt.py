@@ -131,3 +131,13 @@ def test_sub_rrt_for_a_phase():
     pf = man.sub_rrt(1)
     path = pf.solve()
     assert pf.path_valid(path) and "box" in pf.C.get_frame_names()
+
+
+def test_stop_and_go_respects_limits_and_ends():
+    from planners.trajectory import stop_and_go
+
+    path = np.array([Q0, Q0 + 0.3, Q1, Q1])
+    traj = stop_and_go(path, dt=0.01, speed=0.7)
+    assert np.all(np.abs(traj.dq) <= DQ_MAX * 0.7 + 1e-6) and np.all(np.abs(traj.ddq) <= DDQ_MAX * 0.49 + 1e-6)
+    np.testing.assert_allclose(traj.q[0], Q0)
+    np.testing.assert_allclose(traj.q[-1], Q1, atol=1e-9)

@@ -64,8 +64,11 @@ class SimBot:
         """Command the finger width [m] (0 .. 0.08) and wait for it; closing presses with the actuator's force."""
         if not 0.0 <= width <= robot.GRIPPER_WIDTH_MAX:
             raise ManipEnvError(f"gripper width {width}: expected 0 .. {robot.GRIPPER_WIDTH_MAX} m")
-        self.width = float(width)
-        self.wait(steps)
+        target = self.u.data.ctrl[:7].copy() if self.steps else self.q
+        for w in np.linspace(self.width, float(width), steps):  # a ramp: fast fingers tunnel into thin objects
+            self.width = float(w)
+            self._step(target)
+        self.wait(3)
 
     def gripper_open(self) -> None:
         self.gripper_move(robot.GRIPPER_WIDTH_MAX)

@@ -47,12 +47,15 @@ class TaskConfig:
         success_threshold: goal distance that counts as success [m].
         object_shape: 'box', 'cylinder' or 'capsule'.
         object_mass: [kg].
+        object_size: full lengths [m] replacing the shape's default (box: 3, cylinder and capsule:
+            length and radius).
     """
 
     reward_type: str = "sparse"
     success_threshold: float = 0.05
     object_shape: str = "box"
     object_mass: float = 0.1
+    object_size: tuple[float, ...] | None = None
 
     def __post_init__(self) -> None:
         check_choice("reward_type", self.reward_type, REWARD_TYPES)
@@ -74,6 +77,7 @@ class Task:
     # --- scene -------------------------------------------------------------------------
     def object_spec(self) -> ObjectSpec:
         size, quat = DEFAULT_OBJECTS[self.config.object_shape]
+        size = tuple(self.config.object_size) if self.config.object_size is not None else size
         return ObjectSpec("object", self.config.object_shape, size, pos=(0.0, 0.3, 0.7), quat=quat,
                           mass=self.config.object_mass)
 
