@@ -7,4 +7,6 @@ max_replans: 2         # replans after a failed grasp
 lift: 0.05             # [m] retract / approach distance
 min_grasp_width: 0.01  # [m] finger width below which the gripper holds nothing
 obstacle_margin: 0.03  # [m] clearance around obstacles while moving
+push_overshoot: 0.0    # [m] pushes aim this far past the goal
+push_speed: 0.4        # speed scale of the straight push
 tasks: {}             # per-task overrides, e.g. {pick_and_place_obstacle: {speed: 0.6}}

@@ -24,6 +24,13 @@ def test_planner_pick_and_place_succeeds_in_physics(shape):
     assert sum(results) >= 2, policy.diag
 
 
+def test_planner_push_succeeds_in_physics():
+    env = gym.make("manip_env/PandaPush-v0", control_mode="joint_pos")
+    policy = PlannerPolicy(env)
+    results = [run_episode(env, policy, seed)["is_success"] for seed in (11, 12, 13)]
+    assert sum(results) >= 2, policy.diag
+
+
 def test_perception_reads_the_observation():
     env = gym.make("manip_env/PandaPickAndPlace-v0", control_mode="joint_pos")
     policy = PlannerPolicy(env)
@@ -60,9 +67,11 @@ def test_failed_grasp_triggers_replan():
     assert policy.diag.replans >= 1
 
 
-def test_planner_needs_joint_pos():
+def test_planner_needs_joint_pos_and_an_object():
     with pytest.raises(ManipEnvError, match="joint_pos"):
         PlannerPolicy(gym.make("manip_env/PandaPickAndPlace-v0", control_mode="ee_delta"))
+    with pytest.raises(ManipEnvError, match="reach"):
+        PlannerPolicy(gym.make("manip_env/PandaReach-v0", control_mode="joint_pos"))
 
 
 def test_simbot_moves_within_limits_and_syncs():

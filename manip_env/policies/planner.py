@@ -1,6 +1,7 @@
 """PlannerPolicy: the seed's sense-plan-act loop as a Gymnasium policy (observation in, action out).
 
-Perception: the planning Config is built once from the env's own scene MJCF; at each (re)plan the
+Push tasks: closed fingers behind the object (a KOMO motion to above it), then a straight
+Cartesian push through mink IK. Perception: the planning Config is built once from the env's own scene MJCF; at each (re)plan the
 robot state and the object pose are synced from the observation alone. Decision: grasps tried in
 a fixed order (top grasps for boxes, the cylinder grasp for round objects). Waypoints: KOMO
 pick-and-place (grasp at 1, object at the goal at 2); motions: ``sub_motion`` with retract and
@@ -21,6 +22,7 @@ import numpy as np
 from manip_env import robot
 from manip_env.errors import ManipEnvError, check_choice
 from planners import FS, OT, Config, ManipulationModelling
+from planners.config import quat_to_mat
 from planners.errors import PlanningFailed
 from planners.trajectory import time_parameterize
 
@@ -40,6 +42,7 @@ class PlannerPolicyConfig:
         lift: height [m] of the approach / retract moves.
         min_grasp_width: finger width [m] below which a closed gripper holds nothing.
         obstacle_margin: clearance [m] kept between hand, object and obstacles while moving.
+        push_overshoot: [m] how far past the goal a push aims; push_speed: its speed scale.
     """
 
     top_grasps: tuple[str, ...] = ("xz", "yz")
@@ -50,6 +53,8 @@ class PlannerPolicyConfig:
     lift: float = 0.05
     min_grasp_width: float = 0.01
     obstacle_margin: float = 0.03
+    push_overshoot: float = 0.0
+    push_speed: float = 0.4
 
 
     @classmethod
@@ -87,9 +92,10 @@ class PlannerPolicy:
 
     def __init__(self, env, config: PlannerPolicyConfig | None = None) -> None:
         u = env.unwrapped
-        if u.control_mode != "joint_pos" or u.task.name not in ("pick", "pick_and_place", "pick_and_place_obstacle"):
-            raise ManipEnvError(f"PlannerPolicy handles the pick and pick-and-place tasks in joint_pos mode (push: "
-                                f"not yet); got task {u.task.name!r}, control_mode {u.control_mode!r}")
+        if u.control_mode != "joint_pos" or not u.task.has_object:
+            raise ManipEnvError(f"PlannerPolicy needs an object task in joint_pos mode; got task {u.task.name!r}, "
+                                f"control_mode {u.control_mode!r}")
+        self.push = u.task.name == "push"
         if config is None:  # the repository's configs/ when present, else the dataclass defaults
             config = PlannerPolicyConfig.from_yaml(DEFAULT_CONFIG, u.task.name) if DEFAULT_CONFIG.exists() \
                 else PlannerPolicyConfig()
@@ -169,7 +175,58 @@ class PlannerPolicy:
         except PlanningFailed as exc:
             raise PlanningFailed(f"phase {phase}: KOMO motion infeasible and {exc}", exc.query) from exc
 
+    # --- pushing ----------------------------------------------------------------------------
+    def _plan_push(self, obs: dict[str, np.ndarray]) -> None:
+        """Closed fingers behind the object, then a straight Cartesian push through IK (mink) along
+        the line to the goal; the move to the pre-push pose is a KOMO motion with an approach."""
+        from planners.ik import solve_ik
+
+        t = time.perf_counter()
+        o = obs["observation"]
+        C = self.perceive(obs)
+        C.get_frame("l_panda_finger_joint1").set_joint_state([0.0])
+        obj, goal = o[22:25].copy(), np.asarray(obs["desired_goal"], dtype=float)
+        d = (goal - obj)[:2]
+        d = np.append(d / max(np.linalg.norm(d), 1e-9), 0.0)
+        Ro = quat_to_mat(o[25:29])
+        reach = 0.5 * np.sum(np.abs(Ro.T @ d) * o[35:38])  # object half extent along the push
+        lead = reach + 0.01  # the finger face is 1 cm ahead of the TCP
+        R = np.column_stack([[-d[1], d[0], 0.0], d, [0.0, 0.0, 1.0]])  # fingers down, pushing with their faces
+        height = max(obj[2], 0.672)  # fingertips clear the table
+        behind = np.array([*(obj - d * (lead + 0.02))[:2], height])
+        end = np.array([*(goal - d * (lead - self.config.push_overshoot))[:2], height])
+        q_behind, ok1 = solve_ik(C, GRIPPER, behind, R, q_init=o[0:7])
+        q_above, ok2 = solve_ik(C, GRIPPER, behind + [0, 0, 0.1], R, q_init=q_behind, posture=q_behind)
+        line = [q_behind]
+        for p in np.linspace(behind, end, 12)[1:]:
+            q, ok = solve_ik(C, GRIPPER, p, R, q_init=line[-1], posture=line[-1])
+            ok1 &= ok
+            line.append(q)
+        self.diag.planning_time["waypoints"] = time.perf_counter() - t
+        if not (ok1 and ok2):
+            self.diag.failure = "no IK solution for the push line"
+            self.done = True
+            return
+        t = time.perf_counter()
+        motion = ManipulationModelling("to pre-push")
+        motion.setup_point_to_point_motion(C, q_above)
+        to_above = motion.solve()
+        self.diag.planning_time["motions"] = time.perf_counter() - t
+        if not motion.feasible:
+            self.diag.failure = "motion to the pre-push pose infeasible"
+            self.done = True
+            return
+        c = self.config
+        parts = [time_parameterize(np.vstack([o[0:7], to_above]), self.dt, c.speed).q,
+                 time_parameterize(np.stack([q_above, q_behind]), self.dt, c.speed * 0.5).q,
+                 time_parameterize(np.array(line), self.dt, c.push_speed).q]
+        self.queue = [np.append(q, 0.0) for part in parts for q in part]
+        self.queue += [np.append(parts[-1][-1], 0.0)] * c.settle_steps
+        self.diag.phase = "executing"
+
     def plan(self, obs: dict[str, np.ndarray]) -> None:
+        if self.push:
+            return self._plan_push(obs)
         t = time.perf_counter()
         C = self.perceive(obs)
         goal = np.asarray(obs["desired_goal"], dtype=float)
