@@ -9,4 +9,5 @@ min_grasp_width: 0.01  # [m] finger width below which the gripper holds nothing
 obstacle_margin: 0.03  # [m] clearance around obstacles while moving
 push_overshoot: 0.0    # [m] pushes aim this far past the goal
 push_speed: 0.4        # speed scale of the straight push
+push_retry_distance: 0.02  # [m] push again (up to max_replans) when the object ends farther from the goal
 tasks: {}             # per-task overrides, e.g. {pick_and_place_obstacle: {speed: 0.6}}

@@ -42,7 +42,8 @@ class PlannerPolicyConfig:
         lift: height [m] of the approach / retract moves.
         min_grasp_width: finger width [m] below which a closed gripper holds nothing.
         obstacle_margin: clearance [m] kept between hand, object and obstacles while moving.
-        push_overshoot: [m] how far past the goal a push aims; push_speed: its speed scale.
+        push_overshoot: [m] how far past the goal a push aims; push_speed: its speed scale;
+        push_retry_distance: [m] a push that leaves the object farther than this from the goal is redone.
     """
 
     top_grasps: tuple[str, ...] = ("xz", "yz")
@@ -55,6 +56,7 @@ class PlannerPolicyConfig:
     obstacle_margin: float = 0.03
     push_overshoot: float = 0.0
     push_speed: float = 0.4
+    push_retry_distance: float = 0.02
 
 
     @classmethod
@@ -208,9 +210,17 @@ class PlannerPolicy:
             self.done = True
             return
         t = time.perf_counter()
+        q_now = o[0:7]
+        lift_path = np.zeros((0, 7))
+        if self.diag.replans:  # after a push the fingers touch the object: lift off it first
+            tcp = C.get_frame(GRIPPER)
+            q_now, _ = solve_ik(C, GRIPPER, tcp.get_position() + [0, 0, 0.08], tcp.get_rotation_matrix(),
+                                q_init=o[0:7], posture=o[0:7])
+            lift_path = q_now[None]
+            C.set_joint_state(q_now)
         motion = ManipulationModelling("to pre-push")
         motion.setup_point_to_point_motion(C, q_above)
-        to_above = motion.solve()
+        to_above = np.vstack([lift_path, motion.solve()])
         self.diag.planning_time["motions"] = time.perf_counter() - t
         if not motion.feasible:
             self.diag.failure = "motion to the pre-push pose infeasible"
@@ -266,7 +276,12 @@ class PlannerPolicy:
     def __call__(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         o = obs["observation"]
         if not self.queue and not self.done:
-            if self.diag.phase == "executing":  # the plan ran out: hold the last target
+            off = np.linalg.norm(o[22:24] - obs["desired_goal"][:2])
+            if self.diag.phase == "executing" and self.push and off > self.config.push_retry_distance \
+                    and self.diag.replans < self.config.max_replans:
+                self.diag.replans += 1  # closed loop: push again from where the object ended up
+                self.plan(obs)
+            elif self.diag.phase == "executing":  # the plan ran out: hold the last target
                 self.done = True
                 self.diag.phase = "done"
             else:
