@@ -23,7 +23,8 @@ from manip_env import robot
 from manip_env.errors import ManipEnvError, check_choice
 from planners import FS, OT, Config, ManipulationModelling
 from planners.config import quat_to_mat
-from planners.errors import PlanningFailed
+from planners.errors import InvalidArgumentError, PlanningFailed
+from planners.rrt import PathFinder
 from planners.trajectory import time_parameterize
 
 GRIPPER, PALM, OBJ, TABLE = "l_gripper", "l_palm", "object", "table"
@@ -220,12 +221,16 @@ class PlannerPolicy:
             C.set_joint_state(q_now)
         motion = ManipulationModelling("to pre-push")
         motion.setup_point_to_point_motion(C, q_above)
-        to_above = np.vstack([lift_path, motion.solve()])
+        path = motion.solve()
+        if not motion.feasible:  # the toolkit's fallback: RRTConnect
+            try:
+                path = PathFinder(C, q_now, q_above).solve()
+            except (PlanningFailed, InvalidArgumentError) as exc:
+                self.diag.failure = f"motion to the pre-push pose infeasible, RRT too: {exc}"
+                self.done = True
+                return
+        to_above = np.vstack([lift_path, path])
         self.diag.planning_time["motions"] = time.perf_counter() - t
-        if not motion.feasible:
-            self.diag.failure = "motion to the pre-push pose infeasible"
-            self.done = True
-            return
         c = self.config
         parts = [time_parameterize(np.vstack([o[0:7], to_above]), self.dt, c.speed).q,
                  time_parameterize(np.stack([q_above, q_behind]), self.dt, c.speed * 0.5).q,
