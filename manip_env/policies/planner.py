@@ -1,13 +1,14 @@
 """PlannerPolicy: the seed's sense-plan-act loop as a Gymnasium policy (observation in, action out).
 
-Push tasks: closed fingers behind the object (a KOMO motion to above it), then a straight
-Cartesian push through mink IK. Perception: the planning Config is built once from the env's own scene MJCF; at each (re)plan the
+Perception: the planning Config is built once from the env's own scene MJCF; at each (re)plan the
 robot state and the object pose are synced from the observation alone. Decision: grasps tried in
 a fixed order (top grasps for boxes, the cylinder grasp for round objects). Waypoints: KOMO
 pick-and-place (grasp at 1, object at the goal at 2); motions: ``sub_motion`` with retract and
 approach, ``sub_rrt`` where a motion is infeasible. Execution: TOPPRA-timed joint targets streamed
 at the control rate in ``joint_pos`` mode; the gripper closes with force; a missed grasp (fingers
-closed on nothing) triggers a replan.
+closed on nothing) triggers a replan. Push tasks: closed fingers behind the object (a KOMO motion,
+RRT as fallback), then a straight Cartesian push through mink IK, repeated from where the object
+ended up while it is not at the goal.
 """
 
 from __future__ import annotations
@@ -39,7 +40,7 @@ class PlannerPolicyConfig:
         speed: trajectory speed scale in (0, 1].
         settle_steps: control steps holding a target before the gripper acts.
         close_steps: control steps to close (or open) the gripper.
-        max_replans: replans allowed per episode after a failed grasp.
+        max_replans: replans allowed per episode (after a failed grasp, or pushes after the first).
         lift: height [m] of the approach / retract moves.
         min_grasp_width: finger width [m] below which a closed gripper holds nothing.
         obstacle_margin: clearance [m] kept between hand, object and obstacles while moving.
