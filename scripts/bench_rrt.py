@@ -7,8 +7,9 @@ Query families: home to pre-grasp (free space), over a tall wall, over the wall 
 through a narrow gap between two walls. Prints per family: success, median / 95th-percentile
 planning and simplification times, configuration checks per second, path length before and after
 smoothing (and against the straight joint-space line where that is free), and the time
-parameterization (TOPPRA vs stop-and-go trapezoids). Where `robotic` is installed, rai's
-RRT_PathFinder on the same queries (its own model of the scene) in the same run.
+parameterization (TOPPRA vs stop-and-go trapezoids). Where `robotic` is installed and a display
+exists, rai's RRT_PathFinder on the same queries (its own model of the robot, the same obstacles)
+in the same run; its solve() opens a window, so headless run ``xvfb-run -a python scripts/bench_rrt.py``.
 """
 
 from __future__ import annotations
@@ -42,6 +43,34 @@ def scene(kind: str) -> Config:
         C.attach("l_gripper", "held")  # at the gripper, moving with it
         C.get_frame("held").set_relative_position([0, 0, 0.0])
     return C
+
+
+def rai_scene(ry, kind: str):
+    C = ry.Config()
+    C.addFile(ry.raiPath("scenarios/pandaSingle.g"))
+    if kind in ("wall", "wall+box"):
+        C.addFrame("wall").setPosition(WALL[0]).setShape(ry.ST.box, WALL[1]).setContact(1)
+    if kind == "gap":
+        for i, (p, s) in enumerate(GAP):
+            C.addFrame(f"wall{i}").setPosition(p).setShape(ry.ST.box, s).setContact(1)
+    if kind == "wall+box":
+        C.addFrame("held", "l_gripper").setShape(ry.ST.ssBox, [0.06, 0.06, 0.06, 0.005]).setContact(1)
+    return C
+
+
+def load_rai():
+    import os
+
+    if not os.environ.get("DISPLAY"):
+        print("rai's RRT_PathFinder skipped: it needs a display (run under xvfb-run -a)\n")
+        return None
+    try:
+        import robotic as ry
+    except Exception as exc:
+        print(f"robotic not available ({exc.__class__.__name__}: {exc}); ours only\n")
+        return None
+    ry.params_add({"rai/verbose": 0})
+    return ry
 
 
 def sample(rng, C: Config, kind: str, side: float) -> np.ndarray | None:
@@ -78,9 +107,25 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--queries", type=int, default=60)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--no-rai", action="store_true")
     args = ap.parse_args()
+    ry = None if args.no_rai else load_rai()
+    rai_scenes: dict = {}
+    rai_rows: dict[str, dict[str, list]] = {}
     rows: dict[str, dict[str, list]] = {}
     for kind, C, q0, q1 in queries(args.queries, args.seed):
+        if ry is not None:
+            rr = rai_rows.setdefault(kind, {"ok": [], "time": []})
+            if kind not in rai_scenes:
+                rai_scenes[kind] = rai_scene(ry, kind)
+            finder = ry.RRT_PathFinder()
+            finder.setOptions(verbose=0)
+            finder.setProblem(rai_scenes[kind])
+            finder.setStartGoal(q0, q1)
+            t = time.perf_counter()
+            ret = finder.solve()
+            rr["time"].append(time.perf_counter() - t)
+            rr["ok"].append(bool(ret.feasible) and rr["time"][-1] <= 1.0)
         r = rows.setdefault(kind, {k: [] for k in ("ok", "plan", "simp", "cps", "raw", "smooth", "ratio", "topp",
                                                    "stopgo", "topp_ms")})
         pf = PathFinder(C, q0, q1, max_time=1.0, seed=args.seed)
@@ -126,6 +171,12 @@ def main() -> None:
               f"{med(r['simp'], 1e3)} {p95(r['simp'], 1e3)} {np.median(r['cps']):9.0f} {np.median(r['raw']):8.2f} "
               f"{np.median(r['smooth']):6.2f} {ratio} {np.median(r['topp']):9.2f} {np.median(r['stopgo']):9.2f} "
               f"{med(r['topp_ms'])}")
+    if rai_rows:
+        print(f"\n{'family':10s} {'rai solved <=1 s':>16s} {'rai median ms':>14s} {'ours median ms':>15s} {'speed-up':>9s}")
+        for kind, rr in rai_rows.items():
+            ours = [p + s for p, s in zip(rows[kind]["plan"], rows[kind]["simp"])]
+            print(f"{kind:10s} {sum(rr['ok']):9d}/{len(rr['ok']):<6d} {np.median(rr['time']) * 1e3:14.1f} "
+                  f"{np.median(ours) * 1e3:15.1f} {np.median(rr['time']) / np.median(ours):8.2f}x")
     allplan = [p + s for r in rows.values() for p, s in zip(r["plan"], r["simp"])]
     print(f"\nall: {total_ok}/{total} solved within 1 s; median planning + simplification "
           f"{np.median(allplan) * 1e3:.1f} ms ('/line': worst smoothed length over the straight line where it is free)")
