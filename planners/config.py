@@ -847,9 +847,9 @@ class KinematicModel:
         # world axes and origins of every DOF
         dof_a = np.einsum("sdij,dj->sdi", Rpre[:, self._dof_joint], self._dof_axis)
         if self._rotvec_dofs:
-            for pos, cols, dcols in self._rotvec_dofs:
+            for pos, cols in self._rotvec_dofs:  # value columns are DOF columns
                 Jl = rotvec_left_jacobian(vals[:, cols])
-                dof_a[:, dcols] = np.swapaxes(Rpre[:, pos] @ Jl, 1, 2)
+                dof_a[:, cols] = np.swapaxes(Rpre[:, pos] @ Jl, 1, 2)
         dof_o = pL[:, self._dof_joint]
         return KinState(self, R, p, dof_a, dof_o, vals)
 
@@ -869,7 +869,7 @@ class KinematicModel:
         for i, (_, jt, cols) in enumerate(self.joint_frames):
             vcols = [c for (kind, _), c in zip(JOINT_DOFS[jt], cols) if kind == "v"]
             if vcols:
-                self._rotvec_dofs.append((i, np.array(vcols), np.array(vcols)))
+                self._rotvec_dofs.append((i, np.array(vcols)))
 
 
 def _joint_group_transform(jt: JT, vals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

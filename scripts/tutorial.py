@@ -84,6 +84,31 @@ def integrated_config() -> Config:
     return C
 
 
+def endless_waypoints(C: Config, obj: str) -> ManipulationModelling:
+    """The endless cell's waypoint problem: a random box grasp ('x' is impossible, the box is too
+    large) and a random placement on its face, at (0.2, 0.3) on the table."""
+    grasp_direction = random.choice(["y", "z"])
+    place_direction = random.choice(["x", "y", "z", "xNeg", "yNeg", "zNeg"])
+    M = ManipulationModelling(f"grasp {grasp_direction} place {place_direction}")
+    M.setup_pick_and_place_waypoints(C, GRIPPER, obj, homing_scale=1e-1)
+    M.grasp_box(1.0, GRIPPER, obj, PALM, grasp_direction)
+    M.place_box(2.0, obj, TABLE, PALM, place_direction)
+    M.no_collisions([], [PALM, TABLE])
+    M.target_relative_xy_position(2.0, obj, TABLE, [0.2, 0.3])
+    return M
+
+
+def endless_motions(M: ManipulationModelling, obj: str) -> tuple[ManipulationModelling, ManipulationModelling]:
+    """The endless cell's two motions (unsolved): to the grasp, and carrying to the placement."""
+    M2 = M.sub_motion(0)
+    M2.no_collisions([0.3, 0.7], [PALM, obj], margin=0.05)
+    M2.retract([0.0, 0.2], GRIPPER)
+    M2.approach([0.8, 1.0], GRIPPER)
+    M3 = M.sub_motion(1)
+    M3.no_collisions([], [TABLE, obj], PLACED_MARGIN)
+    return M2, M3
+
+
 def run(out: Path | None) -> list[Cell]:
     cells = []
     # --- manipulation modelling ---------------------------------------------------------
@@ -212,26 +237,14 @@ def run(out: Path | None) -> list[Cell]:
     wp, m2, m3 = Cell("endless pnp: waypoints", out), Cell("endless pnp: motion to grasp", out), \
         Cell("endless pnp: motion to place", out)
     for _ in range(20):
-        grasp_direction = random.choice(["y", "z"])  # 'x' not possible: box too large
-        place_direction = random.choice(["x", "y", "z", "xNeg", "yNeg", "zNeg"])
-        M = ManipulationModelling(f"grasp {grasp_direction} place {place_direction}")
-        M.setup_pick_and_place_waypoints(C, GRIPPER, BOX, homing_scale=1e-1)
-        M.grasp_box(1.0, GRIPPER, BOX, PALM, grasp_direction)
-        M.place_box(2.0, BOX, TABLE, PALM, place_direction)
-        M.no_collisions([], [PALM, TABLE])
-        M.target_relative_xy_position(2.0, BOX, TABLE, [0.2, 0.3])
+        M = endless_waypoints(C, BOX)
         wp.solve(M)
         if not M.feasible:
             continue
-        M2 = M.sub_motion(0)
-        M2.no_collisions([0.3, 0.7], [PALM, BOX], margin=0.05)
-        M2.retract([0.0, 0.2], GRIPPER)
-        M2.approach([0.8, 1.0], GRIPPER)
+        M2, M3 = endless_motions(M, BOX)
         m2.solve(M2)
         if not M2.feasible:
             continue
-        M3 = M.sub_motion(1)
-        M3.no_collisions([], [TABLE, BOX], PLACED_MARGIN)
         m3.solve(M3)
         if not M3.feasible:
             continue
@@ -304,24 +317,12 @@ def run_physics(iterations: int = 20) -> Cell:
     cell = Cell("physics: endless pnp placements", None)
     for _ in range(iterations):
         bot.sync(C)
-        grasp_direction = random.choice(["y", "z"])
-        place_direction = random.choice(["x", "y", "z", "xNeg", "yNeg", "zNeg"])
-        M = ManipulationModelling(f"grasp {grasp_direction} place {place_direction}")
-        M.setup_pick_and_place_waypoints(C, GRIPPER, obj, homing_scale=1e-1)
-        M.grasp_box(1.0, GRIPPER, obj, PALM, grasp_direction)
-        M.place_box(2.0, obj, TABLE, PALM, place_direction)
-        M.no_collisions([], [PALM, TABLE])
-        M.target_relative_xy_position(2.0, obj, TABLE, [0.2, 0.3])
+        M = endless_waypoints(C, obj)
         M.solve()
         if not M.feasible:
             continue
-        M2 = M.sub_motion(0)
-        M2.no_collisions([0.3, 0.7], [PALM, obj], margin=0.05)
-        M2.retract([0.0, 0.2], GRIPPER)
-        M2.approach([0.8, 1.0], GRIPPER)
+        M2, M3 = endless_motions(M, obj)
         M2.solve()
-        M3 = M.sub_motion(1)
-        M3.no_collisions([], [TABLE, obj], PLACED_MARGIN)
         M3.solve()
         if not (M2.feasible and M3.feasible):
             continue
@@ -338,7 +339,7 @@ def run_physics(iterations: int = 20) -> Cell:
         cell.total += 1
         error = float(np.linalg.norm(u.data.body(obj).xpos - planned))
         cell.feasible += error < 0.02
-        print(f"  physics placement ({grasp_direction} -> {place_direction}): error {error * 1e3:.1f} mm")
+        print(f"  physics placement ({M.info}): error {error * 1e3:.1f} mm")
     return cell
 
 
