@@ -796,6 +796,13 @@ class KinematicModel:
         cand = [i for i in range(self.F) if frames[i].contact != 0 and i in self.shapes]
         link = {i: self.link_of(mode, i) for i in cand}
         moving = {i: bool(mode.anc[i].any()) for i in cand}
+        bodies = {}  # names from each shape frame up to its link: an exclude may name any of them
+        for i in cand:
+            j, names = i, {self.names[link[i]]}
+            while j != link[i]:
+                names.add(self.names[j])
+                j = mode.parent[j]
+            bodies[i] = names
         out = []
         for a_i, a in enumerate(cand):
             for b in cand[a_i + 1:]:
@@ -806,14 +813,15 @@ class KinematicModel:
                 pb = self.link_of(mode, mode.parent[lb]) if mode.parent[lb] != self.F else -1
                 if pa == lb or pb == la:
                     continue
-                if frozenset((self.names[la], self.names[lb])) in excludes:
+                if any(frozenset((x, y)) in excludes for x in bodies[a] for y in bodies[b]):
                     continue
                 out.append((a, b))
         return np.array(out, dtype=int).reshape(-1, 2)
 
     # --- forward kinematics -------------------------------------------------------------
-    def forward(self, Q: np.ndarray, z: np.ndarray | None = None) -> "KinState":
-        """Poses of all frames for slice configurations Q [S, n] (row 0 the prefix) and stable DOFs z."""
+    def forward(self, Q: np.ndarray, z: np.ndarray | None = None, poses_only: bool = False) -> "KinState":
+        """Poses of all frames for slice configurations Q [S, n] (row 0 the prefix) and stable DOFs z;
+        ``poses_only`` skips the DOF axes that Jacobians need (validity checks)."""
         Q = np.asarray(Q, dtype=float)
         S, F, Jn = Q.shape[0], self.F, len(self.joint_frames)
         z = self.z0 if z is None else np.asarray(z, dtype=float)
@@ -844,6 +852,8 @@ class KinematicModel:
             R[sl] = Rf @ mode.frame_fix_R
             p[sl] = (Rf @ mode.frame_fix_p[..., None])[..., 0] + pLs[:, mode.frame_link]
             RL[sl], pL[sl], Rpre[sl] = RLs, pLs, Rps
+        if poses_only:
+            return KinState(self, R, p, None, None, vals)
         # world axes and origins of every DOF
         dof_a = np.einsum("sdij,dj->sdi", Rpre[:, self._dof_joint], self._dof_axis)
         if self._rotvec_dofs:

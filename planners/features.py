@@ -243,21 +243,36 @@ def lower_bound_gaps(ks: KinState, s: np.ndarray, pairs: np.ndarray) -> np.ndarr
     """Cheap lower bounds [len(s), P] of the distances of shape pairs: bounding spheres, refined
     for a sphere against an oriented box where one shape is a box (tables are large and flat)."""
     M = ks.model
-    rad, half, is_box = M.shape_radius, M.shape_half, M.shape_is_box
     a, b = pairs[:, 0], pairs[:, 1]
-    S = s[:, None]
-    pa, pb = ks.p[S, a[None]], ks.p[S, b[None]]
-    diff = pa - pb
-    gap = np.sqrt(np.einsum("spi,spi->sp", diff, diff)) - rad[a] - rad[b]
-    for box, other, sign in ((a, b, -1.0), (b, a, 1.0)):
-        sel = np.flatnonzero(is_box[box])
-        if len(sel) == 0:
-            continue
-        Rb = ks.R[S, box[sel][None]]
-        local = np.einsum("spji,spj->spi", Rb, sign * diff[:, sel])  # other's centre in the box frame
-        out = np.maximum(np.abs(local) - half[box[sel]], 0.0)
-        gap[:, sel] = np.maximum(gap[:, sel], np.sqrt(np.einsum("spi,spi->sp", out, out)) - rad[other[sel]])
+    P = ks.p[s]
+    diff = P[:, b] - P[:, a]  # b's centre seen from a
+    gap = np.sqrt(np.einsum("spi,spi->sp", diff, diff)) - M.shape_radius[a] - M.shape_radius[b]
+    cols, box, sign, half, rad = _box_columns(M, pairs)
+    if len(cols):  # the other centre in the box's frame, all box pairs in one pass
+        local = ((sign[:, None] * diff[:, cols])[..., None, :] @ ks.R[s[:, None], box[None]])[..., 0, :]
+        out = np.maximum(np.abs(local) - half, 0.0)
+        gap[:, cols] = np.maximum(gap[:, cols], np.sqrt(np.einsum("spi,spi->sp", out, out)) - rad)
     return gap
+
+
+def _box_columns(M, pairs: np.ndarray) -> tuple:
+    """Pair columns that involve a box, with the box, the sign of the centre difference, the box's
+    half extents and the other shape's radius (cached per model and pair list)."""
+    cache = M.__dict__.setdefault("_box_column_cache", {})
+    key = pairs.tobytes()
+    if key not in cache:
+        parts = []
+        a_box = M.shape_is_box[pairs[:, 0]]
+        b_box = M.shape_is_box[pairs[:, 1]]
+        # one side per pair (each column once); two boxes: the one whose partner's sphere is smaller
+        use_a = a_box & (~b_box | (M.shape_radius[pairs[:, 1]] <= M.shape_radius[pairs[:, 0]]))
+        for side, sign, use in ((0, 1.0, use_a), (1, -1.0, b_box & ~use_a)):
+            box, other = pairs[:, side], pairs[:, 1 - side]
+            cols = np.flatnonzero(use)
+            parts.append((cols, box[cols], np.full(len(cols), sign), M.shape_half[box[cols]],
+                          M.shape_radius[other[cols]]))
+        cache[key] = tuple(np.concatenate(x) for x in zip(*parts))
+    return cache[key]
 
 
 def f_align_y_with_diff(c: Ctx) -> tuple[np.ndarray, Blocks]:

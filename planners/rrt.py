@@ -1,10 +1,12 @@
 """PathFinder: RRTConnect on OMPL in the space of the Config's active joints, plus smoothing.
 
 Validity: joint limits and no collision in the planning model (held objects included: a frame
-attached to the gripper moves with it). Edges are checked at a joint-space resolution that keeps
-every point of the robot within ``step`` [m] of travel between checks (a bound from the robot's
-reach), and all configurations of an edge are validated in one batched numpy pass (a custom OMPL
-motion validator), so that checks are not dominated by Python call overhead.
+attached to the gripper moves with it). Edges (a custom OMPL motion validator) are checked by
+conservative advancement in batches: per shape and joint, a configuration-independent bound on how
+far a point of the shape moves per radian (``joint_reach``) bounds how much a pair's distance can
+shrink between two checked configurations; an interval whose two ends are far enough from every
+collision is certified free in continuum, the others are bisected, down to ``step`` [m] of travel
+between checks (the discrete resolution, 1 cm). Each round of an edge is one numpy pass.
 """
 
 from __future__ import annotations
@@ -14,11 +16,11 @@ from typing import Sequence
 
 import numpy as np
 
-from planners.config import Config, KinematicModel, pair_distances
+from planners.config import JT, Config, KinematicModel, pair_distances
 from planners.errors import InvalidArgumentError, PlanningFailed, UnknownNameError
 from planners.features import lower_bound_gaps
 
-REACH = 1.2  # [m]: no point of the arm (and a held object) is farther than this from any joint axis
+REACH = 1.2  # [m]: fallback bound on the distance of any robot point from a joint axis
 
 
 class PathFinder:
@@ -58,6 +60,12 @@ class PathFinder:
             self.pairs = np.array([[M.index[a], M.index[b]] for a, b in zip(names[::2], names[1::2])], dtype=int)
         else:
             self.pairs = M.modes[0].pairs
+        shape_reach = joint_reach(M)  # [F, n]
+        self.reach = shape_reach.max(axis=0)
+        moves = M.modes[0].anc[:, :M.n]
+        a, b = self.pairs[:, 0], self.pairs[:, 1]
+        self.pair_reach = (np.where(moves[a] & ~moves[b], shape_reach[a], 0.0)
+                           + np.where(moves[b] & ~moves[a], shape_reach[b], 0.0))  # [P, n]
         self.checks = 0
         self.plan_time = self.simplify_time = 0.0
         self.raw_path: np.ndarray | None = None
@@ -78,41 +86,74 @@ class PathFinder:
     # --- validity ------------------------------------------------------------------------
     def collisions(self, Q: np.ndarray) -> list[list[tuple[str, str, float]]]:
         """Per configuration, the colliding pairs (names and penetration [m])."""
-        d_all, rows, pairs = self._distances(np.atleast_2d(Q))
-        out = [[] for _ in range(len(np.atleast_2d(Q)))]
-        for d, r, (a, b) in zip(d_all, rows, pairs):
-            if d < self.margin:
-                out[r].append((self.model.names[a], self.model.names[b], float(-d)))
+        Q = np.atleast_2d(Q)
+        L = self._clearances(Q)
+        r, p = np.nonzero(L < self.margin)
+        out = [[] for _ in range(len(Q))]
+        for ri, pi in zip(r, p):
+            a, b = self.pairs[pi]
+            out[ri].append((self.model.names[a], self.model.names[b], float(-L[ri, pi])))
         return out
 
-    def _distances(self, Q: np.ndarray):
-        M = self.model
-        ks = M.forward(Q)
+    def _clearances(self, Q: np.ndarray) -> np.ndarray:
+        """Lower bounds [B, P] of every pair's distance: bounding-volume gaps, exact (coal) where
+        a gap is below the collision margin."""
+        ks = self.model.forward(Q, poses_only=True)
         s = np.arange(len(Q))
-        gap = lower_bound_gaps(ks, s, self.pairs)
-        r, p = np.nonzero(gap < self.margin)
-        if len(r) == 0:
-            return np.zeros(0), r, self.pairs[p]
-        d, _ = pair_distances(ks, r, self.pairs[p, 0], self.pairs[p, 1], with_jacobian=False)
-        return d, r, self.pairs[p]
+        L = lower_bound_gaps(ks, s, self.pairs)
+        r, p = np.nonzero(L < self.margin)
+        if len(r):
+            L[r, p], _ = pair_distances(ks, r, self.pairs[p, 0], self.pairs[p, 1], with_jacobian=False)
+        return L
+
+    def _check(self, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(validity [B], clearances [B, P]) of configurations Q [B, n]."""
+        self.checks += len(Q)
+        L = self._clearances(Q)
+        ok = np.all((Q >= self.lo) & (Q <= self.hi), axis=1) & np.all(L >= self.margin, axis=1)
+        return ok, L
 
     def valid(self, Q: np.ndarray) -> np.ndarray:
         """Validity [B] of configurations Q [B, n]: inside the limits and collision-free."""
-        Q = np.atleast_2d(Q)
-        self.checks += len(Q)
-        ok = np.all((Q >= self.lo) & (Q <= self.hi), axis=1)
-        d, r, _ = self._distances(Q)
-        bad = np.unique(r[d < self.margin])
-        ok[bad] = False
-        return ok
+        return self._check(np.atleast_2d(np.asarray(Q, dtype=float)))[0]
 
     def n_checks(self, qa: np.ndarray, qb: np.ndarray) -> int:
-        return max(1, int(np.ceil(np.abs(qb - qa).sum() * REACH / self.step)))
+        """Checks along the edge qa-qb so that no robot point travels more than ``step`` between two."""
+        return max(1, int(np.ceil(self.reach @ np.abs(qb - qa) / self.step)))
 
-    def edge_valid(self, qa: np.ndarray, qb: np.ndarray) -> bool:
+    def edge_valid(self, qa: np.ndarray, qb: np.ndarray, coarse: int = 32) -> bool:
+        """Whether the straight joint-space motion qa -> qb is valid (qa is assumed valid).
+
+        Starts from checks ``coarse`` steps apart (qa's clearances included); an interval is free
+        when, for every pair, the mean clearance of its ends exceeds half the pair's relative travel
+        bound over it plus the margin; other intervals are bisected until their ends are at most
+        ``step`` apart in travel, where the valid ends are the discrete resolution's checks."""
+        qa, qb = np.asarray(qa, dtype=float), np.asarray(qb, dtype=float)
         k = self.n_checks(qa, qb)
-        t = np.arange(1, k + 1)[:, None] / k
-        return bool(np.all(self.valid(qa + t * (qb - qa))))
+        if k == 1:
+            return bool(self.valid(qb[None])[0])
+        m = max(1, int(np.ceil(k / coarse)))
+        t = np.linspace(0.0, 1.0, m + 1)
+        ok, L = self._check(qa + t[:, None] * (qb - qa))
+        if not ok[1:].all():
+            return False
+        rel = self.pair_reach @ np.abs(qb - qa)  # [P] relative travel of each pair over the whole edge
+        lo_t, hi_t, lo_L, hi_L = t[:-1], t[1:], L[:-1], L[1:]
+        while len(lo_t):
+            w = hi_t - lo_t
+            free = np.all(0.5 * (lo_L + hi_L) - 0.5 * w[:, None] * rel >= self.margin, axis=1)
+            fine = w * k <= 1.0 + 1e-9  # ends already within one step of travel
+            keep = ~(free | fine)
+            if not keep.any():
+                return True
+            lo_t, hi_t, lo_L, hi_L = lo_t[keep], hi_t[keep], lo_L[keep], hi_L[keep]
+            mid = 0.5 * (lo_t + hi_t)
+            ok, Lm = self._check(qa + mid[:, None] * (qb - qa))
+            if not ok.all():
+                return False
+            lo_t, hi_t = np.concatenate([lo_t, mid]), np.concatenate([mid, hi_t])
+            lo_L, hi_L = np.concatenate([lo_L, Lm]), np.concatenate([Lm, hi_L])
+        return True
 
     def path_valid(self, path: np.ndarray) -> bool:
         return all(self.edge_valid(a, b) for a, b in zip(path[:-1], path[1:]))
@@ -198,6 +239,31 @@ class PathFinder:
             if self.edge_valid(path[i], path[j]):
                 path = np.concatenate([path[:i + 1], path[j:]])
         return path
+
+
+def joint_reach(M: KinematicModel) -> np.ndarray:
+    """Per frame and active DOF, a configuration-independent bound [m per rad, or m per m] on how
+    far any point of the frame's collision shape travels per unit of that DOF [F, n]: for a hinge,
+    the longest chain of fixed offsets from its axis origin to the shape's centre plus the shape's
+    radius (triangle inequality); 1 for a translation; 0 for DOFs that do not move the frame.
+    A pair's distance then changes by at most the weights of the DOFs that move exactly one of its
+    shapes (DOFs moving both move them rigidly together) times |dq|."""
+    mode = M.modes[0]
+    hinge = {JT.hingeX, JT.hingeY, JT.hingeZ}
+    slide = {JT.transX, JT.transY, JT.transZ}
+    if any(jt not in hinge | slide for _, jt, _ in M.joint_frames):
+        return np.where(mode.anc[:, :M.n], REACH, 0.0)  # multi-DOF joints: the global bound
+    reach = np.zeros((M.F, M.n))
+    for f in M.shapes:
+        link, chain = mode.frame_link[f], np.linalg.norm(mode.frame_fix_p[f]) + M.shape_radius[f]
+        while link != len(M.joint_frames):  # up the joints above the shape, accumulating offsets
+            _, jt, cols = M.joint_frames[link]
+            c = int(cols[0])
+            if c < M.n:
+                reach[f, c] = 1.0 if jt in slide else chain
+            chain += np.linalg.norm(mode.joint_pre_p[link])
+            link = mode.joint_link[link]
+    return reach
 
 
 _SEEDED = False

@@ -5,7 +5,9 @@
 
 Query families: home to pre-grasp (free space), over a tall wall, over the wall holding a box,
 through a narrow gap between two walls. Prints per family: success, median / 95th-percentile
-planning and simplification times, configuration checks per second, path length before and after
+planning and simplification times, configuration checks per second during planning (edges are
+certified by conservative advancement, so few and small batches; the batch throughput of the
+validity check is printed separately), path length before and after
 smoothing (and against the straight joint-space line where that is free), and the time
 parameterization (TOPPRA vs stop-and-go trapezoids). Where `robotic` is installed and a display
 exists, rai's RRT_PathFinder on the same queries (its own model of the robot, the same obstacles)
@@ -177,6 +179,18 @@ def main() -> None:
             ours = [p + s for p, s in zip(rows[kind]["plan"], rows[kind]["simp"])]
             print(f"{kind:10s} {sum(rr['ok']):9d}/{len(rr['ok']):<6d} {np.median(rr['time']) * 1e3:14.1f} "
                   f"{np.median(ours) * 1e3:15.1f} {np.median(rr['time']) / np.median(ours):8.2f}x")
+    print("\nbatch validation throughput (1,000 random configurations per call, one core):")
+    rng = np.random.default_rng(args.seed)
+    for kind in rows:
+        C = scene(kind)
+        pf = PathFinder(C, HOME, HOME)
+        lo, hi = C.get_joint_limits()
+        Q = rng.uniform(lo, hi, (1000, len(lo)))
+        pf.valid(Q)
+        t = time.perf_counter()
+        for _ in range(5):
+            pf.valid(Q)
+        print(f"  {kind:10s} {5000 / (time.perf_counter() - t):9.0f} checks/s")
     allplan = [p + s for r in rows.values() for p, s in zip(r["plan"], r["simp"])]
     print(f"\nall: {total_ok}/{total} solved within 1 s; median planning + simplification "
           f"{np.median(allplan) * 1e3:.1f} ms ('/line': worst smoothed length over the straight line where it is free)")

@@ -141,3 +141,35 @@ def test_stop_and_go_respects_limits_and_ends():
     assert np.all(np.abs(traj.dq) <= DQ_MAX * 0.7 + 1e-6) and np.all(np.abs(traj.ddq) <= DDQ_MAX * 0.49 + 1e-6)
     np.testing.assert_allclose(traj.q[0], Q0)
     np.testing.assert_allclose(traj.q[-1], Q1, atol=1e-9)
+
+
+def test_reach_bounds_hold_along_random_motions():
+    """The travel bounds behind conservative advancement: no shape centre moves farther than
+    reach @ |dq|, and no pair's distance changes by more than pair_reach @ |dq|."""
+    from planners.config import pair_distances
+
+    pf = PathFinder(wall_config(held=True), Q0, Q0)
+    M = pf.model
+    rng = np.random.default_rng(3)
+    lo, hi = pf.lo, pf.hi
+    qa = rng.uniform(lo, hi, (200, 7))
+    qb = np.clip(qa + rng.normal(0, 0.05, qa.shape), lo, hi)
+    ka, kb = M.forward(qa), M.forward(qb)
+    shapes = np.array(sorted(M.shapes))
+    travel = np.linalg.norm(kb.p[:, shapes] - ka.p[:, shapes], axis=-1).max(axis=1)
+    assert np.all(travel <= np.abs(qb - qa) @ pf.reach + 1e-12)
+    s = np.repeat(np.arange(200), len(pf.pairs))
+    a, b = np.tile(pf.pairs[:, 0], 200), np.tile(pf.pairs[:, 1], 200)
+    da, _ = pair_distances(ka, s, a, b, with_jacobian=False)
+    db, _ = pair_distances(kb, s, a, b, with_jacobian=False)
+    bound = (np.abs(qb - qa) @ pf.pair_reach.T).reshape(-1)
+    assert np.all(np.abs(db - da) <= bound + 1e-9)
+
+
+def test_excluded_links_give_no_pairs():
+    """The MJCF's <exclude body1="panda_link0" body2="panda_link2"/> holds although panda_link0 is
+    welded to panda_base (its shapes' link is the base)."""
+    pf = PathFinder(wall_config(), Q0, Q0)
+    names = {frozenset((pf.model.names[a], pf.model.names[b])) for a, b in pf.pairs}
+    assert frozenset(("panda_link0_coll", "panda_link2_coll")) not in names
+    assert frozenset(("panda_link0_coll", "panda_link3_coll")) in names
