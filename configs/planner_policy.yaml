@@ -10,4 +10,5 @@ obstacle_margin: 0.03  # [m] clearance around obstacles while moving
 push_overshoot: 0.0    # [m] pushes aim this far past the goal
 push_speed: 0.4        # speed scale of the straight push
 push_retry_distance: 0.02  # [m] push again (up to max_replans) when the object ends farther from the goal
+push_tilt: 0.5        # [rad] fingers lean back from vertical while pushing, so the palm trails the object
 tasks: {}             # per-task overrides, e.g. {pick_and_place_obstacle: {speed: 0.6}}

@@ -3,7 +3,7 @@ import pytest
 
 from manip_env import scene_path
 from planners import Config
-from planners.errors import UnknownNameError
+from planners.errors import InvalidArgumentError, UnknownNameError
 from planners.ik import solve_ik
 
 
@@ -32,3 +32,21 @@ def test_ik_unreachable_reports_not_converged(C):
 def test_ik_unknown_frame(C):
     with pytest.raises(UnknownNameError, match="l_gripper"):
         solve_ik(C, "gripper", [0, 0, 1])
+
+
+@pytest.mark.parametrize("R", [np.diag([1.0, 1.0, -1.0]), np.eye(3) * 2, np.eye(2)])
+def test_ik_rejects_improper_rotation(C, R):
+    with pytest.raises(InvalidArgumentError, match="rotation"):
+        solve_ik(C, "l_gripper", [0.2, 0.3, 0.9], R)
+
+
+def test_push_orientation_is_a_rotation_with_fingers_down_and_tilted_back():
+    from manip_env.policies.planner import push_orientation
+
+    d = np.array([0.6, 0.8, 0.0])
+    for tilt, flip in ((0.0, False), (0.5, True)):
+        R = push_orientation(d, tilt, flip)
+        np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-12)
+        assert np.linalg.det(R) > 0
+        assert abs(R[:, 0] @ d) < 1e-12  # closing axis across the push
+        np.testing.assert_allclose(R[:, 2] @ d, -np.sin(tilt))  # the hand leans back from the push

@@ -45,7 +45,8 @@ class PlannerPolicyConfig:
         min_grasp_width: finger width [m] below which a closed gripper holds nothing.
         obstacle_margin: clearance [m] kept between hand, object and obstacles while moving.
         push_overshoot: [m] how far past the goal a push aims; push_speed: its speed scale;
-        push_retry_distance: [m] a push that leaves the object farther than this from the goal is redone.
+        push_retry_distance: [m] a push that leaves the object farther than this from the goal is redone;
+        push_tilt: [rad] the fingers lean back by this from vertical while pushing (the palm trails).
     """
 
     top_grasps: tuple[str, ...] = ("xz", "yz")
@@ -59,7 +60,7 @@ class PlannerPolicyConfig:
     push_overshoot: float = 0.0
     push_speed: float = 0.4
     push_retry_distance: float = 0.02
-
+    push_tilt: float = 0.5
 
     @classmethod
     def from_yaml(cls, path: str | Path, task: str | None = None) -> "PlannerPolicyConfig":
@@ -78,6 +79,16 @@ class PlannerPolicyConfig:
         if "top_grasps" in data:
             data["top_grasps"] = tuple(data["top_grasps"])
         return cls(**data)
+
+
+def push_orientation(d: np.ndarray, tilt: float, flip: bool = False) -> np.ndarray:
+    """TCP rotation for pushing along the horizontal unit vector d with closed fingers: the closing
+    axis (and the palm's long axis) across the push, the fingers down, tilted by ``tilt`` [rad] so
+    that the fingertips lead and the palm stays behind and above the object. ``flip`` turns the
+    hand half a turn about the vertical (the same contact, the wrist at the other end of its range)."""
+    x = np.array([-d[1], d[0], 0.0]) * (-1.0 if flip else 1.0)
+    z = np.cos(tilt) * np.array([0.0, 0.0, 1.0]) - np.sin(tilt) * d  # from the fingertips back into the hand
+    return np.column_stack([x, np.cross(z, x), z])
 
 
 DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "configs" / "planner_policy.yaml"
@@ -195,22 +206,21 @@ class PlannerPolicy:
         Ro = quat_to_mat(o[25:29])
         reach = 0.5 * np.sum(np.abs(Ro.T @ d) * o[35:38])  # object half extent along the push
         lead = reach + 0.01  # the finger face is 1 cm ahead of the TCP
-        R = np.column_stack([[-d[1], d[0], 0.0], d, [0.0, 0.0, 1.0]])  # fingers down, pushing with their faces
         height = max(obj[2], 0.672)  # fingertips clear the table
         behind = np.array([*(obj - d * (lead + 0.02))[:2], height])
         end = np.array([*(goal - d * (lead - self.config.push_overshoot))[:2], height])
-        q_behind, ok1 = solve_ik(C, GRIPPER, behind, R, q_init=o[0:7])
-        q_above, ok2 = solve_ik(C, GRIPPER, behind + [0, 0, 0.1], R, q_init=q_behind, posture=q_behind)
-        line = [q_behind]
-        for p in np.linspace(behind, end, 12)[1:]:
-            q, ok = solve_ik(C, GRIPPER, p, R, q_init=line[-1], posture=line[-1])
-            ok1 &= ok
-            line.append(q)
+        line = None
+        for tilt, flip in ((self.config.push_tilt, False), (self.config.push_tilt, True), (0.0, False), (0.0, True)):
+            line = self._push_line(C, o[0:7], behind, end, push_orientation(d, tilt, flip))
+            if line is not None:  # else the hand turned, then upright fingers, where the wrist cannot
+                break
         self.diag.planning_time["waypoints"] = time.perf_counter() - t
-        if not (ok1 and ok2):
+        if line is None:
             self.diag.failure = "no IK solution for the push line"
             self.done = True
             return
+        q_above, line = line[0], line[1:]
+        q_behind = line[0]
         t = time.perf_counter()
         q_now = o[0:7]
         lift_path = np.zeros((0, 7))
@@ -234,11 +244,26 @@ class PlannerPolicy:
         self.diag.planning_time["motions"] = time.perf_counter() - t
         c = self.config
         parts = [time_parameterize(np.vstack([o[0:7], to_above]), self.dt, c.speed).q,
-                 time_parameterize(np.stack([q_above, q_behind]), self.dt, c.speed * 0.5).q,
+                 time_parameterize(np.stack([q_above, q_behind]), self.dt, c.speed).q,
                  time_parameterize(np.array(line), self.dt, c.push_speed).q]
         self.queue = [np.append(q, 0.0) for part in parts for q in part]
         self.queue += [np.append(parts[-1][-1], 0.0)] * c.settle_steps
         self.diag.phase = "executing"
+
+    def _push_line(self, C: Config, q0: np.ndarray, behind: np.ndarray, end: np.ndarray,
+                   R: np.ndarray) -> list[np.ndarray] | None:
+        """Joint states above the pre-push point, at it, and along the straight push (IK, each
+        from the previous one); None where any point has no IK solution."""
+        from planners.ik import solve_ik
+
+        q_behind, ok = solve_ik(C, GRIPPER, behind, R, q_init=q0)
+        q_above, ok_above = solve_ik(C, GRIPPER, behind + [0, 0, self.config.lift], R, q_init=q_behind, posture=q_behind)
+        line = [q_behind]
+        for p in np.linspace(behind, end, 12)[1:]:
+            q, ok_p = solve_ik(C, GRIPPER, p, R, q_init=line[-1], posture=line[-1])
+            ok &= ok_p
+            line.append(q)
+        return [q_above] + line if ok and ok_above else None
 
     def plan(self, obs: dict[str, np.ndarray]) -> None:
         if self.push:
