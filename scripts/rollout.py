@@ -2,8 +2,9 @@
 """Roll out a policy in a manip_env environment; print and save a summary, optionally a video.
 
     python scripts/rollout.py --env manip_env/PandaPickAndPlace-v0 --episodes 20 --seed 1000 \\
-        --policy scripted --video out.mp4 --summary out.json
+        --policy planner --workers 2 --video out.mp4 --summary out.json
 
+Episode i uses seed S + i, whichever worker runs it, so the summary does not depend on --workers.
 Policies: 'planner' (PlannerPolicy: KOMO waypoints and motions, joint_pos), 'scripted' (Cartesian
 pick-and-place, ee_delta), 'random', or a path to an SB3 SAC model (.zip).
 """
@@ -11,6 +12,7 @@ pick-and-place, ee_delta), 'random', or a path to an SB3 SAC model (.zip).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import time
@@ -22,6 +24,7 @@ from tqdm import tqdm
 
 import manip_env
 from manip_env.policies import PlannerPolicy, ScriptedPickPlace
+from manip_env.policies.planner import DEFAULT_CONFIG, PlannerPolicyConfig
 
 
 def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
@@ -34,65 +37,107 @@ def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, flo
     return (max(0.0, centre - half), min(1.0, centre + half))
 
 
-def make_policy(name: str, env: gym.Env):
+def make_policy(name: str, env: gym.Env, pose_noise: tuple[float, float] = (0.0, 0.0)):
+    """(policy, reset(seed)) for a policy name or an SB3 model path."""
     if name == "random":
-        return lambda obs: env.action_space.sample(), lambda: None
+        return lambda obs: env.action_space.sample(), lambda seed: env.action_space.seed(seed)
     if name == "scripted":
         p = ScriptedPickPlace(env)
-        return p, p.reset
+        return p, lambda seed: p.reset()
     if name == "planner":
-        p = PlannerPolicy(env)
-        return p, p.reset
+        config = PlannerPolicyConfig.from_yaml(DEFAULT_CONFIG, env.unwrapped.task.name)
+        config = dataclasses.replace(config, pose_noise_position=pose_noise[0], pose_noise_rotation=pose_noise[1])
+        p = PlannerPolicy(env, config)
+        return p, lambda seed: p.reset(seed=seed)
     path = Path(name)
     if not path.exists():
-        raise SystemExit(f"unknown policy {name!r}: use 'random', 'scripted' or the path of an SB3 model")
+        raise SystemExit(f"unknown policy {name!r}: use 'planner', 'scripted', 'random' or the path of an SB3 model")
     from stable_baselines3 import SAC, HerReplayBuffer  # noqa: F401  (HER models need the class importable)
     from stable_baselines3.common.base_class import BaseAlgorithm
 
     model = BaseAlgorithm.load.__func__(SAC, str(path), env=env)  # SAC is the default trainer
-    return (lambda obs: model.predict(obs, deterministic=True)[0]), lambda: None
+    return (lambda obs: model.predict(obs, deterministic=True)[0]), lambda seed: None
+
+
+_WORKER: dict = {}
+
+
+def _setup(args: argparse.Namespace, render: str | None = None) -> None:
+    """Build this process's env and policy (once per worker)."""
+    mode = args.control_mode or ("joint_pos" if args.policy == "planner" else "ee_delta")
+    env = gym.make(args.env, control_mode=mode, object_shape=args.object_shape,
+                   render_mode=render, width=480, height=360)
+    env.action_space.seed(args.seed)
+    policy, reset_policy = make_policy(args.policy, env, (args.pose_noise, args.pose_noise_rotation))
+    _WORKER.update(env=env, policy=policy, reset=reset_policy)
+
+
+def run_episode(seed: int, frames: list | None = None) -> dict:
+    """One episode in this process's env; frames (a list) collects renders."""
+    env, policy = _WORKER["env"], _WORKER["policy"]
+    obs, info = env.reset(seed=seed)
+    _WORKER["reset"](seed)
+    done, steps, ret = False, 0, 0.0
+    while not done:
+        obs, reward, terminated, truncated, info = env.step(policy(obs))
+        ret += reward
+        steps += 1
+        done = terminated or truncated
+        if frames is not None:
+            frames.append(env.render())
+    diag = getattr(policy, "diag", None)
+    return {"seed": seed, "success": bool(info["is_success"]), "return": ret,
+            "steps": steps, "final_distance": info["goal_distance"],
+            "physics_error": info.get("physics_error"),
+            "planning_time_s": dict(diag.planning_time) if diag else {},
+            "failure": (diag.failure if diag and diag.failure else None) if not info["is_success"] else None}
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--env", default="manip_env/PandaPickAndPlace-v0", choices=sorted(manip_env.ENV_IDS))
     ap.add_argument("--episodes", type=int, default=10)
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--seed", type=int, default=0, help="episode i uses seed S + i")
     ap.add_argument("--policy", default="planner")
     ap.add_argument("--object-shape", default="box", choices=["box", "cylinder", "capsule"])
     ap.add_argument("--control-mode", default=None, choices=["joint_pos", "joint_delta", "ee_delta"],
                     help="default: joint_pos for the planner, ee_delta otherwise")
+    ap.add_argument("--pose-noise", type=float, default=0.0, metavar="M",
+                    help="planner: std [m] of Gaussian noise on the perceived object position")
+    ap.add_argument("--pose-noise-rotation", type=float, default=0.0, metavar="RAD",
+                    help="planner: std [rad] of the noise on the perceived object orientation")
+    ap.add_argument("--workers", type=int, default=1, help="processes running episodes in parallel")
     ap.add_argument("--video", type=Path, default=None, help="write an mp4 of the first episodes")
     ap.add_argument("--video-episodes", type=int, default=2)
     ap.add_argument("--summary", type=Path, default=None, help="write the summary as JSON")
     args = ap.parse_args()
+    if args.workers < 1:
+        raise SystemExit(f"--workers {args.workers}: expected at least 1")
 
-    render = "rgb_array" if args.video else None
-    mode = args.control_mode or ("joint_pos" if args.policy == "planner" else "ee_delta")
-    env = gym.make(args.env, control_mode=mode, object_shape=args.object_shape,
-                   render_mode=render, width=480, height=360)
-    env.action_space.seed(args.seed)
-    policy, reset_policy = make_policy(args.policy, env)
+    seeds = [args.seed + ep for ep in range(args.episodes)]
+    n_video = min(args.video_episodes, len(seeds)) if args.video else 0
     frames: list[np.ndarray] = []
     results = []
     t0 = time.perf_counter()
-    for ep in tqdm(range(args.episodes), desc=f"{args.policy} on {args.env}", unit="ep"):
-        obs, info = env.reset(seed=args.seed + ep)
-        reset_policy()
-        done, steps, ret = False, 0, 0.0
-        while not done:
-            obs, reward, terminated, truncated, info = env.step(policy(obs))
-            ret += reward
-            steps += 1
-            done = terminated or truncated
-            if args.video and ep < args.video_episodes:
-                frames.append(env.render())
-        diag = getattr(policy, "diag", None)
-        results.append({"seed": args.seed + ep, "success": bool(info["is_success"]), "return": ret,
-                        "steps": steps, "final_distance": info["goal_distance"],
-                        "physics_error": info.get("physics_error"),
-                        "planning_time_s": dict(diag.planning_time) if diag else {},
-                        "failure": (diag.failure if diag and diag.failure else None) if not info["is_success"] else None})
+    bar = tqdm(total=len(seeds), desc=f"{args.policy} on {args.env}", unit="ep")
+    _setup(args, "rgb_array" if n_video else None)
+    env = _WORKER["env"]
+    for seed in seeds[:n_video]:  # recorded episodes run here
+        results.append(run_episode(seed, frames))
+        bar.update()
+    rest = seeds[n_video:]
+    if args.workers > 1 and rest:
+        import multiprocessing as mp
+
+        with mp.get_context("spawn").Pool(args.workers, initializer=_setup, initargs=(args,)) as pool:
+            for r in pool.imap(run_episode, rest):
+                results.append(r)
+                bar.update()
+    else:
+        for seed in rest:
+            results.append(run_episode(seed))
+            bar.update()
+    bar.close()
     wall = time.perf_counter() - t0
     n_ok = sum(r["success"] for r in results)
     lo, hi = wilson_interval(n_ok, len(results))

@@ -67,6 +67,36 @@ def test_failed_grasp_triggers_replan():
     assert policy.diag.replans >= 1
 
 
+def test_planner_in_joint_delta_mode_succeeds():
+    """Planned targets become clipped deltas; the plan waits for the arm (episodes take longer)."""
+    env = gym.make("manip_env/PandaPickAndPlace-v0", control_mode="joint_delta", max_episode_steps=200)
+    policy = PlannerPolicy(env)
+    obs, _ = env.reset(seed=11)
+    a = policy(obs)
+    assert a.shape == env.action_space.shape and env.action_space.contains(a)
+    assert run_episode(env, policy, 11)["is_success"], policy.diag
+
+
+def test_pose_noise_moves_the_plan_and_is_seeded():
+    import dataclasses
+
+    env = gym.make("manip_env/PandaPickAndPlace-v0", control_mode="joint_pos")
+    obs, _ = env.reset(seed=5)
+    exact = PlannerPolicy(env)
+    config = dataclasses.replace(exact.config, pose_noise_position=0.01, pose_noise_rotation=0.1)
+    noisy = [PlannerPolicy(env, config, seed=s) for s in (1, 1, 2)]
+    sensed = [p.sense(obs)["observation"] for p in noisy]
+    assert exact.sense(obs) is obs
+    np.testing.assert_array_equal(sensed[0], sensed[1])  # same seed, same perception
+    assert not np.allclose(sensed[0][22:24], sensed[2][22:24])
+    assert np.allclose(sensed[0][24], obs["observation"][24])  # height kept: the object rests on the table
+    assert 0 < np.linalg.norm(sensed[0][22:24] - obs["observation"][22:24]) < 0.06
+    policies = [exact, noisy[0]]
+    for _ in range(40):  # the first plan's reach: the grasp pose follows the perceived object
+        actions = [p(obs) for p in policies]
+    assert not np.allclose(actions[0], actions[1])
+
+
 def test_planner_needs_joint_pos_and_an_object():
     with pytest.raises(ManipEnvError, match="joint_pos"):
         PlannerPolicy(gym.make("manip_env/PandaPickAndPlace-v0", control_mode="ee_delta"))

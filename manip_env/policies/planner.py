@@ -47,6 +47,9 @@ class PlannerPolicyConfig:
         push_overshoot: [m] how far past the goal a push aims; push_speed: its speed scale;
         push_retry_distance: [m] a push that leaves the object farther than this from the goal is redone;
         push_tilt: [rad] the fingers lean back by this from vertical while pushing (the palm trails).
+        max_wait_steps: in joint_delta mode, steps the plan waits for a lagging arm before it moves on.
+        pose_noise_position, pose_noise_rotation: standard deviations [m], [rad] of Gaussian noise on
+            the perceived object x, y and yaw (and the obstacle's x, y), drawn at every (re)plan.
     """
 
     top_grasps: tuple[str, ...] = ("xz", "yz")
@@ -61,6 +64,9 @@ class PlannerPolicyConfig:
     push_speed: float = 0.4
     push_retry_distance: float = 0.02
     push_tilt: float = 0.5
+    max_wait_steps: int = 4
+    pose_noise_position: float = 0.0
+    pose_noise_rotation: float = 0.0
 
     @classmethod
     def from_yaml(cls, path: str | Path, task: str | None = None) -> "PlannerPolicyConfig":
@@ -103,13 +109,16 @@ class EpisodeDiagnostics:
 
 
 class PlannerPolicy:
-    """``action = policy(obs)`` for PandaEnv tasks with an object, in ``joint_pos`` mode."""
+    """``action = policy(obs)`` for PandaEnv tasks with an object, in ``joint_pos`` or ``joint_delta``
+    mode (planned targets become clipped deltas from the observed joints)."""
 
-    def __init__(self, env, config: PlannerPolicyConfig | None = None) -> None:
+    def __init__(self, env, config: PlannerPolicyConfig | None = None, seed: int | None = None) -> None:
         u = env.unwrapped
-        if u.control_mode != "joint_pos" or not u.task.has_object:
-            raise ManipEnvError(f"PlannerPolicy needs an object task in joint_pos mode; got task {u.task.name!r}, "
-                                f"control_mode {u.control_mode!r}")
+        if u.control_mode not in ("joint_pos", "joint_delta") or not u.task.has_object:
+            raise ManipEnvError(f"PlannerPolicy needs an object task in joint_pos or joint_delta mode; got task "
+                                f"{u.task.name!r}, control_mode {u.control_mode!r}")
+        self.control_mode = u.control_mode
+        self.max_joint_delta = getattr(u.controller, "max_joint_delta", None)
         self.push = u.task.name == "push"
         if config is None:  # the repository's configs/ when present, else the dataclass defaults
             config = PlannerPolicyConfig.from_yaml(DEFAULT_CONFIG, u.task.name) if DEFAULT_CONFIG.exists() \
@@ -123,17 +132,42 @@ class PlannerPolicy:
         self.C0 = Config()
         self.C0.add_file(path)  # perception's model of the world, built once from the env's scene
         self.has_obstacle = bool(u.scene_spec.obstacles)
+        self.rng = np.random.default_rng(seed)
         self.reset()
 
-    def reset(self) -> None:
+    def reset(self, seed: int | None = None) -> None:
+        """Start an episode; ``seed`` re-seeds the perception noise (same seed, same rollout)."""
+        if seed is not None:
+            self.rng = np.random.default_rng(seed)
         self.queue: list[np.ndarray] = []
         self.diag = EpisodeDiagnostics()
         self.grasp_check_at: int | None = None
         self.done = False
         self.last: np.ndarray | None = None  # the last action, held once the plan has run out
+        self.pending: np.ndarray | None = None  # joint_delta: the planned target being stepped towards
+        self.waited = 0
 
     # --- perception ------------------------------------------------------------------------
+    def sense(self, obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """The observation as perception reports it: with the configured pose noise on the object
+        (x, y and yaw: objects rest on the table, whose height perception knows) and the obstacle's
+        x, y; unchanged without noise."""
+        c = self.config
+        if c.pose_noise_position <= 0 and c.pose_noise_rotation <= 0:
+            return obs
+        from scipy.spatial.transform import Rotation
+
+        o = obs["observation"].copy()
+        o[22:24] += self.rng.normal(0.0, c.pose_noise_position, 2)
+        R = Rotation.from_rotvec([0.0, 0.0, self.rng.normal(0.0, c.pose_noise_rotation)]) \
+            * Rotation.from_quat(o[25:29], scalar_first=True)
+        o[25:29] = R.as_quat(scalar_first=True)
+        if self.has_obstacle:
+            o[41:43] += self.rng.normal(0.0, c.pose_noise_position, 2)
+        return {**obs, "observation": o}
+
     def perceive(self, obs: dict[str, np.ndarray]) -> Config:
+        """The planning Config synced from an observation (robot joints, finger width, object pose)."""
         o = obs["observation"]
         C = self.C0.copy()
         C.set_joint_state(o[0:7])
@@ -266,6 +300,7 @@ class PlannerPolicy:
         return [q_above] + line if ok and ok_above else None
 
     def plan(self, obs: dict[str, np.ndarray]) -> None:
+        obs = self.sense(obs)
         if self.push:
             return self._plan_push(obs)
         t = time.perf_counter()
@@ -305,6 +340,23 @@ class PlannerPolicy:
 
     # --- acting ------------------------------------------------------------------------------
     def __call__(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        if self.control_mode == "joint_pos":
+            return self._next_target(obs)
+        # joint_delta: step towards the planned target; the plan advances once the target is within
+        # one action's reach (the arm sets the pace), or after a few steps of waiting (blocked arm)
+        q = obs["observation"][0:7]
+        if self.pending is None:
+            self.pending, self.waited = self._next_target(obs), 0
+        delta = (self.pending[:7] - q) / self.max_joint_delta
+        width = self.pending[7]
+        if np.max(np.abs(delta)) <= 1.0 or self.waited >= self.config.max_wait_steps:
+            self.pending = None
+        else:
+            self.waited += 1
+        return np.append(np.clip(delta, -1.0, 1.0), 2.0 * width / robot.GRIPPER_WIDTH_MAX - 1.0).astype(np.float32)
+
+    def _next_target(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        """The next joint_pos action of the plan (replanning where needed)."""
         o = obs["observation"]
         if not self.queue and not self.done:
             off = np.linalg.norm(o[22:24] - obs["desired_goal"][:2])
