@@ -3,8 +3,9 @@
 
 For every cell: how many of its problems were feasible and the median solve time; a picture of
 one solution per cell goes to --out. Kinematic "execution" as in the seed (``play`` sets the
-Config's joint state); ``--physics N`` also executes the endless pick-and-place cell in MuJoCo
-through SimBot (the cell's line then counts placements within 2 cm and times the execution).
+Config's joint state); ``--physics N`` also executes the integrated cells in MuJoCo through
+SimBot: pick-and-place over the obstacle, N iterations of the endless pick-and-place, random
+pushes (their lines count placements within 2 cm, pushes within 3 cm, and time the execution).
 
     python scripts/tutorial.py [--out tutorial_out] [--seed 0] [--no-images]
 """
@@ -43,6 +44,7 @@ class Cell:
         self.total = self.feasible = 0
         self.times: list[float] = []
         self.saved = False
+        self.tries: int | None = None  # physics cells: iterations attempted
 
     def solve(self, man: ManipulationModelling) -> np.ndarray:
         t = time.perf_counter()
@@ -59,6 +61,9 @@ class Cell:
 
     def line(self) -> str:
         med = np.median(self.times) * 1e3 if self.times else float("nan")
+        if self.tries is not None:  # a physics cell: total = executed plans, feasible = on target
+            return (f"{self.name:34s} {self.feasible:3d}/{self.total:<3d} on target ({self.total}/{self.tries} "
+                    f"planned feasible), median execution {med:7.1f} ms")
         return f"{self.name:34s} {self.feasible:3d}/{self.total:<3d} feasible, median {med:7.1f} ms"
 
 
@@ -107,6 +112,53 @@ def endless_motions(M: ManipulationModelling, obj: str) -> tuple[ManipulationMod
     M3 = M.sub_motion(1)
     M3.no_collisions([], [TABLE, obj], PLACED_MARGIN)
     return M2, M3
+
+
+def obstacle_waypoints(C: Config, obj: str, i: int) -> ManipulationModelling:
+    """The obstacle cell's i-th waypoint problem: top grasp 'yz', placed upright at one of three
+    table positions, alternately along x and y."""
+    M = ManipulationModelling(f"placement {i}")
+    M.setup_pick_and_place_waypoints(C, GRIPPER, obj, homing_scale=1e-1, joint_limits=False)
+    M.grasp_top_box(1.0, GRIPPER, obj, "yz")
+    M.place_box(2.0, obj, TABLE, PALM, "z")
+    M.target_relative_xy_position(2.0, obj, TABLE, [(i % 3) * 0.3 - 0.3, 0.2])
+    M.target_x_orientation(2.0, obj, [-(i % 2), ((i + 1) % 2), 0.0])
+    return M
+
+
+def obstacle_motions(M: ManipulationModelling, obj: str, q_home: np.ndarray
+                     ) -> tuple[ManipulationModelling, ManipulationModelling]:
+    """The obstacle cell's motions (unsolved): to the grasp; carrying over the obstacle."""
+    M2 = M.sub_motion(0)
+    M2.retract([0.0, 0.2], GRIPPER)
+    M2.approach([0.8, 1.0], GRIPPER)
+    M3 = M.sub_motion(1)
+    M3.no_collisions([], [TABLE, obj], PLACED_MARGIN)
+    M3.no_collisions([], [obj, "obstacle"])
+    M3.bias(0.5, q_home, 1e0)
+    return M2, M3
+
+
+def push_waypoints(C: Config, obj: str, target: np.ndarray, info: str) -> tuple[ManipulationModelling, str]:
+    """The push cell's waypoint problem, a straight push of obj to target's x, y, and the name of
+    the push-start helper frame."""
+    M = ManipulationModelling(info)
+    M.setup_pick_and_place_waypoints(C, GRIPPER, obj, 1e-1, accumulated_collisions=False)
+    push_start = M.straight_push([1.0, 2.0], obj, GRIPPER, TABLE)
+    M.komo.add_objective([2.0], FS.position, [obj], OT.eq, 1e1 * np.array([[1, 0, 0], [0, 1, 0]]), target)
+    return M, push_start
+
+
+def push_approach_motion(M: ManipulationModelling, obj: str) -> ManipulationModelling:
+    """The push cell's motion to the push start (unsolved), fingers clear of the object and table."""
+    M1 = M.sub_motion(0, accumulated_collisions=False)
+    M1.retract_push([0.0, 0.15], GRIPPER, 0.03)
+    M1.approach_push([0.85, 1.0], GRIPPER, 0.03)
+    for part in ("l_finger1_coll", "l_finger2_coll", "l_palm"):
+        M1.no_collisions([0.15, 0.85], [obj, part], 0.02)
+    M1.no_collisions([], [TABLE, "l_finger1_coll"], 0.0)
+    M1.no_collisions([], [TABLE, "l_finger2_coll"], 0.0)
+    return M1
 
 
 def run(out: Path | None) -> list[Cell]:
@@ -201,27 +253,14 @@ def run(out: Path | None) -> list[Cell]:
         Cell("obstacle pnp: motion to place", out)
     C.get_frame(BOX).set_relative_position([-0.0, 0.3 - 0.055, 0.095]).set_relative_quaternion([1.0, 0, 0, 0])
     for i in range(7):
-        place_position = [(i % 3) * 0.3 - 0.3, 0.2]
-        place_orientation = [-(i % 2), ((i + 1) % 2), 0.0]
-        M = ManipulationModelling(f"placement {i}")
-        M.setup_pick_and_place_waypoints(C, GRIPPER, BOX, homing_scale=1e-1, joint_limits=False)
-        M.grasp_top_box(1.0, GRIPPER, BOX, "yz")
-        M.place_box(2.0, BOX, TABLE, PALM, "z")
-        M.target_relative_xy_position(2.0, BOX, TABLE, place_position)
-        M.target_x_orientation(2.0, BOX, place_orientation)
+        M = obstacle_waypoints(C, BOX, i)
         wp.solve(M)
         if not M.feasible:
             continue
-        M2 = M.sub_motion(0)
-        M2.retract([0.0, 0.2], GRIPPER)
-        M2.approach([0.8, 1.0], GRIPPER)
+        M2, M3 = obstacle_motions(M, BOX, q_home)
         m2.solve(M2)
         if not M2.feasible:
             continue
-        M3 = M.sub_motion(1)
-        M3.no_collisions([], [TABLE, BOX], PLACED_MARGIN)
-        M3.no_collisions([], [BOX, "obstacle"])
-        M3.bias(0.5, q_home, 1e0)
         m3.solve(M3)
         if not M3.feasible:
             continue
@@ -260,22 +299,11 @@ def run(out: Path | None) -> list[Cell]:
     wp, m1, m2 = Cell("push: waypoints", out), Cell("push: motion to push start", out), \
         Cell("push: pushing motion", out)
     for i in range(30):
-        M = ManipulationModelling(f"push {i}")
-        M.setup_pick_and_place_waypoints(C, GRIPPER, BOX, 1e-1, accumulated_collisions=False)
-        push_start = M.straight_push([1.0, 2.0], BOX, GRIPPER, TABLE)
-        M.komo.add_objective([2.0], FS.position, [BOX], OT.eq, 1e1 * np.array([[1, 0, 0], [0, 1, 0]]),
-                             0.4 * np.random.rand(3) - 0.2 + np.array([0.0, 0.3, 0.0]))
+        M, push_start = push_waypoints(C, BOX, 0.4 * np.random.rand(3) - 0.2 + np.array([0.0, 0.3, 0.0]), f"push {i}")
         wp.solve(M)
         if not M.feasible:
             continue
-        M1 = M.sub_motion(0, accumulated_collisions=False)
-        M1.retract_push([0.0, 0.15], GRIPPER, 0.03)
-        M1.approach_push([0.85, 1.0], GRIPPER, 0.03)
-        M1.no_collisions([0.15, 0.85], [BOX, "l_finger1_coll"], 0.02)
-        M1.no_collisions([0.15, 0.85], [BOX, "l_finger2_coll"], 0.02)
-        M1.no_collisions([0.15, 0.85], [BOX, "l_palm"], 0.02)
-        M1.no_collisions([], [TABLE, "l_finger1_coll"], 0.0)
-        M1.no_collisions([], [TABLE, "l_finger2_coll"], 0.0)
+        M1 = push_approach_motion(M, BOX)
         m1.solve(M1)
         if not M1.feasible:
             continue
@@ -297,24 +325,11 @@ def run_physics(iterations: int = 20) -> Cell:
     """The endless pick-and-place cell executed in physics through SimBot: perception by
     ``bot.sync(C)``, KOMO waypoints and motions as in the seed, TOPPRA-timed joint targets,
     force-closed gripper. A placement counts when the box rests within 2 cm of the planned pose."""
-    import tempfile
-
-    import gymnasium as gym
-
-    from manip_env.policies import SimBot
-
-    env = gym.make("manip_env/PandaPickAndPlace-v0", control_mode="joint_pos", object_size=(0.15, 0.06, 0.06),
-                   object_low=(0.0, 0.245), object_high=(0.0, 0.245), object_yaw_range=(0.0, 0.0),
-                   max_episode_steps=10**6)
-    env.reset(seed=0)
+    env, C, bot = physics_env("manip_env/PandaPickAndPlace-v0")
     u = env.unwrapped
-    scene = Path(tempfile.mkdtemp()) / "tutorial_scene.xml"
-    scene.write_text(u.scene_xml)
-    C = Config()
-    C.add_file(scene)
-    bot = SimBot(env)
     obj = "object"
     cell = Cell("physics: endless pnp placements", None)
+    cell.tries = iterations
     for _ in range(iterations):
         bot.sync(C)
         M = endless_waypoints(C, obj)
@@ -343,13 +358,129 @@ def run_physics(iterations: int = 20) -> Cell:
     return cell
 
 
+def physics_env(env_id: str, **options):
+    """An env with the tutorial's 15 x 6 x 6 cm box at (0, 0.245), its planning Config, a SimBot."""
+    import tempfile
+
+    import gymnasium as gym
+
+    from manip_env.policies import SimBot
+
+    env = gym.make(env_id, control_mode="joint_pos", object_size=(0.15, 0.06, 0.06), object_low=(0.0, 0.245),
+                   object_high=(0.0, 0.245), object_yaw_range=(0.0, 0.0), max_episode_steps=10**6, **options)
+    env.reset(seed=0)
+    scene = Path(tempfile.mkdtemp()) / "tutorial_scene.xml"
+    scene.write_text(env.unwrapped.scene_xml)
+    C = Config()
+    C.add_file(scene)
+    return env, C, SimBot(env)
+
+
+def run_physics_obstacle(iterations: int = 7) -> Cell:
+    """The obstacle cell in physics through SimBot (the seed's 6 x 15 x 6 cm obstacle beside the
+    box): sync, waypoints, the two motions, grasp with force, carry over the obstacle, release. A
+    placement counts when the box rests within 2 cm of the planned pose."""
+    env, C, bot = physics_env("manip_env/PandaPickAndPlaceObstacle-v0", obstacle_size=(0.06, 0.15, 0.06),
+                              obstacle_xy=(-0.15, 0.245))
+    u, obj = env.unwrapped, "object"
+    q_home = bot.q
+    cell = Cell("physics: obstacle pnp placements", None)
+    cell.tries = iterations
+    for i in range(iterations):
+        bot.sync(C)
+        M = obstacle_waypoints(C, obj, i)
+        M.solve()
+        if not M.feasible:
+            continue
+        M2, M3 = obstacle_motions(M, obj, q_home)
+        M2.solve()
+        M3.solve()
+        if not (M2.feasible and M3.feasible):
+            continue
+        C_end, _, _ = M.komo.get_sub_problem(1)
+        C_end.set_joint_state(M3.path[-1])
+        planned = C_end.get_frame(obj).get_position()
+        t = time.perf_counter()
+        bot.move(M2.path)
+        bot.gripper_close()
+        bot.move(M3.path)
+        bot.gripper_open()
+        bot.wait(10)
+        cell.times.append(time.perf_counter() - t)
+        cell.total += 1
+        error = float(np.linalg.norm(u.data.body(obj).xpos - planned))
+        cell.feasible += error < 0.02
+        print(f"  physics obstacle placement ({M.info}): error {error * 1e3:.1f} mm")
+    return cell
+
+
+def run_physics_push(iterations: int = 10) -> Cell:
+    """The push cell in physics through SimBot: KOMO waypoints (straight_push to a random target)
+    and the motion to the push start as in the seed. Two changes for physics: the hand starts
+    behind the box on its line to the target (straight_push's AlignYWithDiff, as in rai, is also
+    satisfied by pulls and side-on starts once the hand may turn the attached box), and the push
+    itself moves the TCP from the push-start waypoint in a straight line by the box's planned
+    displacement, through IK. A push counts when the box ends within 3 cm (x, y) of its target."""
+    from planners.ik import solve_ik
+
+    env, C, bot = physics_env("manip_env/PandaPush-v0")
+    u, obj = env.unwrapped, "object"
+    C.get_frame("l_panda_finger_joint1").set_joint_state(np.array([0.0]))
+    bot.gripper_close()
+    cell = Cell("physics: pushes to target", None)
+    cell.tries = iterations
+    for i in range(iterations):
+        bot.sync(C)
+        target = 0.4 * np.random.rand(3) - 0.2 + np.array([0.0, 0.3, 0.0])
+        M, _ = push_waypoints(C, obj, target, f"push {i}")
+        box = C.get_frame(obj).get_position()
+        d = np.append(target[:2] - box[:2], 0.0)
+        d /= np.linalg.norm(d)
+        # physics cannot pull: the hand starts behind the box, on its line to the target
+        M.komo.add_objective([1.0], FS.positionDiff, [GRIPPER, obj], OT.eq, 1e1 * np.array([[-d[1], d[0], 0.0]]))
+        M.komo.add_objective([1.0], FS.positionDiff, [GRIPPER, obj], OT.ineq, 1e1 * d[None], -0.03 * d)
+        M.solve()
+        if not M.feasible:
+            print(f"  physics push {i}: waypoints infeasible")
+            continue
+        M1 = push_approach_motion(M, obj)
+        M1.solve()
+        if not M1.feasible:
+            print(f"  physics push {i}: motion to the push start infeasible")
+            continue
+        K = C.copy()
+        K.set_joint_state(M.path[0])
+        start, R = K.get_frame(GRIPPER).get_position(), K.get_frame(GRIPPER).get_rotation_matrix()
+        end = start + np.append(target[:2] - box[:2], 0.0)
+        line, ok = [M1.path[-1]], True
+        for p in np.linspace(start, end, 12)[1:]:
+            q, ok_p = solve_ik(C, GRIPPER, p, R, q_init=line[-1], posture=line[-1])
+            ok &= ok_p
+            line.append(q)
+        if not ok:
+            print(f"  physics push {i}: no IK along the push line")
+            continue
+        t = time.perf_counter()
+        bot.move(M1.path)
+        bot.speed, speed = 0.4, bot.speed
+        bot.move(np.array(line[1:]))
+        bot.speed = speed
+        bot.wait(10)
+        cell.times.append(time.perf_counter() - t)
+        cell.total += 1
+        error = float(np.linalg.norm(u.data.body(obj).xpos[:2] - target[:2]))
+        cell.feasible += error < 0.03
+        print(f"  physics push {i}: box {error * 1e3:.1f} mm from its target")
+    return cell
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", type=Path, default=Path("tutorial_out"))
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--no-images", action="store_true")
     ap.add_argument("--physics", type=int, default=20, metavar="N",
-                    help="iterations of the endless pick-and-place cell executed in physics (0: skip)")
+                    help="iterations of the endless pick-and-place cell executed in physics (0: no physics cells)")
     args = ap.parse_args()
     random.seed(args.seed)
     np.random.seed(args.seed)
@@ -359,7 +490,7 @@ def main() -> None:
     t = time.perf_counter()
     cells = run(out)
     if args.physics:
-        cells.append(run_physics(args.physics))
+        cells += [run_physics_obstacle(), run_physics(args.physics), run_physics_push()]
     print(f"\nseed tutorial, seed {args.seed} ({time.perf_counter() - t:.1f} s):")
     for cell in cells:
         print("  " + cell.line())

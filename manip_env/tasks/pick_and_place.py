@@ -56,7 +56,8 @@ class PickAndPlace(Task):
 
 @dataclass(frozen=True)
 class PickAndPlaceObstacleConfig(PickAndPlaceConfig):
-    """The object on the left (x < 0), the goal on the right, a wall at x = 0 between them."""
+    """The object on the left (x < 0), the goal on the right, a wall at x = 0 between them
+    (or at ``obstacle_xy``)."""
 
     object_low: tuple[float, float] = (-0.3, 0.15)
     object_high: tuple[float, float] = (-0.15, 0.35)
@@ -64,6 +65,7 @@ class PickAndPlaceObstacleConfig(PickAndPlaceConfig):
     goal_high: tuple[float, float] = (0.3, 0.35)
     goal_in_air_prob: float = 0.0
     obstacle_size: tuple[float, float, float] = (0.04, 0.2, 0.15)
+    obstacle_xy: tuple[float, float] | None = None  # fixed obstacle position; None: x = 0, between object and goal
 
 
 class PickAndPlaceObstacle(PickAndPlace):
@@ -79,6 +81,7 @@ class PickAndPlaceObstacle(PickAndPlace):
 
     def sample(self, rng: np.random.Generator) -> dict[str, np.ndarray]:
         out = super().sample(rng)
-        y = (out["object_pos"][1] + out["goal"][1]) / 2
-        out["obstacle_pos"] = np.array([0.0, y, TABLE_TOP + self.config.obstacle_size[2] / 2])
+        c = self.config
+        x, y = c.obstacle_xy if c.obstacle_xy is not None else (0.0, (out["object_pos"][1] + out["goal"][1]) / 2)
+        out["obstacle_pos"] = np.array([x, y, TABLE_TOP + c.obstacle_size[2] / 2])
         return out
