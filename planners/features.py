@@ -231,11 +231,15 @@ def f_accumulated_collisions(c: Ctx) -> tuple[np.ndarray, Blocks]:
         bb.append(pairs[p_i, 1])
     if ss:
         rows, a, b = np.concatenate(ss), np.concatenate(aa), np.concatenate(bb)
-        if len(rows):
-            d, Jd = pair_distances(ks, c.s[rows], a, b)
+        if len(rows):  # distances first; witness points and Jacobians only where pairs penetrate
+            d, _ = pair_distances(ks, c.s[rows], a, b, with_jacobian=False)
             pen = d < margin
-            np.add.at(val[:, 0], rows[pen], margin - d[pen])
-            np.add.at(J[:, 0], rows[pen], -Jd[pen])
+            if pen.any():
+                rows, a, b = rows[pen], a[pen], b[pen]
+                d, Jd = pair_distances(ks, c.s[rows], a, b)
+                pen = d < margin
+                np.add.at(val[:, 0], rows[pen], margin - d[pen])
+                np.add.at(J[:, 0], rows[pen], -Jd[pen])
     return val, [(0, J)]
 
 

@@ -168,7 +168,7 @@ def solve(problem: Problem, x0: np.ndarray, options: SolverOptions = SolverOptio
                     break
                 damping *= 4.0
                 alpha *= 0.5
-                if alpha < 1e-3:
+                if alpha < 1.0 / 16:
                     break
             if not accepted or alpha * big < options.stop_tolerance or evals >= options.stop_evals:
                 break
