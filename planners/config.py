@@ -850,7 +850,9 @@ class KinematicModel:
                 pLs[:, ji] = pp + (Rp @ pjs[:, ji, :, None])[..., 0]
             Rf = RLs[:, mode.frame_link]
             R[sl] = Rf @ mode.frame_fix_R
-            p[sl] = (Rf @ mode.frame_fix_p[..., None])[..., 0] + pLs[:, mode.frame_link]
+            fp = mode.frame_fix_p  # R_f @ p_f written out: faster than matmul on 3-vectors
+            p[sl] = Rf[..., 0] * fp[:, 0, None] + Rf[..., 1] * fp[:, 1, None] + Rf[..., 2] * fp[:, 2, None] \
+                + pLs[:, mode.frame_link]
             RL[sl], pL[sl], Rpre[sl] = RLs, pLs, Rps
         if poses_only:
             return KinState(self, R, p, None, None, vals)
@@ -983,6 +985,7 @@ def pair_distances(ks: KinState, s: np.ndarray, a: np.ndarray, b: np.ndarray,
     pa, pb, nrm = np.zeros((N, 3)), np.zeros((N, 3)), np.zeros((N, 3))
     req = coal.DistanceRequest()
     req.enable_signed_distance = True
+    req.gjk_tolerance = 1e-9  # coal's 1e-6 default: distances of curved shapes too noisy for gradients
     res = coal.DistanceResult()
     T1, T2 = coal.Transform3s(), coal.Transform3s()
     if not with_jacobian:  # distances only (validity checks): no witness points

@@ -252,10 +252,17 @@ def lower_bound_gaps(ks: KinState, s: np.ndarray, pairs: np.ndarray) -> np.ndarr
     diff = P[:, b] - P[:, a]  # b's centre seen from a
     gap = np.sqrt(np.einsum("spi,spi->sp", diff, diff)) - M.shape_radius[a] - M.shape_radius[b]
     cols, box, sign, half, rad = _box_columns(M, pairs)
-    if len(cols):  # the other centre in the box's frame, all box pairs in one pass
+    if not len(cols):
+        return gap
+    if len(s) < 64:  # few slices: all box pairs in one pass (fewer numpy calls)
         local = ((sign[:, None] * diff[:, cols])[..., None, :] @ ks.R[s[:, None], box[None]])[..., 0, :]
-        out = np.maximum(np.abs(local) - half, 0.0)
-        gap[:, cols] = np.maximum(gap[:, cols], np.sqrt(np.einsum("spi,spi->sp", out, out)) - rad)
+    else:  # many slices: one batched rotation per box frame (no [slices x pairs] gather of rotations)
+        local = np.empty((len(s), len(cols), 3))
+        for u in np.unique(box):
+            k = np.flatnonzero(box == u)
+            local[:, k] = (sign[k, None] * diff[:, cols[k]]) @ ks.R[s, u]
+    out = np.maximum(np.abs(local) - half, 0.0)
+    gap[:, cols] = np.maximum(gap[:, cols], np.sqrt(np.einsum("spi,spi->sp", out, out)) - rad)
     return gap
 
 

@@ -49,7 +49,7 @@ def jacobian_error(feature, frames, order, x_seed, stable=False, config=C0):
 
 
 @pytest.mark.parametrize("feature, frames, order", CASES, ids=lambda v: getattr(v, "name", str(v)))
-@settings(max_examples=4, deadline=None)
+@settings(max_examples=4, deadline=None, derandomize=True)  # the same examples in every CI run
 @given(seed=st.integers(0, 10_000))
 def test_feature_jacobian(feature, frames, order, seed):
     err, _ = jacobian_error(feature, frames, order, seed)
