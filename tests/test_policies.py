@@ -16,9 +16,16 @@ def run_episode(env, policy, seed):
     return info
 
 
-@pytest.mark.parametrize("shape", ["box", "cylinder"])
+@pytest.mark.parametrize("shape", ["box", "cylinder", "capsule"])
 def test_planner_pick_and_place_succeeds_in_physics(shape):
     env = gym.make("manip_env/PandaPickAndPlace-v0", control_mode="joint_pos", object_shape=shape)
+    policy = PlannerPolicy(env)
+    results = [run_episode(env, policy, seed)["is_success"] for seed in (11, 12, 13)]
+    assert sum(results) >= 2, policy.diag
+
+
+def test_planner_over_an_obstacle_succeeds_in_physics():
+    env = gym.make("manip_env/PandaPickAndPlaceObstacle-v0", control_mode="joint_pos")
     policy = PlannerPolicy(env)
     results = [run_episode(env, policy, seed)["is_success"] for seed in (11, 12, 13)]
     assert sum(results) >= 2, policy.diag
