@@ -796,13 +796,19 @@ class KinematicModel:
         cand = [i for i in range(self.F) if frames[i].contact != 0 and i in self.shapes]
         link = {i: self.link_of(mode, i) for i in cand}
         moving = {i: bool(mode.anc[i].any()) for i in cand}
-        bodies = {}  # names from each shape frame up to its link: an exclude may name any of them
+        holders: dict[str, set[int]] = {}  # body name -> shapes at or below it up to their link
         for i in cand:
-            j, names = i, {self.names[link[i]]}
+            j = i
+            holders.setdefault(self.names[link[i]], set()).add(i)
             while j != link[i]:
-                names.add(self.names[j])
+                holders.setdefault(self.names[j], set()).add(i)
                 j = mode.parent[j]
-            bodies[i] = names
+        excluded = set()  # an exclude may name the link or any frame between it and the shape
+        for pair in excludes:
+            x, y = tuple(pair) if len(pair) == 2 else (next(iter(pair)),) * 2
+            for a in holders.get(x, ()):
+                for b in holders.get(y, ()):
+                    excluded.add((min(a, b), max(a, b)))
         out = []
         for a_i, a in enumerate(cand):
             for b in cand[a_i + 1:]:
@@ -813,7 +819,7 @@ class KinematicModel:
                 pb = self.link_of(mode, mode.parent[lb]) if mode.parent[lb] != self.F else -1
                 if pa == lb or pb == la:
                     continue
-                if any(frozenset((x, y)) in excludes for x in bodies[a] for y in bodies[b]):
+                if (min(a, b), max(a, b)) in excluded:
                     continue
                 out.append((a, b))
         return np.array(out, dtype=int).reshape(-1, 2)
