@@ -38,6 +38,9 @@ class SolverOptions:
         mu_init, mu_inc, mu_max: penalty weight, its growth per outer iteration, and cap.
         max_step: trust-region cap on a step's largest entry.
         inner_rel_decrease: an inner loop also ends when a step lowers the merit by less than this fraction.
+        restarts: after an infeasible solve, this many more from the start perturbed by Gaussian
+            noise of std ``restart_noise`` (seeded: the same problem gives the same result); the
+            first feasible one, else the least violating, is returned.
     """
 
     damping: float = 1e-1
@@ -51,6 +54,8 @@ class SolverOptions:
     max_step: float = 0.5
     inner_rel_decrease: float = 1e-2
     stop_outers: int = 50
+    restarts: int = 0
+    restart_noise: float = 0.1
 
 
 @dataclass
@@ -128,7 +133,24 @@ def _normal_solve(J, w: np.ndarray, grad: np.ndarray, damping: float | np.ndarra
 
 
 def solve(problem: Problem, x0: np.ndarray, options: SolverOptions = SolverOptions()) -> SolverReturn:
-    """Minimize the problem from x0; never raises on infeasibility (``feasible`` says it)."""
+    """Minimize the problem from x0 (and restarts, see ``SolverOptions``); never raises on
+    infeasibility (``feasible`` says it)."""
+    t0 = time.perf_counter()
+    best = _solve_once(problem, x0, options)
+    rng = np.random.default_rng(0)
+    evals = best.evals
+    for _ in range(options.restarts):
+        if best.feasible:
+            break
+        ret = _solve_once(problem, x0 + rng.normal(0.0, options.restart_noise, len(x0)), options)
+        evals += ret.evals
+        if ret.feasible or ret.max_eq + ret.max_ineq < best.max_eq + best.max_ineq:
+            best = ret
+    best.evals, best.time = evals, time.perf_counter() - t0
+    return best
+
+
+def _solve_once(problem: Problem, x0: np.ndarray, options: SolverOptions) -> SolverReturn:
     t0 = time.perf_counter()
     bounds = getattr(problem, "bounds", None)
     lo, hi = bounds if bounds is not None else (np.full(len(x0), -np.inf), np.full(len(x0), np.inf))

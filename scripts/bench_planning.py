@@ -6,12 +6,15 @@
 Per category: feasible count, median and 95th-percentile solve time, and the ratio to rai.
 Every solution we call feasible is checked independently in MuJoCo (the scene's own MJCF):
 no robot penetration beyond 1 mm, joint limits held, and the grasp geometry right.
-Variants: the box grasps again with random box sizes, positions and yaw.
+Variants: the box grasps again with random box sizes, positions and yaw; once more with two
+seeded restarts of our solver after an infeasible solve (rai's helper has none: its row repeats
+the plain solve).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 import time
 from dataclasses import dataclass, field
@@ -22,6 +25,7 @@ import numpy as np
 from manip_env import ObjectSpec, scene_path
 from manip_env.scene import penetrations
 from planners import ST, Config, ManipulationModelling
+from planners.nlp import SolverOptions
 
 sys.path.insert(0, str(Path(__file__).parent))
 
@@ -36,6 +40,7 @@ class Problem:
     box_yaw: float = 0.0
     build: object = None  # (man, C) -> None
     kind: str = "ik"  # ik, pnp or motion (motion: build returns the grasp problem, then a p2p motion)
+    restarts: int = 0  # our solver's seeded restarts after an infeasible solve (rai: none)
 
 
 @dataclass
@@ -135,7 +140,7 @@ def check(C: Config, q: np.ndarray, grasp: bool) -> str | None:
 
 def solve_ours(p: Problem) -> tuple[bool, float, str | None]:
     C = our_config(p)
-    man = ManipulationModelling()
+    man = ManipulationModelling(options=SolverOptions(restarts=p.restarts))
     p.build(man, C)
     t = time.perf_counter()
     path = man.solve()
@@ -209,6 +214,8 @@ def main() -> None:
     ap.add_argument("--no-rai", action="store_true")
     args = ap.parse_args()
     problems = seed_problems(np.random.default_rng(args.seed), args.variants)
+    problems += [dataclasses.replace(p, category="  the same, 2 restarts", restarts=2)
+                 for p in problems if p.category == "box grasps, random variants"]
     ry, helper = (None, None) if args.no_rai else load_rai()
     ours: dict[str, Stats] = {}
     rai: dict[str, Stats] = {}
