@@ -722,11 +722,16 @@ class KinematicModel:
         self.shape_radius = np.zeros(F)
         self.shape_half = np.zeros((F, 3))
         self.shape_is_box = np.zeros(F, dtype=bool)
+        self.shape_is_capsule = np.zeros(F, dtype=bool)  # capsules along z: half length, radius
+        self.capsule = np.zeros((F, 2))
         for i, sh in self.shapes.items():
             self.shape_radius[i] = sh.radius
             if frames[i].shape in (ST.box, ST.ssBox):
                 self.shape_is_box[i] = True
                 self.shape_half[i] = frames[i].size[:3] / 2
+            elif frames[i].shape == ST.capsule:
+                self.shape_is_capsule[i] = True
+                self.capsule[i] = frames[i].size[0] / 2, frames[i].size[1]
         self._link_info = (frames, C.collision_excludes)
         modes = [self._make_mode(parent, rel_R, rel_p)]
         self.slice_mode = np.zeros(n_slices + 1, dtype=int)
@@ -979,6 +984,30 @@ def _collision_shapes(frames: list[FrameData]) -> dict[int, _Shape]:
     return out
 
 
+def capsule_distances(ks: KinState, s: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Signed distances [N] between capsule frames a and b (axes along their z) at slices s: the
+    closest points of the two axis segments (Ericson, Real-Time Collision Detection 5.1.9, all
+    pairs at once) minus both radii."""
+    M = ks.model
+    ha, ra = M.capsule[a, 0, None], M.capsule[a, 1]
+    hb, rb = M.capsule[b, 0, None], M.capsule[b, 1]
+    d1, d2 = 2 * ha * ks.R[s, a][..., 2], 2 * hb * ks.R[s, b][..., 2]  # segment vectors
+    p1, p2 = ks.p[s, a] - 0.5 * d1, ks.p[s, b] - 0.5 * d2  # segment starts
+    r = p1 - p2
+    aa, ee = np.sum(d1 * d1, -1), np.sum(d2 * d2, -1)
+    bb, cc, ff = np.sum(d1 * d2, -1), np.sum(d1 * r, -1), np.sum(d2 * r, -1)
+    aa_, ee_ = np.maximum(aa, 1e-18), np.maximum(ee, 1e-18)
+    denom = aa * ee - bb * bb
+    with np.errstate(divide="ignore", invalid="ignore"):
+        sc = np.where(denom > 1e-12 * aa_ * ee_, np.clip((bb * ff - cc * ee) / denom, 0.0, 1.0), 0.0)
+    tc = (bb * sc + ff) / ee_
+    lo, hi = tc < 0, tc > 1
+    sc = np.where(lo, np.clip(-cc / aa_, 0.0, 1.0), np.where(hi, np.clip((bb - cc) / aa_, 0.0, 1.0), sc))
+    tc = np.clip(tc, 0.0, 1.0)
+    gap = p1 + d1 * sc[:, None] - p2 - d2 * tc[:, None]
+    return np.sqrt(np.sum(gap * gap, -1)) - ra - rb
+
+
 def pair_distances(ks: KinState, s: np.ndarray, a: np.ndarray, b: np.ndarray,
                    with_jacobian: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
     """Signed distances [N] between shapes of frames a and b at slice indices s, and their
@@ -995,6 +1024,12 @@ def pair_distances(ks: KinState, s: np.ndarray, a: np.ndarray, b: np.ndarray,
     res = coal.DistanceResult()
     T1, T2 = coal.Transform3s(), coal.Transform3s()
     if not with_jacobian:  # distances only (validity checks): no witness points
+        caps = M.shape_is_capsule[a] & M.shape_is_capsule[b]
+        if caps.any():  # capsule pairs in closed form, the rest through coal
+            dist[caps] = capsule_distances(ks, s[caps], a[caps], b[caps])
+            rest = np.flatnonzero(~caps)
+            dist[rest] = pair_distances(ks, s[rest], a[rest], b[rest], with_jacobian=False)[0]
+            return dist, None
         Ra, pa_, Rb, pb_ = ks.R[s, a], ks.p[s, a], ks.R[s, b], ks.p[s, b]
         for i in range(N):
             sa, sb = M.shapes[a[i]], M.shapes[b[i]]

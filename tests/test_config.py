@@ -119,3 +119,32 @@ def test_view_renders_headless(C):
             pytest.skip(f"no OpenGL: {exc}")
         raise
     assert img.shape == (360, 480, 3) and img.std() > 0
+
+
+def test_capsule_distances_match_coal(C):
+    """The closed-form capsule-capsule distance equals coal's signed distance, penetrations included."""
+    import coal
+
+    from planners.config import capsule_distances
+
+    M = KinematicModel(C, 200)
+    lo, hi = C.get_joint_limits()
+    ks = M.forward(np.random.default_rng(1).uniform(lo, hi, (200, len(lo))))
+    caps = [i for i in M.shapes if M.shape_is_capsule[i]]
+    a, b = np.array([(i, j) for i in caps for j in caps if i < j]).T
+    s = np.repeat(np.arange(200), len(a))
+    a, b = np.tile(a, 200), np.tile(b, 200)
+    d = capsule_distances(ks, s, a, b)
+    req, res = coal.DistanceRequest(), coal.DistanceResult()
+    req.enable_signed_distance, req.gjk_tolerance = True, 1e-9
+    T1, T2 = coal.Transform3s(), coal.Transform3s()
+    ref = np.empty(len(s))
+    for i in range(len(s)):
+        T1.setRotation(ks.R[s[i], a[i]])
+        T1.setTranslation(ks.p[s[i], a[i]])
+        T2.setRotation(ks.R[s[i], b[i]])
+        T2.setTranslation(ks.p[s[i], b[i]])
+        res.clear()
+        ref[i] = coal.distance(M.shapes[a[i]].geom, T1, M.shapes[b[i]].geom, T2, req, res)
+    assert (ref < 0).any()  # some pairs penetrate
+    np.testing.assert_allclose(d, ref, atol=1e-9)
