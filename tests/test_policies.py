@@ -24,8 +24,9 @@ def test_planner_pick_and_place_succeeds_in_physics(shape):
     assert sum(results) >= 2, policy.diag
 
 
-def test_planner_over_an_obstacle_succeeds_in_physics():
-    env = gym.make("manip_env/PandaPickAndPlaceObstacle-v0", control_mode="joint_pos")
+@pytest.mark.parametrize("env_id", ["manip_env/PandaPick-v0", "manip_env/PandaPickAndPlaceObstacle-v0"])
+def test_planner_pick_and_obstacle_tasks_succeed_in_physics(env_id):
+    env = gym.make(env_id, control_mode="joint_pos")
     policy = PlannerPolicy(env)
     results = [run_episode(env, policy, seed)["is_success"] for seed in (11, 12, 13)]
     assert sum(results) >= 2, policy.diag
