@@ -876,6 +876,32 @@ class KinematicModel:
         dof_o = pL[:, self._dof_joint]
         return KinState(self, R, p, dof_a, dof_o, vals)
 
+    def poses(self, Q: np.ndarray) -> "KinState":
+        """Poses only, for many configurations Q [B, n] of a model without stable DOFs or switches
+        (validity checks): one 4x4 product per joint instead of separate rotation and offset steps."""
+        if self.m or len(self.modes) > 1:
+            return self.forward(Q, poses_only=True)
+        Q = np.asarray(Q, dtype=float)
+        B, Jn, mode = len(Q), len(self.joint_frames), self.modes[0]
+        if not hasattr(self, "_pre_T"):
+            pre = np.zeros((Jn, 4, 4))
+            pre[:, :3, :3], pre[:, :3, 3], pre[:, 3, 3] = mode.joint_pre_R, mode.joint_pre_p, 1.0
+            fix = np.zeros((self.F, 4, 4))
+            fix[:, :3, :3], fix[:, :3, 3], fix[:, 3, 3] = mode.frame_fix_R, mode.frame_fix_p, 1.0
+            self._pre_T, self._fix_T = pre, fix
+        J = np.zeros((B, Jn, 4, 4))
+        J[..., 3, 3] = 1.0
+        for jt, pos, cols in self._joint_groups:
+            Rg, pg = _joint_group_transform(jt, Q[:, cols])
+            J[:, pos, :3, :3], J[:, pos, :3, 3:] = Rg, pg[..., None]
+        local = self._pre_T @ J  # [B, Jn, 4, 4]: each joint frame in its parent link
+        T = np.empty((B, Jn + 1, 4, 4))
+        T[:, Jn] = np.eye(4)
+        for ji in mode.joint_order:
+            T[:, ji] = T[:, mode.joint_link[ji]] @ local[:, ji]
+        W = T[:, mode.frame_link] @ self._fix_T
+        return KinState(self, W[..., :3, :3], W[..., :3, 3], None, None, Q)
+
     def _compile_groups(self) -> None:
         groups: dict[JT, list[int]] = {}
         for i, (_, jt, _) in enumerate(self.joint_frames):
