@@ -837,34 +837,27 @@ class KinematicModel:
         S, F, Jn = Q.shape[0], self.F, len(self.joint_frames)
         z = self.z0 if z is None else np.asarray(z, dtype=float)
         vals = np.concatenate([Q, np.broadcast_to(z, (S, self.m))], axis=1) if self.m else Q
-        Rj = np.empty((S, Jn, 3, 3))
-        pj = np.zeros((S, Jn, 3))
+        J = np.zeros((S, Jn, 4, 4))  # each joint's own transform, homogeneous
+        J[..., 3, 3] = 1.0
         for jt, pos, cols in self._joint_groups:
-            Rj[:, pos], pj[:, pos] = _joint_group_transform(jt, vals[:, cols])
-        RL = np.empty((S, Jn + 1, 3, 3))  # post-joint world poses of the joint frames, then the world
-        pL = np.empty((S, Jn + 1, 3))
-        RL[:, Jn], pL[:, Jn] = np.eye(3), 0.0
-        Rpre = np.empty((S, Jn, 3, 3))
-        R = np.empty((S, F, 3, 3))
-        p = np.empty((S, F, 3))
+            Rg, pg = _joint_group_transform(jt, vals[:, cols])
+            J[:, pos, :3, :3], J[:, pos, :3, 3:] = Rg, pg[..., None]
+        T = np.empty((S, Jn + 1, 4, 4))  # post-joint world poses of the joint frames, then the world
+        T[:, Jn] = np.eye(4)
+        Tpre = np.empty((S, Jn, 4, 4))  # pre-joint world poses (the DOF axes live there)
+        W = np.empty((S, F, 4, 4))
         for mi, mode in enumerate(self.modes):
+            pre, fix = self._homogeneous(mi)
             sl = np.flatnonzero(self.slice_mode[:S] == mi) if len(self.modes) > 1 else slice(None)
-            RLs, pLs, Rps = RL[sl], pL[sl], Rpre[sl]
-            Rjs, pjs = Rj[sl], pj[sl]
+            Ts, Tps, Js = T[sl], Tpre[sl], J[sl]
             for ji in mode.joint_order:
-                link = mode.joint_link[ji]
-                Rl = RLs[:, link]
-                Rp = Rl @ mode.joint_pre_R[ji]
-                pp = Rl @ mode.joint_pre_p[ji] + pLs[:, link]
-                Rps[:, ji] = Rp
-                RLs[:, ji] = Rp @ Rjs[:, ji]
-                pLs[:, ji] = pp + (Rp @ pjs[:, ji, :, None])[..., 0]
-            Rf = RLs[:, mode.frame_link]
-            R[sl] = Rf @ mode.frame_fix_R
-            fp = mode.frame_fix_p  # R_f @ p_f written out: faster than matmul on 3-vectors
-            p[sl] = Rf[..., 0] * fp[:, 0, None] + Rf[..., 1] * fp[:, 1, None] + Rf[..., 2] * fp[:, 2, None] \
-                + pLs[:, mode.frame_link]
-            RL[sl], pL[sl], Rpre[sl] = RLs, pLs, Rps
+                Tp = Ts[:, mode.joint_link[ji]] @ pre[ji]
+                Tps[:, ji] = Tp
+                Ts[:, ji] = Tp @ Js[:, ji]
+            W[sl] = Ts[:, mode.frame_link] @ fix
+            T[sl], Tpre[sl] = Ts, Tps
+        R, p = W[..., :3, :3], W[..., :3, 3]
+        Rpre, pL = Tpre[..., :3, :3], T[..., :3, 3]
         if poses_only:
             return KinState(self, R, p, None, None, vals)
         # world axes and origins of every DOF
@@ -876,31 +869,17 @@ class KinematicModel:
         dof_o = pL[:, self._dof_joint]
         return KinState(self, R, p, dof_a, dof_o, vals)
 
-    def poses(self, Q: np.ndarray) -> "KinState":
-        """Poses only, for many configurations Q [B, n] of a model without stable DOFs or switches
-        (validity checks): one 4x4 product per joint instead of separate rotation and offset steps."""
-        if self.m or len(self.modes) > 1:
-            return self.forward(Q, poses_only=True)
-        Q = np.asarray(Q, dtype=float)
-        B, Jn, mode = len(Q), len(self.joint_frames), self.modes[0]
-        if not hasattr(self, "_pre_T"):
-            pre = np.zeros((Jn, 4, 4))
+    def _homogeneous(self, mi: int) -> tuple[np.ndarray, np.ndarray]:
+        """Mode mi's fixed transforms as 4x4 matrices: link -> pre-joint [J], link -> frame [F]."""
+        cache = self.__dict__.setdefault("_homogeneous_cache", {})
+        if mi not in cache:
+            mode = self.modes[mi]
+            pre = np.zeros((len(self.joint_frames), 4, 4))
             pre[:, :3, :3], pre[:, :3, 3], pre[:, 3, 3] = mode.joint_pre_R, mode.joint_pre_p, 1.0
             fix = np.zeros((self.F, 4, 4))
             fix[:, :3, :3], fix[:, :3, 3], fix[:, 3, 3] = mode.frame_fix_R, mode.frame_fix_p, 1.0
-            self._pre_T, self._fix_T = pre, fix
-        J = np.zeros((B, Jn, 4, 4))
-        J[..., 3, 3] = 1.0
-        for jt, pos, cols in self._joint_groups:
-            Rg, pg = _joint_group_transform(jt, Q[:, cols])
-            J[:, pos, :3, :3], J[:, pos, :3, 3:] = Rg, pg[..., None]
-        local = self._pre_T @ J  # [B, Jn, 4, 4]: each joint frame in its parent link
-        T = np.empty((B, Jn + 1, 4, 4))
-        T[:, Jn] = np.eye(4)
-        for ji in mode.joint_order:
-            T[:, ji] = T[:, mode.joint_link[ji]] @ local[:, ji]
-        W = T[:, mode.frame_link] @ self._fix_T
-        return KinState(self, W[..., :3, :3], W[..., :3, 3], None, None, Q)
+            cache[mi] = pre, fix
+        return cache[mi]
 
     def _compile_groups(self) -> None:
         groups: dict[JT, list[int]] = {}

@@ -98,7 +98,7 @@ class PathFinder:
     def _clearances(self, Q: np.ndarray) -> np.ndarray:
         """Lower bounds [B, P] of every pair's distance: bounding-volume gaps, exact (coal) where
         a gap is below the collision margin."""
-        ks = self.model.poses(Q)
+        ks = self.model.forward(Q, poses_only=True)
         s = np.arange(len(Q))
         L = lower_bound_gaps(ks, s, self.pairs)
         r, p = np.nonzero(L < self.margin)

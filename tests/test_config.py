@@ -149,11 +149,3 @@ def test_capsule_distances_match_coal(C):
     assert (ref < 0).any()  # some pairs penetrate
     np.testing.assert_allclose(d, ref, atol=1e-9)
 
-
-def test_poses_match_forward(C):
-    M = KinematicModel(C, 50)
-    lo, hi = C.get_joint_limits()
-    Q = np.random.default_rng(2).uniform(lo, hi, (50, len(lo)))
-    a, b = M.forward(Q), M.poses(Q)
-    np.testing.assert_allclose(b.R, a.R, atol=1e-12)
-    np.testing.assert_allclose(b.p, a.p, atol=1e-12)
