@@ -931,9 +931,14 @@ class KinState:
     def jac_pos(self, s: np.ndarray, f: np.ndarray, x: np.ndarray) -> np.ndarray:
         """Jacobians [N, 3, D] of world points x [N, 3] fixed on frames f at slice indices s."""
         M = self.model
+        mask = self._mask(s, f)
+        if not mask.any():  # frames no DOF moves (static objects)
+            return np.zeros((len(s), 3, M.D))
         a, o = self.dof_a[s], self.dof_o[s]
-        lin = np.where(M.dof_rot[None, :, None], cross(a, x[:, None, :] - o), a)
-        return np.swapaxes(lin * self._mask(s, f)[..., None], 1, 2)
+        lin = cross(a, x[:, None, :] - o)
+        if not M.dof_rot.all():
+            lin = np.where(M.dof_rot[None, :, None], lin, a)
+        return np.swapaxes(lin * mask[..., None], 1, 2)
 
     def jac_rot(self, s: np.ndarray, f: np.ndarray) -> np.ndarray:
         """Angular-velocity Jacobians [N, 3, D] of frames f at slice indices s."""
@@ -1054,7 +1059,7 @@ def pair_distances(ks: KinState, s: np.ndarray, a: np.ndarray, b: np.ndarray,
         res.clear()
         d = coal.distance(sa.geom, T1, sb.geom, T2, req, res)
         n = np.asarray(res.normal, dtype=float)
-        if not np.all(np.isfinite(n)) or np.linalg.norm(n) < 0.5:
+        if not float(n @ n) > 0.25:  # no usable normal (NaN or degenerate): the centre line
             n = ks.p[s[i], b[i]] - ks.p[s[i], a[i]]
             n = n / max(np.linalg.norm(n), 1e-12)
         dist[i] = d - sa.inflate - sb.inflate

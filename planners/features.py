@@ -219,8 +219,9 @@ def f_accumulated_collisions(c: Ctx) -> tuple[np.ndarray, Blocks]:
     J = np.zeros((N, 1, D))
     margin = c.data.get("margin", 0.0)
     ss, aa, bb = [], [], []
-    for mode_id in np.unique(M.slice_mode[c.s]):
-        rows = np.flatnonzero(M.slice_mode[c.s] == mode_id)
+    modes = M.slice_mode[c.s]
+    for mode_id in (np.unique(modes) if len(M.modes) > 1 else (0,)):
+        rows = np.flatnonzero(modes == mode_id) if len(M.modes) > 1 else np.arange(N)
         pairs = M.modes[mode_id].pairs
         if len(pairs) == 0:
             continue
