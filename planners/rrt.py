@@ -245,22 +245,22 @@ def joint_reach(M: KinematicModel) -> np.ndarray:
     """Per frame and active DOF, a configuration-independent bound [m per rad, or m per m] on how
     far any point of the frame's collision shape travels per unit of that DOF [F, n]: for a hinge,
     the longest chain of fixed offsets from its axis origin to the shape's centre plus the shape's
-    radius (triangle inequality); 1 for a translation; 0 for DOFs that do not move the frame.
+    radius (triangle inequality); 0 for DOFs that do not move the frame. Models with other joint
+    types get the global bound REACH for every DOF that moves the frame.
     A pair's distance then changes by at most the weights of the DOFs that move exactly one of its
     shapes (DOFs moving both move them rigidly together) times |dq|."""
     mode = M.modes[0]
     hinge = {JT.hingeX, JT.hingeY, JT.hingeZ}
-    slide = {JT.transX, JT.transY, JT.transZ}
-    if any(jt not in hinge | slide for _, jt, _ in M.joint_frames):
-        return np.where(mode.anc[:, :M.n], REACH, 0.0)  # multi-DOF joints: the global bound
+    if any(jt not in hinge for _, jt, _ in M.joint_frames):  # slides lengthen the chains below them,
+        return np.where(mode.anc[:, :M.n], REACH, 0.0)  # multi-DOF joints have no axis: the global bound
     reach = np.zeros((M.F, M.n))
     for f in M.shapes:
         link, chain = mode.frame_link[f], np.linalg.norm(mode.frame_fix_p[f]) + M.shape_radius[f]
         while link != len(M.joint_frames):  # up the joints above the shape, accumulating offsets
-            _, jt, cols = M.joint_frames[link]
+            cols = M.joint_frames[link][2]
             c = int(cols[0])
             if c < M.n:
-                reach[f, c] = 1.0 if jt in slide else chain
+                reach[f, c] = chain
             chain += np.linalg.norm(mode.joint_pre_p[link])
             link = mode.joint_link[link]
     return reach
