@@ -5,10 +5,11 @@ robot state and the object pose are synced from the observation alone. Decision:
 a fixed order (top grasps for boxes, the cylinder grasp for round objects). Waypoints: KOMO
 pick-and-place (grasp at 1, object at the goal at 2); motions: ``sub_motion`` with retract and
 approach, ``sub_rrt`` where a motion is infeasible. Execution: TOPPRA-timed joint targets streamed
-at the control rate in ``joint_pos`` mode; the gripper closes with force; a missed grasp (fingers
-closed on nothing) triggers a replan. Push tasks: closed fingers behind the object (a KOMO motion,
-RRT as fallback), then a straight Cartesian push through mink IK, repeated from where the object
-ended up while it is not at the goal.
+at the control rate (``joint_pos``; in ``joint_delta`` as clipped deltas, the plan waiting for the
+arm); the gripper closes with force; a missed grasp (fingers closed on nothing) triggers a replan.
+Push tasks: closed fingers, tilted back, behind the object (a KOMO motion, RRT as fallback), then a
+straight Cartesian push through mink IK, repeated from where the object ended up while it is not at
+the goal. Optional seeded pose noise models perception error.
 """
 
 from __future__ import annotations
