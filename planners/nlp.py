@@ -190,7 +190,7 @@ def _solve_once(problem: Problem, x0: np.ndarray, options: SolverOptions) -> Sol
                     break
                 damping *= 4.0
                 alpha *= 0.5
-                if alpha < 1.0 / 16:
+                if alpha < 1e-3:
                     break
             if not accepted or alpha * big < options.stop_tolerance or evals >= options.stop_evals:
                 break
