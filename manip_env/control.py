@@ -99,11 +99,12 @@ class EEDelta(Controller):
         return np.append(target, _width_from_unit(action[3]))
 
 
-def make_controller(mode: str, model: mujoco.MjModel, robot_model: mujoco.MjModel) -> Controller:
+def make_controller(mode: str, model: mujoco.MjModel, robot_model: mujoco.MjModel, *,
+                    max_joint_delta: float = 0.1, max_ee_delta: float = 0.05) -> Controller:
     """The controller of a control mode (one of ``CONTROL_MODES``)."""
     check_choice("control_mode", mode, CONTROL_MODES)
     if mode == "joint_pos":
         return JointPos(model)
     if mode == "joint_delta":
-        return JointDelta(model)
-    return EEDelta(model, robot_model)
+        return JointDelta(model, max_joint_delta)
+    return EEDelta(model, robot_model, max_ee_delta)

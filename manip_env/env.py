@@ -62,6 +62,8 @@ class PandaEnv(gym.Env):
         render_mode: None, 'rgb_array', 'depth_array' or 'human'.
         width, height: image size [px]; camera: 'front', 'side', 'top' or 'wrist'.
         control_freq: control rate [Hz]; physics_dt: physics time step [s].
+        max_joint_delta: joint_delta's largest target offset from the joints per step [rad];
+        max_ee_delta: ee_delta's largest TCP move per step [m] (actions are normalized to these).
         **task_options: fields of the task's config (randomization ranges, e.g. ``object_low``).
     """
 
@@ -71,12 +73,14 @@ class PandaEnv(gym.Env):
                  reward_type: str = "sparse", object_shape: str = "box", success_threshold: float = 0.05,
                  terminate_on_success: bool = False, render_mode: str | None = None, width: int = 480,
                  height: int = 360, camera: str = "front", control_freq: float = 25.0,
-                 physics_dt: float = 0.002, **task_options: Any) -> None:
+                 physics_dt: float = 0.002, max_joint_delta: float = 0.1, max_ee_delta: float = 0.05,
+                 **task_options: Any) -> None:
         check_choice("task", task, tuple(TASKS))
         check_choice("control_mode", control_mode, CONTROL_MODES)
         check_choice("render_mode", render_mode, (None,) + RENDER_MODES)
         check_choice("camera", camera, CAMERAS)
-        for name, value in (("control_freq", control_freq), ("physics_dt", physics_dt)):
+        for name, value in (("control_freq", control_freq), ("physics_dt", physics_dt),
+                            ("max_joint_delta", max_joint_delta), ("max_ee_delta", max_ee_delta)):
             if not (np.isfinite(value) and value > 0):
                 raise InvalidOptionError(name, value, "a positive number")
         if int(width) <= 0 or int(height) <= 0:
@@ -85,7 +89,8 @@ class PandaEnv(gym.Env):
                                  object_shape=object_shape, success_threshold=success_threshold,
                                  terminate_on_success=terminate_on_success, render_mode=render_mode,
                                  width=width, height=height, camera=camera, control_freq=control_freq,
-                                 physics_dt=physics_dt, **task_options)
+                                 physics_dt=physics_dt, max_joint_delta=max_joint_delta,
+                                 max_ee_delta=max_ee_delta, **task_options)
         task_cls, config_cls = TASKS[task]
         fields = {f.name for f in dataclasses.fields(config_cls)}
         for key in task_options:
@@ -110,7 +115,8 @@ class PandaEnv(gym.Env):
         self.dt = self.n_substeps * physics_dt  # control period [s], as MujocoEnv.dt
         self.metadata = {**self.metadata, "render_fps": int(round(1.0 / self.dt))}
         robot_model = mujoco.MjModel.from_xml_string(build_scene(SceneSpec(cameras=False)).to_xml_string())
-        self.controller = make_controller(control_mode, self.model, robot_model)
+        self.controller = make_controller(control_mode, self.model, robot_model, max_joint_delta=max_joint_delta,
+                                          max_ee_delta=max_ee_delta)
         self.action_space = self.controller.action_space
         self._act_low = self.action_space.low.astype(np.float64)
         self._act_high = self.action_space.high.astype(np.float64)

@@ -66,7 +66,7 @@ def _setup(args: argparse.Namespace, render: str | None = None) -> None:
     """Build this process's env and policy (once per worker)."""
     mode = args.control_mode or ("joint_pos" if args.policy == "planner" else "ee_delta")
     env = gym.make(args.env, control_mode=mode, object_shape=args.object_shape,
-                   render_mode=render, width=480, height=360)
+                   render_mode=render, width=480, height=360, max_joint_delta=args.max_joint_delta)
     env.action_space.seed(args.seed)
     policy, reset_policy = make_policy(args.policy, env, (args.pose_noise, args.pose_noise_rotation))
     _WORKER.update(env=env, policy=policy, reset=reset_policy)
@@ -102,6 +102,8 @@ def main() -> None:
     ap.add_argument("--object-shape", default="box", choices=["box", "cylinder", "capsule"])
     ap.add_argument("--control-mode", default=None, choices=["joint_pos", "joint_delta", "ee_delta"],
                     help="default: joint_pos for the planner, ee_delta otherwise")
+    ap.add_argument("--max-joint-delta", type=float, default=0.1, metavar="RAD",
+                    help="joint_delta mode: largest joint target offset per step")
     ap.add_argument("--pose-noise", type=float, default=0.0, metavar="M",
                     help="planner: std [m] of Gaussian noise on the perceived object position")
     ap.add_argument("--pose-noise-rotation", type=float, default=0.0, metavar="RAD",

@@ -167,6 +167,23 @@ def test_unknown_options_list_valid(kwargs, listed):
         gym.make("manip_env/PandaPickAndPlace-v0", **kwargs)
 
 
+@pytest.mark.parametrize("name", ["max_joint_delta", "max_ee_delta", "control_freq"])
+def test_nonpositive_scales_rejected(name):
+    with pytest.raises(InvalidOptionError, match=name):
+        gym.make("manip_env/PandaPick-v0", **{name: 0.0})
+
+
+def test_max_joint_delta_scales_joint_delta_actions():
+    for delta in (0.1, 0.25):
+        env = gym.make("manip_env/PandaPick-v0", control_mode="joint_delta", max_joint_delta=delta).unwrapped
+        env.reset(seed=0)
+        q = env.data.qpos[0].copy()
+        a = np.zeros(8, dtype=np.float32)
+        a[0] = 1.0
+        env.step(a)
+        assert abs(env.data.ctrl[0] - (q + delta)) < 1e-6  # the target moved by the full delta
+
+
 def test_bad_range_rejected():
     with pytest.raises(InvalidOptionError, match="object range"):
         gym.make("manip_env/PandaPick-v0", object_low=(0.3, 0.1), object_high=(0.1, 0.2))
