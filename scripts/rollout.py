@@ -5,7 +5,7 @@
         --policy planner --workers 2 --video out.mp4 --summary out.json
 
 Episode i uses seed S + i, whichever worker runs it, so the summary does not depend on --workers.
-Policies: 'planner' (PlannerPolicy: KOMO waypoints and motions, joint_pos), 'scripted' (Cartesian
+Policies: 'planner' (PlannerPolicy: KOMO waypoints and motions; joint_pos or joint_delta), 'scripted' (Cartesian
 pick-and-place, ee_delta), 'random', or a path to an SB3 SAC model (.zip).
 """
 
