@@ -944,7 +944,8 @@ class KinState:
         """Angular-velocity Jacobians [N, 3, D] of frames f at slice indices s."""
         key = ("r", s.tobytes(), f.tobytes())
         if key not in self._cache:
-            ang = np.where(self.model.dof_rot[None, :, None], self.dof_a[s], 0.0)
+            M = self.model
+            ang = self.dof_a[s] if M.dof_rot.all() else np.where(M.dof_rot[None, :, None], self.dof_a[s], 0.0)
             self._cache[key] = np.swapaxes(ang * self._mask(s, f)[..., None], 1, 2)
         return self._cache[key]
 

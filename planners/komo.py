@@ -346,26 +346,18 @@ class KOMO:
     # --- evaluation --------------------------------------------------------------------
     def _evaluate_objectives(self, x: np.ndarray):
         """Per objective: (values [N, rows], [(slice indices, J [N, rows, D])])."""
-        M = self._compile()
         ks = self._state(x)
         out = []
         memo: dict = {}  # the same feature on the same frames and slices is evaluated once
-        for obj in self.objectives:
-            spec = FEATURES[obj.feature]
-            fr = tuple(M.index[self.C._joint_aliases.get(f, f)] if obj.feature not in (FS.qItself,) else 0
-                       for f in obj.frames)
-            s = self._eval_slices(obj) + 1
-            if len(s) == 0:
+        for obj, fn, fr, terms, sc in self._objective_plan():
+            if not terms:
                 out.append((np.zeros((0, obj.rows)), []))
                 continue
-            coeffs = _coeffs(obj.order)
             phi = 0.0
             blocks = []
-            for j, c in enumerate(coeffs):
-                sj = np.maximum(s - j, 0)
-                key = (obj.feature, fr, sj.tobytes(), id(obj.data) if obj.data else 0)
+            for j, c, sj, key in terms:
                 if key not in memo:
-                    memo[key] = spec.fn(Ctx(ks, sj, fr, obj.data))
+                    memo[key] = fn(Ctx(ks, sj, fr, obj.data))
                 val, bl = memo[key]
                 if obj.target is not None and j == 0 and obj.order == 0:
                     val = val - obj.target
@@ -377,7 +369,6 @@ class KOMO:
                 blocks = [(sl, J / self.tau**obj.order) for sl, J in blocks]
                 if obj.target is not None:
                     phi = phi - obj.target
-            sc = obj.scale
             if sc.ndim == 2:
                 phi = phi @ sc.T
                 blocks = [(sl, sc @ J) for sl, J in blocks]
@@ -386,6 +377,29 @@ class KOMO:
                 blocks = [(sl, J * sc[None, :, None]) for sl, J in blocks]
             out.append((phi, blocks))
         return out
+
+    def _objective_plan(self) -> list:
+        """Per objective, what its evaluation needs that does not depend on x (feature function,
+        frame indices, the shifted slices of each finite-difference term and their memo keys,
+        the scale); cached on the compiled model until objectives or the fixed end change."""
+        M = self._compile()
+        key = (len(self.objectives), self.fixed_end is None)
+        cached = M.__dict__.get("_objective_plan")
+        if cached is not None and cached[0] == key:
+            return cached[1]
+        plan = []
+        for obj in self.objectives:
+            fr = tuple(M.index[self.C._joint_aliases.get(f, f)] if obj.feature not in (FS.qItself,) else 0
+                       for f in obj.frames)
+            s = self._eval_slices(obj) + 1
+            terms = []
+            if len(s):
+                for j, c in enumerate(_coeffs(obj.order)):
+                    sj = np.maximum(s - j, 0)
+                    terms.append((j, c, sj, (obj.feature, fr, sj.tobytes(), id(obj.data) if obj.data else 0)))
+            plan.append((obj, FEATURES[obj.feature].fn, fr, terms, obj.scale))
+        M._objective_plan = (key, plan)
+        return plan
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """Variable bounds: the active joints' limits in every slice; stable DOFs are unbounded."""
