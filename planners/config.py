@@ -1036,7 +1036,7 @@ def pair_distances(ks: KinState, s: np.ndarray, a: np.ndarray, b: np.ndarray,
     T1, T2 = coal.Transform3s(), coal.Transform3s()
     if not with_jacobian:  # distances only (validity checks): no witness points
         caps = M.shape_is_capsule[a] & M.shape_is_capsule[b]
-        if caps.any():  # capsule pairs in closed form, the rest through coal
+        if caps.sum() >= 24:  # many capsule pairs in closed form (below ~24 the coal loop is quicker)
             dist[caps] = capsule_distances(ks, s[caps], a[caps], b[caps])
             rest = np.flatnonzero(~caps)
             dist[rest] = pair_distances(ks, s[rest], a[rest], b[rest], with_jacobian=False)[0]
