@@ -814,15 +814,15 @@ class KinematicModel:
             for a in holders.get(x, ()):
                 for b in holders.get(y, ()):
                     excluded.add((min(a, b), max(a, b)))
+        parent_link = {la: self.link_of(mode, mode.parent[la]) if mode.parent[la] != self.F else -1
+                       for la in set(link.values())}
         out = []
         for a_i, a in enumerate(cand):
             for b in cand[a_i + 1:]:
                 la, lb = link[a], link[b]
                 if la == lb or not (moving[a] or moving[b]):
                     continue
-                pa = self.link_of(mode, mode.parent[la]) if mode.parent[la] != self.F else -1
-                pb = self.link_of(mode, mode.parent[lb]) if mode.parent[lb] != self.F else -1
-                if pa == lb or pb == la:
+                if parent_link[la] == lb or parent_link[lb] == la:  # adjacent links never collide
                     continue
                 if (min(a, b), max(a, b)) in excluded:
                     continue
