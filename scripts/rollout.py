@@ -93,6 +93,34 @@ def run_episode(seed: int, frames: list | None = None) -> dict:
             "failure": (diag.failure if diag and diag.failure else None) if not info["is_success"] else None}
 
 
+def plot_summary(summary: dict, path: Path, threshold: float) -> None:
+    """Final goal distances (histogram, the success threshold marked) and planning time per stage."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    eps = summary["episodes_detail"]
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(10, 3.8))
+    dist = np.array([e["final_distance"] for e in eps]) * 100
+    ax1.hist(dist, bins=np.linspace(0, max(dist.max(), 3 * threshold * 100), 40), color="tab:blue")
+    ax1.axvline(threshold * 100, color="tab:red", ls="--", label=f"success threshold {threshold * 100:g} cm")
+    ax1.set_xlabel("final distance to the goal [cm]")
+    ax1.set_ylabel("episodes")
+    ax1.set_title(f"{summary['env'].split('/')[-1]}: {summary['success_rate']:.1%} success")
+    ax1.legend()
+    stages = sorted({k for e in eps for k in e["planning_time_s"]})
+    if stages:
+        ax2.boxplot([[e["planning_time_s"].get(k, 0.0) for e in eps] for k in stages], tick_labels=stages)
+        ax2.set_ylabel("planning time per episode [s]")
+    else:
+        ax2.set_axis_off()
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--env", default="manip_env/PandaPickAndPlace-v0", choices=sorted(manip_env.ENV_IDS))
@@ -112,6 +140,7 @@ def main() -> None:
     ap.add_argument("--video", type=Path, default=None, help="write an mp4 of the first episodes")
     ap.add_argument("--video-episodes", type=int, default=2)
     ap.add_argument("--summary", type=Path, default=None, help="write the summary as JSON")
+    ap.add_argument("--plot", type=Path, default=None, help="write a PNG: final distances, planning times")
     args = ap.parse_args()
     if args.workers < 1:
         raise SystemExit(f"--workers {args.workers}: expected at least 1")
@@ -173,6 +202,9 @@ def main() -> None:
         args.summary.parent.mkdir(parents=True, exist_ok=True)
         args.summary.write_text(json.dumps(summary, indent=2))
         print(f"summary: {args.summary}")
+    if args.plot:
+        plot_summary(summary, args.plot, env.unwrapped.task.config.success_threshold)
+        print(f"plot: {args.plot}")
     if args.video and frames:
         import imageio.v2 as imageio
 
