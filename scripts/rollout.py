@@ -90,6 +90,7 @@ def run_episode(seed: int, frames: list | None = None) -> dict:
             "steps": steps, "final_distance": info["goal_distance"],
             "physics_error": info.get("physics_error"),
             "planning_time_s": dict(diag.planning_time) if diag else {},
+            "replans": diag.replans if diag else 0,
             "failure": (diag.failure if diag and diag.failure else None) if not info["is_success"] else None}
 
 

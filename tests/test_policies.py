@@ -105,6 +105,34 @@ def test_pose_noise_moves_the_plan_and_is_seeded():
     assert not np.allclose(actions[0], actions[1])
 
 
+def test_slip_while_carrying_triggers_replan():
+    env = gym.make("manip_env/PandaPickAndPlace-v0", control_mode="joint_pos", goal_in_air_prob=0.0,
+                   max_episode_steps=400)
+    policy = PlannerPolicy(env)
+    obs, _ = env.reset(seed=21)
+    policy.reset()
+    u = env.unwrapped
+    steps = 0
+    while not policy.carry_left or policy.carry_left > policy.carry_steps - 5:  # a few steps into the carry
+        obs, *_ = env.step(policy(obs))
+        steps += 1
+        assert steps < 200
+    assert policy.diag.replans == 0
+    dropped = np.array([0.25, 0.35, 0.675])
+    assert np.linalg.norm(dropped[:2] - obs["desired_goal"][:2]) > 0.1  # not a free success
+    u.data.qpos[u._obj_qadr:u._obj_qadr + 3] = dropped  # the object drops out of the hand
+    u.data.qvel[:] = 0
+    for _ in range(3):
+        obs, *_ = env.step(policy(obs))
+    assert policy.diag.replans == 1 and policy.carry_left is None
+    info = {}
+    for _ in range(300):  # and the policy picks it up again
+        obs, _, _, truncated, info = env.step(policy(obs))
+        if truncated:
+            break
+    assert info["is_success"], policy.diag
+
+
 def test_planner_needs_joint_pos_and_an_object():
     with pytest.raises(ManipEnvError, match="joint_pos"):
         PlannerPolicy(gym.make("manip_env/PandaPickAndPlace-v0", control_mode="ee_delta"))

@@ -44,6 +44,8 @@ class PlannerPolicyConfig:
         max_replans: replans allowed per episode (after a failed grasp, or pushes after the first).
         lift: height [m] of the approach / retract moves.
         min_grasp_width: finger width [m] below which a closed gripper holds nothing.
+        slip_distance: [m] while carrying, an object centre farther than this from the TCP has
+            slipped (so has one whose fingers close below min_grasp_width): the policy replans.
         obstacle_margin: clearance [m] kept between hand, object and obstacles while moving.
         push_overshoot: [m] how far past the goal a push aims; push_speed: its speed scale;
         push_retry_distance: [m] a push that leaves the object farther than this from the goal is redone;
@@ -68,6 +70,7 @@ class PlannerPolicyConfig:
     max_wait_steps: int = 4
     pose_noise_position: float = 0.0
     pose_noise_rotation: float = 0.0
+    slip_distance: float = 0.05
 
     @classmethod
     def from_yaml(cls, path: str | Path, task: str | None = None) -> "PlannerPolicyConfig":
@@ -143,6 +146,8 @@ class PlannerPolicy:
         self.queue: list[np.ndarray] = []
         self.diag = EpisodeDiagnostics()
         self.grasp_check_at: int | None = None
+        self.carry_left: int | None = None  # steps of the carry still to watch for a slip
+        self.carry_steps = 0
         self.done = False
         self.last: np.ndarray | None = None  # the last action, held once the plan has run out
         self.pending: np.ndarray | None = None  # joint_delta: the planned target being stepped towards
@@ -332,6 +337,7 @@ class PlannerPolicy:
         # close along a ramp: fast fingers would tunnel into thin objects within one physics step
         queue += [np.append(traj_reach[-1], w) for w in np.linspace(open_w, closed_w, c.close_steps)]
         self.grasp_check_at = len(queue)
+        self.carry_steps = len(traj_carry) + c.settle_steps  # the object must stay in hand this long
         queue += [np.append(q, closed_w) for q in traj_carry]
         queue += [np.append(traj_carry[-1], closed_w)] * c.settle_steps
         in_air = goal[2] > self.goal_in_air_above
@@ -356,6 +362,19 @@ class PlannerPolicy:
             self.waited += 1
         return np.append(np.clip(delta, -1.0, 1.0), 2.0 * width / robot.GRIPPER_WIDTH_MAX - 1.0).astype(np.float32)
 
+    def _replan(self, o: np.ndarray, failure: str) -> np.ndarray:
+        """Drop the plan after a failed grasp or a slip: plan again from here (open fingers, arm
+        held) while replans remain, else stop with ``failure``."""
+        self.queue, self.carry_left = [], None
+        self.diag.replans += 1
+        if self.diag.replans > self.config.max_replans:
+            self.diag.failure = failure
+            self.done = True
+        else:
+            self.diag.phase = "replan"
+        self.last = np.append(o[0:7], robot.GRIPPER_WIDTH_MAX)
+        return self.last
+
     def _next_target(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         """The next joint_pos action of the plan (replanning where needed)."""
         o = obs["observation"]
@@ -373,18 +392,16 @@ class PlannerPolicy:
         if self.grasp_check_at is not None and self.grasp_check_at == 0:
             self.grasp_check_at = None
             if o[14] < self.config.min_grasp_width:  # fingers closed on (almost) nothing: the grasp failed
-                self.diag.replans += 1
-                if self.diag.replans > self.config.max_replans:
-                    self.diag.failure = "grasp failed after replanning"
-                    self.done = True
-                    self.queue = []
-                else:
-                    self.queue = []
-                    self.diag.phase = "replan"
-                    return np.append(o[0:7], robot.GRIPPER_WIDTH_MAX)
+                return self._replan(o, "grasp failed after replanning")
+            self.carry_left = self.carry_steps
+        if self.carry_left:  # carrying: the object must stay between the fingers
+            if o[14] < self.config.min_grasp_width or np.linalg.norm(o[15:18] - o[22:25]) > self.config.slip_distance:
+                return self._replan(o, "object slipped out of the grasp after replanning")
         if self.queue:
             if self.grasp_check_at is not None:
                 self.grasp_check_at -= 1
+            if self.carry_left:
+                self.carry_left -= 1
             self.last = self.queue.pop(0)
             return self.last
         return self.last if self.last is not None else np.append(o[0:7], robot.GRIPPER_WIDTH_MAX)
