@@ -326,36 +326,9 @@ def run_physics(iterations: int = 20) -> Cell:
     ``bot.sync(C)``, KOMO waypoints and motions as in the seed, TOPPRA-timed joint targets,
     force-closed gripper. A placement counts when the box rests within 2 cm of the planned pose."""
     env, C, bot = physics_env("manip_env/PandaPickAndPlace-v0")
-    u = env.unwrapped
-    obj = "object"
-    cell = Cell("physics: endless pnp placements", None)
-    cell.tries = iterations
-    for _ in range(iterations):
-        bot.sync(C)
-        M = endless_waypoints(C, obj)
-        M.solve()
-        if not M.feasible:
-            continue
-        M2, M3 = endless_motions(M, obj)
-        M2.solve()
-        M3.solve()
-        if not (M2.feasible and M3.feasible):
-            continue
-        C_end, _, _ = M.komo.get_sub_problem(1)
-        C_end.set_joint_state(M3.path[-1])
-        planned = C_end.get_frame(obj).get_position()
-        t = time.perf_counter()
-        bot.move(M2.path)
-        bot.gripper_close()
-        bot.move(M3.path)
-        bot.gripper_open()
-        bot.wait(10)
-        cell.times.append(time.perf_counter() - t)
-        cell.total += 1
-        error = float(np.linalg.norm(u.data.body(obj).xpos - planned))
-        cell.feasible += error < 0.02
-        print(f"  physics placement ({M.info}): error {error * 1e3:.1f} mm")
-    return cell
+    return _pick_and_place_in_physics("physics: endless pnp placements", env, C, bot, iterations,
+                                      lambda C, i: endless_waypoints(C, "object"),
+                                      lambda M: endless_motions(M, "object"))
 
 
 def physics_env(env_id: str, **options):
@@ -382,17 +355,26 @@ def run_physics_obstacle(iterations: int = 7) -> Cell:
     placement counts when the box rests within 2 cm of the planned pose."""
     env, C, bot = physics_env("manip_env/PandaPickAndPlaceObstacle-v0", obstacle_size=(0.06, 0.15, 0.06),
                               obstacle_xy=(-0.15, 0.245))
-    u, obj = env.unwrapped, "object"
     q_home = bot.q
-    cell = Cell("physics: obstacle pnp placements", None)
+    return _pick_and_place_in_physics("physics: obstacle pnp placements", env, C, bot, iterations,
+                                      lambda C, i: obstacle_waypoints(C, "object", i),
+                                      lambda M: obstacle_motions(M, "object", q_home))
+
+
+def _pick_and_place_in_physics(name: str, env, C: Config, bot, iterations: int, waypoints, motions) -> Cell:
+    """Iterations of a pick-and-place cell in physics: sync, ``waypoints(C, i)``, ``motions(M)``
+    (to the grasp, carrying), then move, grasp with force, carry, release; a placement counts when
+    the box rests within 2 cm of the planned pose."""
+    u, obj = env.unwrapped, "object"
+    cell = Cell(name, None)
     cell.tries = iterations
     for i in range(iterations):
         bot.sync(C)
-        M = obstacle_waypoints(C, obj, i)
+        M = waypoints(C, i)
         M.solve()
         if not M.feasible:
             continue
-        M2, M3 = obstacle_motions(M, obj, q_home)
+        M2, M3 = motions(M)
         M2.solve()
         M3.solve()
         if not (M2.feasible and M3.feasible):
@@ -410,7 +392,7 @@ def run_physics_obstacle(iterations: int = 7) -> Cell:
         cell.total += 1
         error = float(np.linalg.norm(u.data.body(obj).xpos - planned))
         cell.feasible += error < 0.02
-        print(f"  physics obstacle placement ({M.info}): error {error * 1e3:.1f} mm")
+        print(f"  {name} ({M.info}): error {error * 1e3:.1f} mm")
     return cell
 
 
