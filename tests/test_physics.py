@@ -1,6 +1,7 @@
 import gymnasium as gym
 import numpy as np
 import pytest
+from episodes import run_episode
 
 from manip_env.policies import ScriptedPickPlace
 
@@ -34,16 +35,7 @@ def test_grasp_lift_carry_holds_object(shape):
 def test_scripted_pick_and_place_succeeds():
     env = gym.make("manip_env/PandaPickAndPlace-v0", goal_in_air_prob=0.0)
     policy = ScriptedPickPlace(env)
-    successes = 0
-    for seed in range(3):
-        obs, _ = env.reset(seed=seed)
-        policy.reset()
-        done = False
-        while not done:
-            obs, _, terminated, truncated, info = env.step(policy(obs))
-            done = terminated or truncated
-        successes += info["is_success"]
-    assert successes >= 2
+    assert sum(run_episode(env, policy, seed)["is_success"] for seed in range(3)) >= 2
 
 
 def test_gripper_closes_without_oscillation():

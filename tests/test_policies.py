@@ -1,19 +1,10 @@
 import gymnasium as gym
 import numpy as np
 import pytest
+from episodes import run_episode
 
 from manip_env.errors import ManipEnvError
 from manip_env.policies import PlannerPolicy
-
-
-def run_episode(env, policy, seed):
-    obs, _ = env.reset(seed=seed)
-    policy.reset()
-    done = False
-    while not done:
-        obs, _, terminated, truncated, info = env.step(policy(obs))
-        done = terminated or truncated
-    return info
 
 
 @pytest.mark.parametrize("shape", ["box", "cylinder", "capsule"])
