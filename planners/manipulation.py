@@ -272,19 +272,23 @@ class ManipulationModelling:
                                 -1e2 * np.array([[0, 0, 1.0]]), [0.0, 0.0, dist])
 
     def retract_push(self, time_interval: Sequence[float], gripper: str, dist: float) -> None:
-        helper = self._helper_at(time_interval[0], gripper, "retractPush")
-        self.komo.add_objective(time_interval, FS.positionRel, [gripper, helper], OT.eq, np.array([[1.0, 0, 0]]))
-        self.komo.add_objective([time_interval[1]], FS.positionRel, [gripper, helper], OT.ineq,
-                                np.array([[0, 1.0, 0]]), [0.0, -dist, 0.0])
-        self.komo.add_objective([time_interval[1]], FS.positionRel, [gripper, helper], OT.ineq,
-                                -1e2 * np.array([[0, 0, 1.0]]), [0.0, 0.0, dist])
+        """Leave the push pose (held at the interval's start) backwards and up by ``dist`` [m]."""
+        self._push_clearance(time_interval, gripper, dist, "retractPush", pose_at=0)
 
     def approach_push(self, time_interval: Sequence[float], gripper: str, dist: float) -> None:
-        helper = self._helper_at(time_interval[1], gripper, "approachPush")
+        """Reach the push pose (at the interval's end) from behind and above by ``dist`` [m]."""
+        self._push_clearance(time_interval, gripper, dist, "approachPush", pose_at=1)
+
+    def _push_clearance(self, time_interval: Sequence[float], gripper: str, dist: float, kind: str,
+                        pose_at: int) -> None:
+        """No sideways motion relative to the push pose over the interval; at the interval's other
+        end, at least ``dist`` behind it and above it."""
+        helper = self._helper_at(time_interval[pose_at], gripper, kind)
+        away = [time_interval[1 - pose_at]]
         self.komo.add_objective(time_interval, FS.positionRel, [gripper, helper], OT.eq, np.array([[1.0, 0, 0]]))
-        self.komo.add_objective([time_interval[0]], FS.positionRel, [gripper, helper], OT.ineq,
+        self.komo.add_objective(away, FS.positionRel, [gripper, helper], OT.ineq,
                                 np.array([[0, 1.0, 0]]), [0.0, -dist, 0.0])
-        self.komo.add_objective([time_interval[0]], FS.positionRel, [gripper, helper], OT.ineq,
+        self.komo.add_objective(away, FS.positionRel, [gripper, helper], OT.ineq,
                                 -1e2 * np.array([[0, 0, 1.0]]), [0.0, 0.0, dist])
 
     # --- solving and using solutions --------------------------------------------------------
