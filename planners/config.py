@@ -18,7 +18,10 @@ from typing import Sequence
 
 import numpy as np
 
+from planners import kernels
 from planners.errors import InvalidArgumentError, UnknownNameError
+
+COMPILED = True  # evaluate with the numba kernels (False: the numpy reference code)
 
 
 class ST(Enum):
@@ -743,6 +746,7 @@ class KinematicModel:
             modes.append(self._make_mode(p2, R2, pp2))
             self.slice_mode[t0 + 1:] = len(modes) - 1
         self.modes = modes
+        self.anc_stack = np.stack([m.anc for m in modes])  # [modes, F, D] which DOFs move each frame
 
     def _make_mode(self, parent: np.ndarray, rel_R: np.ndarray, rel_p: np.ndarray) -> _Mode:
         F = self.F
@@ -837,6 +841,13 @@ class KinematicModel:
         S, F, Jn = Q.shape[0], self.F, len(self.joint_frames)
         z = self.z0 if z is None else np.asarray(z, dtype=float)
         vals = np.concatenate([Q, np.broadcast_to(z, (S, self.m))], axis=1) if self.m else Q
+        if COMPILED:
+            vals = np.ascontiguousarray(vals)
+            modes = self.slice_mode[:S] if len(self.modes) > 1 else np.zeros(S, dtype=np.int64)
+            R, p, dof_a, dof_o = kernels.forward(vals, modes, *self._kernel_arrays(), not poses_only)
+            if poses_only:
+                return KinState(self, R, p, None, None, vals)
+            return KinState(self, R, p, dof_a, dof_o, vals)
         J = np.zeros((S, Jn, 4, 4))  # each joint's own transform, homogeneous
         J[..., 3, 3] = 1.0
         for jt, pos, cols in self._joint_groups:
@@ -868,6 +879,21 @@ class KinematicModel:
                 dof_a[:, cols] = np.swapaxes(Rpre[:, pos] @ Jl, 1, 2)
         dof_o = pL[:, self._dof_joint]
         return KinState(self, R, p, dof_a, dof_o, vals)
+
+    def _kernel_arrays(self) -> tuple:
+        """The model as ``kernels.forward`` takes it (after the values and slice modes), cached."""
+        if "_kernels" not in self.__dict__:
+            kind = {"t": kernels.DOF_T, "r": kernels.DOF_R, "v": kernels.DOF_V}
+            dof_kind = np.array([kind[k] for _, k, _, _ in self.dofs], dtype=np.int64)
+            dof0 = np.array([cols[0] for _, _, cols in self.joint_frames], dtype=np.int64)
+            ndof = np.array([len(cols) for _, _, cols in self.joint_frames], dtype=np.int64)
+            homog = [self._homogeneous(mi) for mi in range(len(self.modes))]
+            self._kernels = (dof_kind, np.ascontiguousarray(self._dof_axis, dtype=float), self._dof_joint.astype(np.int64),
+                             dof0, ndof, np.stack([m.joint_order for m in self.modes]).astype(np.int64),
+                             np.stack([m.joint_link for m in self.modes]).astype(np.int64),
+                             np.stack([h[0] for h in homog]), np.stack([m.frame_link for m in self.modes]).astype(np.int64),
+                             np.stack([h[1] for h in homog]))
+        return self._kernels
 
     def _homogeneous(self, mi: int) -> tuple[np.ndarray, np.ndarray]:
         """Mode mi's fixed transforms as 4x4 matrices: link -> pre-joint [J], link -> frame [F]."""
@@ -1029,11 +1055,7 @@ def pair_distances(ks: KinState, s: np.ndarray, a: np.ndarray, b: np.ndarray,
     N = len(s)
     dist = np.zeros(N)
     pa, pb, nrm = np.zeros((N, 3)), np.zeros((N, 3)), np.zeros((N, 3))
-    req = coal.DistanceRequest()
-    req.enable_signed_distance = True
-    req.gjk_tolerance = 1e-9  # coal's 1e-6 default: distances of curved shapes too noisy for gradients
-    res = coal.DistanceResult()
-    T1, T2 = coal.Transform3s(), coal.Transform3s()
+    req, res, T1, T2 = _coal_query()
     if not with_jacobian:  # distances only (validity checks): no witness points
         caps = M.shape_is_capsule[a] & M.shape_is_capsule[b]
         if caps.sum() >= 24:  # many capsule pairs in closed form (below ~24 the coal loop is quicker)
@@ -1069,6 +1091,26 @@ def pair_distances(ks: KinState, s: np.ndarray, a: np.ndarray, b: np.ndarray,
         nrm[i] = n
     if N == 0:
         return dist, None
+    if COMPILED:
+        return dist, kernels.pair_jacobians(s, a, b, pa, pb, nrm, M.slice_mode if len(M.modes) > 1 else
+                                            np.zeros(len(ks.p), dtype=np.int64), M.anc_stack, ks.dof_a, ks.dof_o,
+                                            M.dof_rot)
     Ja = ks.jac_pos(s, a, pa)
     Jb = ks.jac_pos(s, b, pb)
     return dist, np.einsum("ni,nid->nd", nrm, Jb - Ja)
+
+
+_COAL_QUERY: tuple | None = None
+
+
+def _coal_query() -> tuple:
+    """One coal distance request, result and two transforms, reused by every query."""
+    global _COAL_QUERY
+    if _COAL_QUERY is None:
+        import coal
+
+        req = coal.DistanceRequest()
+        req.enable_signed_distance = True
+        req.gjk_tolerance = 1e-9  # coal's 1e-6 default: distances of curved shapes too noisy for gradients
+        _COAL_QUERY = req, coal.DistanceResult(), coal.Transform3s(), coal.Transform3s()
+    return _COAL_QUERY

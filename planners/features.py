@@ -15,6 +15,8 @@ from typing import Callable
 
 import numpy as np
 
+from planners import config
+from planners import kernels as K
 from planners.config import KinState, cross, mat_to_quat, pair_distances, skew
 
 
@@ -249,6 +251,9 @@ def lower_bound_gaps(ks: KinState, s: np.ndarray, pairs: np.ndarray) -> np.ndarr
     for a sphere against an oriented box where one shape is a box (tables are large and flat)."""
     M = ks.model
     a, b = pairs[:, 0], pairs[:, 1]
+    if config.COMPILED:
+        cols, box, sign, half, rad = _box_columns(M, pairs)
+        return K.sphere_box_gaps(ks.p, ks.R, s, a, b, M.shape_radius, cols, box, sign, half, rad)
     P = ks.p[s]
     diff = P[:, b] - P[:, a]  # b's centre seen from a
     gap = np.sqrt(np.einsum("spi,spi->sp", diff, diff)) - M.shape_radius[a] - M.shape_radius[b]
@@ -361,3 +366,18 @@ FEATURES: dict[FS, FeatureSpec] = {
 for _a in "XYZ":
     for _b in "XYZ":
         FEATURES[FS[f"scalarProduct{_a}{_b}"]] = FeatureSpec(make_scalar_product(AXES[_a], AXES[_b]), (2,), 1)
+
+# features that planners.kernels evaluates: FS -> (kernel feature id, axis a, axis b)
+KERNEL_FEATURES: dict[FS, tuple[int, int, int]] = {
+    FS.position: (K.POSITION, 0, 0), FS.positionDiff: (K.POSITION_DIFF, 0, 0),
+    FS.positionRel: (K.POSITION_REL, 0, 0), FS.quaternion: (K.QUATERNION, 0, 0),
+    FS.quaternionDiff: (K.QUATERNION_DIFF, 0, 0), FS.quaternionRel: (K.QUATERNION_REL, 0, 0),
+    FS.poseRel: (K.POSE_REL, 0, 0), FS.qItself: (K.Q_ITSELF, 0, 0), FS.jointLimits: (K.JOINT_LIMITS, 0, 0),
+    FS.AlignYWithDiff: (K.ALIGN_Y_WITH_DIFF, 0, 0), FS.planarMotion: (K.PLANAR_MOTION, 0, 0),
+    FS.cameraLookAt: (K.CAMERA_LOOK_AT, 0, 0),
+}
+for _a in "XYZ":
+    KERNEL_FEATURES[FS[f"vector{_a}"]] = (K.VECTOR, AXES[_a], 0)
+    KERNEL_FEATURES[FS[f"vector{_a}Diff"]] = (K.VECTOR_DIFF, AXES[_a], 0)
+    for _b in "XYZ":
+        KERNEL_FEATURES[FS[f"scalarProduct{_a}{_b}"]] = (K.SCALAR_PRODUCT, AXES[_a], AXES[_b])

@@ -16,9 +16,10 @@ from typing import Sequence
 import numpy as np
 import scipy.sparse
 
+from planners import config, kernels
 from planners.config import JOINT_DOFS, JT, ST, Config, KinematicModel, joint_transform, mat_to_quat, quat_to_mat
 from planners.errors import InvalidArgumentError, NoDecisionVariablesError, UnknownNameError
-from planners.features import FEATURES, FS, Ctx
+from planners.features import FEATURES, KERNEL_FEATURES, FS, Ctx
 from planners.nlp import EQ, INEQ, SOS, SolverOptions, SolverReturn, solve
 
 DENSE_MAX_VARS = 160  # above this many variables the Jacobian is assembled sparse
@@ -344,12 +345,13 @@ class KOMO:
         return FramePose(name, ks.p[s, i].copy(), ks.R[s, i].copy())
 
     # --- evaluation --------------------------------------------------------------------
-    def _evaluate_objectives(self, x: np.ndarray):
-        """Per objective: (values [N, rows], [(slice indices, J [N, rows, D])])."""
-        ks = self._state(x)
+    def _evaluate_objectives(self, x: np.ndarray, ks=None, only: Sequence[int] | None = None):
+        """Per objective (or per objective in ``only``): (values [N, rows], [(slice indices, J [N, rows, D])])."""
+        ks = self._state(x) if ks is None else ks
         out = []
         memo: dict = {}  # the same feature on the same frames and slices is evaluated once
-        for obj, fn, fr, terms, sc in self._objective_plan():
+        plan = self._objective_plan()
+        for obj, fn, fr, terms, sc in (plan if only is None else [plan[i] for i in only]):
             if not terms:
                 out.append((np.zeros((0, obj.rows)), []))
                 continue
@@ -440,44 +442,84 @@ class KOMO:
         M = self._compile()
         n, T = M.n, self.T
         nv = T * n + M.m
-        res = self._evaluate_objectives(x)
-        R = sum(phi.size for phi, _ in res)
-        r = np.concatenate([phi.ravel() for phi, _ in res]) if res else np.zeros(0)
         dense = nv <= DENSE_MAX_VARS
-        Jd = np.zeros((R, nv)) if dense else None
-        rows_l, cols_l, vals_l = [], [], []
-        row0 = 0
-        zcols = T * n + np.arange(M.m)
-        for phi, blocks in res:
-            N, rows = phi.shape
-            for sl, J in blocks:
-                valid = sl >= 1
-                if not valid.any():
-                    continue
-                if dense:
-                    for i in np.flatnonzero(valid):
-                        a = row0 + i * rows
-                        c = (sl[i] - 1) * n
-                        Jd[a:a + rows, c:c + n] += J[i, :, :n]
-                        if M.m:
-                            Jd[a:a + rows, T * n:] += J[i, :, n:]
-                    continue
-                rid = row0 + np.arange(N * rows).reshape(N, rows)
-                Jv, rv, sv = J[valid], rid[valid], sl[valid] - 1
-                qcols = sv[:, None] * n + np.arange(n)[None]
-                rows_l.append(np.broadcast_to(rv[:, :, None], Jv[:, :, :n].shape).ravel())
-                cols_l.append(np.broadcast_to(qcols[:, None, :], Jv[:, :, :n].shape).ravel())
-                vals_l.append(Jv[:, :, :n].ravel())
-                if M.m:
-                    rows_l.append(np.broadcast_to(rv[:, :, None], Jv[:, :, n:].shape).ravel())
-                    cols_l.append(np.broadcast_to(zcols[None, None, :], Jv[:, :, n:].shape).ravel())
-                    vals_l.append(Jv[:, :, n:].ravel())
-            row0 += N * rows
+        trip: tuple[list, list, list] = ([], [], [])
+        if config.COMPILED:  # the kernels evaluate all objectives but those on shapes
+            prog = self._program()
+            ks = self._state(x)
+            r = np.empty(prog.rows)
+            Jd = np.zeros((prog.rows, nv) if dense else (0, nv))
+            tr, tc, tv = np.empty(prog.n_triplets, np.int64), np.empty(prog.n_triplets, np.int64), np.empty(prog.n_triplets)
+            nt = kernels.evaluate(ks.R, ks.p, ks.vals, M.slice_mode, M.anc_stack, ks.dof_a, ks.dof_o, M.dof_rot, n, T,
+                                  *prog.arrays, r, Jd, tr, tc, tv)
+            for lst, a in zip(trip, (tr, tc, tv)):
+                lst.append(a[:nt])
+            rest = zip(prog.row0, self._evaluate_objectives(x, ks, prog.numpy)) if prog.numpy else ()
+        else:
+            res = self._evaluate_objectives(x)
+            row0 = np.cumsum([0] + [phi.size for phi, _ in res])
+            r = np.concatenate([phi.ravel() for phi, _ in res]) if res else np.zeros(0)
+            Jd = np.zeros((len(r), nv)) if dense else None
+            rest = zip(row0, res)
+        for row0, (phi, blocks) in rest:
+            r[row0:row0 + phi.size] = phi.ravel()
+            _add_blocks(Jd if dense else None, trip, row0, phi.shape, blocks, n, T, M.m)
         if dense:
             return r, Jd
-        J = scipy.sparse.coo_matrix((np.concatenate(vals_l), (np.concatenate(rows_l), np.concatenate(cols_l))),
-                                    shape=(R, nv)).tocsr() if vals_l else scipy.sparse.csr_matrix((R, nv))
+        R = len(r)
+        J = scipy.sparse.coo_matrix((np.concatenate(trip[2]), (np.concatenate(trip[0]), np.concatenate(trip[1]))),
+                                    shape=(R, nv)).tocsr() if trip[0] else scipy.sparse.csr_matrix((R, nv))
         return r, J
+
+    def _program(self) -> "_Program":
+        """The objectives as ``kernels.evaluate`` takes them, cached like ``_objective_plan``."""
+        M = self._compile()
+        key = (len(self.objectives), self.fixed_end is None)
+        cached = M.__dict__.get("_program")
+        if cached is not None and cached[0] == key:
+            return cached[1]
+        ints, floats, sl, sc, tg, cols, lo, hi = [], [], [], [], [], [], [], []
+        numpy, numpy_row0 = [], []
+        row0 = n_triplets = 0
+        off = dict(sl=0, sc=0, tg=0, cols=0)
+        for i, (obj, _, fr, _, scale) in enumerate(self._objective_plan()):
+            s = self._eval_slices(obj) + 1
+            if obj.feature not in KERNEL_FEATURES:
+                numpy.append(i)
+                numpy_row0.append(row0)
+                row0 += len(s) * obj.rows
+                continue
+            fid, ia, ib = KERNEL_FEATURES[obj.feature]
+            if scale.ndim == 2:
+                scm = scale
+            else:
+                scm = np.diag(np.broadcast_to(scale, (obj.dim,)).astype(float))
+            c = obj.data.get("cols", np.zeros(0, dtype=int))
+            fr = tuple(fr) + (0, 0)
+            ints.append([fid, fr[0], fr[1], ia, ib, obj.order, obj.dim, obj.rows, row0, obj.target is not None,
+                         off["sl"], len(s), off["sc"], off["tg"], off["cols"], len(c)])
+            floats.append(1.0 / self.tau**obj.order)
+            sl.append(s)
+            sc.append(scm.ravel())
+            tg.append(obj.target if obj.target is not None else np.zeros(0))
+            cols.append(c)
+            lo.append(obj.data.get("lo", np.zeros(len(c))))
+            hi.append(obj.data.get("hi", np.zeros(len(c))))
+            off["sl"] += len(s)
+            off["sc"] += scm.size
+            off["tg"] += len(tg[-1])
+            off["cols"] += len(c)
+            row0 += len(s) * obj.rows
+            n_triplets += len(s) * obj.rows * M.D * (obj.order + 1) * (2 if obj.feature == FS.AlignYWithDiff else 1)
+
+        def cat(parts, dtype):
+            return np.ascontiguousarray(np.concatenate(parts) if parts else np.zeros(0), dtype=dtype)
+
+        arrays = (np.array(ints, dtype=np.int64).reshape(-1, 16), np.array(floats, dtype=float), cat(sl, np.int64),
+                  cat(sc, float), cat(tg, float), cat(cols, np.int64), cat(lo, float), cat(hi, float))
+        prog = _Program(arrays, n_triplets, numpy, numpy_row0, row0)
+        M._program = (key, prog)
+        return prog
 
     # --- solving -----------------------------------------------------------------------
     def solve(self, options: SolverOptions = SolverOptions()) -> np.ndarray:
@@ -538,6 +580,45 @@ class KOMO:
                 d.joint, d.q = JT.none, np.zeros(0)
         C.set_joint_state(q0, M.active_names)
         return C, q0, q1
+
+
+@dataclass
+class _Program:
+    arrays: tuple  # objective table, 1/tau^order, slices, scales, targets, joint columns, lower, upper limits
+    n_triplets: int  # Jacobian entries the kernel may emit (sparse problems)
+    numpy: list[int]  # objectives on shapes (coal distances), evaluated by features.py
+    row0: list[int]  # their first rows
+    rows: int
+
+
+def _add_blocks(Jd: np.ndarray | None, trip: tuple[list, list, list], row0: int, shape: tuple[int, int],
+                blocks: list, n: int, T: int, m: int) -> None:
+    """Add an objective's Jacobian blocks [(slice indices, J [N, rows, D])] at its rows: into the
+    dense Jd, or as (row, column, value) triplets where Jd is None."""
+    N, rows = shape
+    zcols = T * n + np.arange(m)
+    for sl, J in blocks:
+        valid = sl >= 1
+        if not valid.any():
+            continue
+        if Jd is not None:
+            for i in np.flatnonzero(valid):
+                a = row0 + i * rows
+                c = (sl[i] - 1) * n
+                Jd[a:a + rows, c:c + n] += J[i, :, :n]
+                if m:
+                    Jd[a:a + rows, T * n:] += J[i, :, n:]
+            continue
+        rid = row0 + np.arange(N * rows).reshape(N, rows)
+        Jv, rv, sv = J[valid], rid[valid], sl[valid] - 1
+        qcols = sv[:, None] * n + np.arange(n)[None]
+        trip[0].append(np.broadcast_to(rv[:, :, None], Jv[:, :, :n].shape).ravel())
+        trip[1].append(np.broadcast_to(qcols[:, None, :], Jv[:, :, :n].shape).ravel())
+        trip[2].append(Jv[:, :, :n].ravel())
+        if m:
+            trip[0].append(np.broadcast_to(rv[:, :, None], Jv[:, :, n:].shape).ravel())
+            trip[1].append(np.broadcast_to(zcols[None, None, :], Jv[:, :, n:].shape).ravel())
+            trip[2].append(Jv[:, :, n:].ravel())
 
 
 class _Problem:

@@ -114,8 +114,8 @@ def _normal_solve(J, w: np.ndarray, grad: np.ndarray, damping: float | np.ndarra
     if not scipy.sparse.issparse(J):
         H = (J.T * w) @ J
         H[np.diag_indices(n)] += damping
-        try:
-            return scipy.linalg.solve(H, -grad, assume_a="pos")
+        try:  # numpy's LU: for these small systems quicker than scipy's Cholesky with its checks
+            return np.linalg.solve(H, -grad)
         except (np.linalg.LinAlgError, ValueError):
             return np.linalg.lstsq(H, -grad, rcond=None)[0]
     H = (J.T.multiply(w) @ J).tocsr() if hasattr(J.T, "multiply") else (J.T @ scipy.sparse.diags(w) @ J)

@@ -76,3 +76,32 @@ def test_accumulated_collisions_jacobian_in_contact():
     assert r[0] > 0.01  # the hand is inside the wall
     Jn = np.array([(komo.evaluate(x + e * 1e-6)[0] - komo.evaluate(x - e * 1e-6)[0]) / 2e-6 for e in np.eye(7)]).T
     np.testing.assert_allclose(J, Jn, atol=1e-5)
+
+
+@pytest.mark.parametrize("slices", [1, 12], ids=["dense", "sparse"])
+def test_kernels_match_numpy_reference(slices, monkeypatch):
+    """The numba kernels (planners.kernels) compute what the numpy code computes, to rounding:
+    every feature, orders 0-2, targets, vector and matrix scales, a stable free joint and a switch."""
+    from planners import config
+
+    komo = KOMO()
+    komo.set_config(C0)
+    komo.set_timing(3, slices, 1.0, 2)
+    komo.add_frame_dof("grasp", "l_gripper", JT.free, True, init_name="box")
+    komo.add_rigid_switch(2.0, ["grasp", "box"])
+    rng = np.random.default_rng(0)
+    for i, (feature, frames, order) in enumerate(CASES):
+        dim = komo.add_objective([], feature, frames, OT.sos, [1.0], None, order).dim
+        scale = [rng.normal(size=dim), rng.normal(size=(2, dim)), [2.0]][i % 3]
+        komo.add_objective([1.0, 3.0], feature, frames, OT.eq, scale, rng.normal(size=dim), (order + i) % 3)
+    M = komo._compile()
+    assert komo.n_vars > 160 if slices > 1 else komo.n_vars <= 160  # both assemblies
+    lo, hi = C0.get_joint_limits()
+    x = np.concatenate([(rng.uniform(lo, hi, (komo.T, 7)) * 0.6).ravel(), rng.normal(size=M.m) * 0.1])
+    r1, J1 = komo.evaluate(x)
+    monkeypatch.setattr(config, "COMPILED", False)
+    r2, J2 = komo.evaluate(x)
+    J1, J2 = (J.toarray() if hasattr(J, "toarray") else J for J in (J1, J2))
+    assert np.abs(J2).max() > 1.0  # a real comparison, not of zeros
+    np.testing.assert_allclose(r1, r2, atol=1e-9)
+    np.testing.assert_allclose(J1, J2, atol=1e-9)
