@@ -1073,22 +1073,7 @@ def pair_distances(ks: KinState, s: np.ndarray, a: np.ndarray, b: np.ndarray,
             res.clear()
             dist[i] = coal.distance(sa.geom, T1, sb.geom, T2, req, res) - sa.inflate - sb.inflate
         return dist, None
-    for i in range(N):
-        sa, sb = M.shapes[a[i]], M.shapes[b[i]]
-        T1.setRotation(ks.R[s[i], a[i]])
-        T1.setTranslation(ks.p[s[i], a[i]])
-        T2.setRotation(ks.R[s[i], b[i]])
-        T2.setTranslation(ks.p[s[i], b[i]])
-        res.clear()
-        d = coal.distance(sa.geom, T1, sb.geom, T2, req, res)
-        n = np.asarray(res.normal, dtype=float)
-        if not float(n @ n) > 0.25:  # no usable normal (NaN or degenerate): the centre line
-            n = ks.p[s[i], b[i]] - ks.p[s[i], a[i]]
-            n = n / max(np.linalg.norm(n), 1e-12)
-        dist[i] = d - sa.inflate - sb.inflate
-        pa[i] = np.asarray(res.getNearestPoint1()) + sa.inflate * n
-        pb[i] = np.asarray(res.getNearestPoint2()) - sb.inflate * n
-        nrm[i] = n
+    dist, pa, pb, nrm = pair_witnesses(ks, s, a, b)
     if N == 0:
         return dist, None
     if COMPILED:
@@ -1098,6 +1083,38 @@ def pair_distances(ks: KinState, s: np.ndarray, a: np.ndarray, b: np.ndarray,
     Ja = ks.jac_pos(s, a, pa)
     Jb = ks.jac_pos(s, b, pb)
     return dist, np.einsum("ni,nid->nd", nrm, Jb - Ja)
+
+
+def pair_witnesses(ks: KinState, s: np.ndarray, a: np.ndarray, b: np.ndarray,
+                   below: np.ndarray | None = None) -> tuple[np.ndarray, ...]:
+    """Signed distances [N] of shape pairs and, for the pairs closer than ``below`` (all where
+    None), their witness points on a and b and the unit normal from a to b [N, 3] (zeros else)."""
+    import coal
+
+    M = ks.model
+    N = len(s)
+    dist = np.zeros(N)
+    pa, pb, nrm = np.zeros((N, 3)), np.zeros((N, 3)), np.zeros((N, 3))
+    req, res, T1, T2 = _coal_query()
+    for i in range(N):
+        sa, sb = M.shapes[a[i]], M.shapes[b[i]]
+        T1.setRotation(ks.R[s[i], a[i]])
+        T1.setTranslation(ks.p[s[i], a[i]])
+        T2.setRotation(ks.R[s[i], b[i]])
+        T2.setTranslation(ks.p[s[i], b[i]])
+        res.clear()
+        d = coal.distance(sa.geom, T1, sb.geom, T2, req, res) - sa.inflate - sb.inflate
+        dist[i] = d
+        if below is not None and not d < below[i]:
+            continue
+        n = np.asarray(res.normal, dtype=float)
+        if not float(n @ n) > 0.25:  # no usable normal (NaN or degenerate): the centre line
+            n = ks.p[s[i], b[i]] - ks.p[s[i], a[i]]
+            n = n / max(np.linalg.norm(n), 1e-12)
+        pa[i] = np.asarray(res.getNearestPoint1()) + sa.inflate * n
+        pb[i] = np.asarray(res.getNearestPoint2()) - sb.inflate * n
+        nrm[i] = n
+    return dist, pa, pb, nrm
 
 
 _COAL_QUERY: tuple | None = None

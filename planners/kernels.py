@@ -15,7 +15,7 @@ from numba import njit
 # feature ids of the compiled evaluation (planners.features.KERNEL_FEATURES maps FS to these)
 POSITION, POSITION_DIFF, POSITION_REL, QUATERNION, QUATERNION_DIFF, QUATERNION_REL, POSE_REL = range(7)
 VECTOR, VECTOR_DIFF, SCALAR_PRODUCT, Q_ITSELF, JOINT_LIMITS, ALIGN_Y_WITH_DIFF, PLANAR_MOTION = range(7, 14)
-CAMERA_LOOK_AT = 14
+CAMERA_LOOK_AT, SHAPES = 14, 15
 DOF_T, DOF_R, DOF_V = 0, 1, 2  # translation, hinge rotation, rotation-vector component
 
 
@@ -339,17 +339,46 @@ def feature(fid, s, f0, f1, ia, ib, cols, lo, hi, R, p, vals, mode, anc, dof_a, 
                 J[i, d] = Jv[i, d] / depth + v[i] / depth**2 * Jv[2, d]
 
 
+@njit(cache=True)
+def pair_jacobians(s, a, b, pa, pb, nrm, slice_mode, anc, dof_a, dof_o, dof_rot):
+    """Jacobians [N, D] of pair distances from their witness points pa, pb and normals (a to b):
+    d(dist) = n . (dpb - dpa)."""
+    N, D = s.shape[0], dof_a.shape[1]
+    out = np.empty((N, D))
+    Ja, Jb = np.empty((3, D)), np.empty((3, D))
+    for i in range(N):
+        mode = slice_mode[s[i]]
+        _jac_point(s[i], a[i], pa[i], mode, anc, dof_a, dof_o, dof_rot, Ja)
+        _jac_point(s[i], b[i], pb[i], mode, anc, dof_a, dof_o, dof_rot, Jb)
+        for d in range(D):
+            out[i, d] = (nrm[i, 0] * (Jb[0, d] - Ja[0, d]) + nrm[i, 1] * (Jb[1, d] - Ja[1, d])
+                         + nrm[i, 2] * (Jb[2, d] - Ja[2, d]))
+    return out
+
+
 # --- the objectives of a problem ------------------------------------------------------------
 @njit(cache=True)
 def evaluate(R, p, vals, slice_mode, anc, dof_a, dof_o, dof_rot, n, T,
              o_int, o_float, sl_flat, sc_flat, tg_flat, cols_flat, lo_flat, hi_flat,
-             r, Jd, t_rows, t_cols, t_vals):
+             n_groups, w_group, w_const, w_dist, w_s, w_a, w_b, w_pa, w_pb, w_n, r, Jd, t_rows, t_cols, t_vals):
     """Residuals of the compiled objectives into r, their Jacobian into Jd (dense [rows, vars])
     or, where Jd has no rows, as triplets; returns the triplet count. Per objective o_int holds
     (feature id, frame 0, frame 1, axis a, axis b, order, dim, rows, first row, has target,
     slice offset, slice count, scale offset, target offset, cols offset, cols count), o_float the
-    1 / tau^order factor; scales are [rows, dim] matrices."""
+    1 / tau^order factor; scales are [rows, dim] matrices. Features on shapes (SHAPES: distances
+    and accumulated collisions, order 0) read their values from the witness terms w_*: per term its
+    group (the objective's first group, o_int[o, 16], plus the slice's position), a constant, the
+    pair distance, slice, shapes, witness points and normal; a group's value is the sum over its
+    terms of (constant - distance)."""
     D = dof_a.shape[1]
+    g_phi = np.zeros(n_groups)
+    g_J = np.zeros((n_groups, D))
+    for k in range(w_group.shape[0]):
+        g = w_group[k]
+        g_phi[g] += w_const[k] - w_dist[k]
+        pj = pair_jacobians(w_s[k:k + 1], w_a[k:k + 1], w_b[k:k + 1], w_pa[k:k + 1], w_pb[k:k + 1], w_n[k:k + 1],
+                            slice_mode, anc, dof_a, dof_o, dof_rot)
+        g_J[g] -= pj[0]
     m = D - n
     dense = Jd.shape[0] > 0
     nt = 0
@@ -376,8 +405,12 @@ def evaluate(R, p, vals, slice_mode, anc, dof_a, dof_o, dof_rot, n, T,
             for j in range(order + 1):
                 c = coef[order, j]
                 sj = max(s - j, 0)
-                feature(fid, sj, f0, f1, ia, ib, cols, lo, hi, R, p, vals, slice_mode[sj], anc, dof_a, dof_o,
-                        dof_rot, ph, Jfd, Jpd)
+                if fid == SHAPES:
+                    ph[0] = g_phi[o_int[o, 16] + i]
+                    Jfd[0] = g_J[o_int[o, 16] + i]
+                else:
+                    feature(fid, sj, f0, f1, ia, ib, cols, lo, hi, R, p, vals, slice_mode[sj], anc, dof_a, dof_o,
+                            dof_rot, ph, Jfd, Jpd)
                 if has_tg and order == 0:
                     ph -= tg
                 acc[:dim] += c * ph
@@ -407,44 +440,56 @@ def evaluate(R, p, vals, slice_mode, anc, dof_a, dof_o, dof_rot, n, T,
 
 
 @njit(cache=True)
-def pair_jacobians(s, a, b, pa, pb, nrm, slice_mode, anc, dof_a, dof_o, dof_rot):
-    """Jacobians [N, D] of pair distances from their witness points pa, pb and normals (a to b):
-    d(dist) = n . (dpb - dpa)."""
-    N, D = s.shape[0], dof_a.shape[1]
-    out = np.empty((N, D))
-    Ja, Jb = np.empty((3, D)), np.empty((3, D))
-    for i in range(N):
-        mode = slice_mode[s[i]]
-        _jac_point(s[i], a[i], pa[i], mode, anc, dof_a, dof_o, dof_rot, Ja)
-        _jac_point(s[i], b[i], pb[i], mode, anc, dof_a, dof_o, dof_rot, Jb)
-        for d in range(D):
-            out[i, d] = (nrm[i, 0] * (Jb[0, d] - Ja[0, d]) + nrm[i, 1] * (Jb[1, d] - Ja[1, d])
-                         + nrm[i, 2] * (Jb[2, d] - Ja[2, d]))
-    return out
+def _slice_gaps(p, R, si, a, b, radius, box_col, box_frame, box_sign, box_half, box_rad, gap):
+    """gap [P]: lower bounds of the pair distances at slice si (see ``sphere_box_gaps``)."""
+    for k in range(a.shape[0]):
+        d0 = p[si, b[k], 0] - p[si, a[k], 0]
+        d1 = p[si, b[k], 1] - p[si, a[k], 1]
+        d2 = p[si, b[k], 2] - p[si, a[k], 2]
+        gap[k] = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2) - radius[a[k]] - radius[b[k]]
+    for u in range(box_col.shape[0]):
+        k, f, sg = box_col[u], box_frame[u], box_sign[u]
+        d0 = sg * (p[si, b[k], 0] - p[si, a[k], 0])
+        d1 = sg * (p[si, b[k], 1] - p[si, a[k], 1])
+        d2 = sg * (p[si, b[k], 2] - p[si, a[k], 2])
+        out2 = 0.0
+        for j in range(3):
+            loc = d0 * R[si, f, 0, j] + d1 * R[si, f, 1, j] + d2 * R[si, f, 2, j]
+            e = max(abs(loc) - box_half[u, j], 0.0)
+            out2 += e * e
+        gap[k] = max(gap[k], np.sqrt(out2) - box_rad[u])
 
 
 @njit(cache=True)
 def sphere_box_gaps(p, R, s, a, b, radius, box_col, box_frame, box_sign, box_half, box_rad):
     """Lower bounds [len(s), P] of pair distances (as ``features.lower_bound_gaps``): bounding
     spheres, refined for a sphere against an oriented box in the pair columns that have a box."""
-    N, P = s.shape[0], a.shape[0]
-    gap = np.empty((N, P))
-    for i in range(N):
-        si = s[i]
-        for k in range(P):
-            d0 = p[si, b[k], 0] - p[si, a[k], 0]
-            d1 = p[si, b[k], 1] - p[si, a[k], 1]
-            d2 = p[si, b[k], 2] - p[si, a[k], 2]
-            gap[i, k] = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2) - radius[a[k]] - radius[b[k]]
-        for u in range(box_col.shape[0]):
-            k, f, sg = box_col[u], box_frame[u], box_sign[u]
-            d0 = sg * (p[si, b[k], 0] - p[si, a[k], 0])
-            d1 = sg * (p[si, b[k], 1] - p[si, a[k], 1])
-            d2 = sg * (p[si, b[k], 2] - p[si, a[k], 2])
-            out2 = 0.0
-            for j in range(3):
-                loc = d0 * R[si, f, 0, j] + d1 * R[si, f, 1, j] + d2 * R[si, f, 2, j]
-                e = max(abs(loc) - box_half[u, j], 0.0)
-                out2 += e * e
-            gap[i, k] = max(gap[i, k], np.sqrt(out2) - box_rad[u])
+    gap = np.empty((s.shape[0], a.shape[0]))
+    for i in range(s.shape[0]):
+        _slice_gaps(p, R, s[i], a, b, radius, box_col, box_frame, box_sign, box_half, box_rad, gap[i])
     return gap
+
+
+@njit(cache=True)
+def collision_candidates(p, R, slices, slice_mode, margin, radius, pair_ptr, pairs, box_ptr, box_col, box_frame,
+                         box_sign, box_half, box_rad):
+    """(position in ``slices``, shape a, shape b) of the collision pairs whose lower-bound gap is
+    below ``margin``; per mode the pairs pairs[pair_ptr[m]:pair_ptr[m + 1]] and their box columns."""
+    n_out = 0
+    for s in slices:
+        mo = slice_mode[s]
+        n_out += pair_ptr[mo + 1] - pair_ptr[mo]
+    idx, oa, ob = np.empty(n_out, np.int64), np.empty(n_out, np.int64), np.empty(n_out, np.int64)
+    gap = np.empty(pairs.shape[0])
+    n = 0
+    for i in range(slices.shape[0]):
+        mo = slice_mode[slices[i]]
+        p0, p1, b0, b1 = pair_ptr[mo], pair_ptr[mo + 1], box_ptr[mo], box_ptr[mo + 1]
+        a, b = pairs[p0:p1, 0], pairs[p0:p1, 1]
+        _slice_gaps(p, R, slices[i], a, b, radius, box_col[b0:b1], box_frame[b0:b1], box_sign[b0:b1],
+                    box_half[b0:b1], box_rad[b0:b1], gap)
+        for k in range(p1 - p0):
+            if gap[k] < margin:
+                idx[n], oa[n], ob[n] = i, a[k], b[k]
+                n += 1
+    return idx[:n], oa[:n], ob[:n]

@@ -17,9 +17,10 @@ import numpy as np
 import scipy.sparse
 
 from planners import config, kernels
-from planners.config import JOINT_DOFS, JT, ST, Config, KinematicModel, joint_transform, mat_to_quat, quat_to_mat
+from planners.config import (JOINT_DOFS, JT, ST, Config, KinematicModel, joint_transform, mat_to_quat,
+                              pair_witnesses, quat_to_mat)
 from planners.errors import InvalidArgumentError, NoDecisionVariablesError, UnknownNameError
-from planners.features import FEATURES, KERNEL_FEATURES, FS, Ctx
+from planners.features import FEATURES, FS, KERNEL_FEATURES, Ctx, _box_columns
 from planners.nlp import EQ, INEQ, SOS, SolverOptions, SolverReturn, solve
 
 DENSE_MAX_VARS = 160  # above this many variables the Jacobian is assembled sparse
@@ -451,7 +452,7 @@ class KOMO:
             Jd = np.zeros((prog.rows, nv) if dense else (0, nv))
             tr, tc, tv = np.empty(prog.n_triplets, np.int64), np.empty(prog.n_triplets, np.int64), np.empty(prog.n_triplets)
             nt = kernels.evaluate(ks.R, ks.p, ks.vals, M.slice_mode, M.anc_stack, ks.dof_a, ks.dof_o, M.dof_rot, n, T,
-                                  *prog.arrays, r, Jd, tr, tc, tv)
+                                  *prog.arrays, prog.n_groups, *self._shape_terms(ks, prog), r, Jd, tr, tc, tv)
             for lst, a in zip(trip, (tr, tc, tv)):
                 lst.append(a[:nt])
             rest = zip(prog.row0, self._evaluate_objectives(x, ks, prog.numpy)) if prog.numpy else ()
@@ -471,6 +472,27 @@ class KOMO:
                                     shape=(R, nv)).tocsr() if trip[0] else scipy.sparse.csr_matrix((R, nv))
         return r, J
 
+    def _shape_terms(self, ks, prog: "_Program") -> tuple:
+        """The witness terms of the objectives on shapes (see ``kernels.evaluate``): the pairs of
+        accumulated collisions whose bounds say they may be closer than the margin, and every
+        distance query; coal measures them, and the pairs that penetrate (or are queried) count."""
+        M = ks.model
+        parts = []
+        for s, f0, f1, g0, margin in prog.shapes:
+            if f0 is None:  # accumulated collisions
+                idx, a, b = kernels.collision_candidates(ks.p, ks.R, s, M.slice_mode, margin, M.shape_radius,
+                                                         *prog.pair_arrays)
+                parts.append((s[idx], a, b, g0 + idx, np.full(len(idx), margin), np.full(len(idx), margin)))
+            else:
+                parts.append((s, f0, f1, g0 + np.arange(len(s)), np.zeros(len(s)), np.full(len(s), np.inf)))
+        if not parts:
+            e, e3 = np.zeros(0, dtype=np.int64), np.zeros((0, 3))
+            return e, np.zeros(0), np.zeros(0), e, e, e, e3, e3, e3
+        s, a, b, g, const, below = (np.concatenate(x) for x in zip(*parts))
+        d, pa, pb, nrm = pair_witnesses(ks, s, a, b, below)
+        k = d < below
+        return g[k], const[k], d[k], s[k], a[k], b[k], pa[k], pb[k], nrm[k]
+
     def _program(self) -> "_Program":
         """The objectives as ``kernels.evaluate`` takes them, cached like ``_objective_plan``."""
         M = self._compile()
@@ -479,17 +501,22 @@ class KOMO:
         if cached is not None and cached[0] == key:
             return cached[1]
         ints, floats, sl, sc, tg, cols, lo, hi = [], [], [], [], [], [], [], []
-        numpy, numpy_row0 = [], []
-        row0 = n_triplets = 0
+        numpy, numpy_row0, shapes = [], [], []
+        row0 = n_triplets = n_groups = 0
         off = dict(sl=0, sc=0, tg=0, cols=0)
         for i, (obj, _, fr, _, scale) in enumerate(self._objective_plan()):
             s = self._eval_slices(obj) + 1
-            if obj.feature not in KERNEL_FEATURES:
+            on_shapes = FEATURES[obj.feature].needs_shapes or obj.feature == FS.accumulatedCollisions
+            if obj.feature not in KERNEL_FEATURES and not (on_shapes and obj.order == 0):
                 numpy.append(i)
                 numpy_row0.append(row0)
                 row0 += len(s) * obj.rows
                 continue
-            fid, ia, ib = KERNEL_FEATURES[obj.feature]
+            fid, ia, ib = KERNEL_FEATURES[obj.feature] if not on_shapes else (kernels.SHAPES, 0, 0)
+            if on_shapes:
+                pair = (None, None) if obj.feature == FS.accumulatedCollisions else \
+                    (np.full(len(s), fr[0], dtype=np.int64), np.full(len(s), fr[1], dtype=np.int64))
+                shapes.append((s.astype(np.int64), *pair, n_groups, obj.data.get("margin", 0.0)))
             if scale.ndim == 2:
                 scm = scale
             else:
@@ -497,7 +524,8 @@ class KOMO:
             c = obj.data.get("cols", np.zeros(0, dtype=int))
             fr = tuple(fr) + (0, 0)
             ints.append([fid, fr[0], fr[1], ia, ib, obj.order, obj.dim, obj.rows, row0, obj.target is not None,
-                         off["sl"], len(s), off["sc"], off["tg"], off["cols"], len(c)])
+                         off["sl"], len(s), off["sc"], off["tg"], off["cols"], len(c), n_groups])
+            n_groups += len(s) if on_shapes else 0
             floats.append(1.0 / self.tau**obj.order)
             sl.append(s)
             sc.append(scm.ravel())
@@ -515,9 +543,14 @@ class KOMO:
         def cat(parts, dtype):
             return np.ascontiguousarray(np.concatenate(parts) if parts else np.zeros(0), dtype=dtype)
 
-        arrays = (np.array(ints, dtype=np.int64).reshape(-1, 16), np.array(floats, dtype=float), cat(sl, np.int64),
+        arrays = (np.array(ints, dtype=np.int64).reshape(-1, 17), np.array(floats, dtype=float), cat(sl, np.int64),
                   cat(sc, float), cat(tg, float), cat(cols, np.int64), cat(lo, float), cat(hi, float))
-        prog = _Program(arrays, n_triplets, numpy, numpy_row0, row0)
+        boxes = [_box_columns(M, mo.pairs) for mo in M.modes]
+        pair_arrays = (np.cumsum([0] + [len(mo.pairs) for mo in M.modes]).astype(np.int64),
+                       np.ascontiguousarray(np.concatenate([mo.pairs for mo in M.modes]), dtype=np.int64),
+                       np.cumsum([0] + [len(bx[0]) for bx in boxes]).astype(np.int64),
+                       *(np.ascontiguousarray(np.concatenate([bx[i] for bx in boxes])) for i in range(5)))
+        prog = _Program(arrays, n_triplets, numpy, numpy_row0, row0, shapes, n_groups, pair_arrays)
         M._program = (key, prog)
         return prog
 
@@ -586,9 +619,12 @@ class KOMO:
 class _Program:
     arrays: tuple  # objective table, 1/tau^order, slices, scales, targets, joint columns, lower, upper limits
     n_triplets: int  # Jacobian entries the kernel may emit (sparse problems)
-    numpy: list[int]  # objectives on shapes (coal distances), evaluated by features.py
+    numpy: list[int]  # objectives the kernels leave to features.py (shapes at order > 0)
     row0: list[int]  # their first rows
     rows: int
+    shapes: list  # objectives on shapes: (slices, frames a, b or None, None (collisions), first group, margin)
+    n_groups: int  # their (objective, slice) rows
+    pair_arrays: tuple  # collision pairs and their box columns per mode, as kernels.collision_candidates takes them
 
 
 def _add_blocks(Jd: np.ndarray | None, trip: tuple[list, list, list], row0: int, shape: tuple[int, int],
