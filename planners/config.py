@@ -760,27 +760,30 @@ class KinematicModel:
         pre_p = np.empty((Jn, 3))
         joint_link = np.full(Jn, Jn)
         depth = np.zeros(Jn, dtype=int)
+        done = np.zeros(F, dtype=bool)
+        eye = np.eye(3)
+
+        def up(i: int) -> tuple[int, np.ndarray, np.ndarray]:
+            """(link, R, p): the transform from frame i's post-joint pose to its link, memoized."""
+            if i == F:
+                return Jn, eye, np.zeros(3)
+            if not done[i]:
+                link, R, p = up(parent[i])
+                Rr, pr = R @ rel_R[i], R @ rel_p[i] + p  # parent's transform o i's relative pose
+                if i in jpos:  # a joint frame's own pose is post-joint: its fixed transform is identity
+                    ji = jpos[i]
+                    pre_R[ji], pre_p[ji], joint_link[ji] = Rr, pr, link
+                    frame_link[i], fix_R[i], fix_p[i] = ji, eye, 0.0
+                    anc[i] = anc[parent[i]] if parent[i] != F else False
+                    anc[i, self.joint_frames[ji][2]] = True
+                else:
+                    frame_link[i], fix_R[i], fix_p[i] = link, Rr, pr
+                    anc[i] = anc[parent[i]] if parent[i] != F else False
+                done[i] = True
+            return int(frame_link[i]), fix_R[i], fix_p[i]
+
         for i in range(F):
-            # walk up to the nearest joint frame, composing fixed transforms
-            R, p, j = np.eye(3), np.zeros(3), i
-            own_joint = j in jpos
-            if own_joint:  # a joint frame's own pose is post-joint: its fixed transform is identity
-                frame_link[i], fix_R[i], fix_p[i] = jpos[i], np.eye(3), np.zeros(3)
-                R, p = rel_R[j], rel_p[j]
-                j = parent[j]
-            while j != F and j not in jpos:
-                R, p = rel_R[j] @ R, rel_R[j] @ p + rel_p[j]
-                j = parent[j]
-            link = jpos[j] if j != F else Jn
-            if own_joint:
-                pre_R[jpos[i]], pre_p[jpos[i]], joint_link[jpos[i]] = R, p, link
-            else:
-                frame_link[i], fix_R[i], fix_p[i] = link, R, p
-            k = i
-            while k != F:
-                if k in jpos:
-                    anc[i, self.joint_frames[jpos[k]][2]] = True
-                k = parent[k]
+            up(i)
         for ji in range(Jn):
             d, link = 0, joint_link[ji]
             while link != Jn:
@@ -802,36 +805,28 @@ class KinematicModel:
 
     def _collision_pairs(self, mode: _Mode) -> np.ndarray:
         frames, excludes = self._link_info
-        cand = [i for i in range(self.F) if frames[i].contact != 0 and i in self.shapes]
-        link = {i: self.link_of(mode, i) for i in cand}
-        moving = {i: bool(mode.anc[i].any()) for i in cand}
-        holders: dict[str, set[int]] = {}  # body name -> shapes at or below it up to their link
-        for i in cand:
+        cand = np.array([i for i in range(self.F) if frames[i].contact != 0 and i in self.shapes], dtype=int)
+        link = np.array([self.link_of(mode, i) for i in cand], dtype=int)
+        moving = mode.anc[cand].any(1)
+        holders: dict[str, list[int]] = {}  # body name -> shapes (positions in cand) at or below it up to their link
+        for k, i in enumerate(cand):
             j = i
-            holders.setdefault(self.names[link[i]], set()).add(i)
-            while j != link[i]:
-                holders.setdefault(self.names[j], set()).add(i)
+            holders.setdefault(self.names[link[k]], []).append(k)
+            while j != link[k]:
+                holders.setdefault(self.names[j], []).append(k)
                 j = mode.parent[j]
-        excluded = set()  # an exclude may name the link or any frame between it and the shape
+        excluded = np.zeros((len(cand), len(cand)), dtype=bool)  # an exclude may name the link or any frame below
         for pair in excludes:
             x, y = tuple(pair) if len(pair) == 2 else (next(iter(pair)),) * 2
             for a in holders.get(x, ()):
                 for b in holders.get(y, ()):
-                    excluded.add((min(a, b), max(a, b)))
-        parent_link = {la: self.link_of(mode, mode.parent[la]) if mode.parent[la] != self.F else -1
-                       for la in set(link.values())}
-        out = []
-        for a_i, a in enumerate(cand):
-            for b in cand[a_i + 1:]:
-                la, lb = link[a], link[b]
-                if la == lb or not (moving[a] or moving[b]):
-                    continue
-                if parent_link[la] == lb or parent_link[lb] == la:  # adjacent links never collide
-                    continue
-                if (min(a, b), max(a, b)) in excluded:
-                    continue
-                out.append((a, b))
-        return np.array(out, dtype=int).reshape(-1, 2)
+                    excluded[a, b] = excluded[b, a] = True
+        parent_link = {la: self.link_of(mode, mode.parent[la]) if mode.parent[la] != self.F else -1 for la in set(link)}
+        plink = np.array([parent_link[la] for la in link], dtype=int)
+        a, b = np.triu_indices(len(cand), 1)
+        keep = (link[a] != link[b]) & (moving[a] | moving[b]) & ~excluded[a, b]
+        keep &= (plink[a] != link[b]) & (plink[b] != link[a])  # adjacent links never collide
+        return np.stack([cand[a[keep]], cand[b[keep]]], 1).reshape(-1, 2)
 
     # --- forward kinematics -------------------------------------------------------------
     def forward(self, Q: np.ndarray, z: np.ndarray | None = None, poses_only: bool = False) -> "KinState":
@@ -999,26 +994,40 @@ class _Shape:
 
 
 def _collision_shapes(frames: list[FrameData]) -> dict[int, _Shape]:
-    import coal
-
     out = {}
     for i, d in enumerate(frames):
-        s = d.size
-        if d.shape in (ST.box, ST.ssBox):
-            r = float(s[3]) if d.shape == ST.ssBox and len(s) > 3 else 0.0
-            inner = np.maximum(s[:3] - 2 * r, 1e-6)
-            out[i] = _Shape(coal.Box(*inner), r, float(np.linalg.norm(s[:3]) / 2))
-        elif d.shape == ST.capsule:
-            out[i] = _Shape(coal.Capsule(float(s[1]), float(s[0])), 0.0, float(s[0] / 2 + s[1]))
-        elif d.shape in (ST.cylinder, ST.ssCylinder):
-            r = float(s[2]) if d.shape == ST.ssCylinder and len(s) > 2 else 0.0
-            out[i] = _Shape(coal.Cylinder(max(float(s[1]) - r, 1e-6), max(float(s[0]) - 2 * r, 1e-6)), r,
-                            float(np.hypot(s[0] / 2, s[1])))
-        elif d.shape == ST.sphere:
-            out[i] = _Shape(coal.Sphere(float(s[0])), 0.0, float(s[0]))
-        elif d.shape == ST.marker:  # a point: distances to markers are distances to their origin
-            out[i] = _Shape(coal.Sphere(1e-6), 0.0, 1e-6)
+        if d.shape is None:
+            continue
+        key = (d.shape, d.size.tobytes())
+        if key not in _SHAPE_CACHE:
+            _SHAPE_CACHE[key] = _collision_shape(d)
+        if _SHAPE_CACHE[key] is not None:
+            out[i] = _SHAPE_CACHE[key]
     return out
+
+
+_SHAPE_CACHE: dict[tuple, _Shape | None] = {}  # (shape type, size) -> coal geometry (never mutated)
+
+
+def _collision_shape(d: FrameData) -> _Shape | None:
+    import coal
+
+    s = d.size
+    if d.shape in (ST.box, ST.ssBox):
+        r = float(s[3]) if d.shape == ST.ssBox and len(s) > 3 else 0.0
+        inner = np.maximum(s[:3] - 2 * r, 1e-6)
+        return _Shape(coal.Box(*inner), r, float(np.linalg.norm(s[:3]) / 2))
+    if d.shape == ST.capsule:
+        return _Shape(coal.Capsule(float(s[1]), float(s[0])), 0.0, float(s[0] / 2 + s[1]))
+    if d.shape in (ST.cylinder, ST.ssCylinder):
+        r = float(s[2]) if d.shape == ST.ssCylinder and len(s) > 2 else 0.0
+        return _Shape(coal.Cylinder(max(float(s[1]) - r, 1e-6), max(float(s[0]) - 2 * r, 1e-6)), r,
+                      float(np.hypot(s[0] / 2, s[1])))
+    if d.shape == ST.sphere:
+        return _Shape(coal.Sphere(float(s[0])), 0.0, float(s[0]))
+    if d.shape == ST.marker:  # a point: distances to markers are distances to their origin
+        return _Shape(coal.Sphere(1e-6), 0.0, 1e-6)
+    return None  # meshes: no distances
 
 
 def capsule_distances(ks: KinState, s: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
