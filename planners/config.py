@@ -752,38 +752,23 @@ class KinematicModel:
         F = self.F
         jpos = {k: i for i, (k, _, _) in enumerate(self.joint_frames)}
         Jn = len(self.joint_frames)
-        anc = np.zeros((F, self.D), dtype=bool)
-        frame_link = np.full(F, Jn)
-        fix_R = np.empty((F, 3, 3))
-        fix_p = np.empty((F, 3))
-        pre_R = np.empty((Jn, 3, 3))
-        pre_p = np.empty((Jn, 3))
-        joint_link = np.full(Jn, Jn)
         depth = np.zeros(Jn, dtype=int)
-        done = np.zeros(F, dtype=bool)
-        eye = np.eye(3)
-
-        def up(i: int) -> tuple[int, np.ndarray, np.ndarray]:
-            """(link, R, p): the transform from frame i's post-joint pose to its link, memoized."""
-            if i == F:
-                return Jn, eye, np.zeros(3)
-            if not done[i]:
-                link, R, p = up(parent[i])
-                Rr, pr = R @ rel_R[i], R @ rel_p[i] + p  # parent's transform o i's relative pose
-                if i in jpos:  # a joint frame's own pose is post-joint: its fixed transform is identity
-                    ji = jpos[i]
-                    pre_R[ji], pre_p[ji], joint_link[ji] = Rr, pr, link
-                    frame_link[i], fix_R[i], fix_p[i] = ji, eye, 0.0
-                    anc[i] = anc[parent[i]] if parent[i] != F else False
-                    anc[i, self.joint_frames[ji][2]] = True
-                else:
-                    frame_link[i], fix_R[i], fix_p[i] = link, Rr, pr
-                    anc[i] = anc[parent[i]] if parent[i] != F else False
-                done[i] = True
-            return int(frame_link[i]), fix_R[i], fix_p[i]
-
+        order, seen = [], np.zeros(F, dtype=bool)  # parents first
         for i in range(F):
-            up(i)
+            chain, j = [], i
+            while j != F and not seen[j]:
+                seen[j] = True
+                chain.append(j)
+                j = parent[j]
+            order += chain[::-1]
+        jp = np.full(F, -1, dtype=np.int64)
+        for k, ji in jpos.items():
+            jp[k] = ji
+        dof0 = np.array([cols[0] for _, _, cols in self.joint_frames], dtype=np.int64)
+        ndof = np.array([len(cols) for _, _, cols in self.joint_frames], dtype=np.int64)
+        frame_link, fix_R, fix_p, pre_R, pre_p, joint_link, anc = kernels.link_form(
+            np.array(order, dtype=np.int64), parent.astype(np.int64), np.ascontiguousarray(rel_R, dtype=float),
+            np.ascontiguousarray(rel_p, dtype=float), jp, dof0, ndof, self.D)
         for ji in range(Jn):
             d, link = 0, joint_link[ji]
             while link != Jn:

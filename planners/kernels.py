@@ -101,7 +101,36 @@ def _quat_jac(q, W, out):
         out[3, d] = 0.5 * (y * a - x * b + w * c)
 
 
-# --- forward kinematics ---------------------------------------------------------------------
+# --- forward kinematics -------------------------------------------------------------------
+@njit(cache=True)
+def link_form(order, parent, rel_R, rel_p, jpos, dof0, ndof, D):
+    """Every frame as (link, fixed transform): the link is its nearest joint-frame ancestor-or-self
+    (``jpos[f]`` >= 0: its position among the joints; Jn: the world). Frames in ``order`` (parents
+    first). Returns frame_link [F], fix_R [F, 3, 3], fix_p [F, 3], per joint its link and the fixed
+    transform from there to its pre-joint pose, and anc [F, D]: which DOFs move each frame."""
+    F, Jn = parent.shape[0], dof0.shape[0]
+    frame_link = np.full(F, Jn)
+    fix_R, fix_p = np.empty((F, 3, 3)), np.empty((F, 3))
+    pre_R, pre_p, joint_link = np.empty((Jn, 3, 3)), np.empty((Jn, 3)), np.full(Jn, Jn)
+    anc = np.zeros((F, D), dtype=np.bool_)
+    for i in order:
+        par = parent[i]
+        if par == F:
+            link, R, p = Jn, np.eye(3), np.zeros(3)
+        else:
+            link, R, p = frame_link[par], fix_R[par], fix_p[par]
+            anc[i] = anc[par]
+        Rr, pr = R @ rel_R[i], R @ rel_p[i] + p
+        ji = jpos[i]
+        if ji >= 0:  # a joint frame's own pose is post-joint: its fixed transform is identity
+            pre_R[ji], pre_p[ji], joint_link[ji] = Rr, pr, link
+            frame_link[i], fix_R[i], fix_p[i] = ji, np.eye(3), np.zeros(3)
+            anc[i, dof0[ji]:dof0[ji] + ndof[ji]] = True
+        else:
+            frame_link[i], fix_R[i], fix_p[i] = link, Rr, pr
+    return frame_link, fix_R, fix_p, pre_R, pre_p, joint_link, anc
+
+
 @njit(cache=True)
 def forward(vals, slice_mode, dof_kind, dof_axis, dof_joint, joint_dof0, joint_ndof,
             joint_order, joint_link, pre, frame_link, fix, with_axes):
