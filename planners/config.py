@@ -818,11 +818,15 @@ class KinematicModel:
         """Poses of all frames for slice configurations Q [S, n] (row 0 the prefix) and stable DOFs z;
         ``poses_only`` skips the DOF axes that Jacobians need (validity checks)."""
         Q = np.asarray(Q, dtype=float)
-        S, F, Jn = Q.shape[0], self.F, len(self.joint_frames)
         z = self.z0 if z is None else np.asarray(z, dtype=float)
-        vals = np.concatenate([Q, np.broadcast_to(z, (S, self.m))], axis=1) if self.m else Q
+        vals = np.concatenate([Q, np.broadcast_to(z, (Q.shape[0], self.m))], axis=1) if self.m else Q
+        return self.forward_values(vals, poses_only)
+
+    def forward_values(self, vals: np.ndarray, poses_only: bool = False) -> "KinState":
+        """``forward`` for the values of all DOFs [S, D] (slice DOFs, then the stable ones)."""
+        S, F, Jn = vals.shape[0], self.F, len(self.joint_frames)
         if COMPILED:
-            vals = np.ascontiguousarray(vals)
+            vals = np.ascontiguousarray(vals, dtype=float)
             modes = self.slice_mode[:S] if len(self.modes) > 1 else np.zeros(S, dtype=np.int64)
             R, p, dof_a, dof_o = kernels.forward(vals, modes, *self._kernel_arrays(), not poses_only)
             if poses_only:
@@ -874,6 +878,21 @@ class KinematicModel:
                              np.stack([h[0] for h in homog]), np.stack([m.frame_link for m in self.modes]).astype(np.int64),
                              np.stack([h[1] for h in homog]))
         return self._kernels
+
+    def narrow_phase_arrays(self) -> tuple:
+        """Shapes as ``kernels.narrow_phase`` takes them: capsule-like (capsules, spheres and markers
+        as capsules of zero length), boxes, capsule (half length, radius), box half extents and the
+        sphere-swept radius of rounded shapes."""
+        if "_narrow" not in self.__dict__:
+            frames = self._link_info[0]
+            cap, caps = self.shape_is_capsule.copy(), self.capsule.copy()
+            inflate = np.zeros(self.F)
+            for i, sh in self.shapes.items():
+                inflate[i] = sh.inflate
+                if frames[i].shape in (ST.sphere, ST.marker):
+                    cap[i], caps[i] = True, (0.0, sh.radius)
+            self._narrow = (cap, self.shape_is_box, caps, self.shape_half, inflate)
+        return self._narrow
 
     def _homogeneous(self, mi: int) -> tuple[np.ndarray, np.ndarray]:
         """Mode mi's fixed transforms as 4x4 matrices: link -> pre-joint [J], link -> frame [F]."""

@@ -522,3 +522,178 @@ def collision_candidates(p, R, slices, slice_mode, margin, radius, pair_ptr, pai
                 idx[n], oa[n], ob[n] = i, a[k], b[k]
                 n += 1
     return idx[:n], oa[:n], ob[:n]
+
+
+# --- the solver's inner step (dense problems) -----------------------------------------------
+@njit(cache=True)
+def _row_weight(kind, r, lam, mu):
+    """(w, b) of one row in the augmented Lagrangian sum w r^2 + b r (kinds: 0 sos, 1 eq, 2 ineq)."""
+    if kind == 0:
+        return 1.0, 0.0
+    if kind == 1 or r > 0 or lam > 0:
+        return mu, lam
+    return 0.0, 0.0
+
+
+@njit(cache=True)
+def merit(r, kinds, lam, mu):
+    """The augmented Lagrangian: sum of squares, plus mu h^2 + lambda h over equalities and active
+    inequalities (positive, or with a positive multiplier)."""
+    F = 0.0
+    for i in range(r.shape[0]):
+        w, b = _row_weight(kinds[i], r[i], lam[i], mu)
+        F += w * r[i] * r[i] + b * r[i]
+    return F
+
+
+@njit(cache=True)
+def gauss_newton_step(J, r, kinds, lam, mu, x, lo, hi, damping, max_step):
+    """The damped Gauss-Newton step on the augmented Lagrangian, as ``nlp._solve_once`` takes it
+    for dense Jacobians: variables at a bound that the gradient pushes outward stay fixed, the step
+    is capped at max_step and projected onto the bounds. Returns (step, gradient)."""
+    R, n = J.shape
+    g, w2 = np.empty(R), np.empty(R)
+    for i in range(R):
+        w, b = _row_weight(kinds[i], r[i], lam[i], mu)
+        g[i] = 2 * w * r[i] + b
+        w2[i] = 2 * w
+    grad = J.T @ g
+    H = (J.T * w2) @ J
+    rhs = np.empty(n)
+    for j in range(n):
+        fixed = (x[j] <= lo[j] + 1e-9 and grad[j] > 0) or (x[j] >= hi[j] - 1e-9 and grad[j] < 0)
+        rhs[j] = 0.0 if fixed else -grad[j]
+        H[j, j] += damping + (1e12 if fixed else 0.0)
+    step = np.linalg.solve(H, rhs)
+    big = np.max(np.abs(step)) if n else 0.0
+    if big > max_step:
+        step *= max_step / big
+    for j in range(n):
+        step[j] = min(max(x[j] + step[j], lo[j]), hi[j]) - x[j]
+    return step, grad
+
+
+# --- narrow phase: capsules (spheres) and boxes in closed form ------------------------------
+@njit(cache=True)
+def _closest_on_segments(p1, d1, p2, d2):
+    """Parameters (s, t) in [0, 1] of the closest points of segments p1 + s d1 and p2 + t d2
+    (Ericson, Real-Time Collision Detection 5.1.9)."""
+    r = p1 - p2
+    a, e, f = d1 @ d1, d2 @ d2, d2 @ r
+    if a <= 1e-18 and e <= 1e-18:
+        return 0.0, 0.0
+    if a <= 1e-18:
+        return 0.0, min(max(f / e, 0.0), 1.0)
+    c = d1 @ r
+    if e <= 1e-18:
+        return min(max(-c / a, 0.0), 1.0), 0.0
+    b = d1 @ d2
+    den = a * e - b * b
+    s = min(max((b * f - c * e) / den, 0.0), 1.0) if den > 1e-12 * a * e else 0.0
+    t = (b * s + f) / e
+    if t < 0.0:
+        return min(max(-c / a, 0.0), 1.0), 0.0
+    if t > 1.0:
+        return min(max((b - c) / a, 0.0), 1.0), 1.0
+    return s, t
+
+
+@njit(cache=True)
+def _point_box(x, half):
+    """Closest point of the box [-half, half] to x (local coordinates), and its distance."""
+    q = np.empty(3)
+    d2 = 0.0
+    for j in range(3):
+        q[j] = min(max(x[j], -half[j]), half[j])
+        d2 += (x[j] - q[j]) ** 2
+    return q, np.sqrt(d2)
+
+
+@njit(cache=True, inline="always")
+def _box_gap(A, B, t, half):
+    """Distance of the point A + t (B - A) to the box [-half, half]."""
+    d2 = 0.0
+    for j in range(3):
+        x = A[j] + t * (B[j] - A[j])
+        e = max(abs(x) - half[j], 0.0)
+        d2 += e * e
+    return np.sqrt(d2)
+
+
+@njit(cache=True)
+def _segment_box(A, B, half):
+    """min over the segment A-B (box coordinates) of the distance to the box [-half, half]: the
+    distance is convex along the segment, so a golden-section search finds it. Returns (t, d)."""
+    lo, hi = 0.0, 1.0
+    g = 0.6180339887498949
+    t1, t2 = hi - g * (hi - lo), lo + g * (hi - lo)
+    f1, f2 = _box_gap(A, B, t1, half), _box_gap(A, B, t2, half)
+    for _ in range(80):
+        if f1 <= f2:
+            hi, t2, f2 = t2, t1, f1
+            t1 = hi - g * (hi - lo)
+            f1 = _box_gap(A, B, t1, half)
+        else:
+            lo, t1, f1 = t1, t2, f2
+            t2 = lo + g * (hi - lo)
+            f2 = _box_gap(A, B, t2, half)
+    best_t, best = (t1, f1) if f1 <= f2 else (t2, f2)
+    for t in (0.0, 1.0):  # the ends (the search only approaches them)
+        d = _box_gap(A, B, t, half)
+        if d < best:
+            best_t, best = t, d
+    return best_t, best
+
+
+@njit(cache=True)
+def narrow_phase(p, R, s, a, b, is_capsule, is_box, capsule, half, inflate, below):
+    """Signed distances and (where closer than ``below``) witness points and normals from a to b,
+    as ``config.pair_witnesses`` returns them, for the pairs that have a closed form: capsule or
+    sphere against capsule (segments) and against a box or rounded box while they are apart (the
+    segment stays outside the inner box). ``done[i]`` is False for the pairs left to coal
+    (other shapes, intersecting segments, a segment entering a box)."""
+    N = s.shape[0]
+    dist = np.zeros(N)
+    pa, pb, nrm = np.zeros((N, 3)), np.zeros((N, 3)), np.zeros((N, 3))
+    done = np.zeros(N, dtype=np.bool_)
+    for i in range(N):
+        si, fa, fb = s[i], a[i], b[i]
+        if is_capsule[fa] and is_capsule[fb]:
+            da, db = 2 * capsule[fa, 0] * R[si, fa, :, 2], 2 * capsule[fb, 0] * R[si, fb, :, 2]
+            p1, p2 = p[si, fa] - 0.5 * da, p[si, fb] - 0.5 * db
+            u, v = _closest_on_segments(p1, da, p2, db)
+            ca, cb = p1 + u * da, p2 + v * db
+            gap = cb - ca
+            L = np.sqrt(gap @ gap)
+            if L < 1e-9:
+                continue
+            n = gap / L
+            dist[i] = L - capsule[fa, 1] - capsule[fb, 1]
+            pa[i], pb[i], nrm[i] = ca + capsule[fa, 1] * n, cb - capsule[fb, 1] * n, n
+            done[i] = True
+        elif (is_capsule[fa] and is_box[fb]) or (is_box[fa] and is_capsule[fb]):
+            c, bx = (fa, fb) if is_capsule[fa] else (fb, fa)
+            Rb, pbx = R[si, bx], p[si, bx]
+            RbT = np.ascontiguousarray(Rb.T)
+            dc = 2 * capsule[c, 0] * R[si, c, :, 2]
+            A = RbT @ (p[si, c] - 0.5 * dc - pbx)  # the segment in box coordinates
+            B = RbT @ (p[si, c] + 0.5 * dc - pbx)
+            inner = half[bx] - inflate[bx]
+            t, L = _segment_box(A, B, inner)
+            if L < 1e-9:
+                continue
+            x = A + t * (B - A)
+            q = _point_box(x, inner)[0]
+            n_box = Rb @ ((x - q) / L)  # world normal from the box towards the capsule
+            xw, qw = Rb @ x + pbx, Rb @ q + pbx
+            dist[i] = L - capsule[c, 1] - inflate[bx]
+            on_c, on_b = xw - capsule[c, 1] * n_box, qw + inflate[bx] * n_box
+            if c == fa:
+                pa[i], pb[i], nrm[i] = on_c, on_b, -n_box
+            else:
+                pa[i], pb[i], nrm[i] = on_b, on_c, n_box
+            done[i] = True
+    for i in range(N):  # as pair_witnesses: no witness for pairs not closer than below
+        if done[i] and not dist[i] < below[i]:
+            pa[i], pb[i], nrm[i] = 0.0, 0.0, 0.0
+    return dist, pa, pb, nrm, done

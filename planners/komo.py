@@ -332,8 +332,12 @@ class KOMO:
 
     def _state(self, x: np.ndarray):
         M = self._compile()
-        Q = np.vstack([M.q0[None], x[:self.T * M.n].reshape(self.T, M.n)])
-        return M.forward(Q, x[self.T * M.n:])
+        n, T = M.n, self.T
+        vals = np.empty((T + 1, M.D))  # the prefix, then the slices; stable DOFs in every row
+        vals[0, :n] = M.q0
+        vals[1:, :n] = x[:T * n].reshape(T, n)
+        vals[:, n:] = x[T * n:]
+        return M.forward_values(vals)
 
     def get_frame(self, name: str, time: float) -> FramePose:
         """World pose of a frame at a time (0: the prefix) under the current solution or initialization."""
@@ -473,23 +477,21 @@ class KOMO:
         return r, J
 
     def _shape_terms(self, ks, prog: "_Program") -> tuple:
-        """The witness terms of the objectives on shapes (see ``kernels.evaluate``): the pairs of
-        accumulated collisions whose bounds say they may be closer than the margin, and every
-        distance query; coal measures them, and the pairs that penetrate (or are queried) count."""
+        """The witness terms of the objectives on shapes (see ``kernels.evaluate``): every distance
+        query, and the pairs of accumulated collisions whose bounds say they may be closer than the
+        margin; coal measures them, and the queried pairs and those that penetrate count."""
         M = ks.model
-        parts = []
-        for s, f0, f1, g0, margin in prog.shapes:
-            if f0 is None:  # accumulated collisions
-                idx, a, b = kernels.collision_candidates(ks.p, ks.R, s, M.slice_mode, margin, M.shape_radius,
-                                                         *prog.pair_arrays)
+        parts = [prog.distance_queries]
+        for s, g0, margin in prog.collisions:
+            idx, a, b = kernels.collision_candidates(ks.p, ks.R, s, M.slice_mode, margin, M.shape_radius,
+                                                     *prog.pair_arrays)
+            if len(idx):
                 parts.append((s[idx], a, b, g0 + idx, np.full(len(idx), margin), np.full(len(idx), margin)))
-            else:
-                parts.append((s, f0, f1, g0 + np.arange(len(s)), np.zeros(len(s)), np.full(len(s), np.inf)))
-        if not parts:
-            e, e3 = np.zeros(0, dtype=np.int64), np.zeros((0, 3))
-            return e, np.zeros(0), np.zeros(0), e, e, e, e3, e3, e3
-        s, a, b, g, const, below = (np.concatenate(x) for x in zip(*parts))
-        d, pa, pb, nrm = pair_witnesses(ks, s, a, b, below)
+        s, a, b, g, const, below = (np.concatenate(x) for x in zip(*parts)) if len(parts) > 1 else parts[0]
+        d, pa, pb, nrm, done = kernels.narrow_phase(ks.p, ks.R, s, a, b, *M.narrow_phase_arrays(), below)
+        if not done.all():  # the pairs without a closed form: coal
+            r = np.flatnonzero(~done)
+            d[r], pa[r], pb[r], nrm[r] = pair_witnesses(ks, s[r], a[r], b[r], below[r])
         k = d < below
         return g[k], const[k], d[k], s[k], a[k], b[k], pa[k], pb[k], nrm[k]
 
@@ -501,7 +503,7 @@ class KOMO:
         if cached is not None and cached[0] == key:
             return cached[1]
         ints, floats, sl, sc, tg, cols, lo, hi = [], [], [], [], [], [], [], []
-        numpy, numpy_row0, shapes = [], [], []
+        numpy, numpy_row0, collisions, queries = [], [], [], []
         row0 = n_triplets = n_groups = 0
         off = dict(sl=0, sc=0, tg=0, cols=0)
         for i, (obj, _, fr, _, scale) in enumerate(self._objective_plan()):
@@ -513,10 +515,11 @@ class KOMO:
                 row0 += len(s) * obj.rows
                 continue
             fid, ia, ib = KERNEL_FEATURES[obj.feature] if not on_shapes else (kernels.SHAPES, 0, 0)
-            if on_shapes:
-                pair = (None, None) if obj.feature == FS.accumulatedCollisions else \
-                    (np.full(len(s), fr[0], dtype=np.int64), np.full(len(s), fr[1], dtype=np.int64))
-                shapes.append((s.astype(np.int64), *pair, n_groups, obj.data.get("margin", 0.0)))
+            if on_shapes and obj.feature == FS.accumulatedCollisions:
+                collisions.append((s.astype(np.int64), n_groups, obj.data.get("margin", 0.0)))
+            elif on_shapes:
+                queries.append((s, np.full(len(s), fr[0]), np.full(len(s), fr[1]), n_groups + np.arange(len(s)),
+                                np.zeros(len(s)), np.full(len(s), np.inf)))
             if scale.ndim == 2:
                 scm = scale
             else:
@@ -550,7 +553,9 @@ class KOMO:
                        np.ascontiguousarray(np.concatenate([mo.pairs for mo in M.modes]), dtype=np.int64),
                        np.cumsum([0] + [len(bx[0]) for bx in boxes]).astype(np.int64),
                        *(np.ascontiguousarray(np.concatenate([bx[i] for bx in boxes])) for i in range(5)))
-        prog = _Program(arrays, n_triplets, numpy, numpy_row0, row0, shapes, n_groups, pair_arrays)
+        queries = [(np.zeros(0, dtype=np.int64),) * 4 + (np.zeros(0),) * 2] + queries
+        distance_queries = tuple(np.concatenate(x).astype(t) for x, t in zip(zip(*queries), [np.int64] * 4 + [float] * 2))
+        prog = _Program(arrays, n_triplets, numpy, numpy_row0, row0, collisions, distance_queries, n_groups, pair_arrays)
         M._program = (key, prog)
         return prog
 
@@ -622,7 +627,8 @@ class _Program:
     numpy: list[int]  # objectives the kernels leave to features.py (shapes at order > 0)
     row0: list[int]  # their first rows
     rows: int
-    shapes: list  # objectives on shapes: (slices, frames a, b or None, None (collisions), first group, margin)
+    collisions: list  # accumulated collisions: (slices, first group, margin)
+    distance_queries: tuple  # every (slice, a, b, group, constant, below) of the distance objectives
     n_groups: int  # their (objective, slice) rows
     pair_arrays: tuple  # collision pairs and their box columns per mode, as kernels.collision_candidates takes them
 

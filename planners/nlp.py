@@ -20,6 +20,8 @@ import scipy.linalg
 import scipy.sparse
 import scipy.sparse.linalg
 
+from planners import config, kernels
+
 SOS, EQ, INEQ = 0, 1, 2
 TRACE = False  # print one line per outer iteration
 FEASIBILITY_TOLERANCE = 1e-3  # scaled |h| and g, as DESIGN.md defines feasibility
@@ -89,6 +91,7 @@ class Problem(Protocol):
 
 class _Merit:
     def __init__(self, kinds: np.ndarray, opt: SolverOptions) -> None:
+        self.kinds = np.ascontiguousarray(kinds, dtype=np.int64)
         self.sos, self.eq, self.ineq = kinds == SOS, kinds == EQ, kinds == INEQ
         self.lam = np.zeros(len(kinds))
         self.mu = opt.mu_init
@@ -97,6 +100,8 @@ class _Merit:
         return self.ineq & ((r > 0) | (self.lam > 0))
 
     def value(self, r: np.ndarray) -> float:
+        if config.COMPILED:
+            return kernels.merit(r, self.kinds, self.lam, self.mu)
         act = self.active(r)
         c = self.eq | act
         return float(r[self.sos] @ r[self.sos] + self.mu * (r[c] @ r[c]) + self.lam[c] @ r[c])
@@ -155,8 +160,9 @@ def _solve_once(problem: Problem, x0: np.ndarray, options: SolverOptions) -> Sol
     bounds = getattr(problem, "bounds", None)
     lo, hi = bounds if bounds is not None else (np.full(len(x0), -np.inf), np.full(len(x0), np.inf))
     x = np.clip(np.array(x0, dtype=float), lo, hi)
-    kinds = problem.kinds
-    merit = _Merit(kinds, options)
+    merit = _Merit(problem.kinds, options)
+    kinds = merit.kinds
+    compiled = config.COMPILED
     r, J = problem.evaluate(x)
     evals = 1
     damping = options.damping
@@ -167,15 +173,23 @@ def _solve_once(problem: Problem, x0: np.ndarray, options: SolverOptions) -> Sol
         F = merit.value(r)
         for _ in range(options.stop_inners):
             F_prev = F
-            w, b = merit.weights(r)
-            grad = J.T @ (2 * w * r + b)
-            # projected Newton: variables at a bound that the gradient pushes outward stay fixed
-            fixed = ((x <= lo + 1e-9) & (grad > 0)) | ((x >= hi - 1e-9) & (grad < 0))
-            step = _normal_solve(J, 2 * w, np.where(fixed, 0.0, grad), damping + 1e12 * fixed)
-            big = np.max(np.abs(step)) if step.size else 0.0
-            if big > options.max_step:
-                step *= options.max_step / big
-            step = np.clip(x + step, lo, hi) - x  # projected onto the bounds
+            step = None
+            if compiled and isinstance(J, np.ndarray):
+                try:
+                    step, grad = kernels.gauss_newton_step(J, r, kinds, merit.lam, float(merit.mu), x, lo, hi,
+                                                           float(damping), options.max_step)
+                except np.linalg.LinAlgError:  # singular: the numpy path below falls back to least squares
+                    step = None
+            if step is None:
+                w, b = merit.weights(r)
+                grad = J.T @ (2 * w * r + b)
+                # projected Newton: variables at a bound that the gradient pushes outward stay fixed
+                fixed = ((x <= lo + 1e-9) & (grad > 0)) | ((x >= hi - 1e-9) & (grad < 0))
+                step = _normal_solve(J, 2 * w, np.where(fixed, 0.0, grad), damping + 1e12 * fixed)
+                big = np.max(np.abs(step)) if step.size else 0.0
+                if big > options.max_step:
+                    step *= options.max_step / big
+                step = np.clip(x + step, lo, hi) - x  # projected onto the bounds
             big = np.max(np.abs(step)) if step.size else 0.0
             accepted = False
             alpha = 1.0
