@@ -43,15 +43,15 @@ def _rot_vec(T, v, out):
         out[i] = T[i, 0] * v[0] + T[i, 1] * v[1] + T[i, 2] * v[2]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _rodrigues(axis, angle, R):
+    """R = rotation by angle about the unit axis: c I + s [axis]x + (1 - c) axis axis^T."""
     s, c = np.sin(angle), np.cos(angle)
     x, y, z = axis[0], axis[1], axis[2]
-    K = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
-    KK = K @ K
-    for i in range(3):
-        for j in range(3):
-            R[i, j] = (1.0 if i == j else 0.0) + s * K[i, j] + (1 - c) * KK[i, j]
+    C = 1.0 - c
+    R[0, 0], R[0, 1], R[0, 2] = c + C * x * x, C * x * y - s * z, C * x * z + s * y
+    R[1, 0], R[1, 1], R[1, 2] = C * x * y + s * z, c + C * y * y, C * y * z - s * x
+    R[2, 0], R[2, 1], R[2, 2] = C * x * z - s * y, C * y * z + s * x, c + C * z * z
 
 
 @njit(cache=True)
@@ -147,34 +147,34 @@ def forward(vals, slice_mode, dof_kind, dof_axis, dof_joint, joint_dof0, joint_n
     T = np.empty((Jn + 1, 4, 4))
     Tpre = np.empty((Jn, 4, 4))
     Jt = np.eye(4)
-    W = np.empty((4, 4))
-    Rj = np.empty((3, 3))
     Jl = np.empty((3, 3))
+    T[Jn] = np.eye(4)
     for s in range(S):
         mo = slice_mode[s]
-        T[Jn] = np.eye(4)
         for k in range(Jn):
             ji = joint_order[mo, k]
             _mul44(T[joint_link[mo, ji]], pre[mo, ji], Tpre[ji])
-            Jt[:] = np.eye(4)  # the joint's own transform: translations, then the rotation
+            for i in range(3):  # the joint's own transform: translations, then the rotation
+                for j in range(4):
+                    Jt[i, j] = 1.0 if i == j else 0.0
             d0, nd = joint_dof0[ji], joint_ndof[ji]
             for d in range(d0, d0 + nd):
                 if dof_kind[d] == DOF_T:
                     for i in range(3):
                         Jt[i, 3] += vals[s, d] * dof_axis[d, i]
                 elif dof_kind[d] == DOF_R:
-                    _rodrigues(dof_axis[d], vals[s, d], Rj)
-                    Jt[:3, :3] = Rj
+                    _rodrigues(dof_axis[d], vals[s, d], Jt)
                 elif dof_kind[d] == DOF_V and (d == d0 or dof_kind[d - 1] != DOF_V):
                     v = vals[s, d:d + 3]
                     th = np.sqrt(v[0] ** 2 + v[1] ** 2 + v[2] ** 2)
-                    _rodrigues(v / (1.0 if th < 1e-12 else th), th, Rj)
-                    Jt[:3, :3] = Rj
+                    _rodrigues(v / (1.0 if th < 1e-12 else th), th, Jt)
             _mul44(Tpre[ji], Jt, T[ji])
         for f in range(F):
-            _mul44(T[frame_link[mo, f]], fix[mo, f], W)
-            R[s, f] = W[:3, :3]
-            p[s, f] = W[:3, 3]
+            A, B = T[frame_link[mo, f]], fix[mo, f]
+            for i in range(3):
+                for j in range(3):
+                    R[s, f, i, j] = A[i, 0] * B[0, j] + A[i, 1] * B[1, j] + A[i, 2] * B[2, j]
+                p[s, f, i] = A[i, 0] * B[0, 3] + A[i, 1] * B[1, 3] + A[i, 2] * B[2, 3] + A[i, 3]
         if with_axes:
             for d in range(D):
                 ji = dof_joint[d]
@@ -391,14 +391,15 @@ def evaluate(R, p, vals, slice_mode, anc, dof_a, dof_o, dof_rot, n, T,
              o_int, o_float, sl_flat, sc_flat, tg_flat, cols_flat, lo_flat, hi_flat,
              n_groups, w_group, w_const, w_dist, w_s, w_a, w_b, w_pa, w_pb, w_n, r, Jd, t_rows, t_cols, t_vals):
     """Residuals of the compiled objectives into r, their Jacobian into Jd (dense [rows, vars])
-    or, where Jd has no rows, as triplets; returns the triplet count. Per objective o_int holds
-    (feature id, frame 0, frame 1, axis a, axis b, order, dim, rows, first row, has target,
-    slice offset, slice count, scale offset, target offset, cols offset, cols count), o_float the
-    1 / tau^order factor; scales are [rows, dim] matrices. Features on shapes (SHAPES: distances
-    and accumulated collisions, order 0) read their values from the witness terms w_*: per term its
-    group (the objective's first group, o_int[o, 16], plus the slice's position), a constant, the
-    pair distance, slice, shapes, witness points and normal; a group's value is the sum over its
-    terms of (constant - distance)."""
+    or, where Jd has no rows, as triplets; returns the triplet count.
+
+    Per objective o_int holds (feature id, frame 0, frame 1, axis a, axis b, order, dim, rows,
+    first row, has target, slice offset, slice count, scale offset, target offset, cols offset,
+    cols count, first shape group, diagonal scale), o_float the 1 / tau^order factor; scales are
+    [rows, dim] matrices. Features on shapes (SHAPES: distances and accumulated collisions, order
+    0) read their values from the witness terms w_*: per term its group (the objective's first
+    group plus the slice's position), a constant, the pair distance, slice, shapes, witness points
+    and normal; a group's value is the sum over its terms of (constant - distance)."""
     D = dof_a.shape[1]
     g_phi = np.zeros(n_groups)
     g_J = np.zeros((n_groups, D))
@@ -417,11 +418,13 @@ def evaluate(R, p, vals, slice_mode, anc, dof_a, dof_o, dof_rot, n, T,
     Jf = np.empty((dmax, D))
     Jp = np.empty((dmax, D))
     acc = np.empty(dmax)
+    B = np.empty((max(dmax, np.max(o_int[:, 7]) if o_int.shape[0] else 1), D))
     for o in range(o_int.shape[0]):
         fid, f0, f1, ia, ib, order, dim, rows = o_int[o, 0], o_int[o, 1], o_int[o, 2], o_int[o, 3], \
             o_int[o, 4], o_int[o, 5], o_int[o, 6], o_int[o, 7]
         row0, has_tg, sl0, ns = o_int[o, 8], o_int[o, 9], o_int[o, 10], o_int[o, 11]
         sc0, tg0, c0, nc = o_int[o, 12], o_int[o, 13], o_int[o, 14], o_int[o, 15]
+        diag = o_int[o, 17] != 0
         inv = o_float[o]
         sc = sc_flat[sc0:sc0 + rows * dim].reshape(rows, dim)
         tg = tg_flat[tg0:tg0 + dim]
@@ -447,7 +450,18 @@ def evaluate(R, p, vals, slice_mode, anc, dof_a, dof_o, dof_rot, n, T,
                     at = sj - blk
                     if at < 1:
                         continue
-                    B = (c * inv) * (sc @ (Jfd if blk == 0 else Jpd))  # [rows, D]
+                    Jsrc = Jfd if blk == 0 else Jpd
+                    for a in range(rows):  # B = c / tau^order * scale @ J
+                        if diag:
+                            f = c * inv * sc[a, a]
+                            for d in range(D):
+                                B[a, d] = f * Jsrc[a, d]
+                            continue
+                        for d in range(D):
+                            v = 0.0
+                            for q in range(dim):
+                                v += sc[a, q] * Jsrc[q, d]
+                            B[a, d] = c * inv * v
                     if dense:
                         for a in range(rows):
                             for d in range(n):
@@ -457,6 +471,8 @@ def evaluate(R, p, vals, slice_mode, anc, dof_a, dof_o, dof_rot, n, T,
                     else:
                         for a in range(rows):
                             for d in range(D):
+                                if B[a, d] == 0.0:  # structural zeros (joint features, static frames)
+                                    continue
                                 t_rows[nt] = rbase + a
                                 t_cols[nt] = (at - 1) * n + d if d < n else T * n + d - n
                                 t_vals[nt] = B[a, d]
@@ -464,7 +480,14 @@ def evaluate(R, p, vals, slice_mode, anc, dof_a, dof_o, dof_rot, n, T,
             val = acc[:dim] * inv if order else acc[:dim].copy()
             if has_tg and order:
                 val -= tg
-            r[rbase:rbase + rows] = sc @ val
+            for a in range(rows):
+                if diag:
+                    r[rbase + a] = sc[a, a] * val[a]
+                    continue
+                v = 0.0
+                for q in range(dim):
+                    v += sc[a, q] * val[q]
+                r[rbase + a] = v
     return nt
 
 
@@ -697,3 +720,35 @@ def narrow_phase(p, R, s, a, b, is_capsule, is_box, capsule, half, inflate, belo
         if done[i] and not dist[i] < below[i]:
             pa[i], pb[i], nrm[i] = 0.0, 0.0, 0.0
     return dist, pa, pb, nrm, done
+
+
+@njit(cache=True)
+def banded_normal_matrix(indptr, indices, data, w, n, damping):
+    """J^T diag(w) J + diag(damping) of a CSR Jacobian in LAPACK's upper banded form ab
+    [u + 1, n] (ab[u + i - j, j] = H[i, j], i <= j), or an empty array when the bandwidth u is
+    not below n / 4 (then a sparse factorization is quicker)."""
+    R = indptr.shape[0] - 1
+    u = 0
+    for r in range(R):
+        if indptr[r + 1] > indptr[r]:
+            lo, hi = n, -1
+            for k in range(indptr[r], indptr[r + 1]):
+                lo, hi = min(lo, indices[k]), max(hi, indices[k])
+            u = max(u, hi - lo)
+    if u >= n // 4:
+        return np.zeros((0, n))
+    ab = np.zeros((u + 1, n))
+    for r in range(R):
+        if w[r] == 0.0:
+            continue
+        for k in range(indptr[r], indptr[r + 1]):
+            ck, vk = indices[k], w[r] * data[k]
+            for l in range(indptr[r], indptr[r + 1]):
+                cl = indices[l]
+                if ck < cl or (ck == cl and k == l):
+                    ab[u + ck - cl, cl] += vk * data[l]
+                elif ck == cl and k < l:  # duplicate entries of one column: both cross terms
+                    ab[u, cl] += 2 * vk * data[l]
+    for j in range(n):
+        ab[u, j] += damping[j]
+    return ab

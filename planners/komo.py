@@ -527,7 +527,7 @@ class KOMO:
             c = obj.data.get("cols", np.zeros(0, dtype=int))
             fr = tuple(fr) + (0, 0)
             ints.append([fid, fr[0], fr[1], ia, ib, obj.order, obj.dim, obj.rows, row0, obj.target is not None,
-                         off["sl"], len(s), off["sc"], off["tg"], off["cols"], len(c), n_groups])
+                         off["sl"], len(s), off["sc"], off["tg"], off["cols"], len(c), n_groups, scale.ndim < 2])
             n_groups += len(s) if on_shapes else 0
             floats.append(1.0 / self.tau**obj.order)
             sl.append(s)
@@ -546,7 +546,7 @@ class KOMO:
         def cat(parts, dtype):
             return np.ascontiguousarray(np.concatenate(parts) if parts else np.zeros(0), dtype=dtype)
 
-        arrays = (np.array(ints, dtype=np.int64).reshape(-1, 17), np.array(floats, dtype=float), cat(sl, np.int64),
+        arrays = (np.array(ints, dtype=np.int64).reshape(-1, 18), np.array(floats, dtype=float), cat(sl, np.int64),
                   cat(sc, float), cat(tg, float), cat(cols, np.int64), cat(lo, float), cat(hi, float))
         boxes = [_box_columns(M, mo.pairs) for mo in M.modes]
         pair_arrays = (np.cumsum([0] + [len(mo.pairs) for mo in M.modes]).astype(np.int64),

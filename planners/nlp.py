@@ -123,6 +123,15 @@ def _normal_solve(J, w: np.ndarray, grad: np.ndarray, damping: float | np.ndarra
             return np.linalg.solve(H, -grad)
         except (np.linalg.LinAlgError, ValueError):
             return np.linalg.lstsq(H, -grad, rcond=None)[0]
+    if config.COMPILED and scipy.sparse.isspmatrix_csr(J):  # banded trajectories: the band straight from J
+        ab = kernels.banded_normal_matrix(J.indptr.astype(np.int64), J.indices.astype(np.int64), J.data,
+                                          np.asarray(w, dtype=float), n,
+                                          np.broadcast_to(damping, (n,)).astype(float))
+        if ab.shape[0]:
+            try:
+                return scipy.linalg.solveh_banded(ab, -grad, check_finite=False)
+            except np.linalg.LinAlgError:
+                pass
     H = (J.T.multiply(w) @ J).tocsr() if hasattr(J.T, "multiply") else (J.T @ scipy.sparse.diags(w) @ J)
     H = (H + scipy.sparse.diags(np.broadcast_to(damping, (n,)).astype(float), format="csr")).tocoo()
     upper = H.col >= H.row

@@ -6,7 +6,8 @@
 Per category: feasible count, median and 95th-percentile solve time, and the ratio to rai.
 Every solution we call feasible is checked independently in MuJoCo (the scene's own MJCF):
 no robot penetration beyond 1 mm, joint limits held, and the grasp geometry right.
-Variants: the box grasps again with random box sizes, positions and yaw; once more with two
+One untimed warm-up solve of each kind first (our numba kernels load from their cache, or
+compile, on first use). Variants: the box grasps again with random box sizes, positions and yaw; once more with two
 seeded restarts of our solver after an infeasible solve (rai's helper has none: its row repeats
 the plain solve).
 """
@@ -217,6 +218,10 @@ def main() -> None:
     problems += [dataclasses.replace(p, category="  the same, 2 restarts", restarts=2)
                  for p in problems if p.category == "box grasps, random variants"]
     ry, helper = (None, None) if args.no_rai else load_rai()
+    for p in {p.kind: p for p in problems}.values():  # warm-up, untimed: our kernels load (or compile) on first use
+        solve_ours(p)
+        if ry is not None:
+            solve_rai(ry, helper, p)
     ours: dict[str, Stats] = {}
     rai: dict[str, Stats] = {}
     for p in problems:
