@@ -389,7 +389,7 @@ def pair_jacobians(s, a, b, pa, pb, nrm, slice_mode, anc, dof_a, dof_o, dof_rot)
 @njit(cache=True)
 def evaluate(R, p, vals, slice_mode, anc, dof_a, dof_o, dof_rot, n, T,
              o_int, o_float, sl_flat, sc_flat, tg_flat, cols_flat, lo_flat, hi_flat,
-             n_groups, w_group, w_const, w_dist, w_s, w_a, w_b, w_pa, w_pb, w_n, r, Jd, t_rows, t_cols, t_vals):
+             n_groups, w_s, w_a, w_b, w_group, w_const, w_below, w_dist, w_pa, w_pb, w_n, r, Jd, t_rows, t_cols, t_vals):
     """Residuals of the compiled objectives into r, their Jacobian into Jd (dense [rows, vars])
     or, where Jd has no rows, as triplets; returns the triplet count.
 
@@ -397,13 +397,16 @@ def evaluate(R, p, vals, slice_mode, anc, dof_a, dof_o, dof_rot, n, T,
     first row, has target, slice offset, slice count, scale offset, target offset, cols offset,
     cols count, first shape group, diagonal scale), o_float the 1 / tau^order factor; scales are
     [rows, dim] matrices. Features on shapes (SHAPES: distances and accumulated collisions, order
-    0) read their values from the witness terms w_*: per term its group (the objective's first
-    group plus the slice's position), a constant, the pair distance, slice, shapes, witness points
-    and normal; a group's value is the sum over its terms of (constant - distance)."""
+    0) read their values from the pair queries w_* (``shape_queries``): per query its slice,
+    shapes, group (the objective's first group plus the slice's position), a constant, a bound,
+    the distance, witness points and normal; a group's value is the sum of (constant - distance)
+    over its queries closer than their bound."""
     D = dof_a.shape[1]
     g_phi = np.zeros(n_groups)
     g_J = np.zeros((n_groups, D))
     for k in range(w_group.shape[0]):
+        if not w_dist[k] < w_below[k]:  # apart by at least the margin (collisions): no term
+            continue
         g = w_group[k]
         g_phi[g] += w_const[k] - w_dist[k]
         pj = pair_jacobians(w_s[k:k + 1], w_a[k:k + 1], w_b[k:k + 1], w_pa[k:k + 1], w_pb[k:k + 1], w_n[k:k + 1],
@@ -752,3 +755,55 @@ def banded_normal_matrix(indptr, indices, data, w, n, damping):
     for j in range(n):
         ab[u, j] += damping[j]
     return ab
+
+
+@njit(cache=True)
+def shape_queries(p, R, slice_mode, q_s, q_a, q_b, q_g, q_c, q_below, c_slices, c_ptr, c_g0, c_margin,
+                  radius, pair_ptr, pairs, box_ptr, box_col, box_frame, box_sign, box_half, box_rad,
+                  is_capsule, is_box, capsule, half, inflate):
+    """The pair queries of one evaluation and their closed-form answers: the distance queries
+    q_* (slice, shapes, group, constant, below), then for each accumulated-collisions objective k
+    (slices c_slices[c_ptr[k]:c_ptr[k + 1]], first group c_g0[k]) the candidate pairs closer than
+    its margin by their bounds. Returns (slice, a, b, group, constant, below) of every query and
+    ``narrow_phase``'s (distance, witness a, witness b, normal, done)."""
+    n = q_s.shape[0]
+    idx_all, a_all, b_all, k_all = [np.empty(0, np.int64)], [np.empty(0, np.int64)], [np.empty(0, np.int64)], [0]
+    for k in range(c_ptr.shape[0] - 1):
+        sl = c_slices[c_ptr[k]:c_ptr[k + 1]]
+        idx, a, b = collision_candidates(p, R, sl, slice_mode, c_margin[k], radius, pair_ptr, pairs, box_ptr,
+                                         box_col, box_frame, box_sign, box_half, box_rad)
+        idx_all.append(idx)
+        a_all.append(a)
+        b_all.append(b)
+        k_all.append(k)
+        n += idx.shape[0]
+    s, a, b, g = np.empty(n, np.int64), np.empty(n, np.int64), np.empty(n, np.int64), np.empty(n, np.int64)
+    const, below = np.empty(n), np.empty(n)
+    m = q_s.shape[0]
+    s[:m], a[:m], b[:m], g[:m], const[:m], below[:m] = q_s, q_a, q_b, q_g, q_c, q_below
+    for j in range(1, len(idx_all)):
+        k, idx = k_all[j], idx_all[j]
+        for i in range(idx.shape[0]):
+            s[m], a[m], b[m] = c_slices[c_ptr[k] + idx[i]], a_all[j][i], b_all[j][i]
+            g[m], const[m], below[m] = c_g0[k] + idx[i], c_margin[k], c_margin[k]
+            m += 1
+    d, pa, pb, nrm, done = narrow_phase(p, R, s, a, b, is_capsule, is_box, capsule, half, inflate, below)
+    return s, a, b, g, const, below, d, pa, pb, nrm, done
+
+
+@njit(cache=True)
+def triplets_to_csr(n_rows, rows, cols, vals):
+    """CSR arrays (indptr, indices, data) of (row, column, value) triplets, by a counting sort on
+    rows (duplicates are kept; CSR products sum them)."""
+    indptr = np.zeros(n_rows + 1, np.int64)
+    for r in rows:
+        indptr[r + 1] += 1
+    for i in range(n_rows):
+        indptr[i + 1] += indptr[i]
+    fill = indptr[:-1].copy()
+    indices, data = np.empty(rows.shape[0], np.int64), np.empty(rows.shape[0])
+    for k in range(rows.shape[0]):
+        j = fill[rows[k]]
+        indices[j], data[j] = cols[k], vals[k]
+        fill[rows[k]] += 1
+    return indptr, indices, data

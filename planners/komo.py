@@ -472,28 +472,24 @@ class KOMO:
         if dense:
             return r, Jd
         R = len(r)
-        J = scipy.sparse.coo_matrix((np.concatenate(trip[2]), (np.concatenate(trip[0]), np.concatenate(trip[1]))),
-                                    shape=(R, nv)).tocsr() if trip[0] else scipy.sparse.csr_matrix((R, nv))
-        return r, J
+        if not trip[0]:
+            return r, scipy.sparse.csr_matrix((R, nv))
+        rows, cols, vals = (np.concatenate(t) if len(t) > 1 else t[0] for t in trip)
+        indptr, indices, data = kernels.triplets_to_csr(R, rows.astype(np.int64), cols.astype(np.int64), vals)
+        return r, scipy.sparse.csr_matrix((data, indices, indptr), shape=(R, nv))
 
     def _shape_terms(self, ks, prog: "_Program") -> tuple:
-        """The witness terms of the objectives on shapes (see ``kernels.evaluate``): every distance
-        query, and the pairs of accumulated collisions whose bounds say they may be closer than the
-        margin; coal measures them, and the queried pairs and those that penetrate count."""
+        """The pair queries of the objectives on shapes (``kernels.shape_queries``: distance queries,
+        and collision pairs that may be closer than the margin), answered in closed form where
+        the shapes allow, by coal for the rest."""
         M = ks.model
-        parts = [prog.distance_queries]
-        for s, g0, margin in prog.collisions:
-            idx, a, b = kernels.collision_candidates(ks.p, ks.R, s, M.slice_mode, margin, M.shape_radius,
-                                                     *prog.pair_arrays)
-            if len(idx):
-                parts.append((s[idx], a, b, g0 + idx, np.full(len(idx), margin), np.full(len(idx), margin)))
-        s, a, b, g, const, below = (np.concatenate(x) for x in zip(*parts)) if len(parts) > 1 else parts[0]
-        d, pa, pb, nrm, done = kernels.narrow_phase(ks.p, ks.R, s, a, b, *M.narrow_phase_arrays(), below)
-        if not done.all():  # the pairs without a closed form: coal
+        out = kernels.shape_queries(ks.p, ks.R, M.slice_mode, *prog.distance_queries, *prog.collisions,
+                                    M.shape_radius, *prog.pair_arrays, *M.narrow_phase_arrays())
+        s, a, b, below, d, pa, pb, nrm, done = out[0], out[1], out[2], out[5], out[6], out[7], out[8], out[9], out[10]
+        if not done.all():
             r = np.flatnonzero(~done)
             d[r], pa[r], pb[r], nrm[r] = pair_witnesses(ks, s[r], a[r], b[r], below[r])
-        k = d < below
-        return g[k], const[k], d[k], s[k], a[k], b[k], pa[k], pb[k], nrm[k]
+        return out[:10]
 
     def _program(self) -> "_Program":
         """The objectives as ``kernels.evaluate`` takes them, cached like ``_objective_plan``."""
@@ -516,7 +512,7 @@ class KOMO:
                 continue
             fid, ia, ib = KERNEL_FEATURES[obj.feature] if not on_shapes else (kernels.SHAPES, 0, 0)
             if on_shapes and obj.feature == FS.accumulatedCollisions:
-                collisions.append((s.astype(np.int64), n_groups, obj.data.get("margin", 0.0)))
+                collisions.append((s, n_groups, obj.data.get("margin", 0.0)))
             elif on_shapes:
                 queries.append((s, np.full(len(s), fr[0]), np.full(len(s), fr[1]), n_groups + np.arange(len(s)),
                                 np.zeros(len(s)), np.full(len(s), np.inf)))
@@ -553,6 +549,8 @@ class KOMO:
                        np.ascontiguousarray(np.concatenate([mo.pairs for mo in M.modes]), dtype=np.int64),
                        np.cumsum([0] + [len(bx[0]) for bx in boxes]).astype(np.int64),
                        *(np.ascontiguousarray(np.concatenate([bx[i] for bx in boxes])) for i in range(5)))
+        collisions = (cat([c[0] for c in collisions], np.int64), np.cumsum([0] + [len(c[0]) for c in collisions]),
+                      np.array([c[1] for c in collisions], dtype=np.int64), np.array([c[2] for c in collisions], dtype=float))
         queries = [(np.zeros(0, dtype=np.int64),) * 4 + (np.zeros(0),) * 2] + queries
         distance_queries = tuple(np.concatenate(x).astype(t) for x, t in zip(zip(*queries), [np.int64] * 4 + [float] * 2))
         prog = _Program(arrays, n_triplets, numpy, numpy_row0, row0, collisions, distance_queries, n_groups, pair_arrays)
@@ -627,7 +625,7 @@ class _Program:
     numpy: list[int]  # objectives the kernels leave to features.py (shapes at order > 0)
     row0: list[int]  # their first rows
     rows: int
-    collisions: list  # accumulated collisions: (slices, first group, margin)
+    collisions: tuple  # accumulated collisions: their slices (concatenated), offsets, first groups, margins
     distance_queries: tuple  # every (slice, a, b, group, constant, below) of the distance objectives
     n_groups: int  # their (objective, slice) rows
     pair_arrays: tuple  # collision pairs and their box columns per mode, as kernels.collision_candidates takes them
