@@ -880,7 +880,7 @@ class KinematicModel:
         return self._kernels
 
     def narrow_phase_arrays(self) -> tuple:
-        """Shapes as ``kernels.narrow_phase`` takes them: capsule-like (capsules, spheres and markers
+        """Shapes as ``narrowphase.narrow_phase`` takes them: capsule-like (capsules, spheres and markers
         as capsules of zero length), boxes, capsule (half length, radius), box half extents and the
         sphere-swept radius of rounded shapes."""
         if "_narrow" not in self.__dict__:

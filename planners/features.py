@@ -15,7 +15,7 @@ from typing import Callable
 
 import numpy as np
 
-from planners import config
+from planners import config, narrowphase
 from planners import kernels as K
 from planners.config import KinState, cross, mat_to_quat, pair_distances, skew
 
@@ -253,7 +253,7 @@ def lower_bound_gaps(ks: KinState, s: np.ndarray, pairs: np.ndarray) -> np.ndarr
     a, b = pairs[:, 0], pairs[:, 1]
     if config.COMPILED:
         cols, box, sign, half, rad = _box_columns(M, pairs)
-        return K.sphere_box_gaps(ks.p, ks.R, s, a, b, M.shape_radius, cols, box, sign, half, rad)
+        return narrowphase.sphere_box_gaps(ks.p, ks.R, s, a, b, M.shape_radius, cols, box, sign, half, rad)
     P = ks.p[s]
     diff = P[:, b] - P[:, a]  # b's centre seen from a
     gap = np.sqrt(np.einsum("spi,spi->sp", diff, diff)) - M.shape_radius[a] - M.shape_radius[b]

@@ -1,5 +1,6 @@
-"""Compiled (numba) kernels of the evaluation: forward kinematics, the features without shapes,
-and the bounding-volume gaps of collision pairs.
+"""Compiled (numba) kernels of the evaluation: forward kinematics, every feature (those on
+shapes from the pair queries of ``narrowphase``), the assembly of residuals and Jacobians, and
+the solver's dense Gauss-Newton step and banded normal matrix.
 
 They compute exactly what the numpy code in ``config.py`` and ``features.py`` computes (the
 tests compare them to rounding), one slice at a time in loops instead of batched numpy calls:
@@ -494,62 +495,6 @@ def evaluate(R, p, vals, slice_mode, anc, dof_a, dof_o, dof_rot, n, T,
     return nt
 
 
-@njit(cache=True)
-def _slice_gaps(p, R, si, a, b, radius, box_col, box_frame, box_sign, box_half, box_rad, gap):
-    """gap [P]: lower bounds of the pair distances at slice si (see ``sphere_box_gaps``)."""
-    for k in range(a.shape[0]):
-        d0 = p[si, b[k], 0] - p[si, a[k], 0]
-        d1 = p[si, b[k], 1] - p[si, a[k], 1]
-        d2 = p[si, b[k], 2] - p[si, a[k], 2]
-        gap[k] = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2) - radius[a[k]] - radius[b[k]]
-    for u in range(box_col.shape[0]):
-        k, f, sg = box_col[u], box_frame[u], box_sign[u]
-        d0 = sg * (p[si, b[k], 0] - p[si, a[k], 0])
-        d1 = sg * (p[si, b[k], 1] - p[si, a[k], 1])
-        d2 = sg * (p[si, b[k], 2] - p[si, a[k], 2])
-        out2 = 0.0
-        for j in range(3):
-            loc = d0 * R[si, f, 0, j] + d1 * R[si, f, 1, j] + d2 * R[si, f, 2, j]
-            e = max(abs(loc) - box_half[u, j], 0.0)
-            out2 += e * e
-        gap[k] = max(gap[k], np.sqrt(out2) - box_rad[u])
-
-
-@njit(cache=True)
-def sphere_box_gaps(p, R, s, a, b, radius, box_col, box_frame, box_sign, box_half, box_rad):
-    """Lower bounds [len(s), P] of pair distances (as ``features.lower_bound_gaps``): bounding
-    spheres, refined for a sphere against an oriented box in the pair columns that have a box."""
-    gap = np.empty((s.shape[0], a.shape[0]))
-    for i in range(s.shape[0]):
-        _slice_gaps(p, R, s[i], a, b, radius, box_col, box_frame, box_sign, box_half, box_rad, gap[i])
-    return gap
-
-
-@njit(cache=True)
-def collision_candidates(p, R, slices, slice_mode, margin, radius, pair_ptr, pairs, box_ptr, box_col, box_frame,
-                         box_sign, box_half, box_rad):
-    """(position in ``slices``, shape a, shape b) of the collision pairs whose lower-bound gap is
-    below ``margin``; per mode the pairs pairs[pair_ptr[m]:pair_ptr[m + 1]] and their box columns."""
-    n_out = 0
-    for s in slices:
-        mo = slice_mode[s]
-        n_out += pair_ptr[mo + 1] - pair_ptr[mo]
-    idx, oa, ob = np.empty(n_out, np.int64), np.empty(n_out, np.int64), np.empty(n_out, np.int64)
-    gap = np.empty(pairs.shape[0])
-    n = 0
-    for i in range(slices.shape[0]):
-        mo = slice_mode[slices[i]]
-        p0, p1, b0, b1 = pair_ptr[mo], pair_ptr[mo + 1], box_ptr[mo], box_ptr[mo + 1]
-        a, b = pairs[p0:p1, 0], pairs[p0:p1, 1]
-        _slice_gaps(p, R, slices[i], a, b, radius, box_col[b0:b1], box_frame[b0:b1], box_sign[b0:b1],
-                    box_half[b0:b1], box_rad[b0:b1], gap)
-        for k in range(p1 - p0):
-            if gap[k] < margin:
-                idx[n], oa[n], ob[n] = i, a[k], b[k]
-                n += 1
-    return idx[:n], oa[:n], ob[:n]
-
-
 # --- the solver's inner step (dense problems) -----------------------------------------------
 @njit(cache=True)
 def _row_weight(kind, r, lam, mu):
@@ -599,132 +544,6 @@ def gauss_newton_step(J, r, kinds, lam, mu, x, lo, hi, damping, max_step):
     return step, grad
 
 
-# --- narrow phase: capsules (spheres) and boxes in closed form ------------------------------
-@njit(cache=True)
-def _closest_on_segments(p1, d1, p2, d2):
-    """Parameters (s, t) in [0, 1] of the closest points of segments p1 + s d1 and p2 + t d2
-    (Ericson, Real-Time Collision Detection 5.1.9)."""
-    r = p1 - p2
-    a, e, f = d1 @ d1, d2 @ d2, d2 @ r
-    if a <= 1e-18 and e <= 1e-18:
-        return 0.0, 0.0
-    if a <= 1e-18:
-        return 0.0, min(max(f / e, 0.0), 1.0)
-    c = d1 @ r
-    if e <= 1e-18:
-        return min(max(-c / a, 0.0), 1.0), 0.0
-    b = d1 @ d2
-    den = a * e - b * b
-    s = min(max((b * f - c * e) / den, 0.0), 1.0) if den > 1e-12 * a * e else 0.0
-    t = (b * s + f) / e
-    if t < 0.0:
-        return min(max(-c / a, 0.0), 1.0), 0.0
-    if t > 1.0:
-        return min(max((b - c) / a, 0.0), 1.0), 1.0
-    return s, t
-
-
-@njit(cache=True)
-def _point_box(x, half):
-    """Closest point of the box [-half, half] to x (local coordinates), and its distance."""
-    q = np.empty(3)
-    d2 = 0.0
-    for j in range(3):
-        q[j] = min(max(x[j], -half[j]), half[j])
-        d2 += (x[j] - q[j]) ** 2
-    return q, np.sqrt(d2)
-
-
-@njit(cache=True, inline="always")
-def _box_gap(A, B, t, half):
-    """Distance of the point A + t (B - A) to the box [-half, half]."""
-    d2 = 0.0
-    for j in range(3):
-        x = A[j] + t * (B[j] - A[j])
-        e = max(abs(x) - half[j], 0.0)
-        d2 += e * e
-    return np.sqrt(d2)
-
-
-@njit(cache=True)
-def _segment_box(A, B, half):
-    """min over the segment A-B (box coordinates) of the distance to the box [-half, half]: the
-    distance is convex along the segment, so a golden-section search finds it. Returns (t, d)."""
-    lo, hi = 0.0, 1.0
-    g = 0.6180339887498949
-    t1, t2 = hi - g * (hi - lo), lo + g * (hi - lo)
-    f1, f2 = _box_gap(A, B, t1, half), _box_gap(A, B, t2, half)
-    for _ in range(80):
-        if f1 <= f2:
-            hi, t2, f2 = t2, t1, f1
-            t1 = hi - g * (hi - lo)
-            f1 = _box_gap(A, B, t1, half)
-        else:
-            lo, t1, f1 = t1, t2, f2
-            t2 = lo + g * (hi - lo)
-            f2 = _box_gap(A, B, t2, half)
-    best_t, best = (t1, f1) if f1 <= f2 else (t2, f2)
-    for t in (0.0, 1.0):  # the ends (the search only approaches them)
-        d = _box_gap(A, B, t, half)
-        if d < best:
-            best_t, best = t, d
-    return best_t, best
-
-
-@njit(cache=True)
-def narrow_phase(p, R, s, a, b, is_capsule, is_box, capsule, half, inflate, below):
-    """Signed distances and (where closer than ``below``) witness points and normals from a to b,
-    as ``config.pair_witnesses`` returns them, for the pairs that have a closed form: capsule or
-    sphere against capsule (segments) and against a box or rounded box while they are apart (the
-    segment stays outside the inner box). ``done[i]`` is False for the pairs left to coal
-    (other shapes, intersecting segments, a segment entering a box)."""
-    N = s.shape[0]
-    dist = np.zeros(N)
-    pa, pb, nrm = np.zeros((N, 3)), np.zeros((N, 3)), np.zeros((N, 3))
-    done = np.zeros(N, dtype=np.bool_)
-    for i in range(N):
-        si, fa, fb = s[i], a[i], b[i]
-        if is_capsule[fa] and is_capsule[fb]:
-            da, db = 2 * capsule[fa, 0] * R[si, fa, :, 2], 2 * capsule[fb, 0] * R[si, fb, :, 2]
-            p1, p2 = p[si, fa] - 0.5 * da, p[si, fb] - 0.5 * db
-            u, v = _closest_on_segments(p1, da, p2, db)
-            ca, cb = p1 + u * da, p2 + v * db
-            gap = cb - ca
-            L = np.sqrt(gap @ gap)
-            if L < 1e-9:
-                continue
-            n = gap / L
-            dist[i] = L - capsule[fa, 1] - capsule[fb, 1]
-            pa[i], pb[i], nrm[i] = ca + capsule[fa, 1] * n, cb - capsule[fb, 1] * n, n
-            done[i] = True
-        elif (is_capsule[fa] and is_box[fb]) or (is_box[fa] and is_capsule[fb]):
-            c, bx = (fa, fb) if is_capsule[fa] else (fb, fa)
-            Rb, pbx = R[si, bx], p[si, bx]
-            RbT = np.ascontiguousarray(Rb.T)
-            dc = 2 * capsule[c, 0] * R[si, c, :, 2]
-            A = RbT @ (p[si, c] - 0.5 * dc - pbx)  # the segment in box coordinates
-            B = RbT @ (p[si, c] + 0.5 * dc - pbx)
-            inner = half[bx] - inflate[bx]
-            t, L = _segment_box(A, B, inner)
-            if L < 1e-9:
-                continue
-            x = A + t * (B - A)
-            q = _point_box(x, inner)[0]
-            n_box = Rb @ ((x - q) / L)  # world normal from the box towards the capsule
-            xw, qw = Rb @ x + pbx, Rb @ q + pbx
-            dist[i] = L - capsule[c, 1] - inflate[bx]
-            on_c, on_b = xw - capsule[c, 1] * n_box, qw + inflate[bx] * n_box
-            if c == fa:
-                pa[i], pb[i], nrm[i] = on_c, on_b, -n_box
-            else:
-                pa[i], pb[i], nrm[i] = on_b, on_c, n_box
-            done[i] = True
-    for i in range(N):  # as pair_witnesses: no witness for pairs not closer than below
-        if done[i] and not dist[i] < below[i]:
-            pa[i], pb[i], nrm[i] = 0.0, 0.0, 0.0
-    return dist, pa, pb, nrm, done
-
-
 @njit(cache=True)
 def banded_normal_matrix(indptr, indices, data, w, n, damping):
     """J^T diag(w) J + diag(damping) of a CSR Jacobian in LAPACK's upper banded form ab
@@ -746,49 +565,15 @@ def banded_normal_matrix(indptr, indices, data, w, n, damping):
             continue
         for k in range(indptr[r], indptr[r + 1]):
             ck, vk = indices[k], w[r] * data[k]
-            for l in range(indptr[r], indptr[r + 1]):
-                cl = indices[l]
-                if ck < cl or (ck == cl and k == l):
-                    ab[u + ck - cl, cl] += vk * data[l]
-                elif ck == cl and k < l:  # duplicate entries of one column: both cross terms
-                    ab[u, cl] += 2 * vk * data[l]
+            for q in range(indptr[r], indptr[r + 1]):
+                cq = indices[q]
+                if ck < cq or (ck == cq and k == q):
+                    ab[u + ck - cq, cq] += vk * data[q]
+                elif ck == cq and k < q:  # duplicate entries of one column: both cross terms
+                    ab[u, cq] += 2 * vk * data[q]
     for j in range(n):
         ab[u, j] += damping[j]
     return ab
-
-
-@njit(cache=True)
-def shape_queries(p, R, slice_mode, q_s, q_a, q_b, q_g, q_c, q_below, c_slices, c_ptr, c_g0, c_margin,
-                  radius, pair_ptr, pairs, box_ptr, box_col, box_frame, box_sign, box_half, box_rad,
-                  is_capsule, is_box, capsule, half, inflate):
-    """The pair queries of one evaluation and their closed-form answers: the distance queries
-    q_* (slice, shapes, group, constant, below), then for each accumulated-collisions objective k
-    (slices c_slices[c_ptr[k]:c_ptr[k + 1]], first group c_g0[k]) the candidate pairs closer than
-    its margin by their bounds. Returns (slice, a, b, group, constant, below) of every query and
-    ``narrow_phase``'s (distance, witness a, witness b, normal, done)."""
-    n = q_s.shape[0]
-    idx_all, a_all, b_all, k_all = [np.empty(0, np.int64)], [np.empty(0, np.int64)], [np.empty(0, np.int64)], [0]
-    for k in range(c_ptr.shape[0] - 1):
-        sl = c_slices[c_ptr[k]:c_ptr[k + 1]]
-        idx, a, b = collision_candidates(p, R, sl, slice_mode, c_margin[k], radius, pair_ptr, pairs, box_ptr,
-                                         box_col, box_frame, box_sign, box_half, box_rad)
-        idx_all.append(idx)
-        a_all.append(a)
-        b_all.append(b)
-        k_all.append(k)
-        n += idx.shape[0]
-    s, a, b, g = np.empty(n, np.int64), np.empty(n, np.int64), np.empty(n, np.int64), np.empty(n, np.int64)
-    const, below = np.empty(n), np.empty(n)
-    m = q_s.shape[0]
-    s[:m], a[:m], b[:m], g[:m], const[:m], below[:m] = q_s, q_a, q_b, q_g, q_c, q_below
-    for j in range(1, len(idx_all)):
-        k, idx = k_all[j], idx_all[j]
-        for i in range(idx.shape[0]):
-            s[m], a[m], b[m] = c_slices[c_ptr[k] + idx[i]], a_all[j][i], b_all[j][i]
-            g[m], const[m], below[m] = c_g0[k] + idx[i], c_margin[k], c_margin[k]
-            m += 1
-    d, pa, pb, nrm, done = narrow_phase(p, R, s, a, b, is_capsule, is_box, capsule, half, inflate, below)
-    return s, a, b, g, const, below, d, pa, pb, nrm, done
 
 
 @njit(cache=True)

@@ -16,9 +16,18 @@ from typing import Sequence
 import numpy as np
 import scipy.sparse
 
-from planners import config, kernels
-from planners.config import (JOINT_DOFS, JT, ST, Config, KinematicModel, joint_transform, mat_to_quat,
-                              pair_witnesses, quat_to_mat)
+from planners import config, kernels, narrowphase
+from planners.config import (
+    JOINT_DOFS,
+    JT,
+    ST,
+    Config,
+    KinematicModel,
+    joint_transform,
+    mat_to_quat,
+    pair_witnesses,
+    quat_to_mat,
+)
 from planners.errors import InvalidArgumentError, NoDecisionVariablesError, UnknownNameError
 from planners.features import FEATURES, FS, KERNEL_FEATURES, Ctx, _box_columns
 from planners.nlp import EQ, INEQ, SOS, SolverOptions, SolverReturn, solve
@@ -479,11 +488,11 @@ class KOMO:
         return r, scipy.sparse.csr_matrix((data, indices, indptr), shape=(R, nv))
 
     def _shape_terms(self, ks, prog: "_Program") -> tuple:
-        """The pair queries of the objectives on shapes (``kernels.shape_queries``: distance queries,
+        """The pair queries of the objectives on shapes (``narrowphase.shape_queries``: distance queries,
         and collision pairs that may be closer than the margin), answered in closed form where
         the shapes allow, by coal for the rest."""
         M = ks.model
-        out = kernels.shape_queries(ks.p, ks.R, M.slice_mode, *prog.distance_queries, *prog.collisions,
+        out = narrowphase.shape_queries(ks.p, ks.R, M.slice_mode, *prog.distance_queries, *prog.collisions,
                                     M.shape_radius, *prog.pair_arrays, *M.narrow_phase_arrays())
         s, a, b, below, d, pa, pb, nrm, done = out[0], out[1], out[2], out[5], out[6], out[7], out[8], out[9], out[10]
         if not done.all():
@@ -628,7 +637,7 @@ class _Program:
     collisions: tuple  # accumulated collisions: their slices (concatenated), offsets, first groups, margins
     distance_queries: tuple  # every (slice, a, b, group, constant, below) of the distance objectives
     n_groups: int  # their (objective, slice) rows
-    pair_arrays: tuple  # collision pairs and their box columns per mode, as kernels.collision_candidates takes them
+    pair_arrays: tuple  # collision pairs and their box columns per mode, as narrowphase.collision_candidates takes them
 
 
 def _add_blocks(Jd: np.ndarray | None, trip: tuple[list, list, list], row0: int, shape: tuple[int, int],

@@ -115,9 +115,9 @@ SHAPE_FEATURES = (FS.distance, FS.negDistance, FS.accumulatedCollisions)
 
 
 def test_closed_form_distances_match_coal():
-    """kernels.narrow_phase (capsules, spheres, boxes) against coal on random pairs and poses:
+    """narrowphase.narrow_phase (capsules, spheres, boxes) against coal on random pairs and poses:
     the same signed distances and normals; witness points lie on the shapes' surfaces."""
-    from planners import kernels
+    from planners import narrowphase
     from planners.config import KinematicModel, pair_witnesses
 
     C = C0.copy()
@@ -132,9 +132,43 @@ def test_closed_form_distances_match_coal():
     s, a, b = rng.integers(0, 51, 4000), rng.choice(shapes, 4000), rng.choice(shapes, 4000)
     s, a, b = s[a != b], a[a != b], b[a != b]
     below = np.full(len(s), np.inf)
-    d, pa, pb, n, done = kernels.narrow_phase(ks.p, ks.R, s, a, b, *M.narrow_phase_arrays(), below)
+    d, pa, pb, n, done = narrowphase.narrow_phase(ks.p, ks.R, s, a, b, *M.narrow_phase_arrays(), below)
     assert done.sum() > len(s) / 2 and (d[done] < 0).any() and (d[done] > 0).any()
     d2, _, _, n2 = pair_witnesses(ks, s[done], a[done], b[done], below[done])
     np.testing.assert_allclose(d[done], d2, atol=1e-8)
     np.testing.assert_allclose(n[done][d2 > 1e-4], n2[d2 > 1e-4], atol=1e-5)
     np.testing.assert_allclose(np.einsum("ni,ni->n", pb - pa, n)[done], d[done], atol=1e-9)  # a to b along n
+
+
+def test_box_box_gjk_matches_coal():
+    """GJK on two boxes (narrowphase.box_box_distance) against coal on random poses and sizes:
+    the same distance where they are apart, closest points that far apart, and a fallback (not a
+    wrong answer) where they touch or overlap."""
+    import coal
+
+    from planners import narrowphase
+    from planners.config import quat_to_mat
+
+    rng = np.random.default_rng(1)
+    req = coal.DistanceRequest()
+    req.enable_signed_distance, req.gjk_tolerance = True, 1e-9
+    apart = fallbacks = 0
+    for _ in range(500):
+        ha, hb = rng.uniform(0.005, 0.1, 3), rng.uniform(0.005, 0.1, 3)
+        Ra, Rb = quat_to_mat(rng.normal(size=4)), quat_to_mat(rng.normal(size=4))
+        ca, cb = rng.uniform(-0.15, 0.15, 3), rng.uniform(-0.15, 0.15, 3)
+        d, pa, pb, ok = narrowphase.box_box_distance(Ra, ca, ha, Rb, cb, hb)
+        T1, T2 = coal.Transform3s(), coal.Transform3s()
+        T1.setRotation(Ra), T1.setTranslation(ca), T2.setRotation(Rb), T2.setTranslation(cb)
+        d_coal = coal.distance(coal.Box(*(2 * ha)), T1, coal.Box(*(2 * hb)), T2, req, coal.DistanceResult())
+        if d_coal <= 1e-6:
+            assert not ok or d < 1e-6  # overlapping boxes are never reported apart
+            continue
+        apart += 1
+        if not ok:
+            fallbacks += 1
+            continue
+        assert abs(d - d_coal) < 1e-9
+        assert abs(np.linalg.norm(pb - pa) - d) < 1e-9
+        assert np.all(np.abs(Ra.T @ (pa - ca)) <= ha + 1e-9) and np.all(np.abs(Rb.T @ (pb - cb)) <= hb + 1e-9)
+    assert apart > 300 and fallbacks <= apart // 50

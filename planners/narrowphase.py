@@ -1,0 +1,407 @@
+"""Compiled (numba) distance queries between the shapes of a configuration: lower bounds of
+collision pairs (bounding spheres and boxes), and signed distances with witness points in closed
+form where the shapes allow (capsules and spheres as segments, capsules against boxes, GJK for
+two boxes). What they do not cover (cylinders, meshes, penetrating boxes) is left to coal by
+the callers. Tests compare them to coal.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+
+# --- lower bounds -------------------------------------------------------------------------
+@njit(cache=True)
+def _slice_gaps(p, R, si, a, b, radius, box_col, box_frame, box_sign, box_half, box_rad, gap):
+    """gap [P]: lower bounds of the pair distances at slice si (see ``sphere_box_gaps``)."""
+    for k in range(a.shape[0]):
+        d0 = p[si, b[k], 0] - p[si, a[k], 0]
+        d1 = p[si, b[k], 1] - p[si, a[k], 1]
+        d2 = p[si, b[k], 2] - p[si, a[k], 2]
+        gap[k] = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2) - radius[a[k]] - radius[b[k]]
+    for u in range(box_col.shape[0]):
+        k, f, sg = box_col[u], box_frame[u], box_sign[u]
+        d0 = sg * (p[si, b[k], 0] - p[si, a[k], 0])
+        d1 = sg * (p[si, b[k], 1] - p[si, a[k], 1])
+        d2 = sg * (p[si, b[k], 2] - p[si, a[k], 2])
+        out2 = 0.0
+        for j in range(3):
+            loc = d0 * R[si, f, 0, j] + d1 * R[si, f, 1, j] + d2 * R[si, f, 2, j]
+            e = max(abs(loc) - box_half[u, j], 0.0)
+            out2 += e * e
+        gap[k] = max(gap[k], np.sqrt(out2) - box_rad[u])
+
+
+@njit(cache=True)
+def sphere_box_gaps(p, R, s, a, b, radius, box_col, box_frame, box_sign, box_half, box_rad):
+    """Lower bounds [len(s), P] of pair distances (as ``features.lower_bound_gaps``): bounding
+    spheres, refined for a sphere against an oriented box in the pair columns that have a box."""
+    gap = np.empty((s.shape[0], a.shape[0]))
+    for i in range(s.shape[0]):
+        _slice_gaps(p, R, s[i], a, b, radius, box_col, box_frame, box_sign, box_half, box_rad, gap[i])
+    return gap
+
+
+@njit(cache=True)
+def collision_candidates(p, R, slices, slice_mode, margin, radius, pair_ptr, pairs, box_ptr, box_col, box_frame,
+                         box_sign, box_half, box_rad):
+    """(position in ``slices``, shape a, shape b) of the collision pairs whose lower-bound gap is
+    below ``margin``; per mode the pairs pairs[pair_ptr[m]:pair_ptr[m + 1]] and their box columns."""
+    n_out = 0
+    for s in slices:
+        mo = slice_mode[s]
+        n_out += pair_ptr[mo + 1] - pair_ptr[mo]
+    idx, oa, ob = np.empty(n_out, np.int64), np.empty(n_out, np.int64), np.empty(n_out, np.int64)
+    gap = np.empty(pairs.shape[0])
+    n = 0
+    for i in range(slices.shape[0]):
+        mo = slice_mode[slices[i]]
+        p0, p1, b0, b1 = pair_ptr[mo], pair_ptr[mo + 1], box_ptr[mo], box_ptr[mo + 1]
+        a, b = pairs[p0:p1, 0], pairs[p0:p1, 1]
+        _slice_gaps(p, R, slices[i], a, b, radius, box_col[b0:b1], box_frame[b0:b1], box_sign[b0:b1],
+                    box_half[b0:b1], box_rad[b0:b1], gap)
+        for k in range(p1 - p0):
+            if gap[k] < margin:
+                idx[n], oa[n], ob[n] = i, a[k], b[k]
+                n += 1
+    return idx[:n], oa[:n], ob[:n]
+
+
+# --- GJK on box cores (box against box) -----------------------------------------------------
+@njit(cache=True, inline="always")
+def _box_support(R, c, half, d, out):
+    """The vertex of the box (rotation R, centre c, half extents) furthest along d."""
+    for i in range(3):
+        out[i] = c[i]
+    for j in range(3):
+        sj = half[j] if R[0, j] * d[0] + R[1, j] * d[1] + R[2, j] * d[2] >= 0 else -half[j]
+        for i in range(3):
+            out[i] += sj * R[i, j]
+
+
+@njit(cache=True, inline="always")
+def _set_point(v, a, t, b, u, c, w):
+    """v = t a + u b + w c."""
+    for i in range(3):
+        v[i] = t * a[i] + u * b[i] + w * c[i]
+
+
+@njit(cache=True, error_model="numpy")
+def _closest_on_simplex(W, k, lam, keep, v):
+    """Closest point v to the origin of the simplex W[:k] (k = 1..3 points): its barycentric
+    coordinates into lam and the indices of the points it needs into keep; returns their count."""
+    a = W[0]
+    if k == 1:
+        lam[0], keep[0] = 1.0, 0
+        _set_point(v, a, 1.0, a, 0.0, a, 0.0)
+        return 1
+    b = W[1]
+    if k == 2:
+        ab0, ab1, ab2 = b[0] - a[0], b[1] - a[1], b[2] - a[2]
+        t = -(a[0] * ab0 + a[1] * ab1 + a[2] * ab2) / max(ab0 * ab0 + ab1 * ab1 + ab2 * ab2, 1e-300)
+        if t <= 0:
+            lam[0], keep[0] = 1.0, 0
+            _set_point(v, a, 1.0, b, 0.0, b, 0.0)
+            return 1
+        if t >= 1:
+            lam[0], keep[0] = 1.0, 1
+            _set_point(v, b, 1.0, a, 0.0, a, 0.0)
+            return 1
+        lam[0], lam[1], keep[0], keep[1] = 1 - t, t, 0, 1
+        _set_point(v, a, 1 - t, b, t, b, 0.0)
+        return 2
+    c = W[2]  # triangle: Ericson's closest point on a triangle (regions in this order)
+    d1 = (b[0] - a[0]) * -a[0] + (b[1] - a[1]) * -a[1] + (b[2] - a[2]) * -a[2]
+    d2 = (c[0] - a[0]) * -a[0] + (c[1] - a[1]) * -a[1] + (c[2] - a[2]) * -a[2]
+    if d1 <= 0 and d2 <= 0:
+        lam[0], keep[0] = 1.0, 0
+        _set_point(v, a, 1.0, b, 0.0, c, 0.0)
+        return 1
+    d3 = (b[0] - a[0]) * -b[0] + (b[1] - a[1]) * -b[1] + (b[2] - a[2]) * -b[2]
+    d4 = (c[0] - a[0]) * -b[0] + (c[1] - a[1]) * -b[1] + (c[2] - a[2]) * -b[2]
+    if d3 >= 0 and d4 <= d3:
+        lam[0], keep[0] = 1.0, 1
+        _set_point(v, b, 1.0, a, 0.0, c, 0.0)
+        return 1
+    vc = d1 * d4 - d3 * d2
+    if vc <= 0 and d1 >= 0 and d3 <= 0:
+        t = d1 / (d1 - d3)
+        lam[0], lam[1], keep[0], keep[1] = 1 - t, t, 0, 1
+        _set_point(v, a, 1 - t, b, t, c, 0.0)
+        return 2
+    d5 = (b[0] - a[0]) * -c[0] + (b[1] - a[1]) * -c[1] + (b[2] - a[2]) * -c[2]
+    d6 = (c[0] - a[0]) * -c[0] + (c[1] - a[1]) * -c[1] + (c[2] - a[2]) * -c[2]
+    if d6 >= 0 and d5 <= d6:
+        lam[0], keep[0] = 1.0, 2
+        _set_point(v, c, 1.0, a, 0.0, b, 0.0)
+        return 1
+    vb = d5 * d2 - d1 * d6
+    if vb <= 0 and d2 >= 0 and d6 <= 0:
+        t = d2 / (d2 - d6)
+        lam[0], lam[1], keep[0], keep[1] = 1 - t, t, 0, 2
+        _set_point(v, a, 1 - t, c, t, b, 0.0)
+        return 2
+    va = d3 * d6 - d5 * d4
+    if va <= 0 and (d4 - d3) >= 0 and (d5 - d6) >= 0:
+        t = (d4 - d3) / ((d4 - d3) + (d5 - d6))
+        lam[0], lam[1], keep[0], keep[1] = 1 - t, t, 1, 2
+        _set_point(v, b, 1 - t, c, t, a, 0.0)
+        return 2
+    den = 1.0 / (va + vb + vc)
+    t, u = vb * den, vc * den
+    lam[0], lam[1], lam[2], keep[0], keep[1], keep[2] = 1 - t - u, t, u, 0, 1, 2
+    _set_point(v, a, 1 - t - u, b, t, c, u)
+    return 3
+
+
+@njit(cache=True, inline="always")
+def _face_side(A, B, C, P):
+    """Sign of P's side of the plane through A, B, C: ((B - A) x (C - A)) . (P - A)."""
+    u0, u1, u2 = B[0] - A[0], B[1] - A[1], B[2] - A[2]
+    w0, w1, w2 = C[0] - A[0], C[1] - A[1], C[2] - A[2]
+    n0, n1, n2 = u1 * w2 - u2 * w1, u2 * w0 - u0 * w2, u0 * w1 - u1 * w0
+    return n0 * (P[0] - A[0]) + n1 * (P[1] - A[1]) + n2 * (P[2] - A[2])
+
+
+@njit(cache=True, error_model="numpy")
+def _closest_on_tetrahedron(W, lam, keep, v, F, lf, kf, vf):
+    """Closest point to the origin of the tetrahedron W [4, 3]: -1 when it contains the origin,
+    else as ``_closest_on_simplex`` (scratch F [3, 3], lf, kf, vf)."""
+    zero = np.zeros(3)
+    inside = True
+    best, k_best = np.inf, 0
+    for m in range(4):  # the face opposite vertex m
+        i, j, h = (m + 1) % 4, (m + 2) % 4, (m + 3) % 4
+        if _face_side(W[i], W[j], W[h], zero) * _face_side(W[i], W[j], W[h], W[m]) >= 0:
+            continue  # the origin is on the tetrahedron's side of this face
+        inside = False
+        F[0], F[1], F[2] = W[i], W[j], W[h]
+        k = _closest_on_simplex(F, 3, lf, kf, vf)
+        d2 = vf[0] ** 2 + vf[1] ** 2 + vf[2] ** 2
+        if d2 < best:
+            best, k_best = d2, k
+            v[:] = vf
+            for t in range(k):
+                lam[t] = lf[t]
+                keep[t] = (i, j, h)[kf[t]]
+    if inside:
+        return -1
+    for t in range(1, k_best):  # indices ascending (the compaction below relies on it)
+        u = t
+        while u > 0 and keep[u - 1] > keep[u]:
+            keep[u - 1], keep[u], lam[u - 1], lam[u] = keep[u], keep[u - 1], lam[u], lam[u - 1]
+            u -= 1
+    return k_best
+
+
+@njit(cache=True, error_model="numpy")
+def box_box_distance(Ra, ca, ha, Rb, cb, hb):
+    """Distance between two disjoint boxes by GJK on their Minkowski difference, with the closest
+    points on a and b; ``ok`` False when they touch or overlap (or GJK degenerates): the caller
+    then needs a penetration depth (coal)."""
+    W, Pa, Pb = np.empty((4, 3)), np.empty((4, 3)), np.empty((4, 3))
+    lam, keep, v, sa, sb, w = np.zeros(4), np.zeros(4, np.int64), ca - cb, np.empty(3), np.empty(3), np.empty(3)
+    F, lf, kf, vf = np.empty((3, 3)), np.zeros(3), np.zeros(3, np.int64), np.empty(3)
+    k = 0
+    best = np.inf
+    for _ in range(64):
+        _box_support(Ra, ca, ha, -v, sa)
+        _box_support(Rb, cb, hb, v, sb)
+        vv, vw = 0.0, 0.0
+        for i in range(3):
+            w[i] = sa[i] - sb[i]
+            vv += v[i] * v[i]
+            vw += v[i] * w[i]
+        if k > 0 and vv - vw <= 1e-12 * vv:  # no progress along v: v is the closest point
+            break
+        W[k], Pa[k], Pb[k] = w, sa, sb
+        k += 1
+        k = _closest_on_tetrahedron(W, lam, keep, v, F, lf, kf, vf) if k == 4 else \
+            _closest_on_simplex(W, k, lam, keep, v)
+        if k < 0:
+            return 0.0, sa, sb, False
+        for t in range(k):  # keep the points the closest point needs (keep is ascending)
+            W[t], Pa[t], Pb[t] = W[keep[t]], Pa[keep[t]], Pb[keep[t]]
+        d2 = v[0] ** 2 + v[1] ** 2 + v[2] ** 2
+        if d2 < 1e-20:
+            return 0.0, sa, sb, False
+        if d2 >= best:  # no further decrease
+            break
+        best = d2
+    pa, pb = np.zeros(3), np.zeros(3)
+    for t in range(k):
+        for i in range(3):
+            pa[i] += lam[t] * Pa[t, i]
+            pb[i] += lam[t] * Pb[t, i]
+    d = np.sqrt(v[0] ** 2 + v[1] ** 2 + v[2] ** 2)
+    return d, pa, pb, bool(np.isfinite(d) and np.all(np.isfinite(pa)) and np.all(np.isfinite(pb)))
+
+
+# --- narrow phase: capsules (spheres) and boxes in closed form ------------------------------
+@njit(cache=True)
+def _closest_on_segments(p1, d1, p2, d2):
+    """Parameters (s, t) in [0, 1] of the closest points of segments p1 + s d1 and p2 + t d2
+    (Ericson, Real-Time Collision Detection 5.1.9)."""
+    r = p1 - p2
+    a, e, f = d1 @ d1, d2 @ d2, d2 @ r
+    if a <= 1e-18 and e <= 1e-18:
+        return 0.0, 0.0
+    if a <= 1e-18:
+        return 0.0, min(max(f / e, 0.0), 1.0)
+    c = d1 @ r
+    if e <= 1e-18:
+        return min(max(-c / a, 0.0), 1.0), 0.0
+    b = d1 @ d2
+    den = a * e - b * b
+    s = min(max((b * f - c * e) / den, 0.0), 1.0) if den > 1e-12 * a * e else 0.0
+    t = (b * s + f) / e
+    if t < 0.0:
+        return min(max(-c / a, 0.0), 1.0), 0.0
+    if t > 1.0:
+        return min(max((b - c) / a, 0.0), 1.0), 1.0
+    return s, t
+
+
+@njit(cache=True)
+def _point_box(x, half):
+    """Closest point of the box [-half, half] to x (local coordinates), and its distance."""
+    q = np.empty(3)
+    d2 = 0.0
+    for j in range(3):
+        q[j] = min(max(x[j], -half[j]), half[j])
+        d2 += (x[j] - q[j]) ** 2
+    return q, np.sqrt(d2)
+
+
+@njit(cache=True, inline="always")
+def _box_gap(A, B, t, half):
+    """Distance of the point A + t (B - A) to the box [-half, half]."""
+    d2 = 0.0
+    for j in range(3):
+        x = A[j] + t * (B[j] - A[j])
+        e = max(abs(x) - half[j], 0.0)
+        d2 += e * e
+    return np.sqrt(d2)
+
+
+@njit(cache=True)
+def _segment_box(A, B, half):
+    """min over the segment A-B (box coordinates) of the distance to the box [-half, half]: the
+    distance is convex along the segment, so a golden-section search finds it. Returns (t, d)."""
+    lo, hi = 0.0, 1.0
+    g = 0.6180339887498949
+    t1, t2 = hi - g * (hi - lo), lo + g * (hi - lo)
+    f1, f2 = _box_gap(A, B, t1, half), _box_gap(A, B, t2, half)
+    for _ in range(80):
+        if f1 <= f2:
+            hi, t2, f2 = t2, t1, f1
+            t1 = hi - g * (hi - lo)
+            f1 = _box_gap(A, B, t1, half)
+        else:
+            lo, t1, f1 = t1, t2, f2
+            t2 = lo + g * (hi - lo)
+            f2 = _box_gap(A, B, t2, half)
+    best_t, best = (t1, f1) if f1 <= f2 else (t2, f2)
+    for t in (0.0, 1.0):  # the ends (the search only approaches them)
+        d = _box_gap(A, B, t, half)
+        if d < best:
+            best_t, best = t, d
+    return best_t, best
+
+
+@njit(cache=True)
+def narrow_phase(p, R, s, a, b, is_capsule, is_box, capsule, half, inflate, below):
+    """Signed distances and (where closer than ``below``) witness points and normals from a to b,
+    as ``config.pair_witnesses`` returns them, for the pairs that have a closed form: capsule or
+    sphere against capsule (segments), against a box or rounded box while they are apart (the
+    segment stays outside the inner box), and box against box while apart (GJK). ``done[i]`` is
+    False for the pairs left to coal (other shapes, intersecting cores: penetration depths)."""
+    N = s.shape[0]
+    dist = np.zeros(N)
+    pa, pb, nrm = np.zeros((N, 3)), np.zeros((N, 3)), np.zeros((N, 3))
+    done = np.zeros(N, dtype=np.bool_)
+    for i in range(N):
+        si, fa, fb = s[i], a[i], b[i]
+        if is_capsule[fa] and is_capsule[fb]:
+            da, db = 2 * capsule[fa, 0] * R[si, fa, :, 2], 2 * capsule[fb, 0] * R[si, fb, :, 2]
+            p1, p2 = p[si, fa] - 0.5 * da, p[si, fb] - 0.5 * db
+            u, v = _closest_on_segments(p1, da, p2, db)
+            ca, cb = p1 + u * da, p2 + v * db
+            gap = cb - ca
+            L = np.sqrt(gap @ gap)
+            if L < 1e-9:
+                continue
+            n = gap / L
+            dist[i] = L - capsule[fa, 1] - capsule[fb, 1]
+            pa[i], pb[i], nrm[i] = ca + capsule[fa, 1] * n, cb - capsule[fb, 1] * n, n
+            done[i] = True
+        elif (is_capsule[fa] and is_box[fb]) or (is_box[fa] and is_capsule[fb]):
+            c, bx = (fa, fb) if is_capsule[fa] else (fb, fa)
+            Rb, pbx = R[si, bx], p[si, bx]
+            RbT = np.ascontiguousarray(Rb.T)
+            dc = 2 * capsule[c, 0] * R[si, c, :, 2]
+            A = RbT @ (p[si, c] - 0.5 * dc - pbx)  # the segment in box coordinates
+            B = RbT @ (p[si, c] + 0.5 * dc - pbx)
+            inner = half[bx] - inflate[bx]
+            t, L = _segment_box(A, B, inner)
+            if L < 1e-9:
+                continue
+            x = A + t * (B - A)
+            q = _point_box(x, inner)[0]
+            n_box = Rb @ ((x - q) / L)  # world normal from the box towards the capsule
+            xw, qw = Rb @ x + pbx, Rb @ q + pbx
+            dist[i] = L - capsule[c, 1] - inflate[bx]
+            on_c, on_b = xw - capsule[c, 1] * n_box, qw + inflate[bx] * n_box
+            if c == fa:
+                pa[i], pb[i], nrm[i] = on_c, on_b, -n_box
+            else:
+                pa[i], pb[i], nrm[i] = on_b, on_c, n_box
+            done[i] = True
+        elif is_box[fa] and is_box[fb]:
+            ra, rb = inflate[fa], inflate[fb]
+            L, ca, cb, ok = box_box_distance(R[si, fa], p[si, fa], half[fa] - ra, R[si, fb], p[si, fb], half[fb] - rb)
+            if not ok or L < 1e-9:
+                continue
+            n = (cb - ca) / L
+            dist[i] = L - ra - rb
+            pa[i], pb[i], nrm[i] = ca + ra * n, cb - rb * n, n
+            done[i] = True
+    for i in range(N):  # as pair_witnesses: no witness for pairs not closer than below
+        if done[i] and not dist[i] < below[i]:
+            pa[i], pb[i], nrm[i] = 0.0, 0.0, 0.0
+    return dist, pa, pb, nrm, done
+
+
+@njit(cache=True)
+def shape_queries(p, R, slice_mode, q_s, q_a, q_b, q_g, q_c, q_below, c_slices, c_ptr, c_g0, c_margin,
+                  radius, pair_ptr, pairs, box_ptr, box_col, box_frame, box_sign, box_half, box_rad,
+                  is_capsule, is_box, capsule, half, inflate):
+    """The pair queries of one evaluation and their closed-form answers: the distance queries
+    q_* (slice, shapes, group, constant, below), then for each accumulated-collisions objective k
+    (slices c_slices[c_ptr[k]:c_ptr[k + 1]], first group c_g0[k]) the candidate pairs closer than
+    its margin by their bounds. Returns (slice, a, b, group, constant, below) of every query and
+    ``narrow_phase``'s (distance, witness a, witness b, normal, done)."""
+    n = q_s.shape[0]
+    idx_all, a_all, b_all, k_all = [np.empty(0, np.int64)], [np.empty(0, np.int64)], [np.empty(0, np.int64)], [0]
+    for k in range(c_ptr.shape[0] - 1):
+        sl = c_slices[c_ptr[k]:c_ptr[k + 1]]
+        idx, a, b = collision_candidates(p, R, sl, slice_mode, c_margin[k], radius, pair_ptr, pairs, box_ptr,
+                                         box_col, box_frame, box_sign, box_half, box_rad)
+        idx_all.append(idx)
+        a_all.append(a)
+        b_all.append(b)
+        k_all.append(k)
+        n += idx.shape[0]
+    s, a, b, g = np.empty(n, np.int64), np.empty(n, np.int64), np.empty(n, np.int64), np.empty(n, np.int64)
+    const, below = np.empty(n), np.empty(n)
+    m = q_s.shape[0]
+    s[:m], a[:m], b[:m], g[:m], const[:m], below[:m] = q_s, q_a, q_b, q_g, q_c, q_below
+    for j in range(1, len(idx_all)):
+        k, idx = k_all[j], idx_all[j]
+        for i in range(idx.shape[0]):
+            s[m], a[m], b[m] = c_slices[c_ptr[k] + idx[i]], a_all[j][i], b_all[j][i]
+            g[m], const[m], below[m] = c_g0[k] + idx[i], c_margin[k], c_margin[k]
+            m += 1
+    d, pa, pb, nrm, done = narrow_phase(p, R, s, a, b, is_capsule, is_box, capsule, half, inflate, below)
+    return s, a, b, g, const, below, d, pa, pb, nrm, done
