@@ -18,7 +18,7 @@ from typing import Sequence
 
 import numpy as np
 
-from planners import kernels
+from planners import kernels, narrowphase
 from planners.errors import InvalidArgumentError, UnknownNameError
 
 COMPILED = True  # evaluate with the numba kernels (False: the numpy reference code)
@@ -1069,6 +1069,12 @@ def pair_distances(ks: KinState, s: np.ndarray, a: np.ndarray, b: np.ndarray,
     dist = np.zeros(N)
     pa, pb, nrm = np.zeros((N, 3)), np.zeros((N, 3)), np.zeros((N, 3))
     req, res, T1, T2 = _coal_query()
+    if not with_jacobian and COMPILED:  # distances only (validity checks): closed forms, coal for the rest
+        d, _, _, _, done = narrowphase.narrow_phase(ks.p, ks.R, s, a, b, *M.narrow_phase_arrays(), np.full(N, -np.inf))
+        if not done.all():
+            r = np.flatnonzero(~done)
+            d[r] = pair_witnesses(ks, s[r], a[r], b[r], np.full(len(r), -np.inf))[0]
+        return d, None
     if not with_jacobian:  # distances only (validity checks): no witness points
         caps = M.shape_is_capsule[a] & M.shape_is_capsule[b]
         if caps.sum() >= 24:  # many capsule pairs in closed form (below ~24 the coal loop is quicker)
