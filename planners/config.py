@@ -37,6 +37,8 @@ class ST(Enum):
     marker = 6
     mesh = 7
 
+    __hash__ = object.__hash__  # members are singletons; Enum's name hash is slow in hot lookups
+
 
 class JT(Enum):
     """Joint types (rai's spellings)."""
@@ -53,6 +55,8 @@ class JT(Enum):
     transXYPhi = 9
     free = 10
     quatBall = 11
+
+    __hash__ = object.__hash__
 
 
 SIZE_LENGTHS = {ST.box: (3,), ST.ssBox: (4,), ST.capsule: (2,), ST.cylinder: (2,), ST.ssCylinder: (2, 3),
