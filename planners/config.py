@@ -675,6 +675,8 @@ class _Mode:
     frame_link: np.ndarray  # [F] link of each frame (J_all for the world)
     frame_fix_R: np.ndarray  # [F, 3, 3] fixed transform from the link's post-joint pose to the frame
     frame_fix_p: np.ndarray  # [F, 3]
+    joint_pre: np.ndarray  # [J, 4, 4] the same transforms, homogeneous
+    frame_fix: np.ndarray  # [F, 4, 4]
 
 
 class KinematicModel:
@@ -689,12 +691,31 @@ class KinematicModel:
     def __init__(self, C: Config, n_slices: int, stable: Sequence[str] = (),
                  switches: Sequence[tuple[int, str, str]] = ()) -> None:
         frames = C.frames()
+        switches = sorted(switches, key=lambda s: s[0])
+        # what does not depend on poses and joint values is shared by models of the same structure
+        key = (n_slices, tuple(stable), tuple(switches), frozenset(C.collision_excludes),
+               tuple((d.name, d.parent, d.joint, d.active, d.shape, d.size.tobytes(), d.contact) for d in frames))
+        structure = _STRUCTURES.get(key)
+        if structure is None:
+            self._build_structure(C, frames, n_slices, stable, switches)
+            structure = _STRUCTURES[key] = {k: v for k, v in self.__dict__.items()}
+            if len(_STRUCTURES) > 64:
+                del _STRUCTURES[next(iter(_STRUCTURES))]
+        else:
+            self.__dict__.update(structure)
+        self._set_values(C, frames, switches)
+
+    def _build_structure(self, C: Config, frames: list[FrameData], n_slices: int, stable: Sequence[str],
+                         switches: list[tuple[int, str, str]]) -> None:
+        """Names, DOFs, shapes, the tree's link form and collision pairs of every mode: what
+        depends on the Config's structure only (not on poses or joint values)."""
         self.names = [d.name for d in frames]
         self.index = {n: i for i, n in enumerate(self.names)}
         F = self.F = len(frames)
         stable = [s for s in stable if JOINT_DOFS[C._frame_data(s).joint]]
         active = [d for d in frames if d.active and JOINT_DOFS[d.joint] and d.name not in stable]
         self.active_names = [d.name for d in active]
+        self.stable_names = stable
         dofs: list[tuple[int, str, np.ndarray, int]] = []  # frame, kind, axis, value index
         self.joint_frames: list[tuple[int, JT, np.ndarray]] = []  # frame, type, columns into [q | z]
         col = 0
@@ -710,20 +731,7 @@ class KinematicModel:
         self.D = col
         self.dofs = dofs
         self.dof_rot = np.array([k != "t" for _, k, _, _ in dofs], dtype=bool)
-        self.q0 = np.concatenate([d.q for d in active]) if active else np.zeros(0)
-        self.z0 = np.concatenate([C._frame_data(s).q for s in stable]) if stable else np.zeros(0)
         self.n_slices = n_slices
-
-        # base mode; passive joints are folded into the relative pose
-        joint_of = {k: True for k, _, _ in self.joint_frames}
-        parent = np.array([self.index[d.parent] if d.parent is not None else F for d in frames], dtype=int)
-        rel_R = quat_to_mat(np.stack([d.quat for d in frames])) if F else np.zeros((0, 3, 3))
-        rel_p = np.stack([d.pos for d in frames]) if F else np.zeros((0, 3))
-        for i, d in enumerate(frames):
-            if JOINT_DOFS[d.joint] and i not in joint_of:
-                Rj, pj = joint_transform(d.joint, d.q)
-                rel_p[i] = rel_p[i] + rel_R[i] @ pj
-                rel_R[i] = rel_R[i] @ Rj
         self._compile_groups()
         self.shapes = _collision_shapes(frames)
         self.shape_radius = np.zeros(F)
@@ -739,62 +747,107 @@ class KinematicModel:
             elif frames[i].shape == ST.capsule:
                 self.shape_is_capsule[i] = True
                 self.capsule[i] = frames[i].size[0] / 2, frames[i].size[1]
-        self._link_info = (frames, C.collision_excludes)
-        modes = [self._make_mode(parent, rel_R, rel_p)]
+        # (joint, shape, contact) of every frame: a snapshot, the Config may change later
+        self._link_info = ([(d.joint, d.shape, d.contact) for d in frames], frozenset(C.collision_excludes))
+        parent = np.array([self.index[d.parent] if d.parent is not None else F for d in frames], dtype=int)
+        self.mode_parents = [parent]
         self.slice_mode = np.zeros(n_slices + 1, dtype=int)
-        for t0, par, child in sorted(switches, key=lambda s: s[0]):
-            p2, R2, pp2 = modes[-1].parent.copy(), modes[-1].rel_R.copy(), modes[-1].rel_p.copy()
-            c = self.index[child]
-            p2[c] = self.index[par]
-            R2[c], pp2[c] = np.eye(3), np.zeros(3)
-            modes.append(self._make_mode(p2, R2, pp2))
-            self.slice_mode[t0 + 1:] = len(modes) - 1
-        self.modes = modes
-        self.anc_stack = np.stack([m.anc for m in modes])  # [modes, F, D] which DOFs move each frame
+        for t0, par, child in switches:
+            p2 = self.mode_parents[-1].copy()
+            p2[self.index[child]] = self.index[par]
+            self.mode_parents.append(p2)
+            self.slice_mode[t0 + 1:] = len(self.mode_parents) - 1
+        self.switched = [self.index[child] for _, _, child in switches]  # re-parented with zero transform
+        self.mode_link_order: list[np.ndarray] = []
+        self.mode_order: list[np.ndarray] = []
+        modes = [self._make_mode(mi, np.tile(np.eye(3), (F, 1, 1)), np.zeros((F, 3))) for mi in range(len(self.mode_parents))]
+        self.mode_pairs = [self._collision_pairs(mo) for mo in modes]
+        kind = {"t": kernels.DOF_T, "r": kernels.DOF_R, "v": kernels.DOF_V}
+        self._kernel_structure = (
+            np.array([kind[k] for _, k, _, _ in self.dofs], dtype=np.int64), np.ascontiguousarray(self._dof_axis, dtype=float),
+            self._dof_joint.astype(np.int64), np.array([cols[0] for _, _, cols in self.joint_frames], dtype=np.int64),
+            np.array([len(cols) for _, _, cols in self.joint_frames], dtype=np.int64),
+            np.stack([mo.joint_order for mo in modes]).astype(np.int64), np.stack([mo.joint_link for mo in modes]).astype(np.int64),
+            np.stack([mo.frame_link for mo in modes]).astype(np.int64))
+        self._box_column_cache: dict = {}  # features._box_columns, per pair list (structure: shared)
+        self.anc_stack = np.stack([mo.anc for mo in modes])  # [modes, F, D] which DOFs move each frame
+        self._narrow = self._narrow_phase_arrays(frames)
 
-    def _make_mode(self, parent: np.ndarray, rel_R: np.ndarray, rel_p: np.ndarray) -> _Mode:
+    def _set_values(self, C: Config, frames: list[FrameData], switches: list[tuple[int, str, str]]) -> None:
+        """Joint values and relative poses: the prefix state, and each mode's fixed transforms."""
+        active = [C._frame_data(name) for name in self.active_names]
+        self.q0 = np.concatenate([d.q for d in active]) if active else np.zeros(0)
+        self.z0 = np.concatenate([C._frame_data(s).q for s in self.stable_names]) if self.stable_names else np.zeros(0)
         F = self.F
-        jpos = {k: i for i, (k, _, _) in enumerate(self.joint_frames)}
-        Jn = len(self.joint_frames)
-        depth = np.zeros(Jn, dtype=int)
-        order, seen = [], np.zeros(F, dtype=bool)  # parents first
-        for i in range(F):
-            chain, j = [], i
-            while j != F and not seen[j]:
-                seen[j] = True
-                chain.append(j)
-                j = parent[j]
-            order += chain[::-1]
-        jp = np.full(F, -1, dtype=np.int64)
-        for k, ji in jpos.items():
+        # passive joints are folded into the relative pose
+        joint_of = {k for k, _, _ in self.joint_frames}
+        rel_R = kernels.quats_to_mats(np.array([d.quat for d in frames], dtype=float).reshape(F, 4))
+        rel_p = np.array([d.pos for d in frames], dtype=float).reshape(F, 3)
+        for i, d in enumerate(frames):
+            if d.joint not in (JT.none, JT.rigid) and i not in joint_of:
+                Rj, pj = joint_transform(d.joint, d.q)
+                rel_p[i] = rel_p[i] + rel_R[i] @ pj
+                rel_R[i] = rel_R[i] @ Rj
+        modes = []
+        for mi in range(len(self.mode_parents)):
+            if mi:
+                rel_R, rel_p = rel_R.copy(), rel_p.copy()
+                c = self.switched[mi - 1]
+                rel_R[c], rel_p[c] = np.eye(3), np.zeros(3)
+            mode = self._make_mode(mi, rel_R, rel_p)
+            mode.pairs = self.mode_pairs[mi]
+            modes.append(mode)
+        self.modes = modes
+        s = self._kernel_structure  # kernels.forward's model: the structure with this Config's transforms
+        one = len(modes) == 1
+        self._kernels = s[:7] + (modes[0].joint_pre[None] if one else np.stack([mo.joint_pre for mo in modes]), s[7],
+                                 modes[0].frame_fix[None] if one else np.stack([mo.frame_fix for mo in modes]))
+
+    def _make_mode(self, mi: int, rel_R: np.ndarray, rel_p: np.ndarray) -> _Mode:
+        """Mode mi's link form for these relative poses (the tree's order is structure)."""
+        parent = self.mode_parents[mi]
+        if len(self.mode_link_order) <= mi:  # frames parents first, and the joints' positions
+            F, order, seen = self.F, [], np.zeros(self.F, dtype=bool)
+            for i in range(F):
+                chain, j = [], i
+                while j != F and not seen[j]:
+                    seen[j] = True
+                    chain.append(j)
+                    j = parent[j]
+                order += chain[::-1]
+            self.mode_link_order.append(np.array(order, dtype=np.int64))
+        jp = np.full(self.F, -1, dtype=np.int64)
+        for ji, (k, _, _) in enumerate(self.joint_frames):
             jp[k] = ji
         dof0 = np.array([cols[0] for _, _, cols in self.joint_frames], dtype=np.int64)
         ndof = np.array([len(cols) for _, _, cols in self.joint_frames], dtype=np.int64)
-        frame_link, fix_R, fix_p, pre_R, pre_p, joint_link, anc = kernels.link_form(
-            np.array(order, dtype=np.int64), parent.astype(np.int64), np.ascontiguousarray(rel_R, dtype=float),
+        frame_link, fix_R, fix_p, pre_R, pre_p, joint_link, anc, pre4, fix4 = kernels.link_form(
+            self.mode_link_order[mi], parent.astype(np.int64), np.ascontiguousarray(rel_R, dtype=float),
             np.ascontiguousarray(rel_p, dtype=float), jp, dof0, ndof, self.D)
-        for ji in range(Jn):
-            d, link = 0, joint_link[ji]
-            while link != Jn:
-                d, link = d + 1, joint_link[link]
-            depth[ji] = d
-        mode = _Mode(parent, rel_R, rel_p, anc, np.zeros((0, 2), dtype=int), np.argsort(depth, kind="stable"),
-                     joint_link, pre_R, pre_p, frame_link, fix_R, fix_p)
-        mode.pairs = self._collision_pairs(mode)
-        return mode
+        if len(self.mode_order) <= mi:  # joints parents first
+            Jn = len(self.joint_frames)
+            depth = np.zeros(Jn, dtype=int)
+            for ji in range(Jn):
+                d, link = 0, joint_link[ji]
+                while link != Jn:
+                    d, link = d + 1, joint_link[link]
+                depth[ji] = d
+            self.mode_order.append(np.argsort(depth, kind="stable"))
+        return _Mode(parent, rel_R, rel_p, anc, np.zeros((0, 2), dtype=int), self.mode_order[mi],
+                     joint_link, pre_R, pre_p, frame_link, fix_R, fix_p, pre4, fix4)
 
     def link_of(self, mode: _Mode, i: int) -> int:
         """The nearest ancestor-or-self frame with a joint (DOFs of any kind), or the root."""
-        frames = self._link_info[0]
+        kinds = self._link_info[0]
         j = i
         while True:
-            if JOINT_DOFS[frames[j].joint] or mode.parent[j] == self.F:
+            if kinds[j][0] not in (JT.none, JT.rigid) or mode.parent[j] == self.F:
                 return j
             j = mode.parent[j]
 
     def _collision_pairs(self, mode: _Mode) -> np.ndarray:
-        frames, excludes = self._link_info
-        cand = np.array([i for i in range(self.F) if frames[i].contact != 0 and i in self.shapes], dtype=int)
+        kinds, excludes = self._link_info
+        cand = np.array([i for i in range(self.F) if kinds[i][2] != 0 and i in self.shapes], dtype=int)
         link = np.array([self.link_of(mode, i) for i in cand], dtype=int)
         moving = mode.anc[cand].any(1)
         holders: dict[str, list[int]] = {}  # body name -> shapes (positions in cand) at or below it up to their link
@@ -869,46 +922,27 @@ class KinematicModel:
         return KinState(self, R, p, dof_a, dof_o, vals)
 
     def _kernel_arrays(self) -> tuple:
-        """The model as ``kernels.forward`` takes it (after the values and slice modes), cached."""
-        if "_kernels" not in self.__dict__:
-            kind = {"t": kernels.DOF_T, "r": kernels.DOF_R, "v": kernels.DOF_V}
-            dof_kind = np.array([kind[k] for _, k, _, _ in self.dofs], dtype=np.int64)
-            dof0 = np.array([cols[0] for _, _, cols in self.joint_frames], dtype=np.int64)
-            ndof = np.array([len(cols) for _, _, cols in self.joint_frames], dtype=np.int64)
-            homog = [self._homogeneous(mi) for mi in range(len(self.modes))]
-            self._kernels = (dof_kind, np.ascontiguousarray(self._dof_axis, dtype=float), self._dof_joint.astype(np.int64),
-                             dof0, ndof, np.stack([m.joint_order for m in self.modes]).astype(np.int64),
-                             np.stack([m.joint_link for m in self.modes]).astype(np.int64),
-                             np.stack([h[0] for h in homog]), np.stack([m.frame_link for m in self.modes]).astype(np.int64),
-                             np.stack([h[1] for h in homog]))
+        """The model as ``kernels.forward`` takes it (after the values and slice modes)."""
         return self._kernels
 
     def narrow_phase_arrays(self) -> tuple:
         """Shapes as ``narrowphase.narrow_phase`` takes them: capsule-like (capsules, spheres and markers
         as capsules of zero length), boxes, capsule (half length, radius), box half extents and the
         sphere-swept radius of rounded shapes."""
-        if "_narrow" not in self.__dict__:
-            frames = self._link_info[0]
-            cap, caps = self.shape_is_capsule.copy(), self.capsule.copy()
-            inflate = np.zeros(self.F)
-            for i, sh in self.shapes.items():
-                inflate[i] = sh.inflate
-                if frames[i].shape in (ST.sphere, ST.marker):
-                    cap[i], caps[i] = True, (0.0, sh.radius)
-            self._narrow = (cap, self.shape_is_box, caps, self.shape_half, inflate)
         return self._narrow
+
+    def _narrow_phase_arrays(self, frames: list[FrameData]) -> tuple:
+        cap, caps = self.shape_is_capsule.copy(), self.capsule.copy()
+        inflate = np.zeros(self.F)
+        for i, sh in self.shapes.items():
+            inflate[i] = sh.inflate
+            if frames[i].shape in (ST.sphere, ST.marker):
+                cap[i], caps[i] = True, (0.0, sh.radius)
+        return cap, self.shape_is_box, caps, self.shape_half, inflate
 
     def _homogeneous(self, mi: int) -> tuple[np.ndarray, np.ndarray]:
         """Mode mi's fixed transforms as 4x4 matrices: link -> pre-joint [J], link -> frame [F]."""
-        cache = self.__dict__.setdefault("_homogeneous_cache", {})
-        if mi not in cache:
-            mode = self.modes[mi]
-            pre = np.zeros((len(self.joint_frames), 4, 4))
-            pre[:, :3, :3], pre[:, :3, 3], pre[:, 3, 3] = mode.joint_pre_R, mode.joint_pre_p, 1.0
-            fix = np.zeros((self.F, 4, 4))
-            fix[:, :3, :3], fix[:, :3, 3], fix[:, 3, 3] = mode.frame_fix_R, mode.frame_fix_p, 1.0
-            cache[mi] = pre, fix
-        return cache[mi]
+        return self.modes[mi].joint_pre, self.modes[mi].frame_fix
 
     def _compile_groups(self) -> None:
         groups: dict[JT, list[int]] = {}
@@ -1015,6 +1049,7 @@ def _collision_shapes(frames: list[FrameData]) -> dict[int, _Shape]:
 
 
 _SHAPE_CACHE: dict[tuple, _Shape | None] = {}  # (shape type, size) -> coal geometry (never mutated)
+_STRUCTURES: dict[tuple, dict] = {}  # KinematicModel structures by Config structure (oldest dropped first)
 
 
 def _collision_shape(d: FrameData) -> _Shape | None:

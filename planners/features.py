@@ -275,7 +275,7 @@ def lower_bound_gaps(ks: KinState, s: np.ndarray, pairs: np.ndarray) -> np.ndarr
 def _box_columns(M, pairs: np.ndarray) -> tuple:
     """Pair columns that involve a box, with the box, the sign of the centre difference, the box's
     half extents and the other shape's radius (cached per model and pair list)."""
-    cache = M.__dict__.setdefault("_box_column_cache", {})
+    cache = M._box_column_cache
     key = pairs.tobytes()
     if key not in cache:
         parts = []

@@ -70,6 +70,19 @@ def _rotvec_left_jacobian(v, out):
 
 
 @njit(cache=True)
+def quats_to_mats(Q):
+    """Rotation matrices [N, 3, 3] of quaternions (w, x, y, z) [N, 4], normalized first."""
+    out = np.empty((Q.shape[0], 3, 3))
+    for k in range(Q.shape[0]):
+        n = np.sqrt(Q[k, 0] ** 2 + Q[k, 1] ** 2 + Q[k, 2] ** 2 + Q[k, 3] ** 2)
+        w, x, y, z = Q[k, 0] / n, Q[k, 1] / n, Q[k, 2] / n, Q[k, 3] / n
+        out[k, 0, 0], out[k, 0, 1], out[k, 0, 2] = 1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)
+        out[k, 1, 0], out[k, 1, 1], out[k, 1, 2] = 2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)
+        out[k, 2, 0], out[k, 2, 1], out[k, 2, 2] = 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
+    return out
+
+
+@njit(cache=True)
 def _mat_to_quat(R, q):
     m00, m11, m22 = R[0, 0], R[1, 1], R[2, 2]
     c = np.array([1 + m00 + m11 + m22, 1 + m00 - m11 - m22, 1 - m00 + m11 - m22, 1 - m00 - m11 + m22])
@@ -108,12 +121,14 @@ def link_form(order, parent, rel_R, rel_p, jpos, dof0, ndof, D):
     """Every frame as (link, fixed transform): the link is its nearest joint-frame ancestor-or-self
     (``jpos[f]`` >= 0: its position among the joints; Jn: the world). Frames in ``order`` (parents
     first). Returns frame_link [F], fix_R [F, 3, 3], fix_p [F, 3], per joint its link and the fixed
-    transform from there to its pre-joint pose, and anc [F, D]: which DOFs move each frame."""
+    transform from there to its pre-joint pose, anc [F, D]: which DOFs move each frame, and the
+    fixed transforms as 4x4 matrices (joints [Jn, 4, 4], frames [F, 4, 4])."""
     F, Jn = parent.shape[0], dof0.shape[0]
     frame_link = np.full(F, Jn)
     fix_R, fix_p = np.empty((F, 3, 3)), np.empty((F, 3))
     pre_R, pre_p, joint_link = np.empty((Jn, 3, 3)), np.empty((Jn, 3)), np.full(Jn, Jn)
     anc = np.zeros((F, D), dtype=np.bool_)
+    pre4, fix4 = np.zeros((Jn, 4, 4)), np.zeros((F, 4, 4))
     for i in order:
         par = parent[i]
         if par == F:
@@ -129,7 +144,11 @@ def link_form(order, parent, rel_R, rel_p, jpos, dof0, ndof, D):
             anc[i, dof0[ji]:dof0[ji] + ndof[ji]] = True
         else:
             frame_link[i], fix_R[i], fix_p[i] = link, Rr, pr
-    return frame_link, fix_R, fix_p, pre_R, pre_p, joint_link, anc
+    for f in range(F):
+        fix4[f, :3, :3], fix4[f, :3, 3], fix4[f, 3, 3] = fix_R[f], fix_p[f], 1.0
+    for j in range(Jn):
+        pre4[j, :3, :3], pre4[j, :3, 3], pre4[j, 3, 3] = pre_R[j], pre_p[j], 1.0
+    return frame_link, fix_R, fix_p, pre_R, pre_p, joint_link, anc, pre4, fix4
 
 
 @njit(cache=True)
@@ -397,7 +416,7 @@ def evaluate(R, p, vals, slice_mode, anc, dof_a, dof_o, dof_rot, n, T,
     Per objective o_int holds (feature id, frame 0, frame 1, axis a, axis b, order, dim, rows,
     first row, has target, slice offset, slice count, scale offset, target offset, cols offset,
     cols count, first shape group, diagonal scale), o_float the 1 / tau^order factor; scales are
-    [rows, dim] matrices. Features on shapes (SHAPES: distances and accumulated collisions, order
+    [rows, dim] matrices row by row, or their diagonal. Features on shapes (SHAPES: distances and accumulated collisions, order
     0) read their values from the pair queries w_* (``shape_queries``): per query its slice,
     shapes, group (the objective's first group plus the slice's position), a constant, a bound,
     the distance, witness points and normal; a group's value is the sum of (constant - distance)
@@ -430,7 +449,7 @@ def evaluate(R, p, vals, slice_mode, anc, dof_a, dof_o, dof_rot, n, T,
         sc0, tg0, c0, nc = o_int[o, 12], o_int[o, 13], o_int[o, 14], o_int[o, 15]
         diag = o_int[o, 17] != 0
         inv = o_float[o]
-        sc = sc_flat[sc0:sc0 + rows * dim].reshape(rows, dim)
+        sc = sc_flat[sc0:sc0 + (rows if diag else rows * dim)]  # the diagonal, or the matrix row by row
         tg = tg_flat[tg0:tg0 + dim]
         cols, lo, hi = cols_flat[c0:c0 + nc], lo_flat[c0:c0 + nc], hi_flat[c0:c0 + nc]
         ph, Jfd, Jpd = phi[:dim], Jf[:dim], Jp[:dim]
@@ -457,14 +476,14 @@ def evaluate(R, p, vals, slice_mode, anc, dof_a, dof_o, dof_rot, n, T,
                     Jsrc = Jfd if blk == 0 else Jpd
                     for a in range(rows):  # B = c / tau^order * scale @ J
                         if diag:
-                            f = c * inv * sc[a, a]
+                            f = c * inv * sc[a]
                             for d in range(D):
                                 B[a, d] = f * Jsrc[a, d]
                             continue
                         for d in range(D):
                             v = 0.0
                             for q in range(dim):
-                                v += sc[a, q] * Jsrc[q, d]
+                                v += sc[a * dim + q] * Jsrc[q, d]
                             B[a, d] = c * inv * v
                     if dense:
                         for a in range(rows):
@@ -486,11 +505,11 @@ def evaluate(R, p, vals, slice_mode, anc, dof_a, dof_o, dof_rot, n, T,
                 val -= tg
             for a in range(rows):
                 if diag:
-                    r[rbase + a] = sc[a, a] * val[a]
+                    r[rbase + a] = sc[a] * val[a]
                     continue
                 v = 0.0
                 for q in range(dim):
-                    v += sc[a, q] * val[q]
+                    v += sc[a * dim + q] * val[q]
                 r[rbase + a] = v
     return nt
 

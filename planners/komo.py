@@ -420,14 +420,12 @@ class KOMO:
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """Variable bounds: the active joints' limits in every slice; stable DOFs are unbounded."""
         M = self._compile()
-        lo, hi = [], []
-        for d in self.C.active_joint_frames():
-            if d.name in M.active_names:
-                lim = d.limits if d.limits is not None else np.tile([-np.inf, np.inf], (len(d.q), 1))
-                lo += list(lim[:, 0])
-                hi += list(lim[:, 1])
-        lo, hi = np.array(lo), np.array(hi)
-        lo, hi = np.tile(lo, self.T), np.tile(hi, self.T)
+        lims = [np.zeros((0, 2))]
+        for name in M.active_names:
+            d = self.C._frame_data(name)
+            lims.append(d.limits if d.limits is not None else np.tile([-np.inf, np.inf], (len(d.q), 1)))
+        lim = np.concatenate(lims)
+        lo, hi = np.tile(lim[:, 0], self.T), np.tile(lim[:, 1], self.T)
         if self.fixed_end is not None:
             lo[-M.n:] = hi[-M.n:] = self.fixed_end
         return (np.concatenate([lo, np.full(M.m, -np.inf)]), np.concatenate([hi, np.full(M.m, np.inf)]))
@@ -525,10 +523,7 @@ class KOMO:
             elif on_shapes:
                 queries.append((s, np.full(len(s), fr[0]), np.full(len(s), fr[1]), n_groups + np.arange(len(s)),
                                 np.zeros(len(s)), np.full(len(s), np.inf)))
-            if scale.ndim == 2:
-                scm = scale
-            else:
-                scm = np.diag(np.broadcast_to(scale, (obj.dim,)).astype(float))
+            scm = scale if scale.ndim == 2 else np.broadcast_to(scale, (obj.dim,))  # a matrix, or the diagonal
             c = obj.data.get("cols", np.zeros(0, dtype=int))
             fr = tuple(fr) + (0, 0)
             ints.append([fid, fr[0], fr[1], ia, ib, obj.order, obj.dim, obj.rows, row0, obj.target is not None,
@@ -638,6 +633,7 @@ class _Program:
     distance_queries: tuple  # every (slice, a, b, group, constant, below) of the distance objectives
     n_groups: int  # their (objective, slice) rows
     pair_arrays: tuple  # collision pairs and their box columns per mode, as narrowphase.collision_candidates takes them
+    kinds_bounds: tuple | None = None  # the solver's row kinds and variable bounds, once computed
 
 
 def _add_blocks(Jd: np.ndarray | None, trip: tuple[list, list, list], row0: int, shape: tuple[int, int],
@@ -673,8 +669,10 @@ def _add_blocks(Jd: np.ndarray | None, trip: tuple[list, list, list], row0: int,
 class _Problem:
     def __init__(self, komo: KOMO) -> None:
         self.komo = komo
-        self.kinds = komo.kinds()
-        self.bounds = komo.bounds()
+        prog = komo._program() if config.COMPILED else None
+        if prog is not None and prog.kinds_bounds is None:  # the same until objectives change
+            prog.kinds_bounds = komo.kinds(), komo.bounds()
+        self.kinds, self.bounds = prog.kinds_bounds if prog is not None else (komo.kinds(), komo.bounds())
 
     def evaluate(self, x: np.ndarray):
         return self.komo.evaluate(x)

@@ -149,3 +149,36 @@ def test_capsule_distances_match_coal(C):
     assert (ref < 0).any()  # some pairs penetrate
     np.testing.assert_allclose(d, ref, atol=1e-9)
 
+
+
+def test_models_of_one_structure_share_it_and_nothing_else(C, monkeypatch):
+    """KinematicModel reuses the structure (DOFs, shapes, collision pairs) of an earlier Config of
+    the same structure; poses and joint values are always this Config's, and a structural change
+    (a shape's size, a contact flag) builds anew."""
+    from planners import config
+
+    def build(pos, q, size=(0.06, 0.06, 0.06, 0.005), contact=1):
+        D = C.copy()
+        D.add_frame("box").set_position(pos).set_shape(ST.ssBox, size=list(size)).set_contact(contact)
+        D.set_joint_state(q)
+        return D
+
+    rng = np.random.default_rng(0)
+    lo, hi = C.get_joint_limits()
+    C1, C2 = build([0.1, 0.3, 0.8], rng.uniform(lo, hi)), build([-0.2, 0.4, 0.9], rng.uniform(lo, hi))
+    config._STRUCTURES.clear()
+    M1, M2 = KinematicModel(C1, 3), KinematicModel(C2, 3)
+    assert M2.mode_pairs is M1.mode_pairs  # shared
+    Q = rng.uniform(lo, hi, (4, 7))
+    monkeypatch.setattr(config, "_STRUCTURES", {})  # a fresh build of C2 for reference
+    fresh = KinematicModel(C2, 3)
+    for a, b in ((M2.forward(Q), fresh.forward(Q)), (M2.forward(M2.q0[None]), fresh.forward(fresh.q0[None]))):
+        np.testing.assert_allclose(a.p, b.p, atol=1e-12)
+        np.testing.assert_allclose(a.dof_a, b.dof_a, atol=1e-12)
+    np.testing.assert_allclose(M2.q0, C2.get_joint_state())
+    big = KinematicModel(build([0.1, 0.3, 0.8], C1.get_joint_state(), size=(0.2, 0.06, 0.06, 0.005)), 3)
+    assert big.shape_half[big.index["box"]][0] == pytest.approx(0.1)
+    assert big.mode_pairs is not fresh.mode_pairs
+    off = KinematicModel(build([0.1, 0.3, 0.8], C1.get_joint_state(), contact=0), 3)
+    box = off.index["box"]
+    assert not np.any(off.modes[0].pairs == box) and np.any(M1.modes[0].pairs == box)
