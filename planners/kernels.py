@@ -10,8 +10,16 @@ arithmetic, was the cost. Kernels are compiled on first use and cached on disk.
 
 from __future__ import annotations
 
+import os
+import warnings
+from pathlib import Path
+
 import numpy as np
 from numba import njit
+
+if not os.environ.get("NUMBA_CACHE_DIR") and not any((Path(__file__).parent / "__pycache__").glob("kernels.*.nbi")):
+    warnings.warn("planners: numba compiles the planning kernels on first use (about 45 s on 2 cores); they are "
+                  "cached in planners/__pycache__ for later runs", stacklevel=2)
 
 # feature ids of the compiled evaluation (planners.features.KERNEL_FEATURES maps FS to these)
 POSITION, POSITION_DIFF, POSITION_REL, QUATERNION, QUATERNION_DIFF, QUATERNION_REL, POSE_REL = range(7)
