@@ -17,6 +17,8 @@ from pathlib import Path
 import numpy as np
 from numba import njit
 
+from planners.narrowphase import shape_queries
+
 if not os.environ.get("NUMBA_CACHE_DIR") and not any((Path(__file__).parent / "__pycache__").glob("kernels.*.nbi")):
     warnings.warn("planners: numba compiles the planning kernels on first use (about 45 s on 2 cores); they are "
                   "cached in planners/__pycache__ for later runs", stacklevel=2)
@@ -619,3 +621,35 @@ def triplets_to_csr(n_rows, rows, cols, vals):
         indices[j], data[j] = cols[k], vals[k]
         fill[rows[k]] += 1
     return indptr, indices, data
+
+
+@njit(cache=True)
+def evaluate_at(x, q0, T, n, slice_mode, dof_kind, dof_axis, dof_joint, joint_dof0, joint_ndof, joint_order,
+                joint_link, pre, frame_link, fix, anc, dof_rot,
+                o_int, o_float, sl_flat, sc_flat, tg_flat, cols_flat, lo_flat, hi_flat, n_groups,
+                q_s, q_a, q_b, q_g, q_c, q_below, c_slices, c_ptr, c_g0, c_margin, radius,
+                pair_ptr, pairs, box_ptr, box_col, box_frame, box_sign, box_half, box_rad,
+                is_capsule, is_box, capsule, half, inflate, r, Jd, t_rows, t_cols, t_vals):
+    """One evaluation at the decision variables x: the values of every slice (the prefix q0
+    first), forward kinematics, the pair queries and, where every query has a closed-form
+    answer, all objectives (``evaluate``). Returns the triplet count (-1: some pair queries are
+    left to coal; the caller answers them and calls ``evaluate``), the values, the kinematic state
+    and the pair queries."""
+    D = dof_kind.shape[0]
+    vals = np.empty((T + 1, D))
+    vals[0, :n] = q0
+    for t in range(T):
+        vals[t + 1, :n] = x[t * n:(t + 1) * n]
+    for t in range(T + 1):
+        vals[t, n:] = x[T * n:]
+    R, p, dof_a, dof_o = forward(vals, slice_mode, dof_kind, dof_axis, dof_joint, joint_dof0, joint_ndof,
+                                 joint_order, joint_link, pre, frame_link, fix, True)
+    s, a, b, g, const, below, d, pa, pb, nrm, done = shape_queries(
+        p, R, slice_mode, q_s, q_a, q_b, q_g, q_c, q_below, c_slices, c_ptr, c_g0, c_margin, radius, pair_ptr,
+        pairs, box_ptr, box_col, box_frame, box_sign, box_half, box_rad, is_capsule, is_box, capsule, half, inflate)
+    nt = -1
+    if np.all(done):
+        nt = evaluate(R, p, vals, slice_mode, anc, dof_a, dof_o, dof_rot, n, T, o_int, o_float, sl_flat, sc_flat,
+                      tg_flat, cols_flat, lo_flat, hi_flat, n_groups, s, a, b, g, const, below, d, pa, pb, nrm,
+                      r, Jd, t_rows, t_cols, t_vals)
+    return nt, vals, R, p, dof_a, dof_o, s, a, b, g, const, below, d, pa, pb, nrm, done

@@ -16,13 +16,14 @@ from typing import Sequence
 import numpy as np
 import scipy.sparse
 
-from planners import config, kernels, narrowphase
+from planners import config, kernels
 from planners.config import (
     JOINT_DOFS,
     JT,
     ST,
     Config,
     KinematicModel,
+    KinState,
     joint_transform,
     mat_to_quat,
     pair_witnesses,
@@ -456,14 +457,22 @@ class KOMO:
         nv = T * n + M.m
         dense = nv <= DENSE_MAX_VARS
         trip: tuple[list, list, list] = ([], [], [])
-        if config.COMPILED:  # the kernels evaluate all objectives but those on shapes
+        if config.COMPILED:  # the kernels evaluate all objectives (coal answers the pairs they leave)
             prog = self._program()
-            ks = self._state(x)
             r = np.empty(prog.rows)
             Jd = np.zeros((prog.rows, nv) if dense else (0, nv))
             tr, tc, tv = np.empty(prog.n_triplets, np.int64), np.empty(prog.n_triplets, np.int64), np.empty(prog.n_triplets)
-            nt = kernels.evaluate(ks.R, ks.p, ks.vals, M.slice_mode, M.anc_stack, ks.dof_a, ks.dof_o, M.dof_rot, n, T,
-                                  *prog.arrays, prog.n_groups, *self._shape_terms(ks, prog), r, Jd, tr, tc, tv)
+            out = kernels.evaluate_at(np.ascontiguousarray(x, dtype=float), M.q0, T, n, M.slice_mode, *M._kernel_arrays(),
+                                      M.anc_stack, M.dof_rot, *prog.arrays, prog.n_groups, *prog.distance_queries,
+                                      *prog.collisions, M.shape_radius, *prog.pair_arrays, *M.narrow_phase_arrays(),
+                                      r, Jd, tr, tc, tv)
+            nt, ks = out[0], KinState(M, out[2], out[3], out[4], out[5], out[1])
+            if nt < 0:
+                s, a, b, below, d, pa, pb, nrm, done = (out[i] for i in (6, 7, 8, 11, 12, 13, 14, 15, 16))
+                q = np.flatnonzero(~done)
+                d[q], pa[q], pb[q], nrm[q] = pair_witnesses(ks, s[q], a[q], b[q], below[q])
+                nt = kernels.evaluate(ks.R, ks.p, ks.vals, M.slice_mode, M.anc_stack, ks.dof_a, ks.dof_o, M.dof_rot,
+                                      n, T, *prog.arrays, prog.n_groups, *out[6:16], r, Jd, tr, tc, tv)
             for lst, a in zip(trip, (tr, tc, tv)):
                 lst.append(a[:nt])
             rest = zip(prog.row0, self._evaluate_objectives(x, ks, prog.numpy)) if prog.numpy else ()
@@ -484,19 +493,6 @@ class KOMO:
         rows, cols, vals = (np.concatenate(t) if len(t) > 1 else t[0] for t in trip)
         indptr, indices, data = kernels.triplets_to_csr(R, rows.astype(np.int64), cols.astype(np.int64), vals)
         return r, scipy.sparse.csr_matrix((data, indices, indptr), shape=(R, nv))
-
-    def _shape_terms(self, ks, prog: "_Program") -> tuple:
-        """The pair queries of the objectives on shapes (``narrowphase.shape_queries``: distance queries,
-        and collision pairs that may be closer than the margin), answered in closed form where
-        the shapes allow, by coal for the rest."""
-        M = ks.model
-        out = narrowphase.shape_queries(ks.p, ks.R, M.slice_mode, *prog.distance_queries, *prog.collisions,
-                                    M.shape_radius, *prog.pair_arrays, *M.narrow_phase_arrays())
-        s, a, b, below, d, pa, pb, nrm, done = out[0], out[1], out[2], out[5], out[6], out[7], out[8], out[9], out[10]
-        if not done.all():
-            r = np.flatnonzero(~done)
-            d[r], pa[r], pb[r], nrm[r] = pair_witnesses(ks, s[r], a[r], b[r], below[r])
-        return out[:10]
 
     def _program(self) -> "_Program":
         """The objectives as ``kernels.evaluate`` takes them, cached like ``_objective_plan``."""
@@ -632,7 +628,7 @@ class _Program:
     collisions: tuple  # accumulated collisions: their slices (concatenated), offsets, first groups, margins
     distance_queries: tuple  # every (slice, a, b, group, constant, below) of the distance objectives
     n_groups: int  # their (objective, slice) rows
-    pair_arrays: tuple  # collision pairs and their box columns per mode, as narrowphase.collision_candidates takes them
+    pair_arrays: tuple  # collision pairs and their box columns per mode, as narrowphase.shape_queries takes them
     kinds_bounds: tuple | None = None  # the solver's row kinds and variable bounds, once computed
 
 

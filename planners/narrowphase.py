@@ -43,31 +43,6 @@ def sphere_box_gaps(p, R, s, a, b, radius, box_col, box_frame, box_sign, box_hal
     return gap
 
 
-@njit(cache=True)
-def collision_candidates(p, R, slices, slice_mode, margin, radius, pair_ptr, pairs, box_ptr, box_col, box_frame,
-                         box_sign, box_half, box_rad):
-    """(position in ``slices``, shape a, shape b) of the collision pairs whose lower-bound gap is
-    below ``margin``; per mode the pairs pairs[pair_ptr[m]:pair_ptr[m + 1]] and their box columns."""
-    n_out = 0
-    for s in slices:
-        mo = slice_mode[s]
-        n_out += pair_ptr[mo + 1] - pair_ptr[mo]
-    idx, oa, ob = np.empty(n_out, np.int64), np.empty(n_out, np.int64), np.empty(n_out, np.int64)
-    gap = np.empty(pairs.shape[0])
-    n = 0
-    for i in range(slices.shape[0]):
-        mo = slice_mode[slices[i]]
-        p0, p1, b0, b1 = pair_ptr[mo], pair_ptr[mo + 1], box_ptr[mo], box_ptr[mo + 1]
-        a, b = pairs[p0:p1, 0], pairs[p0:p1, 1]
-        _slice_gaps(p, R, slices[i], a, b, radius, box_col[b0:b1], box_frame[b0:b1], box_sign[b0:b1],
-                    box_half[b0:b1], box_rad[b0:b1], gap)
-        for k in range(p1 - p0):
-            if gap[k] < margin:
-                idx[n], oa[n], ob[n] = i, a[k], b[k]
-                n += 1
-    return idx[:n], oa[:n], ob[:n]
-
-
 # --- GJK on box cores (box against box) -----------------------------------------------------
 @njit(cache=True, inline="always")
 def _box_support(R, c, half, d, out):
@@ -382,26 +357,26 @@ def shape_queries(p, R, slice_mode, q_s, q_a, q_b, q_g, q_c, q_below, c_slices, 
     (slices c_slices[c_ptr[k]:c_ptr[k + 1]], first group c_g0[k]) the candidate pairs closer than
     its margin by their bounds. Returns (slice, a, b, group, constant, below) of every query and
     ``narrow_phase``'s (distance, witness a, witness b, normal, done)."""
-    n = q_s.shape[0]
-    idx_all, a_all, b_all, k_all = [np.empty(0, np.int64)], [np.empty(0, np.int64)], [np.empty(0, np.int64)], [0]
-    for k in range(c_ptr.shape[0] - 1):
-        sl = c_slices[c_ptr[k]:c_ptr[k + 1]]
-        idx, a, b = collision_candidates(p, R, sl, slice_mode, c_margin[k], radius, pair_ptr, pairs, box_ptr,
-                                         box_col, box_frame, box_sign, box_half, box_rad)
-        idx_all.append(idx)
-        a_all.append(a)
-        b_all.append(b)
-        k_all.append(k)
-        n += idx.shape[0]
+    m = q_s.shape[0]
+    n = m  # an upper bound: every pair of every slice of every collision objective
+    for s in c_slices:
+        n += pair_ptr[slice_mode[s] + 1] - pair_ptr[slice_mode[s]]
     s, a, b, g = np.empty(n, np.int64), np.empty(n, np.int64), np.empty(n, np.int64), np.empty(n, np.int64)
     const, below = np.empty(n), np.empty(n)
-    m = q_s.shape[0]
     s[:m], a[:m], b[:m], g[:m], const[:m], below[:m] = q_s, q_a, q_b, q_g, q_c, q_below
-    for j in range(1, len(idx_all)):
-        k, idx = k_all[j], idx_all[j]
-        for i in range(idx.shape[0]):
-            s[m], a[m], b[m] = c_slices[c_ptr[k] + idx[i]], a_all[j][i], b_all[j][i]
-            g[m], const[m], below[m] = c_g0[k] + idx[i], c_margin[k], c_margin[k]
-            m += 1
+    gap = np.empty(pairs.shape[0])
+    for k in range(c_ptr.shape[0] - 1):
+        for i in range(c_ptr[k + 1] - c_ptr[k]):
+            si = c_slices[c_ptr[k] + i]
+            mo = slice_mode[si]
+            p0, p1, b0, b1 = pair_ptr[mo], pair_ptr[mo + 1], box_ptr[mo], box_ptr[mo + 1]
+            _slice_gaps(p, R, si, pairs[p0:p1, 0], pairs[p0:p1, 1], radius, box_col[b0:b1], box_frame[b0:b1],
+                        box_sign[b0:b1], box_half[b0:b1], box_rad[b0:b1], gap)
+            for j in range(p1 - p0):
+                if gap[j] < c_margin[k]:
+                    s[m], a[m], b[m] = si, pairs[p0 + j, 0], pairs[p0 + j, 1]
+                    g[m], const[m], below[m] = c_g0[k] + i, c_margin[k], c_margin[k]
+                    m += 1
+    s, a, b, g, const, below = s[:m], a[:m], b[:m], g[:m], const[:m], below[:m]
     d, pa, pb, nrm, done = narrow_phase(p, R, s, a, b, is_capsule, is_box, capsule, half, inflate, below)
     return s, a, b, g, const, below, d, pa, pb, nrm, done
