@@ -770,6 +770,14 @@ class KinematicModel:
             np.stack([mo.joint_order for mo in modes]).astype(np.int64), np.stack([mo.joint_link for mo in modes]).astype(np.int64),
             np.stack([mo.frame_link for mo in modes]).astype(np.int64))
         self._box_column_cache: dict = {}  # features._box_columns, per pair list (structure: shared)
+        from planners.features import _box_columns  # features imports this module
+
+        boxes = [_box_columns(self, pairs) for pairs in self.mode_pairs]
+        self.pair_arrays = (  # every mode's collision pairs and box columns, as narrowphase.shape_queries takes them
+            np.cumsum([0] + [len(pairs) for pairs in self.mode_pairs]).astype(np.int64),
+            np.ascontiguousarray(np.concatenate(self.mode_pairs), dtype=np.int64),
+            np.cumsum([0] + [len(bx[0]) for bx in boxes]).astype(np.int64),
+            *(np.ascontiguousarray(np.concatenate([bx[i] for bx in boxes])) for i in range(5)))
         self.anc_stack = np.stack([mo.anc for mo in modes])  # [modes, F, D] which DOFs move each frame
         self._narrow = self._narrow_phase_arrays(frames)
 

@@ -54,6 +54,8 @@ class FS(Enum):
     planarMotion = "planarMotion"
     cameraLookAt = "cameraLookAt"
 
+    __hash__ = object.__hash__  # members are singletons; Enum's name hash is slow in hot lookups
+
 
 AXES = {"X": 0, "Y": 1, "Z": 2}
 Blocks = list[tuple[int, np.ndarray]]

@@ -30,7 +30,7 @@ from planners.config import (
     quat_to_mat,
 )
 from planners.errors import InvalidArgumentError, NoDecisionVariablesError, UnknownNameError
-from planners.features import FEATURES, FS, KERNEL_FEATURES, Ctx, _box_columns
+from planners.features import FEATURES, FS, KERNEL_FEATURES, Ctx
 from planners.nlp import EQ, INEQ, SOS, SolverOptions, SolverReturn, solve
 
 DENSE_MAX_VARS = 160  # above this many variables the Jacobian is assembled sparse
@@ -42,6 +42,8 @@ class OT(Enum):
     eq = EQ
     ineq = INEQ
     sos = SOS
+
+    __hash__ = object.__hash__  # members are singletons; Enum's name hash is slow in hot lookups
 
 
 @dataclass
@@ -395,6 +397,12 @@ class KOMO:
             out.append((phi, blocks))
         return out
 
+    def _frame_indices(self, obj: Objective, M: KinematicModel) -> tuple[int, ...]:
+        """The model's indices of an objective's frames (qItself names joints: zeros)."""
+        if obj.feature == FS.qItself:
+            return (0,) * len(obj.frames)
+        return tuple(M.index[self.C._joint_aliases.get(f, f)] for f in obj.frames)
+
     def _objective_plan(self) -> list:
         """Per objective, what its evaluation needs that does not depend on x (feature function,
         frame indices, the shifted slices of each finite-difference term and their memo keys,
@@ -406,8 +414,7 @@ class KOMO:
             return cached[1]
         plan = []
         for obj in self.objectives:
-            fr = tuple(M.index[self.C._joint_aliases.get(f, f)] if obj.feature not in (FS.qItself,) else 0
-                       for f in obj.frames)
+            fr = self._frame_indices(obj, M)
             s = self._eval_slices(obj) + 1
             terms = []
             if len(s):
@@ -505,7 +512,8 @@ class KOMO:
         numpy, numpy_row0, collisions, queries = [], [], [], []
         row0 = n_triplets = n_groups = 0
         off = dict(sl=0, sc=0, tg=0, cols=0)
-        for i, (obj, _, fr, _, scale) in enumerate(self._objective_plan()):
+        for i, obj in enumerate(self.objectives):
+            fr, scale = self._frame_indices(obj, M), obj.scale
             s = self._eval_slices(obj) + 1
             on_shapes = FEATURES[obj.feature].needs_shapes or obj.feature == FS.accumulatedCollisions
             if obj.feature not in KERNEL_FEATURES and not (on_shapes and obj.order == 0):
@@ -519,7 +527,7 @@ class KOMO:
             elif on_shapes:
                 queries.append((s, np.full(len(s), fr[0]), np.full(len(s), fr[1]), n_groups + np.arange(len(s)),
                                 np.zeros(len(s)), np.full(len(s), np.inf)))
-            scm = scale if scale.ndim == 2 else np.broadcast_to(scale, (obj.dim,))  # a matrix, or the diagonal
+            scm = scale if scale.ndim == 2 or scale.size == obj.dim else np.full(obj.dim, scale[0])  # or the diagonal
             c = obj.data.get("cols", np.zeros(0, dtype=int))
             fr = tuple(fr) + (0, 0)
             ints.append([fid, fr[0], fr[1], ia, ib, obj.order, obj.dim, obj.rows, row0, obj.target is not None,
@@ -544,16 +552,12 @@ class KOMO:
 
         arrays = (np.array(ints, dtype=np.int64).reshape(-1, 18), np.array(floats, dtype=float), cat(sl, np.int64),
                   cat(sc, float), cat(tg, float), cat(cols, np.int64), cat(lo, float), cat(hi, float))
-        boxes = [_box_columns(M, mo.pairs) for mo in M.modes]
-        pair_arrays = (np.cumsum([0] + [len(mo.pairs) for mo in M.modes]).astype(np.int64),
-                       np.ascontiguousarray(np.concatenate([mo.pairs for mo in M.modes]), dtype=np.int64),
-                       np.cumsum([0] + [len(bx[0]) for bx in boxes]).astype(np.int64),
-                       *(np.ascontiguousarray(np.concatenate([bx[i] for bx in boxes])) for i in range(5)))
         collisions = (cat([c[0] for c in collisions], np.int64), np.cumsum([0] + [len(c[0]) for c in collisions]),
                       np.array([c[1] for c in collisions], dtype=np.int64), np.array([c[2] for c in collisions], dtype=float))
         queries = [(np.zeros(0, dtype=np.int64),) * 4 + (np.zeros(0),) * 2] + queries
         distance_queries = tuple(np.concatenate(x).astype(t) for x, t in zip(zip(*queries), [np.int64] * 4 + [float] * 2))
-        prog = _Program(arrays, n_triplets, numpy, numpy_row0, row0, collisions, distance_queries, n_groups, pair_arrays)
+        prog = _Program(arrays, n_triplets, numpy, numpy_row0, row0, collisions, distance_queries, n_groups,
+                        M.pair_arrays)
         M._program = (key, prog)
         return prog
 
