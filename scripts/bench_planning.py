@@ -1,9 +1,10 @@
 #!/usr/bin/env python
 """The seed's planning problems solved by us and, when `robotic` is installed, by rai in the same run.
 
-    python scripts/bench_planning.py [--seed 0] [--variants 20] [--no-rai]
+    python scripts/bench_planning.py [--seed 0] [--variants 20] [--repeats 3] [--no-rai]
 
-Per category: feasible count, median and 95th-percentile solve time, and the ratio to rai.
+Per category: feasible count, median and 95th-percentile solve time, and the ratio to rai; a
+problem's time is the quickest of --repeats solves from scratch (the same for rai).
 Every solution we call feasible is checked independently in MuJoCo (the scene's own MJCF):
 no robot penetration beyond 1 mm, joint limits held, and the grasp geometry right.
 One untimed warm-up solve of each kind first (our numba kernels load from their cache, or
@@ -213,6 +214,8 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--variants", type=int, default=20)
     ap.add_argument("--no-rai", action="store_true")
+    ap.add_argument("--repeats", type=int, default=3, help="solve each problem this often (each anew), keep the "
+                    "quickest time (this machine's speed swings); feasibility is the first solve's")
     args = ap.parse_args()
     problems = seed_problems(np.random.default_rng(args.seed), args.variants)
     problems += [dataclasses.replace(p, category="  the same, 2 restarts", restarts=2)
@@ -227,6 +230,7 @@ def main() -> None:
     for p in problems:
         s = ours.setdefault(p.category, Stats())
         ok, dt, reason = solve_ours(p)
+        dt = min([dt] + [solve_ours(p)[1] for _ in range(args.repeats - 1)])
         s.total += 1
         s.feasible += ok
         s.times.append(dt)
@@ -235,6 +239,7 @@ def main() -> None:
         if ry is not None:
             r = rai.setdefault(p.category, Stats())
             ok, dt = solve_rai(ry, helper, p)
+            dt = min([dt] + [solve_rai(ry, helper, p)[1] for _ in range(args.repeats - 1)])
             r.total += 1
             r.feasible += ok
             r.times.append(dt)
