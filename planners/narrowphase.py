@@ -56,77 +56,67 @@ def _box_support(R, c, half, d, out):
 
 
 @njit(cache=True, inline="always")
-def _set_point(v, a, t, b, u, c, w):
-    """v = t a + u b + w c."""
-    for i in range(3):
-        v[i] = t * a[i] + u * b[i] + w * c[i]
+def _vertex(W, i, lam, keep, v):
+    """The closest point is vertex i of the simplex."""
+    lam[0], keep[0] = 1.0, i
+    for k in range(3):
+        v[k] = W[i, k]
+    return 1
+
+
+@njit(cache=True, inline="always")
+def _edge(W, i, j, t, lam, keep, v):
+    """The closest point is (1 - t) W[i] + t W[j] (i < j)."""
+    lam[0], lam[1], keep[0], keep[1] = 1 - t, t, i, j
+    for k in range(3):
+        v[k] = (1 - t) * W[i, k] + t * W[j, k]
+    return 2
+
+
+@njit(cache=True, inline="always")
+def _dot_to_origin(W, i, j, k):
+    """(W[j] - W[i]) . (origin - W[k])."""
+    return -((W[j, 0] - W[i, 0]) * W[k, 0] + (W[j, 1] - W[i, 1]) * W[k, 1] + (W[j, 2] - W[i, 2]) * W[k, 2])
 
 
 @njit(cache=True, error_model="numpy")
 def _closest_on_simplex(W, k, lam, keep, v):
     """Closest point v to the origin of the simplex W[:k] (k = 1..3 points): its barycentric
     coordinates into lam and the indices of the points it needs into keep; returns their count."""
-    a = W[0]
     if k == 1:
-        lam[0], keep[0] = 1.0, 0
-        _set_point(v, a, 1.0, a, 0.0, a, 0.0)
-        return 1
-    b = W[1]
+        return _vertex(W, 0, lam, keep, v)
     if k == 2:
-        ab0, ab1, ab2 = b[0] - a[0], b[1] - a[1], b[2] - a[2]
-        t = -(a[0] * ab0 + a[1] * ab1 + a[2] * ab2) / max(ab0 * ab0 + ab1 * ab1 + ab2 * ab2, 1e-300)
+        ab2 = (W[1, 0] - W[0, 0]) ** 2 + (W[1, 1] - W[0, 1]) ** 2 + (W[1, 2] - W[0, 2]) ** 2
+        t = _dot_to_origin(W, 0, 1, 0) / max(ab2, 1e-300)
         if t <= 0:
-            lam[0], keep[0] = 1.0, 0
-            _set_point(v, a, 1.0, b, 0.0, b, 0.0)
-            return 1
+            return _vertex(W, 0, lam, keep, v)
         if t >= 1:
-            lam[0], keep[0] = 1.0, 1
-            _set_point(v, b, 1.0, a, 0.0, a, 0.0)
-            return 1
-        lam[0], lam[1], keep[0], keep[1] = 1 - t, t, 0, 1
-        _set_point(v, a, 1 - t, b, t, b, 0.0)
-        return 2
-    c = W[2]  # triangle: Ericson's closest point on a triangle (regions in this order)
-    d1 = (b[0] - a[0]) * -a[0] + (b[1] - a[1]) * -a[1] + (b[2] - a[2]) * -a[2]
-    d2 = (c[0] - a[0]) * -a[0] + (c[1] - a[1]) * -a[1] + (c[2] - a[2]) * -a[2]
+            return _vertex(W, 1, lam, keep, v)
+        return _edge(W, 0, 1, t, lam, keep, v)
+    # a triangle: Ericson's closest point on a triangle, its Voronoi regions in this order
+    d1, d2 = _dot_to_origin(W, 0, 1, 0), _dot_to_origin(W, 0, 2, 0)
     if d1 <= 0 and d2 <= 0:
-        lam[0], keep[0] = 1.0, 0
-        _set_point(v, a, 1.0, b, 0.0, c, 0.0)
-        return 1
-    d3 = (b[0] - a[0]) * -b[0] + (b[1] - a[1]) * -b[1] + (b[2] - a[2]) * -b[2]
-    d4 = (c[0] - a[0]) * -b[0] + (c[1] - a[1]) * -b[1] + (c[2] - a[2]) * -b[2]
+        return _vertex(W, 0, lam, keep, v)
+    d3, d4 = _dot_to_origin(W, 0, 1, 1), _dot_to_origin(W, 0, 2, 1)
     if d3 >= 0 and d4 <= d3:
-        lam[0], keep[0] = 1.0, 1
-        _set_point(v, b, 1.0, a, 0.0, c, 0.0)
-        return 1
+        return _vertex(W, 1, lam, keep, v)
     vc = d1 * d4 - d3 * d2
     if vc <= 0 and d1 >= 0 and d3 <= 0:
-        t = d1 / (d1 - d3)
-        lam[0], lam[1], keep[0], keep[1] = 1 - t, t, 0, 1
-        _set_point(v, a, 1 - t, b, t, c, 0.0)
-        return 2
-    d5 = (b[0] - a[0]) * -c[0] + (b[1] - a[1]) * -c[1] + (b[2] - a[2]) * -c[2]
-    d6 = (c[0] - a[0]) * -c[0] + (c[1] - a[1]) * -c[1] + (c[2] - a[2]) * -c[2]
+        return _edge(W, 0, 1, d1 / (d1 - d3), lam, keep, v)
+    d5, d6 = _dot_to_origin(W, 0, 1, 2), _dot_to_origin(W, 0, 2, 2)
     if d6 >= 0 and d5 <= d6:
-        lam[0], keep[0] = 1.0, 2
-        _set_point(v, c, 1.0, a, 0.0, b, 0.0)
-        return 1
+        return _vertex(W, 2, lam, keep, v)
     vb = d5 * d2 - d1 * d6
     if vb <= 0 and d2 >= 0 and d6 <= 0:
-        t = d2 / (d2 - d6)
-        lam[0], lam[1], keep[0], keep[1] = 1 - t, t, 0, 2
-        _set_point(v, a, 1 - t, c, t, b, 0.0)
-        return 2
+        return _edge(W, 0, 2, d2 / (d2 - d6), lam, keep, v)
     va = d3 * d6 - d5 * d4
     if va <= 0 and (d4 - d3) >= 0 and (d5 - d6) >= 0:
-        t = (d4 - d3) / ((d4 - d3) + (d5 - d6))
-        lam[0], lam[1], keep[0], keep[1] = 1 - t, t, 1, 2
-        _set_point(v, b, 1 - t, c, t, a, 0.0)
-        return 2
+        return _edge(W, 1, 2, (d4 - d3) / ((d4 - d3) + (d5 - d6)), lam, keep, v)
     den = 1.0 / (va + vb + vc)
     t, u = vb * den, vc * den
     lam[0], lam[1], lam[2], keep[0], keep[1], keep[2] = 1 - t - u, t, u, 0, 1, 2
-    _set_point(v, a, 1 - t - u, b, t, c, u)
+    for i in range(3):
+        v[i] = (1 - t - u) * W[0, i] + t * W[1, i] + u * W[2, i]
     return 3
 
 
