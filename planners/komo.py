@@ -16,7 +16,7 @@ from typing import Sequence
 import numpy as np
 import scipy.sparse
 
-from planners import config, kernels
+from planners import config, dense_solver, kernels
 from planners.config import (
     JOINT_DOFS,
     JT,
@@ -676,3 +676,18 @@ class _Problem:
 
     def evaluate(self, x: np.ndarray):
         return self.komo.evaluate(x)
+
+    def solve_dense(self, x: np.ndarray, lo: np.ndarray, hi: np.ndarray, kinds: np.ndarray, opt: np.ndarray):
+        """``dense_solver.solve`` on this problem where it applies (a dense Jacobian, every
+        objective evaluated by the kernels): (x, r, lam, mu, evals), else None."""
+        k = self.komo
+        M, prog = k._compile(), k._program()
+        if k.T * M.n + M.m > DENSE_MAX_VARS or prog.numpy:
+            return None
+        model = (M.q0, M.slice_mode, *M._kernel_arrays(), M.anc_stack, M.dof_rot)
+        queries = (*prog.distance_queries, *prog.collisions, M.shape_radius, *prog.pair_arrays, *M.narrow_phase_arrays())
+        dense_solver.MODEL[0] = M
+        try:
+            return dense_solver.solve(x, lo, hi, kinds, opt, k.T, M.n, model, (prog.n_groups,), prog.arrays, queries)
+        finally:
+            dense_solver.MODEL[0] = None

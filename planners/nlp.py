@@ -172,6 +172,14 @@ def _solve_once(problem: Problem, x0: np.ndarray, options: SolverOptions) -> Sol
     merit = _Merit(problem.kinds, options)
     kinds = merit.kinds
     compiled = config.COMPILED
+    if compiled and hasattr(problem, "solve_dense"):  # the whole solve compiled, where the problem allows
+        opt = np.array([options.damping, options.stop_tolerance, options.lambda_max, options.stop_inners,
+                        options.stop_evals, options.mu_init, options.mu_inc, options.mu_max, options.max_step,
+                        options.inner_rel_decrease, options.stop_outers], dtype=float)
+        out = problem.solve_dense(x, lo, hi, kinds, opt)
+        if out is not None:
+            x, r, merit.lam, merit.mu, evals = out
+            return _result(merit, r, x, evals, t0)
     r, J = problem.evaluate(x)
     evals = 1
     damping = options.damping
@@ -237,6 +245,10 @@ def _solve_once(problem: Problem, x0: np.ndarray, options: SolverOptions) -> Sol
             merit.mu = min(merit.mu * options.mu_inc, options.mu_max)
         prev_violation = violation
         damping = max(damping, options.damping * 0.1)
+    return _result(merit, r, x, evals, t0)
+
+
+def _result(merit: _Merit, r: np.ndarray, x: np.ndarray, evals: int, t0: float) -> SolverReturn:
     h, g, s = r[merit.eq], r[merit.ineq], r[merit.sos]
     max_eq = float(np.max(np.abs(h), initial=0.0))
     max_ineq = float(np.max(g, initial=0.0))

@@ -47,3 +47,37 @@ class Infeasible:
 def test_infeasible_returns_not_feasible():
     ret = solve(Infeasible(), np.zeros(1), SolverOptions(stop_evals=50))
     assert not ret.feasible and ret.eq > 1.9 and ret.evals <= 50
+
+
+def test_compiled_dense_solver_takes_the_python_solvers_steps(monkeypatch):
+    """dense_solver.solve (the whole solve in one kernel call, coal answering from object mode)
+    takes exactly the steps of nlp's Python loop: the same evaluations and the same solution,
+    on a box grasp, whose fingers' penetrations need coal, and on pick-and-place waypoints."""
+    from manip_env import scene_path
+    from planners import ST, Config, ManipulationModelling, komo
+
+    C = Config()
+    C.add_file(scene_path("panda_single"))
+    C.add_frame("box").set_position([-0.25, 0.1, 1.0]).set_shape(ST.ssBox, size=[0.06, 0.06, 0.06, 0.005]).set_contact(1)
+    qb = np.array([1.0, 0.5, -1.0, -2.0, 0.5, 1.5, 0.3])
+    problems = [lambda m: (m.setup_inverse_kinematics(C), m.bias(1.0, qb, 1.0), m.grasp_box(1.0, "l_gripper", "box", "l_palm", "x")),
+                lambda m: (m.setup_pick_and_place_waypoints(C, "l_gripper", "box"), m.grasp_box(1.0, "l_gripper", "box", "l_palm", "y"),
+                           m.place_box(2.0, "box", "table", "l_palm", "z"))]
+    coal_calls = []
+    witnesses = komo.dense_solver.pair_witnesses
+
+    def solve(build, compiled: bool):
+        man = ManipulationModelling()
+        build(man)
+        with monkeypatch.context() as mp:
+            if not compiled:  # nlp's Python loop
+                mp.setattr(komo._Problem, "solve_dense", lambda self, *a: None)
+            mp.setattr(komo.dense_solver, "pair_witnesses", lambda *a: coal_calls.append(compiled) or witnesses(*a))
+            man.solve()
+        return man.ret.evals, man.komo._x.copy(), man.feasible
+
+    for build in problems:
+        (ev_c, x_c, f_c), (ev_p, x_p, f_p) = solve(build, True), solve(build, False)
+        assert ev_c == ev_p and f_c == f_p
+        np.testing.assert_allclose(x_c, x_p, atol=1e-9)
+    assert any(coal_calls)  # the object-mode path ran
