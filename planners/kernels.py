@@ -20,8 +20,8 @@ from numba import njit
 from planners.narrowphase import shape_queries
 
 if not os.environ.get("NUMBA_CACHE_DIR") and not any((Path(__file__).parent / "__pycache__").glob("kernels.*.nbi")):
-    warnings.warn("planners: numba compiles the planning kernels on first use (about 45 s on 2 cores); they are "
-                  "cached in planners/__pycache__ for later runs", stacklevel=2)
+    warnings.warn("planners: numba compiles the planning kernels on first use (about a minute on 2 cores); they "
+                  "are cached in planners/__pycache__ for later runs", stacklevel=2)
 
 # feature ids of the compiled evaluation (planners.features.KERNEL_FEATURES maps FS to these)
 POSITION, POSITION_DIFF, POSITION_REL, QUATERNION, QUATERNION_DIFF, QUATERNION_REL, POSE_REL = range(7)

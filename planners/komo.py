@@ -689,5 +689,7 @@ class _Problem:
         dense_solver.MODEL[0] = M
         try:
             return dense_solver.solve(x, lo, hi, kinds, opt, k.T, M.n, model, (prog.n_groups,), prog.arrays, queries)
+        except np.linalg.LinAlgError:  # a singular step (NaNs): nlp's loop, which falls back to least squares
+            return None
         finally:
             dense_solver.MODEL[0] = None
