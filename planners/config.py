@@ -456,6 +456,9 @@ class Config:
 
 def joint_transform(joint: JT, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Local (R, p) of a joint at values q (unbatched)."""
+    dofs = JOINT_DOFS[joint]
+    if len(dofs) == 1 and dofs[0][0] == "t":  # a slider (gripper fingers): no rotation
+        return np.eye(3), float(np.asarray(q).reshape(-1)[0]) * dofs[0][1]
     R, p = joint_transform_batch(joint, np.asarray(q, dtype=float)[None])
     return R[0], p[0]
 

@@ -151,8 +151,8 @@ def solve(problem: Problem, x0: np.ndarray, options: SolverOptions = SolverOptio
     infeasibility (``feasible`` says it)."""
     t0 = time.perf_counter()
     best = _solve_once(problem, x0, options)
-    rng = np.random.default_rng(0)
     evals = best.evals
+    rng = np.random.default_rng(0) if options.restarts and not best.feasible else None
     for _ in range(options.restarts):
         if best.feasible:
             break
