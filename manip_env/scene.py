@@ -36,6 +36,8 @@ class ObjectSpec:
         mass: [kg]; ignored for obstacles.
         friction: sliding friction coefficient.
         rgba: colour.
+        rounding: radius [m] of a box's rounded edges and corners (rai's ssBox); a rounded box is
+            the convex hull of points on its surface (a mesh geom). 0: a plain box.
     """
 
     name: str
@@ -46,6 +48,7 @@ class ObjectSpec:
     mass: float = 0.1
     friction: float = 1.0
     rgba: tuple[float, float, float, float] = (1.0, 0.5, 0.0, 1.0)
+    rounding: float = 0.0
 
     def __post_init__(self) -> None:
         check_choice("shape", self.shape, SHAPES)
@@ -56,6 +59,21 @@ class ObjectSpec:
                                      f"{n} positive lengths [m]")
         if not (np.isfinite(self.mass) and self.mass > 0):
             raise InvalidOptionError(f"mass of {self.name!r}", self.mass, "a positive mass [kg]")
+        limit = min(self.size) / 2 if self.shape == "box" else 0.0
+        if not (np.isfinite(self.rounding) and 0 <= self.rounding and (self.rounding < limit or self.rounding == 0)):
+            raise InvalidOptionError(f"rounding of {self.shape} {self.name!r}", self.rounding,
+                                     f"0 <= rounding < {limit:g} m (half the smallest side)" if limit else "0 (boxes only)")
+
+    def rounded_box_vertices(self, steps: int = 7) -> np.ndarray:
+        """Points on the surface of the rounded box [N, 3]: each corner's sphere octant, sampled
+        every 90/(steps - 1) degrees (the hull lies within 0.01 r of the true surface for 7)."""
+        r = self.rounding
+        inner = np.asarray(self.size) / 2 - r
+        a = np.linspace(0.0, np.pi / 2, steps)
+        th, ph = np.meshgrid(a, a)
+        octant = np.stack([np.cos(th) * np.sin(ph), np.sin(th) * np.sin(ph), np.cos(ph)], -1).reshape(-1, 3)
+        signs = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=float)
+        return np.concatenate([sg * (inner + r * octant) for sg in signs])
 
     def mujoco_size(self) -> list[float]:
         """The MuJoCo geom size (half lengths; radius first for round shapes)."""
@@ -102,9 +120,12 @@ def _add_body(root: mjcf.RootElement, spec: ObjectSpec, free: bool) -> None:
     body = root.worldbody.add("body", name=spec.name, pos=spec.pos, quat=spec.quat)
     if free:
         body.add("freejoint", name=f"{spec.name}_joint")
-    geom = body.add("geom", name=spec.name, type=spec.shape, size=spec.mujoco_size(), rgba=spec.rgba,
-                    friction=[spec.friction, 0.01, 0.001], condim=4 if free else 3,
-                    solref=[0.01, 1], solimp=[0.95, 0.99, 0.001])
+    shape = {"type": spec.shape, "size": spec.mujoco_size()}
+    if spec.rounding > 0:  # a rounded box: the convex hull of points on its surface
+        root.asset.add("mesh", name=f"{spec.name}_rounded", vertex=spec.rounded_box_vertices().ravel())
+        shape = {"type": "mesh", "mesh": f"{spec.name}_rounded"}
+    geom = body.add("geom", name=spec.name, **shape, rgba=spec.rgba, friction=[spec.friction, 0.01, 0.001],
+                    condim=4 if free else 3, solref=[0.01, 1], solimp=[0.95, 0.99, 0.001])
     if free:
         geom.mass = spec.mass
 

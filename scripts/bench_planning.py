@@ -115,7 +115,8 @@ def rai_config(ry, p: Problem):
 
 def objects_of(C: Config) -> tuple[ObjectSpec, ...]:
     b, c = C.get_frame(BOX), C.get_frame(CAPSULE)
-    return (ObjectSpec(BOX, "box", tuple(b.get_size()[:3]), tuple(b.get_position()), tuple(b.get_quaternion())),
+    return (ObjectSpec(BOX, "box", tuple(b.get_size()[:3]), tuple(b.get_position()), tuple(b.get_quaternion()),
+                       rounding=float(b.get_size()[3])),  # the ssBox's rounded edges, as the planner models them
             ObjectSpec(CAPSULE, "capsule", tuple(c.get_size()), tuple(c.get_position()), tuple(c.get_quaternion())))
 
 

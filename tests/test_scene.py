@@ -71,3 +71,28 @@ def test_duplicate_and_reserved_names():
 def test_unknown_scene_name_lists_valid():
     with pytest.raises(InvalidOptionError, match="panda_single"):
         scene_path("kitchen")
+
+
+def test_rounded_box_is_its_hull_in_mujoco():
+    """A box with rounding (rai's ssBox) is a mesh: the hull of points on its rounded surface. A
+    probe off a corner, along the diagonal, is farther from it than from the sharp box by
+    r (sqrt(3) - 1), as the planner's ssBox says."""
+    r, delta, probe = 0.01, 0.01, 0.005
+    box = ObjectSpec("box", "box", (0.06, 0.08, 0.04), (0.0, 0.4, 0.9), rounding=r)
+    u = np.ones(3) / np.sqrt(3)
+    tip = np.array(box.pos) + np.array(box.size) / 2
+    ball = ObjectSpec("ball", "capsule", (1e-4, probe), tuple(tip + u * (delta + probe)))
+    m = _model(SceneSpec(objects=(box,), obstacles=(ball,)))
+    assert m.geom("box").type[0] == mujoco.mjtGeom.mjGEOM_MESH
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)
+    dist = mujoco.mj_geomDistance(m, d, m.geom("box").id, m.geom("ball").id, 1.0, None)
+    assert dist == pytest.approx(delta + r * (np.sqrt(3) - 1), abs=2e-4)  # the sharp box: delta
+
+
+@pytest.mark.parametrize("kwargs", [dict(shape="box", size=(0.06, 0.06, 0.06), rounding=0.03),
+                                    dict(shape="box", size=(0.06, 0.06, 0.06), rounding=-0.001),
+                                    dict(shape="cylinder", size=(0.1, 0.03), rounding=0.005)])
+def test_bad_rounding(kwargs):
+    with pytest.raises(InvalidOptionError, match="rounding"):
+        ObjectSpec("obj", **kwargs)
