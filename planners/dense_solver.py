@@ -2,10 +2,12 @@
 outer and inner iterations, line search and multiplier updates as ``nlp._solve_once``, with the
 evaluation (``kernels.evaluate_at``) inside the loop, so a single-configuration problem is one
 call. Pairs without a closed-form distance (cylinders, penetrating boxes) are answered by coal
-from inside the loop (numba's object mode, for the model in ``MODEL``).
+from inside the loop (numba's object mode, for the model in ``SOLVING.model``).
 """
 
 from __future__ import annotations
+
+import threading
 
 import numpy as np
 from numba import njit, objmode
@@ -14,11 +16,11 @@ from planners.config import KinState, pair_witnesses
 from planners.kernels import evaluate, evaluate_at, gauss_newton_step, merit
 
 FEASIBILITY_TOLERANCE = 1e-3  # as nlp
-MODEL: list = [None]  # the KinematicModel being solved (its coal shapes answer the pairs left open)
+SOLVING = threading.local()  # .model: the KinematicModel this thread solves (coal answers its open pairs)
 
 
 def _answer_with_coal(R, p, dof_a, dof_o, vals, s, a, b, below, d, pa, pb, nrm, done) -> None:
-    ks = KinState(MODEL[0], R, p, dof_a, dof_o, vals)
+    ks = KinState(SOLVING.model, R, p, dof_a, dof_o, vals)
     q = np.flatnonzero(~done)
     d[q], pa[q], pb[q], nrm[q] = pair_witnesses(ks, s[q], a[q], b[q], below[q])
 

@@ -686,10 +686,10 @@ class _Problem:
             return None
         model = (M.q0, M.slice_mode, *M._kernel_arrays(), M.anc_stack, M.dof_rot)
         queries = (*prog.distance_queries, *prog.collisions, M.shape_radius, *prog.pair_arrays, *M.narrow_phase_arrays())
-        dense_solver.MODEL[0] = M
+        dense_solver.SOLVING.model = M
         try:
             return dense_solver.solve(x, lo, hi, kinds, opt, k.T, M.n, model, (prog.n_groups,), prog.arrays, queries)
         except np.linalg.LinAlgError:  # a singular step (NaNs): nlp's loop, which falls back to least squares
             return None
         finally:
-            dense_solver.MODEL[0] = None
+            dense_solver.SOLVING.model = None
