@@ -653,3 +653,18 @@ def evaluate_at(x, q0, T, n, slice_mode, dof_kind, dof_axis, dof_joint, joint_do
                       tg_flat, cols_flat, lo_flat, hi_flat, n_groups, s, a, b, g, const, below, d, pa, pb, nrm,
                       r, Jd, t_rows, t_cols, t_vals)
     return nt, vals, R, p, dof_a, dof_o, s, a, b, g, const, below, d, pa, pb, nrm, done
+
+
+@njit(cache=True)
+def residual_summary(r, kinds):
+    """(largest |h|, largest g (at least 0), sum |h|, sum max(0, g), sum of squares) of the
+    residuals r by kind (0 sos, 1 eq, 2 ineq): what a solver's result reports."""
+    max_eq = max_ineq = eq = ineq = sos = 0.0
+    for i in range(r.shape[0]):
+        if kinds[i] == 0:
+            sos += r[i] * r[i]
+        elif kinds[i] == 1:
+            max_eq, eq = max(max_eq, abs(r[i])), eq + abs(r[i])
+        else:
+            max_ineq, ineq = max(max_ineq, r[i]), ineq + max(r[i], 0.0)
+    return max_eq, max_ineq, eq, ineq, sos

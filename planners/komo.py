@@ -512,9 +512,11 @@ class KOMO:
         numpy, numpy_row0, collisions, queries = [], [], [], []
         row0 = n_triplets = n_groups = 0
         off = dict(sl=0, sc=0, tg=0, cols=0)
+        kind_counts = []
         for i, obj in enumerate(self.objectives):
             fr, scale = self._frame_indices(obj, M), obj.scale
             s = self._eval_slices(obj) + 1
+            kind_counts.append((obj.type.value, len(s) * obj.rows))
             on_shapes = FEATURES[obj.feature].needs_shapes or obj.feature == FS.accumulatedCollisions
             if obj.feature not in KERNEL_FEATURES and not (on_shapes and obj.order == 0):
                 numpy.append(i)
@@ -556,8 +558,9 @@ class KOMO:
                       np.array([c[1] for c in collisions], dtype=np.int64), np.array([c[2] for c in collisions], dtype=float))
         queries = [(np.zeros(0, dtype=np.int64),) * 4 + (np.zeros(0),) * 2] + queries
         distance_queries = tuple(np.concatenate(x).astype(t) for x, t in zip(zip(*queries), [np.int64] * 4 + [float] * 2))
+        kinds = np.repeat(*np.array(kind_counts, dtype=np.int64).reshape(-1, 2).T)  # as KOMO.kinds
         prog = _Program(arrays, n_triplets, numpy, numpy_row0, row0, collisions, distance_queries, n_groups,
-                        M.pair_arrays)
+                        M.pair_arrays, (kinds, self.bounds()))
         M._program = (key, prog)
         return prog
 
@@ -633,7 +636,7 @@ class _Program:
     distance_queries: tuple  # every (slice, a, b, group, constant, below) of the distance objectives
     n_groups: int  # their (objective, slice) rows
     pair_arrays: tuple  # collision pairs and their box columns per mode, as narrowphase.shape_queries takes them
-    kinds_bounds: tuple | None = None  # the solver's row kinds and variable bounds, once computed
+    kinds_bounds: tuple  # the solver's row kinds and variable bounds
 
 
 def _add_blocks(Jd: np.ndarray | None, trip: tuple[list, list, list], row0: int, shape: tuple[int, int],
@@ -669,10 +672,7 @@ def _add_blocks(Jd: np.ndarray | None, trip: tuple[list, list, list], row0: int,
 class _Problem:
     def __init__(self, komo: KOMO) -> None:
         self.komo = komo
-        prog = komo._program() if config.COMPILED else None
-        if prog is not None and prog.kinds_bounds is None:  # the same until objectives change
-            prog.kinds_bounds = komo.kinds(), komo.bounds()
-        self.kinds, self.bounds = prog.kinds_bounds if prog is not None else (komo.kinds(), komo.bounds())
+        self.kinds, self.bounds = komo._program().kinds_bounds if config.COMPILED else (komo.kinds(), komo.bounds())
 
     def evaluate(self, x: np.ndarray):
         return self.komo.evaluate(x)

@@ -249,10 +249,12 @@ def _solve_once(problem: Problem, x0: np.ndarray, options: SolverOptions) -> Sol
 
 
 def _result(merit: _Merit, r: np.ndarray, x: np.ndarray, evals: int, t0: float) -> SolverReturn:
-    h, g, s = r[merit.eq], r[merit.ineq], r[merit.sos]
-    max_eq = float(np.max(np.abs(h), initial=0.0))
-    max_ineq = float(np.max(g, initial=0.0))
+    if config.COMPILED:
+        max_eq, max_ineq, eq, ineq, sos = kernels.residual_summary(r, merit.kinds)
+    else:
+        h, g, s = r[merit.eq], r[merit.ineq], r[merit.sos]
+        max_eq, max_ineq = float(np.max(np.abs(h), initial=0.0)), float(np.max(g, initial=0.0))
+        eq, ineq, sos = float(np.abs(h).sum()), float(np.maximum(g, 0).sum()), float(s @ s)
     return SolverReturn(feasible=bool(max_eq <= FEASIBILITY_TOLERANCE and max_ineq <= FEASIBILITY_TOLERANCE),
-                        eq=float(np.abs(h).sum()), ineq=float(np.maximum(g, 0).sum()), sos=float(s @ s),
-                        f=float(merit.value(r)), evals=evals, time=time.perf_counter() - t0, x=x,
-                        max_eq=max_eq, max_ineq=max_ineq)
+                        eq=eq, ineq=ineq, sos=sos, f=float(merit.value(r)), evals=evals,
+                        time=time.perf_counter() - t0, x=x, max_eq=max_eq, max_ineq=max_ineq)
