@@ -761,6 +761,11 @@ class KinematicModel:
             self.mode_parents.append(p2)
             self.slice_mode[t0 + 1:] = len(self.mode_parents) - 1
         self.switched = [self.index[child] for _, _, child in switches]  # re-parented with zero transform
+        jp = np.full(F, -1, dtype=np.int64)  # each frame's position among the joints, -1: none
+        for ji, (k, _, _) in enumerate(self.joint_frames):
+            jp[k] = ji
+        self.joint_layout = (jp, np.array([cols[0] for _, _, cols in self.joint_frames], dtype=np.int64),
+                             np.array([len(cols) for _, _, cols in self.joint_frames], dtype=np.int64))
         self.mode_link_order: list[np.ndarray] = []
         self.mode_order: list[np.ndarray] = []
         modes = [self._make_mode(mi, np.tile(np.eye(3), (F, 1, 1)), np.zeros((F, 3))) for mi in range(len(self.mode_parents))]
@@ -768,8 +773,7 @@ class KinematicModel:
         kind = {"t": kernels.DOF_T, "r": kernels.DOF_R, "v": kernels.DOF_V}
         self._kernel_structure = (
             np.array([kind[k] for _, k, _, _ in self.dofs], dtype=np.int64), np.ascontiguousarray(self._dof_axis, dtype=float),
-            self._dof_joint.astype(np.int64), np.array([cols[0] for _, _, cols in self.joint_frames], dtype=np.int64),
-            np.array([len(cols) for _, _, cols in self.joint_frames], dtype=np.int64),
+            self._dof_joint.astype(np.int64), *self.joint_layout[1:],
             np.stack([mo.joint_order for mo in modes]).astype(np.int64), np.stack([mo.joint_link for mo in modes]).astype(np.int64),
             np.stack([mo.frame_link for mo in modes]).astype(np.int64))
         self._box_column_cache: dict = {}  # features._box_columns, per pair list (structure: shared)
@@ -827,11 +831,7 @@ class KinematicModel:
                     j = parent[j]
                 order += chain[::-1]
             self.mode_link_order.append(np.array(order, dtype=np.int64))
-        jp = np.full(self.F, -1, dtype=np.int64)
-        for ji, (k, _, _) in enumerate(self.joint_frames):
-            jp[k] = ji
-        dof0 = np.array([cols[0] for _, _, cols in self.joint_frames], dtype=np.int64)
-        ndof = np.array([len(cols) for _, _, cols in self.joint_frames], dtype=np.int64)
+        jp, dof0, ndof = self.joint_layout
         frame_link, fix_R, fix_p, pre_R, pre_p, joint_link, anc, pre4, fix4 = kernels.link_form(
             self.mode_link_order[mi], parent.astype(np.int64), np.ascontiguousarray(rel_R, dtype=float),
             np.ascontiguousarray(rel_p, dtype=float), jp, dof0, ndof, self.D)
@@ -1117,14 +1117,12 @@ def pair_distances(ks: KinState, s: np.ndarray, a: np.ndarray, b: np.ndarray,
     M = ks.model
     N = len(s)
     dist = np.zeros(N)
-    pa, pb, nrm = np.zeros((N, 3)), np.zeros((N, 3)), np.zeros((N, 3))
-    req, res, T1, T2 = _coal_query()
     if not with_jacobian and COMPILED:  # distances only (validity checks): closed forms, coal for the rest
-        d, _, _, _, done = narrowphase.narrow_phase(ks.p, ks.R, s, a, b, *M.narrow_phase_arrays(), np.full(N, -np.inf))
-        if not done.all():
-            r = np.flatnonzero(~done)
-            d[r] = pair_witnesses(ks, s[r], a[r], b[r], np.full(len(r), -np.inf))[0]
+        below = np.full(N, -np.inf)  # no witness points
+        d, pa, pb, nrm, done = narrowphase.narrow_phase(ks.p, ks.R, s, a, b, *M.narrow_phase_arrays(), below)
+        answer_open_pairs(ks, s, a, b, below, d, pa, pb, nrm, done)
         return d, None
+    req, res, T1, T2 = _coal_query()
     if not with_jacobian:  # distances only (validity checks): no witness points
         caps = M.shape_is_capsule[a] & M.shape_is_capsule[b]
         if caps.sum() >= 24:  # many capsule pairs in closed form (below ~24 the coal loop is quicker)
@@ -1184,6 +1182,15 @@ def pair_witnesses(ks: KinState, s: np.ndarray, a: np.ndarray, b: np.ndarray,
         pb[i] = np.asarray(res.getNearestPoint2()) - sb.inflate * n
         nrm[i] = n
     return dist, pa, pb, nrm
+
+
+def answer_open_pairs(ks: KinState, s: np.ndarray, a: np.ndarray, b: np.ndarray, below: np.ndarray, d: np.ndarray,
+                      pa: np.ndarray, pb: np.ndarray, nrm: np.ndarray, done: np.ndarray) -> None:
+    """Coal's answers (``pair_witnesses``) into d, pa, pb, nrm for the pair queries that the
+    closed forms of ``narrowphase.narrow_phase`` left open (``done`` False)."""
+    q = np.flatnonzero(~done)
+    if len(q):
+        d[q], pa[q], pb[q], nrm[q] = pair_witnesses(ks, s[q], a[q], b[q], below[q])
 
 
 _COAL_QUERY: tuple | None = None

@@ -12,7 +12,7 @@ import threading
 import numpy as np
 from numba import njit, objmode
 
-from planners.config import KinState, pair_witnesses
+from planners.config import KinState, answer_open_pairs
 from planners.kernels import evaluate, evaluate_at, gauss_newton_step, merit
 
 FEASIBILITY_TOLERANCE = 1e-3  # as nlp
@@ -20,9 +20,7 @@ SOLVING = threading.local()  # .model: the KinematicModel this thread solves (co
 
 
 def _answer_with_coal(R, p, dof_a, dof_o, vals, s, a, b, below, d, pa, pb, nrm, done) -> None:
-    ks = KinState(SOLVING.model, R, p, dof_a, dof_o, vals)
-    q = np.flatnonzero(~done)
-    d[q], pa[q], pb[q], nrm[q] = pair_witnesses(ks, s[q], a[q], b[q], below[q])
+    answer_open_pairs(KinState(SOLVING.model, R, p, dof_a, dof_o, vals), s, a, b, below, d, pa, pb, nrm, done)
 
 
 @njit(cache=True)

@@ -24,9 +24,9 @@ from planners.config import (
     Config,
     KinematicModel,
     KinState,
+    answer_open_pairs,
     joint_transform,
     mat_to_quat,
-    pair_witnesses,
     quat_to_mat,
 )
 from planners.errors import InvalidArgumentError, NoDecisionVariablesError, UnknownNameError
@@ -469,15 +469,12 @@ class KOMO:
             r = np.empty(prog.rows)
             Jd = np.zeros((prog.rows, nv) if dense else (0, nv))
             tr, tc, tv = np.empty(prog.n_triplets, np.int64), np.empty(prog.n_triplets, np.int64), np.empty(prog.n_triplets)
-            out = kernels.evaluate_at(np.ascontiguousarray(x, dtype=float), M.q0, T, n, M.slice_mode, *M._kernel_arrays(),
-                                      M.anc_stack, M.dof_rot, *prog.arrays, prog.n_groups, *prog.distance_queries,
-                                      *prog.collisions, M.shape_radius, *prog.pair_arrays, *M.narrow_phase_arrays(),
-                                      r, Jd, tr, tc, tv)
+            model, queries = self._kernel_inputs(M, prog)
+            out = kernels.evaluate_at(np.ascontiguousarray(x, dtype=float), model[0], T, n, *model[1:], *prog.arrays,
+                                      prog.n_groups, *queries, r, Jd, tr, tc, tv)
             nt, ks = out[0], KinState(M, out[2], out[3], out[4], out[5], out[1])
             if nt < 0:
-                s, a, b, below, d, pa, pb, nrm, done = (out[i] for i in (6, 7, 8, 11, 12, 13, 14, 15, 16))
-                q = np.flatnonzero(~done)
-                d[q], pa[q], pb[q], nrm[q] = pair_witnesses(ks, s[q], a[q], b[q], below[q])
+                answer_open_pairs(ks, *(out[i] for i in (6, 7, 8, 11, 12, 13, 14, 15, 16)))
                 nt = kernels.evaluate(ks.R, ks.p, ks.vals, M.slice_mode, M.anc_stack, ks.dof_a, ks.dof_o, M.dof_rot,
                                       n, T, *prog.arrays, prog.n_groups, *out[6:16], r, Jd, tr, tc, tv)
             for lst, a in zip(trip, (tr, tc, tv)):
@@ -500,6 +497,14 @@ class KOMO:
         rows, cols, vals = (np.concatenate(t) if len(t) > 1 else t[0] for t in trip)
         indptr, indices, data = kernels.triplets_to_csr(R, rows.astype(np.int64), cols.astype(np.int64), vals)
         return r, scipy.sparse.csr_matrix((data, indices, indptr), shape=(R, nv))
+
+    @staticmethod
+    def _kernel_inputs(M: KinematicModel, prog: "_Program") -> tuple[tuple, tuple]:
+        """The model (prefix state, slice modes, kinematics, DOF masks) and the pair-query inputs
+        as ``kernels.evaluate_at`` and ``dense_solver.solve`` take them."""
+        model = (M.q0, M.slice_mode, *M._kernel_arrays(), M.anc_stack, M.dof_rot)
+        queries = (*prog.distance_queries, *prog.collisions, M.shape_radius, *prog.pair_arrays, *M.narrow_phase_arrays())
+        return model, queries
 
     def _program(self) -> "_Program":
         """The objectives as ``kernels.evaluate`` takes them, cached like ``_objective_plan``."""
@@ -684,8 +689,7 @@ class _Problem:
         M, prog = k._compile(), k._program()
         if k.T * M.n + M.m > DENSE_MAX_VARS or prog.numpy:
             return None
-        model = (M.q0, M.slice_mode, *M._kernel_arrays(), M.anc_stack, M.dof_rot)
-        queries = (*prog.distance_queries, *prog.collisions, M.shape_radius, *prog.pair_arrays, *M.narrow_phase_arrays())
+        model, queries = k._kernel_inputs(M, prog)
         dense_solver.SOLVING.model = M
         try:
             return dense_solver.solve(x, lo, hi, kinds, opt, k.T, M.n, model, (prog.n_groups,), prog.arrays, queries)

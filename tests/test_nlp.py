@@ -64,7 +64,7 @@ def test_compiled_dense_solver_takes_the_python_solvers_steps(monkeypatch):
                 lambda m: (m.setup_pick_and_place_waypoints(C, "l_gripper", "box"), m.grasp_box(1.0, "l_gripper", "box", "l_palm", "y"),
                            m.place_box(2.0, "box", "table", "l_palm", "z"))]
     coal_calls = []
-    witnesses = komo.dense_solver.pair_witnesses
+    answer = komo.dense_solver.answer_open_pairs
 
     def solve(build, compiled: bool):
         man = ManipulationModelling()
@@ -72,7 +72,7 @@ def test_compiled_dense_solver_takes_the_python_solvers_steps(monkeypatch):
         with monkeypatch.context() as mp:
             if not compiled:  # nlp's Python loop
                 mp.setattr(komo._Problem, "solve_dense", lambda self, *a: None)
-            mp.setattr(komo.dense_solver, "pair_witnesses", lambda *a: coal_calls.append(compiled) or witnesses(*a))
+            mp.setattr(komo.dense_solver, "answer_open_pairs", lambda *a: coal_calls.append(compiled) or answer(*a))
             man.solve()
         return man.ret.evals, man.komo._x.copy(), man.feasible
 
