@@ -6,6 +6,9 @@
 - ``ee_delta``: normalized [-1, 1]; the TCP moves by up to ``max_ee_delta`` [m] per step,
   solved by mink differential IK with the gripper held pointing down; last entry: width.
 
+With ``block_gripper`` the gripper entry is left out of the action (the fingers stay closed, as
+panda-gym's Reach), so every mode's action has one entry less.
+
 Actions outside the space are clipped to it; NaN or inf raise ``ValueError``.
 """
 
@@ -34,8 +37,20 @@ class Controller:
 
     action_space: spaces.Box
 
-    def __init__(self, model: mujoco.MjModel) -> None:
+    def __init__(self, model: mujoco.MjModel, block_gripper: bool = False) -> None:
         self.model = model
+        self.block_gripper = block_gripper
+
+    def _box(self, low: np.ndarray, high: np.ndarray, dtype: type) -> spaces.Box:
+        """The action space, without its last (gripper) entry when the gripper is blocked."""
+        n = len(low) - int(self.block_gripper)
+        return spaces.Box(np.asarray(low[:n], dtype), np.asarray(high[:n], dtype), dtype=dtype)
+
+    def width(self, action: np.ndarray, unit: bool = True) -> float:
+        """Gripper width target [m] of an action: its last entry (in [-1, 1] when ``unit``), 0 when blocked."""
+        if self.block_gripper:
+            return 0.0
+        return _width_from_unit(action[-1]) if unit else float(action[-1])
 
     def reset(self) -> None:
         """Forget any internal state at episode start."""
@@ -45,40 +60,40 @@ class Controller:
 
 
 class JointPos(Controller):
-    def __init__(self, model: mujoco.MjModel) -> None:
-        super().__init__(model)
-        self.action_space = spaces.Box(np.append(robot.Q_MIN, 0.0), np.append(robot.Q_MAX, robot.GRIPPER_WIDTH_MAX),
-                                       dtype=np.float64)
+    def __init__(self, model: mujoco.MjModel, block_gripper: bool = False) -> None:
+        super().__init__(model, block_gripper)
+        self.action_space = self._box(np.append(robot.Q_MIN, 0.0), np.append(robot.Q_MAX, robot.GRIPPER_WIDTH_MAX),
+                                      np.float64)
 
     def ctrl(self, action: np.ndarray, q: np.ndarray) -> np.ndarray:
-        return action
+        return np.append(action[:7], self.width(action, unit=False))
 
 
 class JointDelta(Controller):
-    def __init__(self, model: mujoco.MjModel, max_joint_delta: float = 0.1) -> None:
-        super().__init__(model)
+    def __init__(self, model: mujoco.MjModel, max_joint_delta: float = 0.1, block_gripper: bool = False) -> None:
+        super().__init__(model, block_gripper)
         self.max_joint_delta = max_joint_delta
-        self.action_space = spaces.Box(-1.0, 1.0, shape=(8,), dtype=np.float32)
+        self.action_space = self._box(-np.ones(8), np.ones(8), np.float32)
 
     def ctrl(self, action: np.ndarray, q: np.ndarray) -> np.ndarray:
         target = np.clip(q + action[:7] * self.max_joint_delta, robot.Q_MIN, robot.Q_MAX)
-        return np.append(target, _width_from_unit(action[7]))
+        return np.append(target, self.width(action))
 
 
 class EEDelta(Controller):
     """Cartesian TCP deltas through mink differential IK on a robot-only model."""
 
     def __init__(self, model: mujoco.MjModel, robot_model: mujoco.MjModel, max_ee_delta: float = 0.05,
-                 iterations: int = 3) -> None:
-        super().__init__(model)
+                 iterations: int = 3, block_gripper: bool = False) -> None:
+        super().__init__(model, block_gripper)
         self.max_ee_delta = max_ee_delta
         self.iterations = iterations
-        self.action_space = spaces.Box(-1.0, 1.0, shape=(4,), dtype=np.float32)
+        self.action_space = self._box(-np.ones(4), np.ones(4), np.float32)
         self.configuration = mink.Configuration(robot_model)
         self.frame_task = mink.FrameTask(robot.TCP_SITE, "site", position_cost=1.0, orientation_cost=0.5)
         self.posture_task = mink.PostureTask(robot_model, cost=1e-3)
         posture = np.zeros(robot_model.nq)
-        posture[:7] = robot.HOME_Q
+        posture[:7] = robot.READY_Q
         self.posture_task.set_target(posture)
         self.limits = [mink.ConfigurationLimit(robot_model)]
         self._site = robot_model.site(robot.TCP_SITE).id
@@ -96,15 +111,16 @@ class EEDelta(Controller):
                                 limits=self.limits)
             cfg.integrate_inplace(vel, dt)
         target = np.clip(cfg.q[:7], robot.Q_MIN, robot.Q_MAX)
-        return np.append(target, _width_from_unit(action[3]))
+        return np.append(target, self.width(action))
 
 
 def make_controller(mode: str, model: mujoco.MjModel, robot_model: mujoco.MjModel, *,
-                    max_joint_delta: float = 0.1, max_ee_delta: float = 0.05) -> Controller:
+                    max_joint_delta: float = 0.1, max_ee_delta: float = 0.05,
+                    block_gripper: bool = False) -> Controller:
     """The controller of a control mode (one of ``CONTROL_MODES``)."""
     check_choice("control_mode", mode, CONTROL_MODES)
     if mode == "joint_pos":
-        return JointPos(model)
+        return JointPos(model, block_gripper)
     if mode == "joint_delta":
-        return JointDelta(model, max_joint_delta)
-    return EEDelta(model, robot_model, max_ee_delta)
+        return JointDelta(model, max_joint_delta, block_gripper)
+    return EEDelta(model, robot_model, max_ee_delta, block_gripper=block_gripper)

@@ -64,6 +64,10 @@ class PandaEnv(gym.Env):
         control_freq: control rate [Hz]; physics_dt: physics time step [s].
         max_joint_delta: joint_delta's largest target offset from the joints per step [rad];
         max_ee_delta: ee_delta's largest TCP move per step [m] (actions are normalized to these).
+        start_pose: the arm at reset: 'ready' (TCP 0.2 m above the table, fingers down, the
+            orientation ee_delta holds) or 'home' (rai's home posture of the planning scene).
+        block_gripper: leave the gripper entry out of the action, fingers closed; None: blocked
+            for reach only (as panda-gym's Reach).
         **task_options: fields of the task's config (randomization ranges, e.g. ``object_low``).
     """
 
@@ -74,11 +78,12 @@ class PandaEnv(gym.Env):
                  terminate_on_success: bool = False, render_mode: str | None = None, width: int = 480,
                  height: int = 360, camera: str = "front", control_freq: float = 25.0,
                  physics_dt: float = 0.002, max_joint_delta: float = 0.1, max_ee_delta: float = 0.05,
-                 **task_options: Any) -> None:
+                 start_pose: str = "ready", block_gripper: bool | None = None, **task_options: Any) -> None:
         check_choice("task", task, tuple(TASKS))
         check_choice("control_mode", control_mode, CONTROL_MODES)
         check_choice("render_mode", render_mode, (None,) + RENDER_MODES)
         check_choice("camera", camera, CAMERAS)
+        check_choice("start_pose", start_pose, robot.START_POSES)
         for name, value in (("control_freq", control_freq), ("physics_dt", physics_dt),
                             ("max_joint_delta", max_joint_delta), ("max_ee_delta", max_ee_delta)):
             if not (np.isfinite(value) and value > 0):
@@ -90,7 +95,8 @@ class PandaEnv(gym.Env):
                                  terminate_on_success=terminate_on_success, render_mode=render_mode,
                                  width=width, height=height, camera=camera, control_freq=control_freq,
                                  physics_dt=physics_dt, max_joint_delta=max_joint_delta,
-                                 max_ee_delta=max_ee_delta, **task_options)
+                                 max_ee_delta=max_ee_delta, start_pose=start_pose,
+                                 block_gripper=block_gripper, **task_options)
         task_cls, config_cls = TASKS[task]
         fields = {f.name for f in dataclasses.fields(config_cls)}
         for key in task_options:
@@ -115,14 +121,19 @@ class PandaEnv(gym.Env):
         self.dt = self.n_substeps * physics_dt  # control period [s], as MujocoEnv.dt
         self.metadata = {**self.metadata, "render_fps": int(round(1.0 / self.dt))}
         robot_model = mujoco.MjModel.from_xml_string(build_scene(SceneSpec(cameras=False)).to_xml_string())
+        if block_gripper is None:
+            block_gripper = not self.task.has_object  # Reach does not need the gripper
+        if not isinstance(block_gripper, (bool, np.bool_)):
+            raise InvalidOptionError("block_gripper", block_gripper, "True, False or None (blocked for reach only)")
+        self.block_gripper = bool(block_gripper)
         self.controller = make_controller(control_mode, self.model, robot_model, max_joint_delta=max_joint_delta,
-                                          max_ee_delta=max_ee_delta)
+                                          max_ee_delta=max_ee_delta, block_gripper=self.block_gripper)
         self.action_space = self.controller.action_space
         self._act_low = self.action_space.low.astype(np.float64)
         self._act_high = self.action_space.high.astype(np.float64)
 
         m = self.model
-        self._home_key = m.key("home").id
+        self._start_key = m.key(start_pose).id
         self._tcp = m.site(robot.TCP_SITE).id
         self._goal_site = m.site("goal").id
         self._has_object = self.task.has_object
@@ -198,7 +209,10 @@ class PandaEnv(gym.Env):
         super().reset(seed=seed)
         m, d = self.model, self.data
         sample = self.task.sample(self.np_random)
-        mujoco.mj_resetDataKeyframe(m, d, self._home_key)
+        mujoco.mj_resetDataKeyframe(m, d, self._start_key)
+        if self.block_gripper:  # the fingers start closed and stay so
+            d.qpos[7:9] = 0.0
+            d.ctrl[7] = 0.0
         if self._has_object:
             a = self._obj_qadr
             d.qpos[a:a + 3] = sample["object_pos"]

@@ -17,7 +17,11 @@ Q_MAX = np.array([2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, 2.8973])
 DQ_MAX = np.array([2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61])  # [rad/s]
 DDQ_MAX = np.array([15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0])  # [rad/s^2]
 TORQUE_MAX = np.array([87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0])  # [Nm]
-HOME_Q = np.array([0.0, -0.5, 0.0, -2.0, 0.0, 2.0, -0.5])  # [rad]
+HOME_Q = np.array([0.0, -0.5, 0.0, -2.0, 0.0, 2.0, -0.5])  # [rad], rai's home (the planning scene's)
+# The envs' start: the TCP 0.2 m above the table at (0, 0.2), fingers pointing down and closing along
+# world x, which is the orientation ee_delta holds (so its first steps translate, not turn the hand).
+READY_Q = np.array([0.0, -0.2299, 0.0, -2.6993, 0.0, 2.4694, 0.7854])  # [rad]
+START_POSES = ("ready", "home")
 
 GRIPPER_WIDTH_MAX = 0.08  # [m], both fingers together
 GRIPPER_FORCE_MAX = 70.0  # [N]

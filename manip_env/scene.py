@@ -165,6 +165,8 @@ def build_scene(spec: SceneSpec) -> mjcf.RootElement:
         qpos += list(obj.pos) + list(obj.quat)
     root.keyframe.add("key", name="home", qpos=qpos,
                       ctrl=list(robot.HOME_Q) + [robot.GRIPPER_WIDTH_MAX])
+    root.keyframe.add("key", name="ready", qpos=list(robot.READY_Q) + qpos[7:],
+                      ctrl=list(robot.READY_Q) + [robot.GRIPPER_WIDTH_MAX])
     return root
 
 

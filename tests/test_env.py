@@ -151,10 +151,39 @@ def test_wrong_action_shape_raises():
 
 
 def test_out_of_range_action_is_clipped():
-    env = gym.make("manip_env/PandaReach-v0", control_mode="joint_pos").unwrapped
+    env = gym.make("manip_env/PandaReach-v0", control_mode="joint_pos", block_gripper=False).unwrapped
     env.reset(seed=0)
     env.step(np.full(8, 100.0))
     np.testing.assert_allclose(env.data.ctrl, env.action_space.high)
+
+
+@pytest.mark.parametrize("mode, n", [("joint_pos", 7), ("joint_delta", 7), ("ee_delta", 3)])
+def test_reach_blocks_the_gripper(mode, n):
+    """Reach leaves the gripper out of the action (fingers closed), as panda-gym's Reach."""
+    env = gym.make("manip_env/PandaReach-v0", control_mode=mode).unwrapped
+    assert env.action_space.shape == (n,)
+    obs, _ = env.reset(seed=0)
+    assert obs["observation"][14] == 0.0
+    obs, *_ = env.step(env.action_space.sample())
+    assert env.data.ctrl[7] == 0.0 and obs["observation"][14] < 1e-3
+    with pytest.raises(InvalidOptionError, match="block_gripper"):
+        gym.make("manip_env/PandaReach-v0", block_gripper="yes")
+
+
+def test_ready_start_pose_holds_the_ee_delta_orientation():
+    """The default start has the TCP top-down (l_gripper's rotation the identity), 0.2 m above the
+    table, so ee_delta's first steps translate the TCP; 'home' is rai's posture."""
+    env = gym.make("manip_env/PandaReach-v0").unwrapped
+    obs, _ = env.reset(seed=0)
+    np.testing.assert_allclose(obs["observation"][15:18], [0.0, 0.2, 0.85], atol=1e-3)
+    np.testing.assert_allclose(env.data.site_xmat[env._tcp].reshape(3, 3), np.eye(3), atol=1e-3)
+    tcp0 = obs["observation"][15:18].copy()
+    obs, *_ = env.step(np.array([0.0, 1.0, 0.0], dtype=np.float32))
+    assert obs["observation"][16] - tcp0[1] > 0.5 * 0.05  # over half the commanded 5 cm in one step
+    home = gym.make("manip_env/PandaReach-v0", start_pose="home").unwrapped
+    np.testing.assert_allclose(home.reset(seed=0)[0]["observation"][0:7], [0, -.5, 0, -2, 0, 2, -.5])
+    with pytest.raises(InvalidOptionError, match="ready"):
+        gym.make("manip_env/PandaReach-v0", start_pose="rest")
 
 
 @pytest.mark.parametrize("kwargs, listed", [

@@ -25,13 +25,13 @@
 
   <actuator>
     <!-- position servos within the datasheet's torque limits; gravity is compensated per body -->
-    <position name="act_joint1" joint="panda_joint1" kp="4500" kv="450" forcerange="-87 87" ctrlrange="-2.8973 2.8973"/>
-    <position name="act_joint2" joint="panda_joint2" kp="4500" kv="450" forcerange="-87 87" ctrlrange="-1.7628 1.7628"/>
-    <position name="act_joint3" joint="panda_joint3" kp="3500" kv="350" forcerange="-87 87" ctrlrange="-2.8973 2.8973"/>
-    <position name="act_joint4" joint="panda_joint4" kp="3500" kv="350" forcerange="-87 87" ctrlrange="-3.0718 -0.0698"/>
-    <position name="act_joint5" joint="panda_joint5" kp="2000" kv="200" forcerange="-12 12" ctrlrange="-2.8973 2.8973"/>
-    <position name="act_joint6" joint="panda_joint6" kp="2000" kv="200" forcerange="-12 12" ctrlrange="-0.0175 3.7525"/>
-    <position name="act_joint7" joint="panda_joint7" kp="2000" kv="200" forcerange="-12 12" ctrlrange="-2.8973 2.8973"/>
+    <position name="act_joint1" joint="panda_joint1" kp="4500" kv="150" forcerange="-87 87" ctrlrange="-2.8973 2.8973"/>
+    <position name="act_joint2" joint="panda_joint2" kp="4500" kv="150" forcerange="-87 87" ctrlrange="-1.7628 1.7628"/>
+    <position name="act_joint3" joint="panda_joint3" kp="3500" kv="117" forcerange="-87 87" ctrlrange="-2.8973 2.8973"/>
+    <position name="act_joint4" joint="panda_joint4" kp="3500" kv="117" forcerange="-87 87" ctrlrange="-3.0718 -0.0698"/>
+    <position name="act_joint5" joint="panda_joint5" kp="2000" kv="67" forcerange="-12 12" ctrlrange="-2.8973 2.8973"/>
+    <position name="act_joint6" joint="panda_joint6" kp="2000" kv="67" forcerange="-12 12" ctrlrange="-0.0175 3.7525"/>
+    <position name="act_joint7" joint="panda_joint7" kp="2000" kv="67" forcerange="-12 12" ctrlrange="-2.8973 2.8973"/>
     <!-- one force-limited gripper actuator on the finger-width tendon: width 0 to .08 m, at most 70 N -->
     <position name="act_gripper" tendon="gripper_width" kp="2000" forcerange="-70 70" ctrlrange="0 0.08"/>
   </actuator>

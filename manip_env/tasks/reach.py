@@ -11,10 +11,11 @@ from manip_env.tasks.base import Task, TaskConfig, check_range
 
 @dataclass(frozen=True)
 class ReachConfig(TaskConfig):
-    """Goal box [m] in world coordinates."""
+    """Goal box [m] in world coordinates: by default a 0.3 m cube around the ready pose's TCP
+    (0, 0.2, 0.85), as panda-gym's Reach samples around its start."""
 
-    goal_low: tuple[float, float, float] = (-0.3, 0.05, 0.72)
-    goal_high: tuple[float, float, float] = (0.3, 0.45, 1.05)
+    goal_low: tuple[float, float, float] = (-0.15, 0.05, 0.70)
+    goal_high: tuple[float, float, float] = (0.15, 0.35, 1.0)
 
     def __post_init__(self) -> None:
         super().__post_init__()
