@@ -7,6 +7,7 @@ max_replans: 2         # replans after a failed grasp
 lift: 0.05             # [m] retract / approach distance
 min_grasp_width: 0.01  # [m] finger width below which the gripper holds nothing
 slip_distance: 0.05    # [m] object centre this far from the TCP while carrying: it slipped, replan
+replan_distance: 0.03  # [m] expert_action (DAgger labels) replans when the state left the plan by this much
 obstacle_margin: 0.03  # [m] clearance around obstacles while moving
 push_overshoot: 0.0    # [m] pushes aim this far past the goal
 push_speed: 0.4        # speed scale of the straight push

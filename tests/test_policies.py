@@ -124,11 +124,47 @@ def test_slip_while_carrying_triggers_replan():
     assert info["is_success"], policy.diag
 
 
-def test_planner_needs_joint_pos_and_an_object():
-    with pytest.raises(ManipEnvError, match="joint_pos"):
-        PlannerPolicy(gym.make("manip_env/PandaPickAndPlace-v0", control_mode="ee_delta"))
-    with pytest.raises(ManipEnvError, match="reach"):
-        PlannerPolicy(gym.make("manip_env/PandaReach-v0", control_mode="joint_pos"))
+@pytest.mark.parametrize("env_id, shape", [("manip_env/PandaPickAndPlace-v0", "box"),
+                                            ("manip_env/PandaPickAndPlace-v0", "cylinder"),
+                                            ("manip_env/PandaPush-v0", "box")])
+def test_planner_acts_in_ee_delta(env_id, shape):
+    """ee_delta: normalized TCP deltas towards the plan's TCP positions (orientation held by the IK)."""
+    env = gym.make(env_id, control_mode="ee_delta", object_shape=shape)
+    policy = PlannerPolicy(env)
+    results = [run_episode(env, policy, seed)["is_success"] for seed in (11, 12, 13)]
+    assert sum(results) >= 2, policy.diag
+
+
+@pytest.mark.parametrize("mode", ["joint_pos", "joint_delta", "ee_delta"])
+def test_planner_reaches(mode):
+    env = gym.make("manip_env/PandaReach-v0", control_mode=mode)
+    policy = PlannerPolicy(env)
+    assert all(run_episode(env, policy, seed)["is_success"] for seed in (11, 12)), policy.diag
+
+
+def test_expert_action_replans_when_the_state_left_the_plan():
+    """DAgger's labels: after random actions push the arm off the plan, the expert replans from
+    where the arm is and still succeeds."""
+    env = gym.make("manip_env/PandaPickAndPlace-v0", control_mode="ee_delta")
+    policy = PlannerPolicy(env)
+    obs, _ = env.reset(seed=21)
+    policy.reset()
+    rng = np.random.default_rng(0)
+    for t in range(100):
+        action = policy.expert_action(obs)
+        if 10 <= t < 16:  # the learner's own (bad) actions for a few steps
+            action = rng.uniform(-1, 1, 4).astype(np.float32)
+            action[3] = 1.0
+        obs, _, _, _, info = env.step(action)
+    assert policy.diag.expert_replans >= 1
+    assert info["is_success"], policy.diag
+
+
+def test_planner_rejects_an_unknown_control_mode():
+    env = gym.make("manip_env/PandaPickAndPlace-v0", control_mode="ee_delta")
+    env.unwrapped.control_mode = "torque"
+    with pytest.raises(ManipEnvError, match="ee_delta"):
+        PlannerPolicy(env)
 
 
 def test_simbot_moves_within_limits_and_syncs():

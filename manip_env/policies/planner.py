@@ -51,6 +51,8 @@ class PlannerPolicyConfig:
         push_retry_distance: [m] a push that leaves the object farther than this from the goal is redone;
         push_tilt: [rad] the fingers lean back by this from vertical while pushing (the palm trails).
         max_wait_steps: in joint_delta mode, steps the plan waits for a lagging arm before it moves on.
+        replan_distance: [m] expert_action replans when the TCP is this much farther from the
+            tracked target than one step, or the object moved this far before the grasp.
         pose_noise_position, pose_noise_rotation: standard deviations [m], [rad] of Gaussian noise on
             the perceived object x, y and yaw (and the obstacle's x, y), drawn at every (re)plan.
     """
@@ -71,6 +73,7 @@ class PlannerPolicyConfig:
     pose_noise_position: float = 0.0
     pose_noise_rotation: float = 0.0
     slip_distance: float = 0.05
+    replan_distance: float = 0.03
 
     @classmethod
     def from_yaml(cls, path: str | Path, task: str | None = None) -> "PlannerPolicyConfig":
@@ -110,32 +113,40 @@ class EpisodeDiagnostics:
     planning_time: dict = field(default_factory=dict)
     failure: str | None = None
     replans: int = 0
+    expert_replans: int = 0  # expert_action's replans after the state left the plan
 
 
 class PlannerPolicy:
-    """``action = policy(obs)`` for PandaEnv tasks with an object, in ``joint_pos`` or ``joint_delta``
-    mode (planned targets become clipped deltas from the observed joints)."""
+    """``action = policy(obs)`` for every PandaEnv task and control mode: ``joint_pos`` streams the
+    planned joint targets; ``joint_delta`` sends clipped deltas from the observed joints towards
+    them; ``ee_delta`` sends normalized TCP deltas towards the planned TCP positions (the plan keeps
+    the orientation ee_delta's IK holds: fingers down, closing along world x).
+
+    ``expert_action(obs)`` answers for arbitrary observations (DAgger's labels): it replans when
+    the state has left the plan."""
 
     def __init__(self, env, config: PlannerPolicyConfig | None = None, seed: int | None = None) -> None:
         u = env.unwrapped
-        if u.control_mode not in ("joint_pos", "joint_delta") or not u.task.has_object:
-            raise ManipEnvError(f"PlannerPolicy needs an object task in joint_pos or joint_delta mode; got task "
-                                f"{u.task.name!r}, control_mode {u.control_mode!r}")
+        check_choice("control_mode of the env", u.control_mode, ("joint_pos", "joint_delta", "ee_delta"))
         self.control_mode = u.control_mode
         self.max_joint_delta = getattr(u.controller, "max_joint_delta", None)
+        self.max_ee_delta = getattr(u.controller, "max_ee_delta", None)
+        self.block_gripper = u.block_gripper
+        self.reach = not u.task.has_object
         self.push = u.task.name == "push"
         if config is None:  # the repository's configs/ when present, else the dataclass defaults
             config = PlannerPolicyConfig.from_yaml(DEFAULT_CONFIG, u.task.name) if DEFAULT_CONFIG.exists() \
                 else PlannerPolicyConfig()
         self.config = config
         self.dt = u.dt
-        self.shape = u.scene_spec.objects[0].shape
-        self.goal_in_air_above = u.task.object_rest_height() + 0.01
+        self.shape = u.scene_spec.objects[0].shape if not self.reach else None
+        self.goal_in_air_above = u.task.object_rest_height() + 0.01 if not self.reach else 0.0
         path = Path(tempfile.gettempdir()) / f"manip_env_policy_{id(self)}.xml"
         path.write_text(u.scene_xml)
         self.C0 = Config()
         self.C0.add_file(path)  # perception's model of the world, built once from the env's scene
         self.has_obstacle = bool(u.scene_spec.obstacles)
+        self._fk = self.C0.copy()  # forward kinematics of planned joint targets (ee_delta)
         self.rng = np.random.default_rng(seed)
         self.reset()
 
@@ -150,8 +161,10 @@ class PlannerPolicy:
         self.carry_steps = 0
         self.done = False
         self.last: np.ndarray | None = None  # the last action, held once the plan has run out
-        self.pending: np.ndarray | None = None  # joint_delta: the planned target being stepped towards
+        self.pending: np.ndarray | None = None  # joint_delta, ee_delta: the planned target stepped towards
+        self.pending_tcp: np.ndarray | None = None  # ee_delta: its TCP position [m]
         self.waited = 0
+        self.planned_object: np.ndarray | None = None  # where the object was when the plan was made
 
     # --- perception ------------------------------------------------------------------------
     def sense(self, obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -159,7 +172,7 @@ class PlannerPolicy:
         (x, y and yaw: objects rest on the table, whose height perception knows) and the obstacle's
         x, y; unchanged without noise."""
         c = self.config
-        if c.pose_noise_position <= 0 and c.pose_noise_rotation <= 0:
+        if self.reach or (c.pose_noise_position <= 0 and c.pose_noise_rotation <= 0):
             return obs
         from scipy.spatial.transform import Rotation
 
@@ -178,6 +191,8 @@ class PlannerPolicy:
         C = self.C0.copy()
         C.set_joint_state(o[0:7])
         C.get_frame("l_panda_finger_joint1").set_joint_state([o[14] / 2])
+        if self.reach:
+            return C
         f = C.get_frame(OBJ)
         f.set_position(o[22:25]).set_quaternion(o[25:29])
         if self.has_obstacle:
@@ -188,10 +203,16 @@ class PlannerPolicy:
     def _waypoints(self, C: Config, goal: np.ndarray) -> ManipulationModelling | None:
         in_air = goal[2] > self.goal_in_air_above
         grasps = self.config.top_grasps if self.shape == "box" else ("cylinder",)
+        if self.control_mode == "ee_delta":
+            grasps = ("held orientation",)
         for grasp in grasps:
             M = ManipulationModelling(f"pick-and-place {grasp}")
             M.setup_pick_and_place_waypoints(C, GRIPPER, OBJ, homing_scale=1e-1)
-            if grasp == "cylinder":  # squeeze within 1 cm of the middle, where the finger pads hold
+            if grasp == "held orientation":  # ee_delta: the TCP at the object's centre, fingers down along x
+                M.komo.add_objective([1.0], FS.positionDiff, [GRIPPER, OBJ], OT.eq, [1e1])
+                self._hold_orientation(M, [1.0, 2.0])
+                M.no_collisions([1.0], [PALM, OBJ], 0.0)
+            elif grasp == "cylinder":  # squeeze within 1 cm of the middle, where the finger pads hold
                 half = 0.5 * C.get_frame(OBJ).get_size()[0]
                 M.grasp_cylinder(1.0, GRIPPER, OBJ, PALM, margin=max(0.005, half - 0.01))
                 if self.shape == "capsule":  # lying: squeeze it from above, not on its rounded flank
@@ -208,8 +229,16 @@ class PlannerPolicy:
                 return M
         return None
 
+    @staticmethod
+    def _hold_orientation(M: ManipulationModelling, times: list) -> None:
+        """The TCP orientation ee_delta's IK holds (l_gripper's rotation the identity) over ``times``."""
+        M.komo.add_objective(times, FS.vectorZ, [GRIPPER], OT.eq, [1e0], [0.0, 0.0, 1.0])
+        M.komo.add_objective(times, FS.vectorX, [GRIPPER], OT.eq, [1e0], [1.0, 0.0, 0.0])
+
     def _motion(self, M: ManipulationModelling, phase: int, attached: bool) -> np.ndarray:
         sub = M.sub_motion(phase)
+        if self.control_mode == "ee_delta":
+            self._hold_orientation(sub, [])
         if phase == 0:
             sub.retract([0.0, 0.2], GRIPPER, self.config.lift)
             sub.approach([0.7, 1.0], GRIPPER, self.config.lift)
@@ -250,8 +279,10 @@ class PlannerPolicy:
         behind = np.array([*(obj - d * (lead + 0.02))[:2], height])
         end = np.array([*(goal - d * (lead - self.config.push_overshoot))[:2], height])
         line = None
-        for tilt, flip in ((self.config.push_tilt, False), (self.config.push_tilt, True), (0.0, False), (0.0, True)):
-            line = self._push_line(C, o[0:7], behind, end, push_orientation(d, tilt, flip))
+        tilts = ((self.config.push_tilt, False), (self.config.push_tilt, True), (0.0, False), (0.0, True))
+        for tilt, flip in tilts:
+            R = np.eye(3) if self.control_mode == "ee_delta" else push_orientation(d, tilt, flip)  # held by the IK
+            line = self._push_line(C, o[0:7], behind, end, R)
             if line is not None:  # else the hand turned, then upright fingers, where the wrist cannot
                 break
         self.diag.planning_time["waypoints"] = time.perf_counter() - t
@@ -305,8 +336,45 @@ class PlannerPolicy:
             line.append(q)
         return [q_above] + line if ok and ok_above else None
 
+    def _plan_reach(self, obs: dict[str, np.ndarray]) -> None:
+        """A collision-free configuration with the TCP at the goal, and a KOMO motion to it (RRT
+        where the motion is infeasible)."""
+        t = time.perf_counter()
+        C = self.perceive(obs)
+        M = ManipulationModelling("reach")
+        M.setup_inverse_kinematics(C)
+        M.komo.add_objective([], FS.position, [GRIPPER], OT.eq, [1e1], np.asarray(obs["desired_goal"], float))
+        if self.control_mode == "ee_delta":
+            self._hold_orientation(M, [])
+        q1 = M.solve()[-1]
+        self.diag.planning_time["waypoints"] = time.perf_counter() - t
+        if not M.feasible:
+            self.diag.failure = "no feasible configuration at the goal"
+            self.done = True
+            return
+        t = time.perf_counter()
+        q0 = obs["observation"][0:7]
+        motion = ManipulationModelling("to the goal")
+        motion.setup_point_to_point_motion(C, q1)
+        path = motion.solve()
+        if not motion.feasible:
+            try:
+                path = PathFinder(C, q0, q1).solve()
+            except (PlanningFailed, InvalidArgumentError) as exc:
+                self.diag.failure = f"motion to the goal infeasible, RRT too: {exc}"
+                self.done = True
+                return
+        self.diag.planning_time["motions"] = time.perf_counter() - t
+        traj = time_parameterize(np.vstack([q0, path]), self.dt, self.config.speed).q
+        self.queue = [np.append(q, 0.0) for q in traj] + [np.append(traj[-1], 0.0)] * self.config.settle_steps
+        self.diag.phase = "executing"
+
     def plan(self, obs: dict[str, np.ndarray]) -> None:
         obs = self.sense(obs)
+        if not self.reach:
+            self.planned_object = obs["observation"][22:25].copy()
+        if self.reach:
+            return self._plan_reach(obs)
         if self.push:
             return self._plan_push(obs)
         t = time.perf_counter()
@@ -348,19 +416,53 @@ class PlannerPolicy:
     # --- acting ------------------------------------------------------------------------------
     def __call__(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         if self.control_mode == "joint_pos":
-            return self._next_target(obs)
-        # joint_delta: step towards the planned target; the plan advances once the target is within
-        # one action's reach (the arm sets the pace), or after a few steps of waiting (blocked arm)
-        q = obs["observation"][0:7]
+            target = self._next_target(obs)
+            return target[:7] if self.block_gripper else target
+        # joint_delta / ee_delta: step towards the planned target; the plan advances once the target
+        # is within one action's reach (the arm sets the pace), or after a few steps of waiting
+        o = obs["observation"]
         if self.pending is None:
             self.pending, self.waited = self._next_target(obs), 0
-        delta = (self.pending[:7] - q) / self.max_joint_delta
+            if self.control_mode == "ee_delta":
+                self._fk.set_joint_state(self.pending[:7])
+                self.pending_tcp = self._fk.get_frame(GRIPPER).get_position()
+        if self.control_mode == "ee_delta":
+            delta = (self.pending_tcp - o[15:18]) / self.max_ee_delta
+        else:
+            delta = (self.pending[:7] - o[0:7]) / self.max_joint_delta
         width = self.pending[7]
         if np.max(np.abs(delta)) <= 1.0 or self.waited >= self.config.max_wait_steps:
             self.pending = None
         else:
             self.waited += 1
-        return np.append(np.clip(delta, -1.0, 1.0), 2.0 * width / robot.GRIPPER_WIDTH_MAX - 1.0).astype(np.float32)
+        action = np.clip(delta, -1.0, 1.0)
+        if not self.block_gripper:
+            action = np.append(action, 2.0 * width / robot.GRIPPER_WIDTH_MAX - 1.0)
+        return action.astype(np.float32)
+
+    def left_plan(self, obs: dict[str, np.ndarray]) -> bool:
+        """Whether the state has left the plan: the TCP farther than ``replan_distance`` from the
+        target being tracked, or the object (not yet grasped) moved by more than that since planning."""
+        o, d = obs["observation"], self.config.replan_distance
+        if self.last is not None and self.diag.phase == "executing":
+            if self.control_mode == "ee_delta" and self.pending_tcp is not None:
+                if np.linalg.norm(self.pending_tcp - o[15:18]) > d + self.max_ee_delta:
+                    return True
+            elif np.linalg.norm(self.last[:7] - o[0:7]) > 10 * d:  # [rad]: about d at the TCP per 0.1 m of arm
+                return True
+        if self.planned_object is not None and self.carry_left is None and self.grasp_check_at is not None:
+            return bool(np.linalg.norm(o[22:25] - self.planned_object) > d)
+        return False
+
+    def expert_action(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        """The expert's action at an arbitrary observation (DAgger's labels): it follows its plan
+        while the state stays on it and replans from ``obs`` when the state has left it (a held
+        object is put down and grasped again)."""
+        if self.left_plan(obs):
+            replans, expert = self.diag.replans, self.diag.expert_replans
+            self.reset()
+            self.diag.replans, self.diag.expert_replans = replans, expert + 1
+        return self(obs)
 
     def _replan(self, o: np.ndarray, failure: str) -> np.ndarray:
         """Drop the plan after a failed grasp or a slip: plan again from here (open fingers, arm
@@ -379,7 +481,7 @@ class PlannerPolicy:
         """The next joint_pos action of the plan (replanning where needed)."""
         o = obs["observation"]
         if not self.queue and not self.done:
-            off = np.linalg.norm(o[22:24] - obs["desired_goal"][:2])
+            off = np.linalg.norm(o[22:24] - obs["desired_goal"][:2]) if self.push else 0.0
             if self.diag.phase == "executing" and self.push and off > self.config.push_retry_distance \
                     and self.diag.replans < self.config.max_replans:
                 self.diag.replans += 1  # closed loop: push again from where the object ended up

@@ -1,0 +1,171 @@
+"""The learning benchmark: each row trains one method on one env and seed within a budget, then
+evaluates it on 100 held-out seeds; rows run in parallel processes. Results are a table
+(markdown, JSON) and learning curves (success against env steps and wall time, PNG).
+
+    python scripts/bench_learning.py --suite reach --seeds 0 1 2 --workers 2 --out bench_results/learning
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+
+@dataclass
+class Row:
+    env: str
+    method: str  # sac_her, tqc_her (pure RL); bc, dagger, sac_demos, residual; planner
+    seed: int = 0
+    steps: int = 20_000  # env-step budget of RL methods
+    minutes: float | None = None  # wall-time budget (stops earlier than steps where set)
+    settings: str = "sb3"  # 'sb3' (SB3's defaults + HER), 'zoo' (configs/rl), or 'fast' (throughput)
+    control_mode: str = "ee_delta"
+    result: dict = field(default_factory=dict)
+
+
+FAST = {"train_freq": 4, "gradient_steps": 2}  # see the README: most env steps/s that still learn Reach
+
+
+def _make_env(env_id: str, control_mode: str):
+    import gymnasium as gym
+
+    if env_id.startswith("Panda") and env_id.endswith("-v3"):  # panda-gym's (pybullet) reference
+        import panda_gym  # noqa: F401
+
+        return gym.make(env_id)
+    import manip_env  # noqa: F401
+
+    return gym.make(env_id, control_mode=control_mode)
+
+
+def run_rl(row: Row, eval_episodes: int, curve_every: int, curve_episodes: int) -> dict:
+    import torch
+
+    from manip_env.learning.evaluation import evaluate, sb3_callback
+    from manip_env.learning.rl import WallClockBudget, make_model, sb3_defaults, zoo_hyperparams
+
+    torch.set_num_threads(1)
+    algo = row.method.split("_")[0]
+    env, eval_env = _make_env(row.env, row.control_mode), _make_env(row.env, row.control_mode)
+    if row.settings == "zoo":
+        hp = zoo_hyperparams(algo, row.env)
+    else:
+        hp = sb3_defaults(algo)
+        if row.settings == "fast":
+            hp.update(FAST)
+    model = make_model(algo, env, hp, row.seed)
+    curve: list = []
+    callbacks = [sb3_callback(eval_env, curve_every, curve_episodes, curve)]
+    if row.minutes:
+        callbacks.append(WallClockBudget(row.minutes * 60))
+    t = time.perf_counter()
+    model.learn(row.steps, callback=callbacks)
+    train_s = time.perf_counter() - t - callbacks[0].eval_time
+    rate = evaluate(eval_env, lambda o: model.predict(o, deterministic=True)[0], eval_episodes)
+    return {"success": rate, "env_steps": int(model.num_timesteps), "train_s": train_s,
+            "steps_per_s": model.num_timesteps / train_s, "curve": curve}
+
+
+def run_row(args: tuple) -> Row:
+    row, eval_episodes, curve_every, curve_episodes = args
+    if row.method in ("sac_her", "tqc_her"):
+        row.result = run_rl(row, eval_episodes, curve_every, curve_episodes)
+    else:
+        from manip_env.learning.train import train_and_evaluate
+
+        row.result = train_and_evaluate(row, eval_episodes)
+    return row
+
+
+SUITES = {
+    "reach": [("manip_env/PandaReach-v0", "sac_her", "sb3"), ("manip_env/PandaReach-v0", "sac_her", "zoo"),
+              ("manip_env/PandaReach-v0", "sac_her", "fast"), ("PandaReach-v3", "sac_her", "sb3")],
+}
+
+
+def plot_curves(rows: list[Row], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    groups: dict[tuple, list[Row]] = {}
+    for r in rows:
+        if r.result.get("curve"):
+            groups.setdefault((r.env, r.method, r.settings), []).append(r)
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4))
+    for (env, method, settings), rs in groups.items():
+        label = f"{env.split('/')[-1]} {method} ({settings})"
+        for i, r in enumerate(rs):
+            c = np.array(r.result["curve"])
+            kw = dict(color=a1._get_lines.get_next_color() if i == 0 else line.get_color(), alpha=0.8,
+                      label=label if i == 0 else None)
+            (line,) = a1.plot(c[:, 0], c[:, 2] * 100, **kw)
+            a2.plot(c[:, 1] / 60, c[:, 2] * 100, color=line.get_color(), alpha=0.8)
+    a1.set_xlabel("env steps")
+    a2.set_xlabel("training wall time [min]")
+    for a in (a1, a2):
+        a.set_ylabel("success [%]")
+        a.grid(alpha=0.3)
+    a1.legend(fontsize=7)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def table(rows: list[Row]) -> str:
+    groups: dict[tuple, list[Row]] = {}
+    for r in rows:
+        groups.setdefault((r.env, r.method, r.settings, r.control_mode), []).append(r)
+    out = ["| env | method | settings | seeds | success (mean, per seed) | env steps | train min | steps/s |",
+           "|---|---|---|---|---|---|---|---|"]
+    for (env, method, settings, _), rs in groups.items():
+        s = [r.result["success"] for r in rs]
+        out.append(f"| {env} | {method} | {settings} | {len(rs)} | {100 * np.mean(s):.0f} % "
+                   f"({', '.join(f'{100 * x:.0f}' for x in s)}) | {np.mean([r.result['env_steps'] for r in rs]):.0f} | "
+                   f"{np.mean([r.result['train_s'] for r in rs]) / 60:.1f} | "
+                   f"{np.mean([r.result['steps_per_s'] for r in rs]):.0f} |")
+    return "\n".join(out)
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--suite", choices=sorted(SUITES) + ["learning"], default="reach")
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    ap.add_argument("--steps", type=int, default=20_000)
+    ap.add_argument("--minutes", type=float, default=None, help="wall-time budget per row")
+    ap.add_argument("--eval-episodes", type=int, default=100)
+    ap.add_argument("--curve-every", type=int, default=2000, help="env steps between curve points")
+    ap.add_argument("--curve-episodes", type=int, default=20)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--out", type=Path, default=Path("bench_results/learning"))
+    args = ap.parse_args(argv)
+    rows = [Row(env, method, seed, args.steps, args.minutes, settings)
+            for env, method, settings in SUITES[args.suite] for seed in args.seeds]
+    jobs = [(r, args.eval_episodes, args.curve_every, args.curve_episodes) for r in rows]
+    from tqdm import tqdm
+
+    done = []
+    if args.workers > 1:
+        import multiprocessing as mp
+
+        with mp.get_context("spawn").Pool(args.workers, maxtasksperchild=1) as pool:
+            for r in tqdm(pool.imap_unordered(run_row, jobs), total=len(jobs), desc="rows"):
+                done.append(r)
+    else:
+        done = [run_row(j) for j in tqdm(jobs, desc="rows")]
+    done.sort(key=lambda r: rows.index(next(x for x in rows if (x.env, x.method, x.settings, x.seed) ==
+                                            (r.env, r.method, r.settings, r.seed))))
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / f"{args.suite}.json").write_text(json.dumps([asdict(r) for r in done], indent=1))
+    md = table(done)
+    (args.out / f"{args.suite}.md").write_text(md + "\n")
+    plot_curves(done, args.out / f"{args.suite}_curves.png")
+    print(md)
+    print(f"curves: {args.out / f'{args.suite}_curves.png'}")

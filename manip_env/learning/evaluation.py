@@ -1,0 +1,54 @@
+"""Evaluation of policies on held-out seeds, and a training callback that records learning curves."""
+
+from __future__ import annotations
+
+import time
+from typing import Callable
+
+import gymnasium as gym
+import numpy as np
+
+EVAL_SEED = 1_000_000  # evaluation episodes use seeds EVAL_SEED + i: no training run resets with these
+
+
+def evaluate(env: gym.Env, act: Callable[[dict], np.ndarray], episodes: int, seed: int = EVAL_SEED,
+             reset: Callable[[int], None] | None = None) -> float:
+    """Success rate of ``act`` over ``episodes`` episodes with seeds seed, seed + 1, ... (the
+    success at the episode's last step, as Gymnasium-Robotics and panda-gym report it)."""
+    wins = 0
+    for i in range(episodes):
+        obs, info = env.reset(seed=seed + i)
+        if reset is not None:
+            reset(seed + i)
+        done = False
+        while not done:
+            obs, _, terminated, truncated, info = env.step(act(obs))
+            done = terminated or truncated
+        wins += bool(info.get("is_success", False))
+    return wins / max(1, episodes)
+
+
+def sb3_callback(eval_env: gym.Env, every: int, episodes: int, curve: list, t0: float | None = None):
+    """An SB3 callback appending (env steps, wall seconds, success rate) to ``curve`` every
+    ``every`` env steps (deterministic actions, seeds EVAL_SEED + i; the eval time not counted)."""
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class _Curve(BaseCallback):
+        def __init__(self) -> None:
+            super().__init__()
+            self.next_at, self.t0, self.eval_time = every, t0, 0.0
+
+        def _on_training_start(self) -> None:
+            if self.t0 is None:
+                self.t0 = time.perf_counter()
+
+        def _on_step(self) -> bool:
+            if self.num_timesteps >= self.next_at:
+                self.next_at += every
+                t = time.perf_counter()
+                rate = evaluate(eval_env, lambda o: self.model.predict(o, deterministic=True)[0], episodes)
+                self.eval_time += time.perf_counter() - t
+                curve.append((self.num_timesteps, time.perf_counter() - self.t0 - self.eval_time, rate))
+            return True
+
+    return _Curve()

@@ -1,0 +1,100 @@
+"""Off-policy RL with HER (SB3's SAC, sb3-contrib's TQC): settings from the zoo files, training
+within a step and wall-time budget, saved models that every evaluation path loads."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import yaml
+
+from manip_env.errors import ManipEnvError, check_choice
+
+ALGOS = ("sac", "tqc")
+CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs"
+
+
+def algo_class(algo: str):
+    check_choice("algo", algo, ALGOS)
+    if algo == "sac":
+        from stable_baselines3 import SAC
+
+        return SAC
+    from sb3_contrib import TQC
+
+    return TQC
+
+
+def zoo_hyperparams(algo: str, env_id: str, path: str | Path | None = None) -> dict[str, Any]:
+    """The zoo-format hyperparameters of ``env_id`` (``configs/rl/<algo>.yml`` in the package),
+    as keyword arguments of the SB3 class: the strings the zoo evaluates become objects,
+    ``n_timesteps`` and the zoo-only keys are dropped."""
+    from stable_baselines3 import HerReplayBuffer
+
+    path = Path(path) if path is not None else CONFIG_DIR / "rl" / f"{algo}.yml"
+    if not path.exists():
+        raise ManipEnvError(f"hyperparameter file {path} does not exist")
+    table = yaml.safe_load(path.read_text())
+    check_choice(f"env id in {path}", env_id, tuple(table))
+    hp = dict(table[env_id])
+    for key in ("n_timesteps", "env_wrapper", "normalize", "n_envs", "frame_stack", "callback"):
+        hp.pop(key, None)
+    for key in ("replay_buffer_kwargs", "policy_kwargs"):
+        if isinstance(hp.get(key), str):
+            hp[key] = eval(hp[key], {"dict": dict})  # the zoo's own convention: "dict(...)"
+    if hp.get("replay_buffer_class") == "HerReplayBuffer":
+        hp["replay_buffer_class"] = HerReplayBuffer
+    return hp
+
+
+def sb3_defaults(algo: str) -> dict[str, Any]:
+    """SB3's defaults with HER (future, 4 sampled goals), as a new user writes it."""
+    from stable_baselines3 import HerReplayBuffer
+
+    return {"policy": "MultiInputPolicy", "replay_buffer_class": HerReplayBuffer,
+            "replay_buffer_kwargs": {"goal_selection_strategy": "future", "n_sampled_goal": 4}}
+
+
+class WallClockBudget:
+    """An SB3 callback that stops training after ``seconds`` of wall time."""
+
+    def __new__(cls, seconds: float):
+        from stable_baselines3.common.callbacks import BaseCallback
+
+        class _Stop(BaseCallback):
+            def _on_training_start(self) -> None:
+                self.deadline = time.perf_counter() + seconds
+
+            def _on_step(self) -> bool:
+                return time.perf_counter() < self.deadline
+
+        return _Stop()
+
+
+def make_model(algo: str, env: gym.Env, hyperparams: dict[str, Any], seed: int, verbose: int = 0):
+    """An SB3 model on ``env`` from hyperparameters (``policy`` included)."""
+    hp = dict(hyperparams)
+    policy = hp.pop("policy", "MultiInputPolicy")
+    return algo_class(algo)(policy, env, seed=seed, verbose=verbose, **hp)
+
+
+def saved_algo(path: str | Path) -> str:
+    """'sac' or 'tqc': the algorithm whose policy class a saved model names."""
+    import base64
+    import json
+    import zipfile
+
+    with zipfile.ZipFile(path) as z:
+        data = json.loads(z.read("data"))
+    pickled = base64.b64decode(data.get("policy_class", {}).get(":serialized:", ""))
+    return "tqc" if b"sb3_contrib" in pickled else "sac"
+
+
+def load_model(path: str | Path, env: gym.Env | None = None):
+    """Load an SB3 (SAC) or sb3-contrib (TQC) model (.zip), whichever algorithm saved it."""
+    path = Path(path)
+    if not path.exists():
+        raise ManipEnvError(f"model {path} does not exist")
+    return algo_class(saved_algo(path)).load(str(path), env=env)
