@@ -6,7 +6,7 @@
 
 Episode i uses seed S + i, whichever worker runs it, so the summary does not depend on --workers.
 Policies: 'planner' (PlannerPolicy: KOMO waypoints and motions; joint_pos or joint_delta), 'scripted' (Cartesian
-pick-and-place, ee_delta), 'random', or a path to an SB3 SAC model (.zip).
+pick-and-place, ee_delta), 'random', or a model trained by scripts/train.py or the zoo (SAC or TQC .zip).
 """
 
 from __future__ import annotations
@@ -52,11 +52,12 @@ def make_policy(name: str, env: gym.Env, pose_noise: tuple[float, float] = (0.0,
     path = Path(name)
     if not path.exists():
         raise SystemExit(f"unknown policy {name!r}: use 'planner', 'scripted', 'random' or the path of an SB3 model")
-    from stable_baselines3 import SAC, HerReplayBuffer  # noqa: F401  (HER models need the class importable)
-    from stable_baselines3.common.base_class import BaseAlgorithm
+    from manip_env.learning.train import load_policy
 
-    model = BaseAlgorithm.load.__func__(SAC, str(path), env=env)  # SAC is the default trainer
-    return (lambda obs: model.predict(obs, deterministic=True)[0]), lambda seed: None
+    wrapped, act = load_policy(path, env)  # SAC or TQC; residual models step the planner wrapper
+    if wrapped is not env:
+        return act, lambda seed: None, wrapped
+    return act, lambda seed: None
 
 
 _WORKER: dict = {}
@@ -68,8 +69,8 @@ def _setup(args: argparse.Namespace, render: str | None = None) -> None:
     env = gym.make(args.env, control_mode=mode, object_shape=args.object_shape,
                    render_mode=render, width=480, height=360, max_joint_delta=args.max_joint_delta)
     env.action_space.seed(args.seed)
-    policy, reset_policy = make_policy(args.policy, env, (args.pose_noise, args.pose_noise_rotation))
-    _WORKER.update(env=env, policy=policy, reset=reset_policy)
+    policy, reset_policy, *wrapped = make_policy(args.policy, env, (args.pose_noise, args.pose_noise_rotation))
+    _WORKER.update(env=wrapped[0] if wrapped else env, policy=policy, reset=reset_policy)
 
 
 def run_episode(seed: int, frames: list | None = None) -> dict:
@@ -188,7 +189,9 @@ def main() -> None:
     failures: dict[str, int] = {}
     for r in results:
         if not r["success"]:
-            reason = r["failure"] or r["physics_error"] or "plan executed, object not at the goal"
+            fallback = "plan executed, object not at the goal" if args.policy == "planner" else \
+                "episode ended, goal not reached"
+            reason = r["failure"] or r["physics_error"] or fallback
             failures[reason] = failures.get(reason, 0) + 1
     summary["failure_reasons"] = failures
     print(f"\n{args.env} / {args.policy} / {args.object_shape}: success {n_ok}/{len(results)} "

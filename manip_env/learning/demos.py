@@ -1,0 +1,157 @@
+"""Planner demonstrations as Minari datasets: record, load as transitions, replay.
+
+    python scripts/collect_demos.py --env manip_env/PandaPickAndPlace-v0 --episodes 100 --seed 0 \\
+        --control-mode ee_delta --workers 2 --out manip_env/PandaPickAndPlace/planner-v0
+
+Each episode i runs from ``env.reset(seed=S + i)``; the dataset stores its seed and, per episode,
+metadata: success, final goal distance, planning time [s], replans and the failure reason. Physics
+is deterministic, so replaying an episode's actions from its seed reproduces its outcome.
+"""
+
+from __future__ import annotations
+
+import argparse
+import multiprocessing as mp
+import time
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+import manip_env  # noqa: F401  (registers the ids)
+from manip_env.errors import ManipEnvError, check_choice
+
+_WORKER: dict[str, Any] = {}
+
+
+def _setup(env_id: str, control_mode: str, env_kwargs: dict) -> None:
+    from manip_env.policies import PlannerPolicy
+
+    env = gym.make(env_id, control_mode=control_mode, **env_kwargs)
+    _WORKER.update(env=env, policy=PlannerPolicy(env))
+
+
+def record_episode(seed: int) -> dict[str, Any]:
+    """One planner episode in this process's env: stacked arrays for Minari and its metadata."""
+    env, policy = _WORKER["env"], _WORKER["policy"]
+    obs, info = env.reset(seed=seed)
+    policy.reset(seed=seed)
+    observations, actions, rewards, terms, truncs, success = [obs], [], [], [], [], [info["is_success"]]
+    done = False
+    while not done:
+        action = policy(obs)
+        obs, reward, terminated, truncated, info = env.step(action)
+        observations.append(obs)
+        actions.append(np.asarray(action, dtype=env.action_space.dtype))
+        rewards.append(float(reward))
+        terms.append(bool(terminated))
+        truncs.append(bool(truncated))
+        success.append(bool(info["is_success"]))
+        done = terminated or truncated
+    d = policy.diag
+    meta = {"seed": seed, "success": bool(info["is_success"]), "final_distance": float(info["goal_distance"]),
+            "planning_time_s": float(sum(d.planning_time.values())), "replans": int(d.replans),
+            "failure": (d.failure or "") if not info["is_success"] else "", "steps": len(actions)}
+    return {"observations": {k: np.stack([o[k] for o in observations]) for k in observations[0]},
+            "actions": np.stack(actions), "rewards": rewards, "terminations": terms, "truncations": truncs,
+            "infos": {"is_success": np.array(success)}, "seed": seed, "meta": meta}
+
+
+def collect(env_id: str, episodes: int, seed: int = 0, control_mode: str = "ee_delta", workers: int = 1,
+            out: str | None = None, progress: bool = True, **env_kwargs: Any):
+    """Record ``episodes`` planner episodes (seeds seed .. seed + episodes - 1) as a Minari dataset
+    ``out`` (default ``<env id>/planner-<mode>-v0``) under Minari's data path (MINARI_DATASETS_PATH)."""
+    import minari
+    from minari.data_collector import EpisodeBuffer
+    from tqdm import tqdm
+
+    check_choice("env id", env_id, tuple(manip_env.ENV_IDS))
+    if episodes < 1 or workers < 1:
+        raise ManipEnvError(f"episodes ({episodes}) and workers ({workers}) must be at least 1")
+    out = out or f"{env_id}/planner-{control_mode.replace('_', '')}-v0"
+    seeds = [seed + i for i in range(episodes)]
+    t0 = time.perf_counter()
+    bar = tqdm(total=episodes, desc=f"planner demos {env_id}", unit="ep", disable=not progress)
+    results = []
+    if workers > 1:
+        with mp.get_context("spawn").Pool(workers, initializer=_setup,
+                                          initargs=(env_id, control_mode, env_kwargs)) as pool:
+            for r in pool.imap(record_episode, seeds):
+                results.append(r)
+                bar.update()
+    else:
+        _setup(env_id, control_mode, env_kwargs)
+        for s in seeds:
+            results.append(record_episode(s))
+            bar.update()
+    bar.close()
+    buffers = [EpisodeBuffer(id=i, seed=r["seed"], observations=r["observations"], actions=r["actions"],
+                             rewards=r["rewards"], terminations=r["terminations"], truncations=r["truncations"],
+                             infos=r["infos"]) for i, r in enumerate(results)]
+    env = gym.make(env_id, control_mode=control_mode, **env_kwargs)
+    n_ok = sum(r["meta"]["success"] for r in results)
+    ds = minari.create_dataset_from_buffers(
+        out, buffers, env=env, algorithm_name="manip_env PlannerPolicy", author="panda-manip",
+        description=f"PlannerPolicy episodes on {env_id} ({control_mode}), seeds {seed}..{seed + episodes - 1}: "
+                    f"{n_ok}/{episodes} successful.", requirements=["panda-manip"])
+    ds.storage.update_episode_metadata([r["meta"] for r in results])
+    print(f"{out}: {episodes} episodes, {n_ok} successful, {sum(len(b.rewards) for b in buffers)} steps, "
+          f"{time.perf_counter() - t0:.1f} s")
+    return minari.load_dataset(out)
+
+
+def episode_metadata(dataset) -> list[dict]:
+    """The per-episode metadata (seed, success, planning diagnostics) of a dataset."""
+    return list(dataset.storage.get_episode_metadata(range(dataset.total_episodes)))
+
+
+def transitions(dataset, successful_only: bool = True) -> dict[str, Any]:
+    """All steps as arrays: obs / next_obs (dicts), actions, rewards, dones, infos (is_success),
+    from the successful episodes only by default."""
+    meta = episode_metadata(dataset)
+    parts: dict[str, list] = {"actions": [], "rewards": [], "dones": [], "obs": [], "next_obs": [], "success": []}
+    for ep, m in zip(dataset.iterate_episodes(), meta):
+        if successful_only and not m["success"]:
+            continue
+        o = ep.observations
+        parts["obs"].append({k: v[:-1] for k, v in o.items()})
+        parts["next_obs"].append({k: v[1:] for k, v in o.items()})
+        parts["actions"].append(ep.actions)
+        parts["rewards"].append(ep.rewards)
+        parts["dones"].append(np.logical_or(ep.terminations, ep.truncations))
+        parts["success"].append(np.asarray(ep.infos["is_success"])[1:])
+    if not parts["actions"]:
+        raise ManipEnvError("the dataset has no successful episodes to learn from")
+    cat = lambda ds: {k: np.concatenate([d[k] for d in ds]) for k in ds[0]}  # noqa: E731
+    return {"obs": cat(parts["obs"]), "next_obs": cat(parts["next_obs"]), "actions": np.concatenate(parts["actions"]),
+            "rewards": np.concatenate(parts["rewards"]), "dones": np.concatenate(parts["dones"]),
+            "success": np.concatenate(parts["success"]), "episodes": len(parts["actions"])}
+
+
+def replay(dataset, index: int) -> bool:
+    """Replay episode ``index``'s actions from its seed in the dataset's env; its final success."""
+    ep = next(iter(dataset.iterate_episodes([index])))
+    seed = int(episode_metadata(dataset)[index]["seed"])
+    env = dataset.recover_environment()
+    env.reset(seed=seed)
+    info: dict = {}
+    for a in ep.actions:
+        _, _, terminated, truncated, info = env.step(a)
+        if terminated or truncated:
+            break
+    env.close()
+    return bool(info.get("is_success", False))
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--env", required=True, choices=sorted(manip_env.ENV_IDS))
+    ap.add_argument("--episodes", type=int, default=100)
+    ap.add_argument("--seed", type=int, default=0, help="episode i uses seed S + i")
+    ap.add_argument("--control-mode", default="ee_delta", choices=["joint_pos", "joint_delta", "ee_delta"])
+    ap.add_argument("--object-shape", default=None, choices=["box", "cylinder", "capsule"])
+    ap.add_argument("--workers", type=int, default=1)
+    ap.add_argument("--out", default=None, help="Minari dataset id (default: <env id>/planner-<mode>-v0)")
+    args = ap.parse_args(argv)
+    kwargs = {"object_shape": args.object_shape} if args.object_shape else {}
+    collect(args.env, args.episodes, args.seed, args.control_mode, args.workers, args.out, **kwargs)

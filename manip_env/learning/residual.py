@@ -1,0 +1,57 @@
+"""Residual RL on the planner (Silver et al. 2018): the env's action is the planner's action plus a
+learned residual. The Dict observation and ``compute_reward`` are kept, so HER works unchanged."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from manip_env.errors import InvalidOptionError
+
+
+class ResidualPlannerWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
+    """``step(residual)`` applies ``clip(planner(obs) + scale * residual)`` to the wrapped env.
+
+    Args:
+        env: a PandaEnv (any wrapper of one) in a normalized mode ('ee_delta' or 'joint_delta').
+        scale: the residual's share of the action range (0 < scale <= 1).
+        policy_config: PlannerPolicy settings (the package's defaults when None).
+    """
+
+    def __init__(self, env: gym.Env, scale: float = 0.5, policy_config: Any = None) -> None:
+        from manip_env.policies import PlannerPolicy
+
+        gym.utils.RecordConstructorArgs.__init__(self, scale=scale, policy_config=policy_config)
+        gym.Wrapper.__init__(self, env)
+        if env.unwrapped.control_mode not in ("ee_delta", "joint_delta"):
+            raise InvalidOptionError("control_mode", env.unwrapped.control_mode, "ee_delta or joint_delta "
+                                     "(normalized actions a residual can add to)")
+        if not (np.isfinite(scale) and 0 < scale <= 1):
+            raise InvalidOptionError("scale", scale, "a number in (0, 1]")
+        self.scale = float(scale)
+        self.planner = PlannerPolicy(env, policy_config)
+        self._obs: dict | None = None
+        self.action_space = env.action_space
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        obs, info = self.env.reset(seed=seed, options=options)
+        self.planner.reset(seed=seed)
+        self._obs = obs
+        return obs, info
+
+    def planner_action(self) -> np.ndarray:
+        return np.asarray(self.planner(self._obs), dtype=np.float64)
+
+    def step(self, action):
+        base = self.planner_action()
+        a = np.clip(base + self.scale * np.asarray(action, dtype=np.float64), self.action_space.low,
+                    self.action_space.high)
+        obs, reward, terminated, truncated, info = self.env.step(a.astype(self.action_space.dtype))
+        self._obs = obs
+        info = {**info, "planner_action": base}
+        return obs, reward, terminated, truncated, info
+
+    def compute_reward(self, achieved_goal, desired_goal, info):
+        return self.env.unwrapped.compute_reward(achieved_goal, desired_goal, info)

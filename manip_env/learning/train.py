@@ -1,0 +1,246 @@
+"""Planner-accelerated learning: behaviour cloning, DAgger, SAC/TQC + HER seeded with planner
+demonstrations, and residual RL on the planner; each within a wall-time budget, saved as an SB3
+model (``DIR/model.zip``, with ``DIR/policy.json`` saying how to run it).
+
+    python scripts/train.py --method bc --env manip_env/PandaPickAndPlace-v0 --control-mode ee_delta \\
+        --seed 0 --minutes 10 --out runs/bc_pnp
+
+Methods (the learned policy needs no planner at test time except ``residual``):
+- ``bc``: planner demonstrations (``--demos`` episodes, recorded here, or a Minari ``--dataset``),
+  then the SAC actor regressed onto the expert's actions.
+- ``dagger``: bc, then rounds of: the learner acts, the planner labels every visited state
+  (``PlannerPolicy.expert_action``, which replans from states off its plan), retrain on all labels.
+- ``sac_demos``: SAC (or ``--algo tqc``) + HER whose replay buffer starts with the demonstrations
+  and whose actor starts from behaviour cloning (Nair et al. 2018, without the Q-filter).
+- ``residual``: SAC + HER on ``ResidualPlannerWrapper``: the planner's action plus a learned residual.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+import manip_env  # noqa: F401
+from manip_env.errors import ManipEnvError, check_choice
+from manip_env.learning.rl import make_model, sb3_defaults
+
+METHODS = ("bc", "dagger", "sac_demos", "residual")
+
+
+def _record(env: gym.Env, act, expert, seeds: list[int]) -> tuple[dict, np.ndarray, int]:
+    """Roll out ``act`` from each seed, labelling every state with ``expert(obs)``; (obs, labels, successes)."""
+    obs_l: list[dict] = []
+    labels, wins = [], 0
+    for s in seeds:
+        obs, _ = env.reset(seed=s)
+        expert.reset(seed=s)
+        done, info = False, {}
+        while not done:
+            label = expert.expert_action(obs)
+            obs_l.append(obs)
+            labels.append(label)
+            a = act(obs) if act is not None else label
+            obs, _, terminated, truncated, info = env.step(a)
+            done = terminated or truncated
+        wins += bool(info.get("is_success"))
+    return {k: np.stack([o[k] for o in obs_l]) for k in obs_l[0]}, np.stack(labels), wins
+
+
+def behaviour_clone(model, obs: dict, actions: np.ndarray, seconds: float, batch_size: int = 256,
+                    lr: float = 1e-3, seed: int = 0) -> float:
+    """Regress the SAC/TQC actor's deterministic action onto ``actions`` for ``seconds``; the last loss."""
+    import torch
+
+    actor = model.actor
+    opt = torch.optim.Adam(actor.parameters(), lr=lr)
+    rng = np.random.default_rng(seed)
+    n = len(actions)
+    target = torch.as_tensor(np.clip(actions, -0.999, 0.999), dtype=torch.float32)
+    obs_t = {k: torch.as_tensor(v, dtype=torch.float32) for k, v in obs.items()}
+    deadline, loss = time.perf_counter() + seconds, torch.tensor(0.0)
+    while time.perf_counter() < deadline:
+        idx = torch.as_tensor(rng.integers(0, n, min(batch_size, n)))
+        batch = {k: v[idx] for k, v in obs_t.items()}
+        pred = actor(batch, deterministic=True)
+        loss = torch.nn.functional.mse_loss(pred, target[idx])
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    return float(loss.detach())
+
+
+def _fill_replay(model, demos: dict) -> None:
+    """Put demonstration transitions into an SB3 (HER) replay buffer, episode by episode."""
+    buf = model.replay_buffer
+    o, no = demos["obs"], demos["next_obs"]
+    for i in range(len(demos["actions"])):
+        done = bool(demos["dones"][i])
+        info = [{"is_success": bool(demos["success"][i]), "TimeLimit.truncated": done}]
+        buf.add({k: v[i:i + 1] for k, v in o.items()}, {k: v[i:i + 1] for k, v in no.items()},
+                demos["actions"][i:i + 1], np.array([demos["rewards"][i]]), np.array([done]), info)
+
+
+def _demos(env_id: str, control_mode: str, episodes: int, seed: int, dataset: str | None, workers: int) -> dict:
+    from manip_env.learning.demos import collect, transitions
+
+    import minari
+
+    if dataset:
+        return transitions(minari.load_dataset(dataset))
+    # the same seeds give the same episodes: a dataset recorded before is reused
+    name = f"{env_id}/train-demos-{control_mode.replace('_', '')}-s{seed}-n{episodes}-v0"
+    if name in minari.list_local_datasets():
+        ds = minari.load_dataset(name)
+    else:
+        ds = collect(env_id, episodes, seed, control_mode, workers, out=name, progress=False)
+    return transitions(ds)
+
+
+def train(method: str, env_id: str, control_mode: str = "ee_delta", seed: int = 0, minutes: float = 10.0,
+          out: str | Path = "runs/model", *, demos: int = 50, dataset: str | None = None, algo: str = "sac",
+          workers: int = 1, residual_scale: float = 0.5, dagger_episodes: int = 10, env_kwargs: dict | None = None,
+          verbose: int = 0) -> dict[str, Any]:
+    """Train ``method`` within ``minutes`` of wall time (demonstration recording included); writes
+    ``out/model.zip`` and ``out/policy.json``; returns what it did (times, steps, losses)."""
+    import torch
+
+    from manip_env.policies import PlannerPolicy
+
+    check_choice("method", method, METHODS)
+    t0 = time.perf_counter()
+    deadline = t0 + minutes * 60
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    torch.manual_seed(seed)
+    env_kwargs = dict(env_kwargs or {})
+    env = gym.make(env_id, control_mode=control_mode, **env_kwargs)
+    log: dict[str, Any] = {"method": method, "env": env_id, "control_mode": control_mode, "seed": seed,
+                           "env_kwargs": env_kwargs}
+    if method == "residual":
+        from manip_env.learning.residual import ResidualPlannerWrapper
+
+        env = ResidualPlannerWrapper(env, residual_scale)
+        log["residual_scale"] = residual_scale
+        hp = {**sb3_defaults(algo), "learning_starts": 200}
+        model = make_model(algo, env, hp, seed, verbose)
+        from manip_env.learning.rl import WallClockBudget
+
+        model.learn(10**9, callback=WallClockBudget(deadline - time.perf_counter()))
+        log["env_steps"] = int(model.num_timesteps)
+    else:
+        data = _demos(env_id, control_mode, demos, seed, dataset, workers)
+        log["demo_episodes"], log["demo_steps"] = data["episodes"], len(data["actions"])
+        log["demo_s"] = time.perf_counter() - t0
+        if method in ("bc", "dagger"):
+            model = make_model(algo, env, {"policy": "MultiInputPolicy", "buffer_size": 1, "learning_starts": 0},
+                               seed)
+            obs, acts = data["obs"], data["actions"]
+            if method == "bc":
+                log["bc_loss"] = behaviour_clone(model, obs, acts, deadline - time.perf_counter(), seed=seed)
+            else:  # DAgger: a fifth of the remaining time per round of BC, the rest labelling learner rollouts
+                expert = PlannerPolicy(env)
+                rounds, next_seed = 0, seed * 100_000 + 50_000
+                while True:
+                    left = deadline - time.perf_counter()
+                    log["bc_loss"] = behaviour_clone(model, obs, acts, min(left, max(20.0, left / 5)), seed=seed)
+                    if deadline - time.perf_counter() < 30:
+                        break
+                    seeds = list(range(next_seed, next_seed + dagger_episodes))
+                    next_seed += dagger_episodes
+                    new_obs, labels, wins = _record(env, lambda o: model.predict(o, deterministic=True)[0],
+                                                    expert, seeds)
+                    obs = {k: np.concatenate([obs[k], new_obs[k]]) for k in obs}
+                    acts = np.concatenate([acts, labels])
+                    rounds += 1
+                    log.setdefault("dagger_learner_success", []).append(wins / len(seeds))
+                log["dagger_rounds"], log["labelled_steps"] = rounds, len(acts)
+            log["env_steps"] = 0
+        else:  # sac_demos
+            hp = {**sb3_defaults(algo), "learning_starts": 0}
+            model = make_model(algo, env, hp, seed, verbose)
+            model._setup_learn(1, None)  # the buffer and logger exist before learn()
+            _fill_replay(model, data)
+            left = deadline - time.perf_counter()
+            log["bc_loss"] = behaviour_clone(model, data["obs"], data["actions"], min(60.0, left / 4), seed=seed)
+            from manip_env.learning.rl import WallClockBudget
+
+            model.learn(10**9, callback=WallClockBudget(deadline - time.perf_counter()), reset_num_timesteps=False)
+            log["env_steps"] = int(model.num_timesteps)
+    log["train_s"] = time.perf_counter() - t0
+    model.save(out / "model.zip")
+    (out / "policy.json").write_text(json.dumps(log, indent=1))
+    return log
+
+
+def load_policy(path: str | Path, env: gym.Env | None = None):
+    """(env, act) for a trained model: ``path`` is ``DIR/model.zip`` (or DIR); the env is built from
+    ``policy.json`` (the residual wrapper included) unless given."""
+    from manip_env.learning.rl import load_model
+
+    path = Path(path)
+    if path.is_dir():
+        path = path / "model.zip"
+    meta_path = path.parent / "policy.json"
+    meta = json.loads(meta_path.read_text()) if meta_path.exists() else {}
+    if env is None:
+        if not meta:
+            raise ManipEnvError(f"{meta_path} is missing: pass the env the model was trained on")
+        env = gym.make(meta["env"], control_mode=meta["control_mode"], **meta.get("env_kwargs", {}))
+    if meta.get("method") == "residual" and not hasattr(env, "planner_action"):
+        from manip_env.learning.residual import ResidualPlannerWrapper
+
+        env = ResidualPlannerWrapper(env, meta["residual_scale"])
+    model = load_model(path, env)
+    return env, (lambda obs: model.predict(obs, deterministic=True)[0])
+
+
+def train_and_evaluate(row, eval_episodes: int) -> dict:
+    """The learning benchmark's row: train ``row.method`` within ``row.minutes``, evaluate on held-out seeds."""
+    import tempfile
+
+    from manip_env.learning.evaluation import evaluate
+
+    if row.method == "planner":
+        from manip_env.policies import PlannerPolicy
+
+        env = gym.make(row.env, control_mode=row.control_mode)
+        p = PlannerPolicy(env)
+        t = time.perf_counter()
+        rate = evaluate(env, p, eval_episodes, reset=lambda s: p.reset(seed=s))
+        return {"success": rate, "env_steps": 0, "train_s": 0.0, "steps_per_s": 0.0,
+                "eval_s": time.perf_counter() - t}
+    with tempfile.TemporaryDirectory() as d:
+        log = train(row.method, row.env, row.control_mode, row.seed, row.minutes or 10.0, d)
+        env, act = load_policy(d)
+    reset = (lambda s: None)
+    rate = evaluate(env, act, eval_episodes, reset=reset)
+    return {"success": rate, "env_steps": log.get("env_steps", 0), "train_s": log["train_s"],
+            "steps_per_s": log.get("env_steps", 0) / max(log["train_s"], 1e-9), "log": log}
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--method", required=True, choices=METHODS)
+    ap.add_argument("--env", required=True, choices=sorted(manip_env.ENV_IDS))
+    ap.add_argument("--control-mode", default="ee_delta", choices=["joint_pos", "joint_delta", "ee_delta"])
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--minutes", type=float, default=10.0, help="wall-time budget, demonstrations included")
+    ap.add_argument("--out", type=Path, required=True)
+    ap.add_argument("--algo", default="sac", choices=["sac", "tqc"])
+    ap.add_argument("--demos", type=int, default=50, help="planner episodes recorded for bc/dagger/sac_demos")
+    ap.add_argument("--dataset", default=None, help="a Minari dataset id to learn from instead of recording")
+    ap.add_argument("--workers", type=int, default=1, help="processes recording demonstrations")
+    ap.add_argument("--residual-scale", type=float, default=0.5)
+    args = ap.parse_args(argv)
+    log = train(args.method, args.env, args.control_mode, args.seed, args.minutes, args.out, demos=args.demos,
+                dataset=args.dataset, algo=args.algo, workers=args.workers, residual_scale=args.residual_scale,
+                verbose=1)
+    print(json.dumps(log, indent=1))
+    print(f"model: {args.out / 'model.zip'}; evaluate with: python scripts/rollout.py --policy "
+          f"{args.out / 'model.zip'} --env {args.env} --control-mode {args.control_mode}")

@@ -1,0 +1,99 @@
+"""Learning paths on tiny budgets: they run end to end and save loadable models (results belong
+to scripts/bench_learning.py)."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from episodes import run_episode
+
+import manip_env  # noqa: F401
+from manip_env.errors import InvalidOptionError
+from manip_env.learning.residual import ResidualPlannerWrapper
+from manip_env.policies import PlannerPolicy
+
+ROOT = Path(__file__).resolve().parents[1]
+PNP = "manip_env/PandaPickAndPlace-v0"
+
+
+@pytest.fixture
+def minari_path(tmp_path, monkeypatch):
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
+    return tmp_path / "minari"
+
+
+def test_zoo_trains_with_our_config_and_enjoy_loads_it(tmp_path):
+    logs = tmp_path / "logs"
+    cmd = [sys.executable, "-m", "rl_zoo3.train", "--algo", "tqc", "--env", "manip_env/PandaPush-v0",
+           "--gym-packages", "manip_env", "--conf-file", str(ROOT / "configs/rl/tqc.yml"), "-n", "300",
+           "--eval-freq", "-1", "-f", str(logs), "--hyperparams", "learning_starts:100", "batch_size:64"]
+    subprocess.run(cmd, check=True, capture_output=True, cwd=tmp_path, timeout=300)
+    assert list(logs.glob("tqc/manip_env-PandaPush-v0_1/*.zip"))
+    enjoy = [sys.executable, "-m", "rl_zoo3.enjoy", "--algo", "tqc", "--env", "manip_env/PandaPush-v0",
+             "--gym-packages", "manip_env", "-f", str(logs), "-n", "50", "--no-render"]
+    subprocess.run(enjoy, check=True, capture_output=True, cwd=tmp_path, timeout=300)
+
+
+@pytest.mark.parametrize("algo", ["sac", "tqc"])
+def test_every_id_has_zoo_hyperparameters(algo):
+    from manip_env.learning.rl import zoo_hyperparams
+
+    for env_id in manip_env.ENV_IDS:
+        hp = zoo_hyperparams(algo, env_id)
+        assert hp["replay_buffer_class"].__name__ == "HerReplayBuffer" and hp["policy"] == "MultiInputPolicy"
+
+
+def test_minari_dataset_round_trip_and_replay(minari_path):
+    import minari
+
+    from manip_env.learning.demos import collect, episode_metadata, replay, transitions
+
+    collect(PNP, 2, seed=3, control_mode="ee_delta", out="test/pnp-v0", progress=False)
+    ds = minari.load_dataset("test/pnp-v0")
+    assert ds.total_episodes == 2 and ds.total_steps == 200
+    meta = episode_metadata(ds)
+    assert [m["seed"] for m in meta] == [3, 4] and all("planning_time_s" in m for m in meta)
+    for i, m in enumerate(meta):  # the same seed and actions give the same outcome
+        assert replay(ds, i) == bool(m["success"])
+    tr = transitions(ds, successful_only=False)
+    assert tr["actions"].shape == (200, 4) and tr["obs"]["observation"].shape[0] == 200
+    np.testing.assert_array_equal(tr["obs"]["observation"][1], tr["next_obs"]["observation"][0])
+
+
+def test_residual_wrapper_passes_check_env_and_zero_residual_is_the_planner():
+    from gymnasium.utils.env_checker import check_env
+
+    env = ResidualPlannerWrapper(gym.make(PNP, control_mode="ee_delta"))
+    check_env(env, skip_render_check=True)
+    plain = gym.make(PNP, control_mode="ee_delta")
+    policy = PlannerPolicy(plain)
+    for seed in (11, 12):
+        expected = run_episode(plain, policy, seed)
+        obs, _ = env.reset(seed=seed)
+        done = False
+        while not done:
+            obs, _, terminated, truncated, info = env.step(np.zeros(4, np.float32))
+            done = terminated or truncated
+        assert info["is_success"] == expected["is_success"]
+        assert info["goal_distance"] == pytest.approx(expected["goal_distance"], abs=1e-9)
+    r = env.compute_reward(np.zeros((5, 3)), np.ones((5, 3)), None)
+    assert r.shape == (5,)
+    with pytest.raises(InvalidOptionError, match="ee_delta"):
+        ResidualPlannerWrapper(gym.make(PNP, control_mode="joint_pos"))
+
+
+@pytest.mark.parametrize("method", ["bc", "sac_demos", "dagger", "residual"])
+def test_training_methods_run_and_save_loadable_models(method, tmp_path, minari_path):
+    from manip_env.learning.train import load_policy, train
+
+    log = train(method, PNP, "ee_delta", seed=0, minutes=0.4, out=tmp_path / method, demos=2)
+    assert (tmp_path / method / "model.zip").exists() and log["train_s"] < 24 + 30
+    env, act = load_policy(tmp_path / method / "model.zip")
+    obs, _ = env.reset(seed=0)
+    a = act(obs)
+    assert a.shape == (4,) and np.all(np.abs(a) <= 1.0)
+    if method == "residual":
+        assert isinstance(env, ResidualPlannerWrapper)
