@@ -3,6 +3,7 @@ evaluates it on 100 held-out seeds; rows run in parallel processes. Results are 
 (markdown, JSON) and learning curves (success against env steps and wall time, PNG).
 
     python scripts/bench_learning.py --suite reach --seeds 0 1 2 --workers 2 --out bench_results/learning
+    python scripts/bench_learning.py --suite pick_and_place --seeds 0 --minutes 6 --workers 2
 """
 
 from __future__ import annotations
@@ -82,9 +83,15 @@ def run_row(args: tuple) -> Row:
     return row
 
 
-SUITES = {
+_PNP, _PUSH = "manip_env/PandaPickAndPlace-v0", "manip_env/PandaPush-v0"
+SUITES = {  # (env, method, settings); run pick-and-place and push with --minutes
     "reach": [("manip_env/PandaReach-v0", "sac_her", "sb3"), ("manip_env/PandaReach-v0", "sac_her", "zoo"),
               ("manip_env/PandaReach-v0", "sac_her", "fast"), ("PandaReach-v3", "sac_her", "sb3")],
+    "pick_and_place": [(_PNP, "planner", "-"), (_PNP, "bc", "-"), (_PNP, "dagger", "-"), (_PNP, "sac_demos", "sb3"),
+                       (_PNP, "residual", "sb3"), (_PNP, "sac_her", "sb3"), (_PNP, "tqc_her", "sb3"),
+                       ("PandaPickAndPlace-v3", "sac_her", "sb3")],
+    "push": [(_PUSH, "planner", "-"), (_PUSH, "bc", "-"), (_PUSH, "dagger", "-"), (_PUSH, "sac_her", "sb3"),
+             ("PandaPush-v3", "sac_her", "sb3")],
 }
 
 
@@ -99,14 +106,14 @@ def plot_curves(rows: list[Row], path: Path) -> None:
         if r.result.get("curve"):
             groups.setdefault((r.env, r.method, r.settings), []).append(r)
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4))
-    for (env, method, settings), rs in groups.items():
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for g, ((env, method, settings), rs) in enumerate(groups.items()):
         label = f"{env.split('/')[-1]} {method} ({settings})"
-        for i, r in enumerate(rs):
+        for i, r in enumerate(rs):  # one line per seed, one colour per group
             c = np.array(r.result["curve"])
-            kw = dict(color=a1._get_lines.get_next_color() if i == 0 else line.get_color(), alpha=0.8,
-                      label=label if i == 0 else None)
-            (line,) = a1.plot(c[:, 0], c[:, 2] * 100, **kw)
-            a2.plot(c[:, 1] / 60, c[:, 2] * 100, color=line.get_color(), alpha=0.8)
+            color = colors[g % len(colors)]
+            a1.plot(c[:, 0], c[:, 2] * 100, color=color, alpha=0.8, label=label if i == 0 else None)
+            a2.plot(c[:, 1] / 60, c[:, 2] * 100, color=color, alpha=0.8)
     a1.set_xlabel("env steps")
     a2.set_xlabel("training wall time [min]")
     for a in (a1, a2):
@@ -136,7 +143,7 @@ def table(rows: list[Row]) -> str:
 
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--suite", choices=sorted(SUITES) + ["learning"], default="reach")
+    ap.add_argument("--suite", choices=sorted(SUITES), default="reach")
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--steps", type=int, default=20_000)
     ap.add_argument("--minutes", type=float, default=None, help="wall-time budget per row")
@@ -144,25 +151,35 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--curve-every", type=int, default=2000, help="env steps between curve points")
     ap.add_argument("--curve-episodes", type=int, default=20)
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--methods", nargs="+", default=None, help="only these methods of the suite")
+    ap.add_argument("--settings", nargs="+", default=None, help="only these settings of the suite")
     ap.add_argument("--out", type=Path, default=Path("bench_results/learning"))
     args = ap.parse_args(argv)
-    rows = [Row(env, method, seed, args.steps, args.minutes, settings)
-            for env, method, settings in SUITES[args.suite] for seed in args.seeds]
+    steps = args.steps if args.minutes is None else 10**9  # a wall-time budget: as many steps as fit
+    rows = [Row(env, method, seed, steps, args.minutes, settings)
+            for env, method, settings in SUITES[args.suite] for seed in args.seeds
+            if (args.methods is None or method in args.methods) and (args.settings is None or settings in args.settings)
+            if method != "planner" or seed == args.seeds[0]]  # the planner learns nothing: one row
     jobs = [(r, args.eval_episodes, args.curve_every, args.curve_episodes) for r in rows]
     from tqdm import tqdm
 
-    done = []
-    if args.workers > 1:
+    args.out.mkdir(parents=True, exist_ok=True)
+    done: list[Row] = []
+    partial = args.out / f"{args.suite}.partial.jsonl"  # each finished row lands here at once
+    if args.workers > 1:  # a crashed worker raises BrokenProcessPool instead of hanging the run
         import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor, as_completed
 
-        with mp.get_context("spawn").Pool(args.workers, maxtasksperchild=1) as pool:
-            for r in tqdm(pool.imap_unordered(run_row, jobs), total=len(jobs), desc="rows"):
-                done.append(r)
+        with ProcessPoolExecutor(args.workers, mp_context=mp.get_context("spawn"), max_tasks_per_child=1) as ex:
+            futures = [ex.submit(run_row, j) for j in jobs]
+            for f in tqdm(as_completed(futures), total=len(jobs), desc="rows"):
+                done.append(f.result())
+                with partial.open("a") as fh:
+                    fh.write(json.dumps(asdict(done[-1])) + "\n")
     else:
         done = [run_row(j) for j in tqdm(jobs, desc="rows")]
     done.sort(key=lambda r: rows.index(next(x for x in rows if (x.env, x.method, x.settings, x.seed) ==
                                             (r.env, r.method, r.settings, r.seed))))
-    args.out.mkdir(parents=True, exist_ok=True)
     (args.out / f"{args.suite}.json").write_text(json.dumps([asdict(r) for r in done], indent=1))
     md = table(done)
     (args.out / f"{args.suite}.md").write_text(md + "\n")

@@ -87,9 +87,9 @@ def _fill_replay(model, demos: dict) -> None:
 
 
 def _demos(env_id: str, control_mode: str, episodes: int, seed: int, dataset: str | None, workers: int) -> dict:
-    from manip_env.learning.demos import collect, transitions
-
     import minari
+
+    from manip_env.learning.demos import collect, transitions
 
     if dataset:
         return transitions(minari.load_dataset(dataset))
@@ -218,8 +218,7 @@ def train_and_evaluate(row, eval_episodes: int) -> dict:
     with tempfile.TemporaryDirectory() as d:
         log = train(row.method, row.env, row.control_mode, row.seed, row.minutes or 10.0, d)
         env, act = load_policy(d)
-    reset = (lambda s: None)
-    rate = evaluate(env, act, eval_episodes, reset=reset)
+    rate = evaluate(env, act, eval_episodes)
     return {"success": rate, "env_steps": log.get("env_steps", 0), "train_s": log["train_s"],
             "steps_per_s": log.get("env_steps", 0) / max(log["train_s"], 1e-9), "log": log}
 

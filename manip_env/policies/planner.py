@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from manip_env import robot
-from manip_env.errors import ManipEnvError, check_choice
+from manip_env.errors import check_choice
 from planners import FS, OT, Config, ManipulationModelling
 from planners.config import quat_to_mat
 from planners.errors import InvalidArgumentError, PlanningFailed
