@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
+import sys
 from typing import Any
 
 import gymnasium as gym
@@ -88,6 +90,14 @@ class PandaEnv(gym.Env):
                             ("max_joint_delta", max_joint_delta), ("max_ee_delta", max_ee_delta)):
             if not (np.isfinite(value) and value > 0):
                 raise InvalidOptionError(name, value, "a positive number")
+        if physics_dt > 0.01:
+            raise InvalidOptionError("physics_dt", physics_dt, "at most 0.01 s (larger steps blow the arm up)")
+        if not 1.0 / (1000 * physics_dt) <= control_freq <= 1.0 / physics_dt:
+            raise InvalidOptionError("control_freq", control_freq, f"between {1 / (1000 * physics_dt):g} and "
+                                     f"{1 / physics_dt:g} Hz (1 to 1000 physics steps of {physics_dt} s per action)")
+        if render_mode == "human" and not os.environ.get("DISPLAY") and sys.platform.startswith("linux"):
+            raise InvalidOptionError("render_mode", render_mode, "'rgb_array' or 'depth_array' without a display "
+                                     "(DISPLAY is not set; 'human' opens a window)")
         if int(width) <= 0 or int(height) <= 0:
             raise InvalidOptionError("width/height", (width, height), "positive pixel counts")
         self._init_kwargs = dict(task=task, control_mode=control_mode, reward_type=reward_type,
@@ -232,11 +242,11 @@ class PandaEnv(gym.Env):
     def _check_action(self, action: Any) -> np.ndarray:
         a = np.asarray(action, dtype=np.float64)
         if a.shape != self.action_space.shape:
-            a = a.reshape(-1)
-            if a.shape != self.action_space.shape:
+            if a.shape != (1,) + self.action_space.shape:  # one batched action is accepted, nothing else
                 raise ValueError(f"action has shape {np.shape(action)}; {self.control_mode} expects "
                                  f"{self.action_space.shape}")
-        if not math.isfinite(a.sum()):
+            a = a.reshape(-1)
+        if not np.isfinite(a).all():
             bad = np.flatnonzero(~np.isfinite(a))[0]
             raise ValueError(f"action entry {bad} is {a[bad]}; actions must be finite")
         return np.minimum(np.maximum(a, self._act_low), self._act_high)

@@ -8,7 +8,9 @@ the MJCF and in the planning model (``l_gripper``, ``l_palm``, ``table``, ...).
 from __future__ import annotations
 
 import hashlib
+import os
 import tempfile
+import uuid
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -182,22 +184,28 @@ NAMED_SCENES: dict[str, SceneSpec] = {
 }
 
 
-def scene_path(name: str) -> Path:
-    """Path of the MJCF file of a named scene (written once into a cache folder).
+def cached_xml_file(name: str, xml: str) -> str:
+    """The path (a str, as MuJoCo's loaders take it) of a file holding ``xml``, named by its content
+    in a cache folder: written once, atomically, so processes (forked or not) share it safely."""
+    digest = hashlib.sha1(xml.encode()).hexdigest()[:16]
+    path = Path(tempfile.gettempdir()) / "manip_env_scenes" / f"{name}_{digest}.xml"
+    if not path.exists():
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(f".{os.getpid()}.{uuid.uuid4().hex}.tmp")
+        tmp.write_text(xml)
+        tmp.replace(path)
+    return str(path)
+
+
+def scene_path(name: str) -> str:
+    """Path (a str: ``mujoco.MjModel.from_xml_path`` and ``MjSpec.from_file`` take it as it is) of
+    the MJCF file of a named scene, written once into a cache folder.
 
     Args:
         name: one of ``NAMED_SCENES`` ('panda_single': the Panda on the table, gripper open).
     """
     check_choice("scene name", name, tuple(NAMED_SCENES))
-    xml = scene_xml(NAMED_SCENES[name])
-    digest = hashlib.sha1(xml.encode()).hexdigest()[:12]
-    path = Path(tempfile.gettempdir()) / "manip_env_scenes" / f"{name}_{digest}.xml"
-    if not path.exists():
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(f".{np.random.randint(1 << 30)}.tmp")
-        tmp.write_text(xml)
-        tmp.replace(path)
-    return path
+    return cached_xml_file(name, scene_xml(NAMED_SCENES[name]))
 
 
 def penetrations(q: np.ndarray, objects: tuple[ObjectSpec, ...] = (), obstacles: tuple[ObjectSpec, ...] = (),

@@ -174,8 +174,11 @@ class Frame:
         return self
 
     def set_quaternion(self, quat: Sequence[float]) -> "Frame":
-        """Set the world orientation (w, x, y, z)."""
+        """Set the world orientation (w, x, y, z); normalized, a zero quaternion is refused."""
         quat = _vec(quat, 4, "quaternion")
+        if np.linalg.norm(quat) < 1e-9:
+            raise InvalidArgumentError(f"quaternion {list(quat)} has zero norm")
+        quat = quat / np.linalg.norm(quat)
         R, _ = self._C._world_of(self._d.parent)
         self._d.quat = mat_to_quat(R.T @ quat_to_mat(quat))
         return self

@@ -83,7 +83,9 @@ def solve(x, lo, hi, kinds, opt, T, n, m_args, k_args, o_args, q_args):
                 break
         violation = 0.0
         for i in range(rows):
-            if kinds[i] == 1:
+            if r[i] != r[i]:  # NaN: never feasible (numba's max would drop it)
+                violation = np.inf
+            elif kinds[i] == 1:
                 violation = max(violation, abs(r[i]))
             elif kinds[i] == 2:
                 violation = max(violation, r[i])

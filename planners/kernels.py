@@ -658,13 +658,15 @@ def evaluate_at(x, q0, T, n, slice_mode, dof_kind, dof_axis, dof_joint, joint_do
 @njit(cache=True)
 def residual_summary(r, kinds):
     """(largest |h|, largest g (at least 0), sum |h|, sum max(0, g), sum of squares) of the
-    residuals r by kind (0 sos, 1 eq, 2 ineq): what a solver's result reports."""
+    residuals r by kind (0 sos, 1 eq, 2 ineq): what a solver's result reports. A NaN residual
+    counts as an infinite violation (numba's max(a, nan) would drop it)."""
     max_eq = max_ineq = eq = ineq = sos = 0.0
     for i in range(r.shape[0]):
+        v = r[i] if r[i] == r[i] else np.inf
         if kinds[i] == 0:
-            sos += r[i] * r[i]
+            sos += v * v
         elif kinds[i] == 1:
-            max_eq, eq = max(max_eq, abs(r[i])), eq + abs(r[i])
+            max_eq, eq = max(max_eq, abs(v)), eq + abs(v)
         else:
-            max_ineq, ineq = max(max_ineq, r[i]), ineq + max(r[i], 0.0)
+            max_ineq, ineq = max(max_ineq, v), ineq + max(v, 0.0)
     return max_eq, max_ineq, eq, ineq, sos

@@ -26,6 +26,7 @@ class Row:
     minutes: float | None = None  # wall-time budget (stops earlier than steps where set)
     settings: str = "sb3"  # 'sb3' (SB3's defaults + HER), 'zoo' (configs/rl), or 'fast' (throughput)
     control_mode: str = "ee_delta"
+    demos: int = 50  # planner episodes recorded for bc, dagger, sac_demos
     result: dict = field(default_factory=dict)
 
 
@@ -151,12 +152,13 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--curve-every", type=int, default=2000, help="env steps between curve points")
     ap.add_argument("--curve-episodes", type=int, default=20)
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--demos", type=int, default=50, help="planner demonstrations of bc, dagger, sac_demos")
     ap.add_argument("--methods", nargs="+", default=None, help="only these methods of the suite")
     ap.add_argument("--settings", nargs="+", default=None, help="only these settings of the suite")
     ap.add_argument("--out", type=Path, default=Path("bench_results/learning"))
     args = ap.parse_args(argv)
     steps = args.steps if args.minutes is None else 10**9  # a wall-time budget: as many steps as fit
-    rows = [Row(env, method, seed, steps, args.minutes, settings)
+    rows = [Row(env, method, seed, steps, args.minutes, settings, demos=args.demos)
             for env, method, settings in SUITES[args.suite] for seed in args.seeds
             if (args.methods is None or method in args.methods) and (args.settings is None or settings in args.settings)
             if method != "planner" or seed == args.seeds[0]]  # the planner learns nothing: one row

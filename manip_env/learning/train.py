@@ -105,9 +105,10 @@ def _demos(env_id: str, control_mode: str, episodes: int, seed: int, dataset: st
 def train(method: str, env_id: str, control_mode: str = "ee_delta", seed: int = 0, minutes: float = 10.0,
           out: str | Path = "runs/model", *, demos: int = 50, dataset: str | None = None, algo: str = "sac",
           workers: int = 1, residual_scale: float = 0.5, dagger_episodes: int = 10, env_kwargs: dict | None = None,
-          verbose: int = 0) -> dict[str, Any]:
+          pose_noise: float = 0.0, verbose: int = 0) -> dict[str, Any]:
     """Train ``method`` within ``minutes`` of wall time (demonstration recording included); writes
-    ``out/model.zip`` and ``out/policy.json``; returns what it did (times, steps, losses)."""
+    ``out/model.zip`` and ``out/policy.json``; returns what it did (times, steps, losses).
+    ``pose_noise`` [m]: the residual method's planner perceives the object with this noise."""
     import torch
 
     from manip_env.policies import PlannerPolicy
@@ -125,8 +126,8 @@ def train(method: str, env_id: str, control_mode: str = "ee_delta", seed: int = 
     if method == "residual":
         from manip_env.learning.residual import ResidualPlannerWrapper
 
-        env = ResidualPlannerWrapper(env, residual_scale)
-        log["residual_scale"] = residual_scale
+        env = ResidualPlannerWrapper(env, residual_scale, _noisy_planner_config(env_id, pose_noise))
+        log["residual_scale"], log["pose_noise"] = residual_scale, pose_noise
         hp = {**sb3_defaults(algo), "learning_starts": 200}
         model = make_model(algo, env, hp, seed, verbose)
         from manip_env.learning.rl import WallClockBudget
@@ -178,6 +179,15 @@ def train(method: str, env_id: str, control_mode: str = "ee_delta", seed: int = 
     return log
 
 
+def _noisy_planner_config(env_id: str, pose_noise: float):
+    import dataclasses
+
+    from manip_env.policies.planner import DEFAULT_CONFIG, PlannerPolicyConfig
+
+    config = PlannerPolicyConfig.from_yaml(DEFAULT_CONFIG, manip_env.ENV_IDS[env_id][0])
+    return dataclasses.replace(config, pose_noise_position=pose_noise)
+
+
 def load_policy(path: str | Path, env: gym.Env | None = None):
     """(env, act) for a trained model: ``path`` is ``DIR/model.zip`` (or DIR); the env is built from
     ``policy.json`` (the residual wrapper included) unless given."""
@@ -195,7 +205,8 @@ def load_policy(path: str | Path, env: gym.Env | None = None):
     if meta.get("method") == "residual" and not hasattr(env, "planner_action"):
         from manip_env.learning.residual import ResidualPlannerWrapper
 
-        env = ResidualPlannerWrapper(env, meta["residual_scale"])
+        env = ResidualPlannerWrapper(env, meta["residual_scale"],
+                                     _noisy_planner_config(meta["env"], meta.get("pose_noise", 0.0)))
     model = load_model(path, env)
     return env, (lambda obs: model.predict(obs, deterministic=True)[0])
 
@@ -216,7 +227,7 @@ def train_and_evaluate(row, eval_episodes: int) -> dict:
         return {"success": rate, "env_steps": 0, "train_s": 0.0, "steps_per_s": 0.0,
                 "eval_s": time.perf_counter() - t}
     with tempfile.TemporaryDirectory() as d:
-        log = train(row.method, row.env, row.control_mode, row.seed, row.minutes or 10.0, d)
+        log = train(row.method, row.env, row.control_mode, row.seed, row.minutes or 10.0, d, demos=row.demos)
         env, act = load_policy(d)
     rate = evaluate(env, act, eval_episodes)
     return {"success": rate, "env_steps": log.get("env_steps", 0), "train_s": log["train_s"],
@@ -236,10 +247,12 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--dataset", default=None, help="a Minari dataset id to learn from instead of recording")
     ap.add_argument("--workers", type=int, default=1, help="processes recording demonstrations")
     ap.add_argument("--residual-scale", type=float, default=0.5)
+    ap.add_argument("--pose-noise", type=float, default=0.0, metavar="M",
+                    help="residual: std [m] of the noise on the object position the planner perceives")
     args = ap.parse_args(argv)
     log = train(args.method, args.env, args.control_mode, args.seed, args.minutes, args.out, demos=args.demos,
                 dataset=args.dataset, algo=args.algo, workers=args.workers, residual_scale=args.residual_scale,
-                verbose=1)
+                pose_noise=args.pose_noise, verbose=1)
     print(json.dumps(log, indent=1))
     print(f"model: {args.out / 'model.zip'}; evaluate with: python scripts/rollout.py --policy "
           f"{args.out / 'model.zip'} --env {args.env} --control-mode {args.control_mode}")

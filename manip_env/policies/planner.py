@@ -14,7 +14,6 @@ the goal. Optional seeded pose noise models perception error.
 
 from __future__ import annotations
 
-import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -22,7 +21,8 @@ from pathlib import Path
 import numpy as np
 
 from manip_env import robot
-from manip_env.errors import check_choice
+from manip_env.errors import ManipEnvError, check_choice
+from manip_env.scene import cached_xml_file
 from planners import FS, OT, Config, ManipulationModelling
 from planners.config import quat_to_mat
 from planners.errors import InvalidArgumentError, PlanningFailed
@@ -82,6 +82,9 @@ class PlannerPolicyConfig:
 
         import yaml
 
+        if not Path(path).is_file():
+            raise ManipEnvError(f"PlannerPolicy settings file {path} does not exist (the packaged defaults: "
+                                f"{DEFAULT_CONFIG})")
         data = yaml.safe_load(Path(path).read_text()) or {}
         overrides = (data.pop("tasks", None) or {}).get(task, {}) if task else {}
         data.pop("tasks", None)
@@ -104,7 +107,7 @@ def push_orientation(d: np.ndarray, tilt: float, flip: bool = False) -> np.ndarr
     return np.column_stack([x, np.cross(z, x), z])
 
 
-DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "configs" / "planner_policy.yaml"
+DEFAULT_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "planner_policy.yaml"  # in the package
 
 
 @dataclass
@@ -134,17 +137,14 @@ class PlannerPolicy:
         self.block_gripper = u.block_gripper
         self.reach = not u.task.has_object
         self.push = u.task.name == "push"
-        if config is None:  # the repository's configs/ when present, else the dataclass defaults
-            config = PlannerPolicyConfig.from_yaml(DEFAULT_CONFIG, u.task.name) if DEFAULT_CONFIG.exists() \
-                else PlannerPolicyConfig()
+        if config is None:  # the packaged defaults (configs/planner_policy.yaml links to them)
+            config = PlannerPolicyConfig.from_yaml(DEFAULT_CONFIG, u.task.name)
         self.config = config
         self.dt = u.dt
         self.shape = u.scene_spec.objects[0].shape if not self.reach else None
         self.goal_in_air_above = u.task.object_rest_height() + 0.01 if not self.reach else 0.0
-        path = Path(tempfile.gettempdir()) / f"manip_env_policy_{id(self)}.xml"
-        path.write_text(u.scene_xml)
-        self.C0 = Config()
-        self.C0.add_file(path)  # perception's model of the world, built once from the env's scene
+        self.C0 = Config()  # perception's model of the world, built once from the env's scene (one
+        self.C0.add_file(cached_xml_file("policy_scene", u.scene_xml))  # file per distinct scene, shared)
         self.has_obstacle = bool(u.scene_spec.obstacles)
         self._fk = self.C0.copy()  # forward kinematics of planned joint targets (ee_delta)
         self.rng = np.random.default_rng(seed)

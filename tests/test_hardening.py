@@ -1,0 +1,84 @@
+"""Bad input gets a typed error naming the value, or the documented clipping (issue: fuzzing)."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import manip_env  # noqa: F401
+from manip_env.errors import InvalidOptionError, ManipEnvError
+from planners import FS, JT, OT, ST, Config, ManipulationModelling
+from planners.errors import InvalidArgumentError
+
+REACH = "manip_env/PandaReach-v0"
+
+
+@pytest.mark.parametrize("kwargs, named", [(dict(control_freq=1e-6), "control_freq"),
+                                           (dict(control_freq=1e6), "control_freq"),
+                                           (dict(physics_dt=0.1), "physics_dt")])
+def test_step_rate_options_are_bounded(kwargs, named):
+    with pytest.raises(InvalidOptionError, match=named):
+        gym.make(REACH, **kwargs)
+
+
+def test_human_rendering_without_a_display_raises(monkeypatch):
+    monkeypatch.delenv("DISPLAY", raising=False)
+    with pytest.raises(InvalidOptionError, match="rgb_array"):
+        gym.make(REACH, render_mode="human")
+
+
+def test_huge_finite_actions_are_clipped_and_odd_shapes_refused():
+    env = gym.make(REACH, control_mode="joint_delta").unwrapped
+    env.reset(seed=0)
+    env.step(np.full(7, 1e308))  # clipped, not an overflow
+    env.step(np.zeros((1, 7)))  # one batched action is fine
+    with pytest.raises(ValueError, match="shape"):
+        env.step(np.zeros((7, 1)))
+    with pytest.raises(ValueError, match="finite"):
+        env.step(np.array([0, 0, np.nan, 0, 0, 0, 0]))
+
+
+def test_zero_quaternion_is_refused():
+    C = Config()
+    with pytest.raises(InvalidArgumentError, match="zero norm"):
+        C.add_frame("f").set_quaternion([0, 0, 0, 0])
+
+
+def test_nan_in_a_problem_is_never_feasible():
+    C = Config()
+    C.add_frame("base")
+    C.add_frame("arm", "base").set_joint(JT.transX).set_shape(ST.sphere, size=[0.05])
+    M = ManipulationModelling()
+    M.setup_inverse_kinematics(C)
+    try:
+        M.komo.add_objective([], FS.position, ["arm"], OT.eq, [1e1], [np.nan, 0.0, 0.0])
+    except InvalidArgumentError:
+        return  # refused where it enters: as good
+    M.solve()
+    assert not M.feasible
+
+
+def test_policy_settings_file_must_exist_and_defaults_are_packaged():
+    from manip_env.policies.planner import DEFAULT_CONFIG, PlannerPolicyConfig
+
+    assert DEFAULT_CONFIG.is_file() and "manip_env" in DEFAULT_CONFIG.parts
+    with pytest.raises(ManipEnvError, match="does not exist"):
+        PlannerPolicyConfig.from_yaml("no/such/file.yaml")
+
+
+def test_policies_share_one_scene_file_named_by_content():
+    from manip_env.policies import PlannerPolicy
+
+    env = gym.make("manip_env/PandaPickAndPlace-v0", control_mode="joint_pos")
+    a, b = PlannerPolicy(env), PlannerPolicy(env)
+    assert a.C0.mjcf_paths == b.C0.mjcf_paths
+
+
+def test_scene_path_is_a_str_mujoco_loads():
+    import mujoco
+
+    from manip_env import scene_path
+
+    path = scene_path("panda_single")
+    assert isinstance(path, str)
+    mujoco.MjModel.from_xml_path(path)
+    mujoco.MjSpec.from_file(path)
