@@ -50,7 +50,9 @@ class PandaEnv(gym.Env):
     | 41:44   | obstacle position (PandaPickAndPlaceObstacle only)             | m     |
     | 44:47   | obstacle extents (full lengths, axis-aligned)                  | m     |
 
-    Reach observes only 0:22. Entries are clipped into the space's finite bounds (positions
+    Reach observes by default only what panda-gym's Reach does (``observation="tcp"``): the TCP
+    position (0:3, [m]) and linear velocity (3:6, [m/s], world frame); ``observation="full"`` gives
+    it the first 22 entries above (what PlannerPolicy needs). Entries are clipped into the space's finite bounds (positions
     +-10 m, velocities +-100, quaternions +-1), which only a physics blow-up can reach. Actions depend on ``control_mode`` (see ``manip_env.control``):
     an action outside the space is clipped to it; NaN or inf raises ``ValueError``.
 
@@ -70,6 +72,8 @@ class PandaEnv(gym.Env):
             orientation ee_delta holds) or 'home' (rai's home posture of the planning scene).
         block_gripper: leave the gripper entry out of the action, fingers closed; None: blocked
             for reach only (as panda-gym's Reach).
+        observation: 'full' (the table above) or 'tcp' (TCP position and velocity; reach only);
+            None: 'tcp' for reach, 'full' otherwise.
         **task_options: fields of the task's config (randomization ranges, e.g. ``object_low``).
     """
 
@@ -80,7 +84,8 @@ class PandaEnv(gym.Env):
                  terminate_on_success: bool = False, render_mode: str | None = None, width: int = 480,
                  height: int = 360, camera: str = "front", control_freq: float = 25.0,
                  physics_dt: float = 0.002, max_joint_delta: float = 0.1, max_ee_delta: float = 0.05,
-                 start_pose: str = "ready", block_gripper: bool | None = None, **task_options: Any) -> None:
+                 start_pose: str = "ready", block_gripper: bool | None = None, observation: str | None = None,
+                 **task_options: Any) -> None:
         check_choice("task", task, tuple(TASKS))
         check_choice("control_mode", control_mode, CONTROL_MODES)
         check_choice("render_mode", render_mode, (None,) + RENDER_MODES)
@@ -106,7 +111,7 @@ class PandaEnv(gym.Env):
                                  width=width, height=height, camera=camera, control_freq=control_freq,
                                  physics_dt=physics_dt, max_joint_delta=max_joint_delta,
                                  max_ee_delta=max_ee_delta, start_pose=start_pose,
-                                 block_gripper=block_gripper, **task_options)
+                                 block_gripper=block_gripper, observation=observation, **task_options)
         task_cls, config_cls = TASKS[task]
         fields = {f.name for f in dataclasses.fields(config_cls)}
         for key in task_options:
@@ -152,7 +157,14 @@ class PandaEnv(gym.Env):
         self._obj_vadr = m.joint("object_joint").dofadr[0] if self._has_object else 0
         self._obstacle_body = m.body("obstacle").id if self._has_obstacle else -1
         self._static_obs = self._static_observation()
+        if observation is None:
+            observation = "full" if self._has_object else "tcp"
+        check_choice("observation", observation, ("full", "tcp") if not self._has_object else ("full",))
+        self.observation_mode = observation
+        self._tcp_vel = np.zeros(6)
         n_obs = 22 + (19 if self._has_object else 0) + (6 if self._has_obstacle else 0)
+        if observation == "tcp":
+            n_obs = 6
         self._obs = np.zeros(n_obs)
         self._tcp_quat = np.zeros(4)
         self._obs_high = self._observation_bounds(n_obs)
@@ -170,6 +182,9 @@ class PandaEnv(gym.Env):
     @staticmethod
     def _observation_bounds(n_obs: int) -> np.ndarray:
         high = np.full(n_obs, OBS_POS_BOUND)
+        if n_obs == 6:  # observation="tcp": position, velocity
+            high[3:6] = OBS_VEL_BOUND
+            return high
         high[0:7] = np.pi + 1.0  # joint positions [rad] (limits are within +-3.1)
         high[7:14] = OBS_VEL_BOUND
         high[18:22] = 1.0
@@ -195,10 +210,17 @@ class PandaEnv(gym.Env):
 
     def _get_obs(self) -> dict[str, np.ndarray]:
         d, o = self.data, self._obs
+        tcp_pos = d.site_xpos[self._tcp]
+        if self.observation_mode == "tcp":
+            mujoco.mj_objectVelocity(self.model, d, mujoco.mjtObj.mjOBJ_SITE, self._tcp, self._tcp_vel, 0)
+            o[0:3] = tcp_pos
+            o[3:6] = self._tcp_vel[3:6]
+            np.clip(o, -self._obs_high, self._obs_high, out=o)
+            achieved = np.clip(tcp_pos, -OBS_POS_BOUND, OBS_POS_BOUND)
+            return {"observation": o.copy(), "achieved_goal": achieved, "desired_goal": self.goal.copy()}
         o[0:7] = d.qpos[0:7]
         o[7:14] = d.qvel[0:7]
         o[14] = d.qpos[7] + d.qpos[8]
-        tcp_pos = d.site_xpos[self._tcp]
         o[15:18] = tcp_pos
         mujoco.mju_mat2Quat(self._tcp_quat, d.site_xmat[self._tcp])
         o[18:22] = self._tcp_quat

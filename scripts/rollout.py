@@ -66,8 +66,9 @@ _WORKER: dict = {}
 def _setup(args: argparse.Namespace, render: str | None = None) -> None:
     """Build this process's env and policy (once per worker)."""
     mode = args.control_mode or ("joint_pos" if args.policy == "planner" else "ee_delta")
+    extra = {"observation": "full"} if args.policy == "planner" else {}  # the planner reads the joints
     env = gym.make(args.env, control_mode=mode, object_shape=args.object_shape,
-                   render_mode=render, width=480, height=360, max_joint_delta=args.max_joint_delta)
+                   render_mode=render, width=480, height=360, max_joint_delta=args.max_joint_delta, **extra)
     env.action_space.seed(args.seed)
     policy, reset_policy, *wrapped = make_policy(args.policy, env, (args.pose_noise, args.pose_noise_rotation))
     _WORKER.update(env=wrapped[0] if wrapped else env, policy=policy, reset=reset_policy)

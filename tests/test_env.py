@@ -163,9 +163,9 @@ def test_reach_blocks_the_gripper(mode, n):
     env = gym.make("manip_env/PandaReach-v0", control_mode=mode).unwrapped
     assert env.action_space.shape == (n,)
     obs, _ = env.reset(seed=0)
-    assert obs["observation"][14] == 0.0
-    obs, *_ = env.step(env.action_space.sample())
-    assert env.data.ctrl[7] == 0.0 and obs["observation"][14] < 1e-3
+    assert env.data.qpos[7] + env.data.qpos[8] == 0.0
+    env.step(env.action_space.sample())
+    assert env.data.ctrl[7] == 0.0 and env.data.qpos[7] + env.data.qpos[8] < 1e-3
     with pytest.raises(InvalidOptionError, match="block_gripper"):
         gym.make("manip_env/PandaReach-v0", block_gripper="yes")
 
@@ -173,14 +173,14 @@ def test_reach_blocks_the_gripper(mode, n):
 def test_ready_start_pose_holds_the_ee_delta_orientation():
     """The default start has the TCP top-down (l_gripper's rotation the identity), 0.2 m above the
     table, so ee_delta's first steps translate the TCP; 'home' is rai's posture."""
-    env = gym.make("manip_env/PandaReach-v0").unwrapped
+    env = gym.make("manip_env/PandaReach-v0", observation="full").unwrapped
     obs, _ = env.reset(seed=0)
     np.testing.assert_allclose(obs["observation"][15:18], [0.0, 0.2, 0.85], atol=1e-3)
     np.testing.assert_allclose(env.data.site_xmat[env._tcp].reshape(3, 3), np.eye(3), atol=1e-3)
     tcp0 = obs["observation"][15:18].copy()
     obs, *_ = env.step(np.array([0.0, 1.0, 0.0], dtype=np.float32))
     assert obs["observation"][16] - tcp0[1] > 0.5 * 0.05  # over half the commanded 5 cm in one step
-    home = gym.make("manip_env/PandaReach-v0", start_pose="home").unwrapped
+    home = gym.make("manip_env/PandaReach-v0", start_pose="home", observation="full").unwrapped
     np.testing.assert_allclose(home.reset(seed=0)[0]["observation"][0:7], [0, -.5, 0, -2, 0, 2, -.5])
     with pytest.raises(InvalidOptionError, match="ready"):
         gym.make("manip_env/PandaReach-v0", start_pose="rest")
@@ -231,3 +231,19 @@ def test_physics_blowup_truncates():
     obs, reward, terminated, truncated, info = env.step(u.action_space.sample())
     assert truncated and "physics_error" in info
     assert np.all(np.isfinite(obs["observation"])) and np.abs(obs["observation"]).max() < 1e3
+
+
+def test_reach_observes_the_tcp_as_panda_gym():
+    """Reach's default observation: TCP position and linear velocity (6 entries); 'full' on request."""
+    env = gym.make("manip_env/PandaReach-v0").unwrapped
+    obs, _ = env.reset(seed=0)
+    assert obs["observation"].shape == (6,)
+    np.testing.assert_allclose(obs["observation"][0:3], obs["achieved_goal"])
+    np.testing.assert_allclose(obs["observation"][3:6], 0.0, atol=1e-9)
+    p0 = obs["observation"][0:3].copy()
+    obs, *_ = env.step(np.array([1.0, 0.0, 0.0], np.float32))
+    obs, *_ = env.step(np.array([1.0, 0.0, 0.0], np.float32))
+    assert obs["observation"][3] > 0.1 and obs["observation"][0] > p0[0]  # moving along +x [m/s]
+    assert gym.make("manip_env/PandaReach-v0", observation="full").observation_space["observation"].shape == (22,)
+    with pytest.raises(InvalidOptionError, match="full"):
+        gym.make("manip_env/PandaPush-v0", observation="tcp")

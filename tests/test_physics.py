@@ -39,7 +39,7 @@ def test_scripted_pick_and_place_succeeds():
 
 
 def test_gripper_closes_without_oscillation():
-    env = gym.make("manip_env/PandaReach-v0", control_mode="joint_pos", block_gripper=False).unwrapped
+    env = gym.make("manip_env/PandaReach-v0", control_mode="joint_pos", block_gripper=False, observation="full").unwrapped
     env.reset(seed=0)
     a = np.append(env.data.qpos[:7], 0.0)
     widths = []

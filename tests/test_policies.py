@@ -137,7 +137,7 @@ def test_planner_acts_in_ee_delta(env_id, shape):
 
 @pytest.mark.parametrize("mode", ["joint_pos", "joint_delta", "ee_delta"])
 def test_planner_reaches(mode):
-    env = gym.make("manip_env/PandaReach-v0", control_mode=mode)
+    env = gym.make("manip_env/PandaReach-v0", control_mode=mode, observation="full")
     policy = PlannerPolicy(env)
     assert all(run_episode(env, policy, seed)["is_success"] for seed in (11, 12)), policy.diag
 
@@ -158,6 +158,11 @@ def test_expert_action_replans_when_the_state_left_the_plan():
         obs, _, _, _, info = env.step(action)
     assert policy.diag.expert_replans >= 1
     assert info["is_success"], policy.diag
+
+
+def test_planner_needs_the_full_observation():
+    with pytest.raises(ManipEnvError, match="observation='full'"):
+        PlannerPolicy(gym.make("manip_env/PandaReach-v0"))
 
 
 def test_planner_rejects_an_unknown_control_mode():

@@ -66,6 +66,7 @@ def collect(env_id: str, episodes: int, seed: int = 0, control_mode: str = "ee_d
     from tqdm import tqdm
 
     check_choice("env id", env_id, tuple(manip_env.ENV_IDS))
+    env_kwargs = {"observation": "full", **env_kwargs}  # what the planner reads (Reach's default is 'tcp')
     if episodes < 1 or workers < 1:
         raise ManipEnvError(f"episodes ({episodes}) and workers ({workers}) must be at least 1")
     out = out or f"{env_id}/planner-{control_mode.replace('_', '')}-v0"

@@ -119,7 +119,7 @@ def train(method: str, env_id: str, control_mode: str = "ee_delta", seed: int = 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(seed)
-    env_kwargs = dict(env_kwargs or {})
+    env_kwargs = {"observation": "full", **(env_kwargs or {})}  # the planner (expert) reads the joints
     env = gym.make(env_id, control_mode=control_mode, **env_kwargs)
     log: dict[str, Any] = {"method": method, "env": env_id, "control_mode": control_mode, "seed": seed,
                            "env_kwargs": env_kwargs}
@@ -220,7 +220,7 @@ def train_and_evaluate(row, eval_episodes: int) -> dict:
     if row.method == "planner":
         from manip_env.policies import PlannerPolicy
 
-        env = gym.make(row.env, control_mode=row.control_mode)
+        env = gym.make(row.env, control_mode=row.control_mode, observation="full")
         p = PlannerPolicy(env)
         t = time.perf_counter()
         rate = evaluate(env, p, eval_episodes, reset=lambda s: p.reset(seed=s))

@@ -131,6 +131,9 @@ class PlannerPolicy:
     def __init__(self, env, config: PlannerPolicyConfig | None = None, seed: int | None = None) -> None:
         u = env.unwrapped
         check_choice("control_mode of the env", u.control_mode, ("joint_pos", "joint_delta", "ee_delta"))
+        if u.observation_mode != "full":
+            raise ManipEnvError("PlannerPolicy reads the joints from the observation: make the env with "
+                                "observation='full' (Reach observes only the TCP by default)")
         self.control_mode = u.control_mode
         self.max_joint_delta = getattr(u.controller, "max_joint_delta", None)
         self.max_ee_delta = getattr(u.controller, "max_ee_delta", None)
