@@ -1,10 +1,6 @@
 """Script helpers that users call directly (rollout summaries)."""
 
-import sys
-from pathlib import Path
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
-import rollout  # noqa: E402
+from manip_env import rollout
 
 
 def test_wilson_interval_brackets_the_rate():

@@ -1,0 +1,222 @@
+"""Roll out a policy in a manip_env environment; print and save a summary, optionally a video.
+
+    manip-rollout --env manip_env/PandaPickAndPlace-v0 --episodes 20 --seed 1000 \\
+        --policy planner --workers 2 --video out.mp4 --summary out.json
+
+Episode i uses seed S + i, whichever worker runs it, so the summary does not depend on --workers.
+Policies: 'planner' (PlannerPolicy: KOMO waypoints and motions; any control mode), 'scripted' (Cartesian
+pick-and-place, ee_delta), 'random', or a model trained by scripts/train.py or the zoo (SAC or TQC .zip).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import time
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+from tqdm import tqdm
+
+import manip_env
+from manip_env.policies import PlannerPolicy, ScriptedPickPlace
+from manip_env.policies.planner import DEFAULT_CONFIG, PlannerPolicyConfig
+
+
+def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """95% Wilson score interval of a success rate."""
+    if n == 0:
+        return (0.0, 1.0)
+    p = successes / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+def make_policy(name: str, env: gym.Env, pose_noise: tuple[float, float] = (0.0, 0.0)):
+    """(policy, reset(seed)) for a policy name or an SB3 model path."""
+    if name == "random":
+        return lambda obs: env.action_space.sample(), lambda seed: env.action_space.seed(seed)
+    if name == "scripted":
+        p = ScriptedPickPlace(env)
+        return p, lambda seed: p.reset()
+    if name == "planner":
+        config = PlannerPolicyConfig.from_yaml(DEFAULT_CONFIG, env.unwrapped.task.name)
+        config = dataclasses.replace(config, pose_noise_position=pose_noise[0], pose_noise_rotation=pose_noise[1])
+        p = PlannerPolicy(env, config)
+        return p, lambda seed: p.reset(seed=seed)
+    path = Path(name)
+    if not path.exists():
+        raise SystemExit(f"unknown policy {name!r}: use 'planner', 'scripted', 'random' or the path of an SB3 model")
+    from manip_env.learning.train import load_policy
+
+    wrapped, act = load_policy(path, env)  # SAC or TQC; residual models step the planner wrapper
+    if wrapped is not env:
+        return act, lambda seed: None, wrapped
+    return act, lambda seed: None
+
+
+_WORKER: dict = {}
+
+
+def _setup(args: argparse.Namespace, render: str | None = None) -> None:
+    """Build this process's env and policy (once per worker)."""
+    mode = args.control_mode or ("joint_pos" if args.policy == "planner" else "ee_delta")
+    extra = {"observation": "full"} if args.policy == "planner" else {}  # the planner reads the joints
+    env = gym.make(args.env, control_mode=mode, object_shape=args.object_shape,
+                   render_mode=render, width=480, height=360, max_joint_delta=args.max_joint_delta, **extra)
+    env.action_space.seed(args.seed)
+    policy, reset_policy, *wrapped = make_policy(args.policy, env, (args.pose_noise, args.pose_noise_rotation))
+    _WORKER.update(env=wrapped[0] if wrapped else env, policy=policy, reset=reset_policy)
+
+
+def run_episode(seed: int, frames: list | None = None) -> dict:
+    """One episode in this process's env; frames (a list) collects renders."""
+    env, policy = _WORKER["env"], _WORKER["policy"]
+    obs, info = env.reset(seed=seed)
+    _WORKER["reset"](seed)
+    done, steps, ret = False, 0, 0.0
+    while not done:
+        obs, reward, terminated, truncated, info = env.step(policy(obs))
+        ret += reward
+        steps += 1
+        done = terminated or truncated
+        if frames is not None:
+            frames.append(env.render())
+    diag = getattr(policy, "diag", None)
+    return {"seed": seed, "success": bool(info["is_success"]), "return": ret,
+            "steps": steps, "final_distance": info["goal_distance"],
+            "physics_error": info.get("physics_error"),
+            "planning_time_s": dict(diag.planning_time) if diag else {},
+            "replans": diag.replans if diag else 0,
+            "failure": (diag.failure if diag and diag.failure else None) if not info["is_success"] else None}
+
+
+def plot_summary(summary: dict, path: Path, threshold: float) -> None:
+    """Final goal distances (histogram, the success threshold marked) and planning time per stage."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    eps = summary["episodes_detail"]
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(10, 3.8))
+    dist = np.array([e["final_distance"] for e in eps]) * 100
+    ax1.hist(dist, bins=np.linspace(0, max(dist.max(), 3 * threshold * 100), 40), color="tab:blue")
+    ax1.axvline(threshold * 100, color="tab:red", ls="--", label=f"success threshold {threshold * 100:g} cm")
+    ax1.set_xlabel("final distance to the goal [cm]")
+    ax1.set_ylabel("episodes")
+    ax1.set_title(f"{summary['env'].split('/')[-1]}: {summary['success_rate']:.1%} success")
+    ax1.legend()
+    stages = sorted({k for e in eps for k in e["planning_time_s"]})
+    if stages:
+        ax2.boxplot([[e["planning_time_s"].get(k, 0.0) for e in eps] for k in stages], tick_labels=stages)
+        ax2.set_ylabel("planning time per episode [s]")
+    else:
+        ax2.set_axis_off()
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--env", default="manip_env/PandaPickAndPlace-v0", choices=sorted(manip_env.ENV_IDS))
+    ap.add_argument("--episodes", type=int, default=10)
+    ap.add_argument("--seed", type=int, default=0, help="episode i uses seed S + i")
+    ap.add_argument("--policy", default="planner")
+    ap.add_argument("--object-shape", default="box", choices=["box", "cylinder", "capsule"])
+    ap.add_argument("--control-mode", default=None, choices=["joint_pos", "joint_delta", "ee_delta"],
+                    help="default: joint_pos for the planner, ee_delta otherwise")
+    ap.add_argument("--max-joint-delta", type=float, default=0.1, metavar="RAD",
+                    help="joint_delta mode: largest joint target offset per step")
+    ap.add_argument("--pose-noise", type=float, default=0.0, metavar="M",
+                    help="planner: std [m] of Gaussian noise on the perceived object position")
+    ap.add_argument("--pose-noise-rotation", type=float, default=0.0, metavar="RAD",
+                    help="planner: std [rad] of the noise on the perceived object orientation")
+    ap.add_argument("--workers", type=int, default=1, help="processes running episodes in parallel")
+    ap.add_argument("--video", type=Path, default=None, help="write an mp4 of the first episodes")
+    ap.add_argument("--video-episodes", type=int, default=2)
+    ap.add_argument("--summary", type=Path, default=None, help="write the summary as JSON")
+    ap.add_argument("--plot", type=Path, default=None, help="write a PNG: final distances, planning times")
+    args = ap.parse_args(argv)
+    if args.workers < 1:
+        raise SystemExit(f"--workers {args.workers}: expected at least 1")
+
+    seeds = [args.seed + ep for ep in range(args.episodes)]
+    n_video = min(args.video_episodes, len(seeds)) if args.video else 0
+    frames: list[np.ndarray] = []
+    results = []
+    t0 = time.perf_counter()
+    bar = tqdm(total=len(seeds), desc=f"{args.policy} on {args.env}", unit="ep")
+    _setup(args, "rgb_array" if n_video else None)
+    env = _WORKER["env"]
+    for seed in seeds[:n_video]:  # recorded episodes run here
+        results.append(run_episode(seed, frames))
+        bar.update()
+    rest = seeds[n_video:]
+    if args.workers > 1 and rest:
+        import multiprocessing as mp
+
+        with mp.get_context("spawn").Pool(args.workers, initializer=_setup, initargs=(args,)) as pool:
+            for r in pool.imap(run_episode, rest):
+                results.append(r)
+                bar.update()
+    else:
+        for seed in rest:
+            results.append(run_episode(seed))
+            bar.update()
+    bar.close()
+    wall = time.perf_counter() - t0
+    n_ok = sum(r["success"] for r in results)
+    lo, hi = wilson_interval(n_ok, len(results))
+    dist = np.array([r["final_distance"] for r in results])
+    summary = {"env": args.env, "policy": args.policy, "object_shape": args.object_shape,
+               "episodes": len(results), "success_rate": n_ok / max(1, len(results)), "success_ci95": [lo, hi],
+               "within_2cm": float(np.mean(dist < 0.02)) if len(dist) else 0.0,
+               "median_final_distance_m": float(np.median(dist)) if len(dist) else None,
+               "wall_time_s": wall, "episodes_detail": results}
+    plan_times = [sum(r["planning_time_s"].values()) for r in results if r["planning_time_s"]]
+    if plan_times:
+        stages = sorted({k for r in results for k in r["planning_time_s"]})
+        summary["planning_time_median_s"] = {k: float(np.median([r["planning_time_s"].get(k, 0.0) for r in results]))
+                                             for k in stages}
+        summary["planning_time_median_s"]["total"] = float(np.median(plan_times))
+    failures: dict[str, int] = {}
+    for r in results:
+        if not r["success"]:
+            fallback = "plan executed, object not at the goal" if args.policy == "planner" else \
+                "episode ended, goal not reached"
+            reason = r["failure"] or r["physics_error"] or fallback
+            failures[reason] = failures.get(reason, 0) + 1
+    summary["failure_reasons"] = failures
+    print(f"\n{args.env} / {args.policy} / {args.object_shape}: success {n_ok}/{len(results)} "
+          f"= {summary['success_rate']:.1%} (95% CI {lo:.1%}..{hi:.1%}), within 2 cm {summary['within_2cm']:.1%}, "
+          f"median final distance {summary['median_final_distance_m']:.4f} m, {wall:.1f} s")
+    if "planning_time_median_s" in summary:
+        print("median planning time per episode [s]: " + ", ".join(f"{k} {v:.3f}" for k, v in
+                                                                  summary["planning_time_median_s"].items()))
+    for reason, count in summary["failure_reasons"].items():
+        print(f"  {count:3d} x {reason}")
+    if args.summary:
+        args.summary.parent.mkdir(parents=True, exist_ok=True)
+        args.summary.write_text(json.dumps(summary, indent=2))
+        print(f"summary: {args.summary}")
+    if args.plot:
+        plot_summary(summary, args.plot, env.unwrapped.task.config.success_threshold)
+        print(f"plot: {args.plot}")
+    if args.video and frames:
+        import imageio.v2 as imageio
+
+        args.video.parent.mkdir(parents=True, exist_ok=True)
+        imageio.mimsave(args.video, frames, fps=env.metadata["render_fps"], macro_block_size=8)
+        print(f"video: {args.video} ({len(frames)} frames)")
+    env.close()
+
+
+if __name__ == "__main__":
+    main()
