@@ -155,12 +155,14 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--demos", type=int, default=50, help="planner demonstrations of bc, dagger, sac_demos")
     ap.add_argument("--methods", nargs="+", default=None, help="only these methods of the suite")
     ap.add_argument("--settings", nargs="+", default=None, help="only these settings of the suite")
+    ap.add_argument("--envs", nargs="+", default=None, help="only these env ids of the suite")
     ap.add_argument("--out", type=Path, default=Path("bench_results/learning"))
     args = ap.parse_args(argv)
     steps = args.steps if args.minutes is None else 10**9  # a wall-time budget: as many steps as fit
     rows = [Row(env, method, seed, steps, args.minutes, settings, demos=args.demos)
             for env, method, settings in SUITES[args.suite] for seed in args.seeds
             if (args.methods is None or method in args.methods) and (args.settings is None or settings in args.settings)
+            and (args.envs is None or env in args.envs)
             if method != "planner" or seed == args.seeds[0]]  # the planner learns nothing: one row
     jobs = [(r, args.eval_episodes, args.curve_every, args.curve_episodes) for r in rows]
     from tqdm import tqdm

@@ -7,7 +7,8 @@ model (``DIR/model.zip``, with ``DIR/policy.json`` saying how to run it).
 
 Methods (the learned policy needs no planner at test time except ``residual``):
 - ``bc``: planner demonstrations (``--demos`` episodes, recorded here, or a Minari ``--dataset``),
-  then the SAC actor regressed onto the expert's actions.
+  then the SAC actor regressed onto the expert's actions (inputs standardized by the
+  demonstrations' statistics, inside the saved policy).
 - ``dagger``: bc, then rounds of: the learner acts, the planner labels every visited state
   (``PlannerPolicy.expert_action``, which replans from states off its plan), retrain on all labels.
 - ``sac_demos``: SAC (or ``--algo tqc``) + HER whose replay buffer starts with the demonstrations
@@ -98,7 +99,12 @@ def _demos(env_id: str, control_mode: str, episodes: int, seed: int, dataset: st
     if name in minari.list_local_datasets():
         ds = minari.load_dataset(name)
     else:
-        ds = collect(env_id, episodes, seed, control_mode, workers, out=name, progress=False)
+        try:
+            ds = collect(env_id, episodes, seed, control_mode, workers, out=name, progress=False)
+        except ValueError:  # another process wrote the same dataset meanwhile: the same episodes
+            if name not in minari.list_local_datasets():
+                raise
+            ds = minari.load_dataset(name)
     return transitions(ds)
 
 
@@ -138,9 +144,12 @@ def train(method: str, env_id: str, control_mode: str = "ee_delta", seed: int = 
         data = _demos(env_id, control_mode, demos, seed, dataset, workers)
         log["demo_episodes"], log["demo_steps"] = data["episodes"], len(data["actions"])
         log["demo_s"] = time.perf_counter() - t0
+        from manip_env.learning.normalize import standardizer_kwargs
+
+        standardize = standardizer_kwargs(data["obs"])  # inputs scaled by the demonstrations' statistics
         if method in ("bc", "dagger"):
-            model = make_model(algo, env, {"policy": "MultiInputPolicy", "buffer_size": 1, "learning_starts": 0},
-                               seed)
+            model = make_model(algo, env, {"policy": "MultiInputPolicy", "buffer_size": 1, "learning_starts": 0,
+                                           "policy_kwargs": standardize}, seed)
             obs, acts = data["obs"], data["actions"]
             if method == "bc":
                 log["bc_loss"] = behaviour_clone(model, obs, acts, deadline - time.perf_counter(), seed=seed)
@@ -163,7 +172,7 @@ def train(method: str, env_id: str, control_mode: str = "ee_delta", seed: int = 
                 log["dagger_rounds"], log["labelled_steps"] = rounds, len(acts)
             log["env_steps"] = 0
         else:  # sac_demos
-            hp = {**sb3_defaults(algo), "learning_starts": 0}
+            hp = {**sb3_defaults(algo), "learning_starts": 0, "policy_kwargs": standardize}
             model = make_model(algo, env, hp, seed, verbose)
             model._setup_learn(1, None)  # the buffer and logger exist before learn()
             _fill_replay(model, data)
