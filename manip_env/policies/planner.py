@@ -5,8 +5,8 @@ robot state and the object pose are synced from the observation alone. Decision:
 a fixed order (top grasps for boxes, the cylinder grasp for round objects). Waypoints: KOMO
 pick-and-place (grasp at 1, object at the goal at 2); motions: ``sub_motion`` with retract and
 approach, ``sub_rrt`` where a motion is infeasible. Execution: TOPPRA-timed joint targets streamed
-at the control rate (``joint_pos``; in ``joint_delta`` as clipped deltas, the plan waiting for the
-arm); the gripper closes with force; a missed grasp (fingers closed on nothing) triggers a replan.
+at the control rate (``joint_pos``; in ``joint_delta`` as clipped deltas, in ``ee_delta`` as TCP
+deltas towards the planned TCP positions, the plan waiting for the arm); the gripper closes with force; a missed grasp (fingers closed on nothing) triggers a replan.
 Push tasks: closed fingers, tilted back, behind the object (a KOMO motion, RRT as fallback), then a
 straight Cartesian push through mink IK, repeated from where the object ended up while it is not at
 the goal. Optional seeded pose noise models perception error.
