@@ -45,11 +45,14 @@ def solve_ik(C: Config, frame: str, position: Sequence[float], rotation: np.ndar
     q[:n] = C.get_joint_state() if q_init is None else np.asarray(q_init, dtype=float)
     cfg.update(q)
     task = mink.FrameTask(frame, ftype, position_cost=1.0, orientation_cost=orientation_cost if rotation is not None else 0.0)
+    goal = np.asarray(position, dtype=float)
+    if goal.shape != (3,) or not np.all(np.isfinite(goal)):
+        raise InvalidArgumentError(f"solve_ik position {np.asarray(position).tolist()}: expected 3 finite numbers [m]")
     R = np.eye(3) if rotation is None else np.asarray(rotation, dtype=float)
     if R.shape != (3, 3) or not np.all(np.isfinite(R)) or not np.allclose(R.T @ R, np.eye(3), atol=1e-6) \
             or np.linalg.det(R) < 0:
         raise InvalidArgumentError(f"rotation must be a proper 3x3 rotation matrix (orthonormal, det +1); got {R.tolist()}")
-    task.set_target(mink.SE3.from_rotation_and_translation(mink.SO3.from_matrix(R), np.asarray(position, dtype=float)))
+    task.set_target(mink.SE3.from_rotation_and_translation(mink.SO3.from_matrix(R), goal))
     post = mink.PostureTask(m, cost=posture_cost)
     target = q.copy()
     if posture is not None:

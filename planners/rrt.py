@@ -45,6 +45,11 @@ class PathFinder:
         self.lo, self.hi = self.C.get_joint_limits()
         self.q0 = self._check_q(q0, "start")
         self.q1 = self._check_q(q1, "goal")
+        for name, value, low in (("max_time", max_time, 0.0), ("step", step, 0.0), ("tolerance", tolerance, -1.0)):
+            if not (np.isfinite(value) and value > low):
+                raise InvalidArgumentError(f"PathFinder {name} {value!r}: expected a finite number > {low:g}")
+        if not (np.isfinite(margin) and margin >= 0):
+            raise InvalidArgumentError(f"PathFinder margin {margin!r}: expected a finite distance >= 0 [m]")
         self.max_time, self.step, self.seed = float(max_time), float(step), seed
         self.margin = float(margin) - float(tolerance)  # the distance below which a pair collides
         self.model = KinematicModel(self.C, 1024)

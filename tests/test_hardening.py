@@ -82,3 +82,28 @@ def test_scene_path_is_a_str_mujoco_loads():
     assert isinstance(path, str)
     mujoco.MjModel.from_xml_path(path)
     mujoco.MjSpec.from_file(path)
+
+
+@pytest.mark.parametrize("kwargs, named", [
+    (dict(obstacle_xy=(np.nan, 0.25)), "obstacle_xy"), (dict(obstacle_xy=(20, 0.25)), "obstacle_xy"),
+    (dict(obstacle_size=(1, 2)), "obstacle_size"), (dict(min_goal_distance=5), "min_goal_distance"),
+    (dict(min_goal_distance=0.3, max_goal_distance=0.2), "max_goal_distance"),
+    (dict(object_yaw_range=(np.nan, 1)), "object_yaw_range"), (dict(object_low=(-100, -100)), "object_low")])
+def test_task_options_are_validated(kwargs, named):
+    with pytest.raises(InvalidOptionError, match=named):
+        gym.make("manip_env/PandaPickAndPlaceObstacle-v0", **kwargs)
+
+
+def test_path_finder_and_ik_refuse_bad_numbers():
+    from manip_env import scene_path
+    from planners.ik import solve_ik
+    from planners.rrt import PathFinder
+
+    C = Config()
+    C.add_file(scene_path("panda_single"))
+    q = C.get_joint_state()
+    for kwargs in (dict(step=-1), dict(step=0), dict(max_time=np.nan), dict(margin=-0.1)):
+        with pytest.raises(InvalidArgumentError, match=next(iter(kwargs))):
+            PathFinder(C, q, q, **kwargs)
+    with pytest.raises(InvalidArgumentError, match="position"):
+        solve_ik(C, "l_gripper", [np.nan, 0.0, 1.0])

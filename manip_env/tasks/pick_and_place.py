@@ -6,8 +6,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from manip_env.errors import InvalidOptionError
 from manip_env.scene import ObjectSpec, SceneSpec
 from manip_env.tasks.base import TABLE_TOP, Task, TaskConfig, check_range
+
+TABLE_HALF = 1.25  # [m]: the table spans +-1.25 m in x and y
 
 
 @dataclass(frozen=True)
@@ -32,6 +35,19 @@ class PickAndPlaceConfig(TaskConfig):
         check_range("goal_air_range", self.goal_air_range[:1], self.goal_air_range[1:])
         check_range("goal_in_air_prob", (0.0,), (self.goal_in_air_prob,))
         check_range("goal_in_air_prob", (self.goal_in_air_prob,), (1.0,))
+        check_range("object_yaw_range", self.object_yaw_range[:1], self.object_yaw_range[1:])
+        for name, value in (("object_low", self.object_low), ("object_high", self.object_high),
+                            ("goal_low", self.goal_low), ("goal_high", self.goal_high)):
+            if len(value) != 2 or np.any(np.abs(np.asarray(value, float)) > TABLE_HALF):
+                raise InvalidOptionError(name, value, f"(x, y) on the table, within +-{TABLE_HALF} m")
+        gl, gh, ol, oh = (np.asarray(v, float) for v in (self.goal_low, self.goal_high, self.object_low,
+                                                          self.object_high))
+        reach = float(np.hypot(*np.maximum(gh - ol, oh - gl)))  # the farthest goal from any object start
+        if not (np.isfinite(self.min_goal_distance) and 0 <= self.min_goal_distance <= reach) or \
+                not (self.max_goal_distance >= self.min_goal_distance):
+            raise InvalidOptionError("min_goal_distance/max_goal_distance", (self.min_goal_distance,
+                                     self.max_goal_distance), f"0 <= min <= max, min at most {reach:.3f} m "
+                                     "(what the object and goal ranges allow)")
 
 
 class PickAndPlace(Task):
@@ -66,6 +82,16 @@ class PickAndPlaceObstacleConfig(PickAndPlaceConfig):
     goal_in_air_prob: float = 0.0
     obstacle_size: tuple[float, float, float] = (0.04, 0.2, 0.15)
     obstacle_xy: tuple[float, float] | None = None  # fixed obstacle position; None: x = 0, between object and goal
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        size = np.asarray(self.obstacle_size, float)
+        if size.shape != (3,) or not np.all(np.isfinite(size)) or np.any(size <= 0):
+            raise InvalidOptionError("obstacle_size", self.obstacle_size, "3 positive full lengths [m]")
+        if self.obstacle_xy is not None:
+            xy = np.asarray(self.obstacle_xy, float)
+            if xy.shape != (2,) or not np.all(np.isfinite(xy)) or np.any(np.abs(xy) > TABLE_HALF):
+                raise InvalidOptionError("obstacle_xy", self.obstacle_xy, f"(x, y) within +-{TABLE_HALF} m")
 
 
 class PickAndPlaceObstacle(PickAndPlace):
