@@ -179,10 +179,9 @@ class PandaEnv(gym.Env):
         self._last_good_state = np.zeros(self._state_size)
 
     # --- observations ------------------------------------------------------------------
-    @staticmethod
-    def _observation_bounds(n_obs: int) -> np.ndarray:
+    def _observation_bounds(self, n_obs: int) -> np.ndarray:
         high = np.full(n_obs, OBS_POS_BOUND)
-        if n_obs == 6:  # observation="tcp": position, velocity
+        if self.observation_mode == "tcp":  # position, velocity
             high[3:6] = OBS_VEL_BOUND
             return high
         high[0:7] = np.pi + 1.0  # joint positions [rad] (limits are within +-3.1)

@@ -49,7 +49,7 @@ def run_rl(row: Row, eval_episodes: int, curve_every: int, curve_episodes: int) 
     import torch
 
     from manip_env.learning.evaluation import evaluate, sb3_callback
-    from manip_env.learning.rl import WallClockBudget, make_model, sb3_defaults, zoo_hyperparams
+    from manip_env.learning.rl import make_model, sb3_defaults, wall_clock_budget, zoo_hyperparams
 
     torch.set_num_threads(1)
     algo = row.method.split("_")[0]
@@ -64,7 +64,7 @@ def run_rl(row: Row, eval_episodes: int, curve_every: int, curve_episodes: int) 
     curve: list = []
     callbacks = [sb3_callback(eval_env, curve_every, curve_episodes, curve)]
     if row.minutes:
-        callbacks.append(WallClockBudget(row.minutes * 60))
+        callbacks.append(wall_clock_budget(row.minutes * 60))
     t = time.perf_counter()
     model.learn(row.steps, callback=callbacks)
     train_s = time.perf_counter() - t - callbacks[0].eval_time
@@ -182,8 +182,8 @@ def main(argv: list[str] | None = None) -> None:
                     fh.write(json.dumps(asdict(done[-1])) + "\n")
     else:
         done = [run_row(j) for j in tqdm(jobs, desc="rows")]
-    done.sort(key=lambda r: rows.index(next(x for x in rows if (x.env, x.method, x.settings, x.seed) ==
-                                            (r.env, r.method, r.settings, r.seed))))
+    order = {(r.env, r.method, r.settings, r.seed): i for i, r in enumerate(rows)}
+    done.sort(key=lambda r: order[r.env, r.method, r.settings, r.seed])  # the suite's order
     (args.out / f"{args.suite}.json").write_text(json.dumps([asdict(r) for r in done], indent=1))
     md = table(done)
     (args.out / f"{args.suite}.md").write_text(md + "\n")

@@ -57,20 +57,18 @@ def sb3_defaults(algo: str) -> dict[str, Any]:
             "replay_buffer_kwargs": {"goal_selection_strategy": "future", "n_sampled_goal": 4}}
 
 
-class WallClockBudget:
+def wall_clock_budget(seconds: float):
     """An SB3 callback that stops training after ``seconds`` of wall time."""
+    from stable_baselines3.common.callbacks import BaseCallback
 
-    def __new__(cls, seconds: float):
-        from stable_baselines3.common.callbacks import BaseCallback
+    class _Stop(BaseCallback):
+        def _on_training_start(self) -> None:
+            self.deadline = time.perf_counter() + seconds
 
-        class _Stop(BaseCallback):
-            def _on_training_start(self) -> None:
-                self.deadline = time.perf_counter() + seconds
+        def _on_step(self) -> bool:
+            return time.perf_counter() < self.deadline
 
-            def _on_step(self) -> bool:
-                return time.perf_counter() < self.deadline
-
-        return _Stop()
+    return _Stop()
 
 
 def make_model(algo: str, env: gym.Env, hyperparams: dict[str, Any], seed: int, verbose: int = 0):

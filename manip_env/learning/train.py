@@ -29,13 +29,14 @@ import numpy as np
 
 import manip_env  # noqa: F401
 from manip_env.errors import ManipEnvError, check_choice
-from manip_env.learning.rl import make_model, sb3_defaults
+from manip_env.learning.rl import make_model, sb3_defaults, wall_clock_budget
 
 METHODS = ("bc", "dagger", "sac_demos", "residual")
 
 
 def _record(env: gym.Env, act, expert, seeds: list[int]) -> tuple[dict, np.ndarray, int]:
-    """Roll out ``act`` from each seed, labelling every state with ``expert(obs)``; (obs, labels, successes)."""
+    """Roll out ``act`` from each seed, labelling every state with ``expert.expert_action(obs)``;
+    (obs, labels, successes)."""
     obs_l: list[dict] = []
     labels, wins = [], 0
     for s in seeds:
@@ -46,8 +47,7 @@ def _record(env: gym.Env, act, expert, seeds: list[int]) -> tuple[dict, np.ndarr
             label = expert.expert_action(obs)
             obs_l.append(obs)
             labels.append(label)
-            a = act(obs) if act is not None else label
-            obs, _, terminated, truncated, info = env.step(a)
+            obs, _, terminated, truncated, info = env.step(act(obs))
             done = terminated or truncated
         wins += bool(info.get("is_success"))
     return {k: np.stack([o[k] for o in obs_l]) for k in obs_l[0]}, np.stack(labels), wins
@@ -136,9 +136,7 @@ def train(method: str, env_id: str, control_mode: str = "ee_delta", seed: int = 
         log["residual_scale"], log["pose_noise"] = residual_scale, pose_noise
         hp = {**sb3_defaults(algo), "learning_starts": 200}
         model = make_model(algo, env, hp, seed, verbose)
-        from manip_env.learning.rl import WallClockBudget
-
-        model.learn(10**9, callback=WallClockBudget(deadline - time.perf_counter()))
+        model.learn(10**9, callback=wall_clock_budget(deadline - time.perf_counter()))
         log["env_steps"] = int(model.num_timesteps)
     else:
         data = _demos(env_id, control_mode, demos, seed, dataset, workers)
@@ -178,9 +176,7 @@ def train(method: str, env_id: str, control_mode: str = "ee_delta", seed: int = 
             _fill_replay(model, data)
             left = deadline - time.perf_counter()
             log["bc_loss"] = behaviour_clone(model, data["obs"], data["actions"], min(60.0, left / 4), seed=seed)
-            from manip_env.learning.rl import WallClockBudget
-
-            model.learn(10**9, callback=WallClockBudget(deadline - time.perf_counter()), reset_num_timesteps=False)
+            model.learn(10**9, callback=wall_clock_budget(deadline - time.perf_counter()), reset_num_timesteps=False)
             log["env_steps"] = int(model.num_timesteps)
     log["train_s"] = time.perf_counter() - t0
     model.save(out / "model.zip")

@@ -304,16 +304,9 @@ class PlannerPolicy:
                                 q_init=o[0:7], posture=o[0:7])
             lift_path = q_now[None]
             C.set_joint_state(q_now)
-        motion = ManipulationModelling("to pre-push")
-        motion.setup_point_to_point_motion(C, q_above)
-        path = motion.solve()
-        if not motion.feasible:  # the toolkit's fallback: RRTConnect
-            try:
-                path = PathFinder(C, q_now, q_above).solve()
-            except (PlanningFailed, InvalidArgumentError) as exc:
-                self.diag.failure = f"motion to the pre-push pose infeasible, RRT too: {exc}"
-                self.done = True
-                return
+        path = self._point_to_point(C, q_now, q_above, "the pre-push pose")
+        if path is None:
+            return
         to_above = np.vstack([lift_path, path])
         self.diag.planning_time["motions"] = time.perf_counter() - t
         c = self.config
@@ -323,6 +316,21 @@ class PlannerPolicy:
         self.queue = [np.append(q, 0.0) for part in parts for q in part]
         self.queue += [np.append(parts[-1][-1], 0.0)] * c.settle_steps
         self.diag.phase = "executing"
+
+    def _point_to_point(self, C: Config, q0: np.ndarray, q1: np.ndarray, where: str) -> np.ndarray | None:
+        """A KOMO motion from q0 (C's state) to q1, RRTConnect where it is infeasible; None (the
+        failure recorded, the episode done) where both fail."""
+        motion = ManipulationModelling(f"to {where}")
+        motion.setup_point_to_point_motion(C, q1)
+        path = motion.solve()
+        if motion.feasible:
+            return path
+        try:  # the toolkit's fallback: RRTConnect
+            return PathFinder(C, q0, q1).solve()
+        except (PlanningFailed, InvalidArgumentError) as exc:
+            self.diag.failure = f"motion to {where} infeasible, RRT too: {exc}"
+            self.done = True
+            return None
 
     def _push_line(self, C: Config, q0: np.ndarray, behind: np.ndarray, end: np.ndarray,
                    R: np.ndarray) -> list[np.ndarray] | None:
@@ -357,16 +365,9 @@ class PlannerPolicy:
             return
         t = time.perf_counter()
         q0 = obs["observation"][0:7]
-        motion = ManipulationModelling("to the goal")
-        motion.setup_point_to_point_motion(C, q1)
-        path = motion.solve()
-        if not motion.feasible:
-            try:
-                path = PathFinder(C, q0, q1).solve()
-            except (PlanningFailed, InvalidArgumentError) as exc:
-                self.diag.failure = f"motion to the goal infeasible, RRT too: {exc}"
-                self.done = True
-                return
+        path = self._point_to_point(C, q0, q1, "the goal")
+        if path is None:
+            return
         self.diag.planning_time["motions"] = time.perf_counter() - t
         traj = time_parameterize(np.vstack([q0, path]), self.dt, self.config.speed).q
         self.queue = [np.append(q, 0.0) for q in traj] + [np.append(traj[-1], 0.0)] * self.config.settle_steps
@@ -374,10 +375,9 @@ class PlannerPolicy:
 
     def plan(self, obs: dict[str, np.ndarray]) -> None:
         obs = self.sense(obs)
-        if not self.reach:
-            self.planned_object = obs["observation"][22:25].copy()
         if self.reach:
             return self._plan_reach(obs)
+        self.planned_object = obs["observation"][22:25].copy()
         if self.push:
             return self._plan_push(obs)
         t = time.perf_counter()
