@@ -142,9 +142,9 @@ def test_planner_reaches(mode):
     assert all(run_episode(env, policy, seed)["is_success"] for seed in (11, 12)), policy.diag
 
 
-def test_expert_action_replans_when_the_state_left_the_plan():
-    """DAgger's labels: after random actions push the arm off the plan, the expert replans from
-    where the arm is and still succeeds."""
+def test_expert_action_recovers_from_the_learners_actions():
+    """DAgger's labels: after random actions push the arm off its path, the expert steers back
+    and still succeeds."""
     env = gym.make("manip_env/PandaPickAndPlace-v0", control_mode="ee_delta")
     policy = PlannerPolicy(env)
     obs, _ = env.reset(seed=21)
@@ -156,8 +156,36 @@ def test_expert_action_replans_when_the_state_left_the_plan():
             action = rng.uniform(-1, 1, 4).astype(np.float32)
             action[3] = 1.0
         obs, _, _, _, info = env.step(action)
-    assert policy.diag.expert_replans >= 1
     assert info["is_success"], policy.diag
+
+
+def test_expert_action_replans_when_the_object_moved():
+    env = gym.make("manip_env/PandaPickAndPlace-v0", control_mode="ee_delta", goal_in_air_prob=0.0)
+    policy = PlannerPolicy(env)
+    obs, _ = env.reset(seed=21)
+    policy.reset()
+    u = env.unwrapped
+    for t in range(100):
+        if t == 5:  # before the grasp, the object is moved 8 cm
+            u.data.qpos[u._obj_qadr:u._obj_qadr + 2] += [0.0, 0.08]
+        obs, _, _, _, info = env.step(policy.expert_action(obs))
+    assert policy.diag.expert_replans == 1
+    assert info["is_success"], policy.diag
+
+
+def test_ee_delta_expert_labels_are_a_function_of_the_state():
+    """ee_delta pick-and-place: a second expert with the same plan, asked only at every fifth
+    state of the first one's episode, gives the same labels (no step counters inside)."""
+    env = gym.make("manip_env/PandaPickAndPlace-v0", control_mode="ee_delta")
+    a, b = PlannerPolicy(env), PlannerPolicy(env)
+    obs, _ = env.reset(seed=4)
+    a.reset(), b.reset()
+    for t in range(80):
+        action = a.expert_action(obs)
+        if t % 5 == 0:
+            np.testing.assert_allclose(b.expert_action(obs), action, atol=1e-6, err_msg=f"step {t}")
+        obs, _, _, _, info = env.step(action)
+    assert a.diag.replans == 0 and info["is_success"]
 
 
 def test_planner_needs_the_full_observation():

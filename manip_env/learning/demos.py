@@ -24,22 +24,34 @@ from manip_env.errors import ManipEnvError, check_choice
 _WORKER: dict[str, Any] = {}
 
 
-def _setup(env_id: str, control_mode: str, env_kwargs: dict) -> None:
+def _setup(env_id: str, control_mode: str, env_kwargs: dict, action_noise: float = 0.0) -> None:
     from manip_env.policies import PlannerPolicy
 
     env = gym.make(env_id, control_mode=control_mode, **env_kwargs)
-    _WORKER.update(env=env, policy=PlannerPolicy(env))
+    _WORKER.update(env=env, policy=PlannerPolicy(env), noise=action_noise)
 
 
 def record_episode(seed: int) -> dict[str, Any]:
-    """One planner episode in this process's env: stacked arrays for Minari and its metadata."""
-    env, policy = _WORKER["env"], _WORKER["policy"]
+    """One planner episode in this process's env: stacked arrays for Minari and its metadata.
+    With action noise (DART, Laskey et al. 2017), the env executes the expert's action plus
+    Gaussian noise on the arm entries (seeded by the episode's seed); ``infos["expert_action"]``
+    holds the expert's own action at every observation (what a learner imitates)."""
+    env, policy, noise = _WORKER["env"], _WORKER["policy"], _WORKER.get("noise", 0.0)
+    rng = np.random.default_rng(seed)
     obs, info = env.reset(seed=seed)
     policy.reset(seed=seed)
     observations, actions, rewards, terms, truncs, success = [obs], [], [], [], [], [info["is_success"]]
+    labels = []
+    expert = policy.expert_action if noise > 0 else policy  # off its plan, the expert replans
     done = False
     while not done:
-        action = policy(obs)
+        label = np.asarray(expert(obs), dtype=env.action_space.dtype)
+        labels.append(label)
+        action = label.copy()
+        if noise > 0:
+            arm = slice(0, 3) if env.unwrapped.control_mode == "ee_delta" else slice(0, 7)
+            action[arm] += noise * rng.standard_normal(action[arm].shape)
+            action = np.clip(action, env.action_space.low, env.action_space.high)
         obs, reward, terminated, truncated, info = env.step(action)
         observations.append(obs)
         actions.append(np.asarray(action, dtype=env.action_space.dtype))
@@ -48,19 +60,22 @@ def record_episode(seed: int) -> dict[str, Any]:
         truncs.append(bool(truncated))
         success.append(bool(info["is_success"]))
         done = terminated or truncated
+    labels.append(np.asarray(expert(obs), dtype=env.action_space.dtype))  # Minari: one per observation
     d = policy.diag
     meta = {"seed": seed, "success": bool(info["is_success"]), "final_distance": float(info["goal_distance"]),
             "planning_time_s": float(sum(d.planning_time.values())), "replans": int(d.replans),
             "failure": (d.failure or "") if not info["is_success"] else "", "steps": len(actions)}
     return {"observations": {k: np.stack([o[k] for o in observations]) for k in observations[0]},
             "actions": np.stack(actions), "rewards": rewards, "terminations": terms, "truncations": truncs,
-            "infos": {"is_success": np.array(success)}, "seed": seed, "meta": meta}
+            "infos": {"is_success": np.array(success), "expert_action": np.stack(labels)}, "seed": seed, "meta": meta}
 
 
 def collect(env_id: str, episodes: int, seed: int = 0, control_mode: str = "ee_delta", workers: int = 1,
-            out: str | None = None, progress: bool = True, **env_kwargs: Any):
+            out: str | None = None, progress: bool = True, action_noise: float = 0.0, **env_kwargs: Any):
     """Record ``episodes`` planner episodes (seeds seed .. seed + episodes - 1) as a Minari dataset
-    ``out`` (default ``<env id>/planner-<mode>-v0``) under Minari's data path (MINARI_DATASETS_PATH)."""
+    ``out`` (default ``<env id>/planner-<mode>-v0``) under Minari's data path (MINARI_DATASETS_PATH).
+    ``action_noise``: standard deviation of the noise added to the executed arm actions (normalized
+    units; the expert's labels are stored apart, see ``record_episode``)."""
     import minari
     from minari.data_collector import EpisodeBuffer
     from tqdm import tqdm
@@ -69,6 +84,8 @@ def collect(env_id: str, episodes: int, seed: int = 0, control_mode: str = "ee_d
     env_kwargs = {"observation": "full", **env_kwargs}  # what the planner reads (Reach's default is 'tcp')
     if episodes < 1 or workers < 1:
         raise ManipEnvError(f"episodes ({episodes}) and workers ({workers}) must be at least 1")
+    if not (np.isfinite(action_noise) and 0.0 <= action_noise <= 1.0):
+        raise ManipEnvError(f"action_noise {action_noise} must be in [0, 1] (normalized action units)")
     out = out or f"{env_id}/planner-{control_mode.replace('_', '')}-v0"
     seeds = [seed + i for i in range(episodes)]
     t0 = time.perf_counter()
@@ -76,12 +93,12 @@ def collect(env_id: str, episodes: int, seed: int = 0, control_mode: str = "ee_d
     results = []
     if workers > 1:
         with mp.get_context("spawn").Pool(workers, initializer=_setup,
-                                          initargs=(env_id, control_mode, env_kwargs)) as pool:
+                                          initargs=(env_id, control_mode, env_kwargs, action_noise)) as pool:
             for r in pool.imap(record_episode, seeds):
                 results.append(r)
                 bar.update()
     else:
-        _setup(env_id, control_mode, env_kwargs)
+        _setup(env_id, control_mode, env_kwargs, action_noise)
         for s in seeds:
             results.append(record_episode(s))
             bar.update()
@@ -93,8 +110,9 @@ def collect(env_id: str, episodes: int, seed: int = 0, control_mode: str = "ee_d
     n_ok = sum(r["meta"]["success"] for r in results)
     ds = minari.create_dataset_from_buffers(
         out, buffers, env=env, algorithm_name="manip_env PlannerPolicy", author="panda-manip",
-        description=f"PlannerPolicy episodes on {env_id} ({control_mode}), seeds {seed}..{seed + episodes - 1}: "
-                    f"{n_ok}/{episodes} successful.", requirements=["panda-manip"])
+        description=f"PlannerPolicy episodes on {env_id} ({control_mode}), seeds {seed}..{seed + episodes - 1}, "
+                    f"action noise {action_noise}: {n_ok}/{episodes} successful; infos['expert_action'] "
+                    f"holds the expert's labels.", requirements=["panda-manip"])
     ds.storage.update_episode_metadata([r["meta"] for r in results])
     print(f"{out}: {episodes} episodes, {n_ok} successful, {sum(len(b.rewards) for b in buffers)} steps, "
           f"{time.perf_counter() - t0:.1f} s")
@@ -107,10 +125,12 @@ def episode_metadata(dataset) -> list[dict]:
 
 
 def transitions(dataset, successful_only: bool = True) -> dict[str, Any]:
-    """All steps as arrays: obs / next_obs (dicts), actions, rewards, dones, infos (is_success),
-    from the successful episodes only by default."""
+    """All steps as arrays: obs / next_obs (dicts), actions (executed), labels (the expert's actions;
+    the executed ones in datasets without them), rewards, dones, success, from the successful
+    episodes only by default."""
     meta = episode_metadata(dataset)
-    parts: dict[str, list] = {"actions": [], "rewards": [], "dones": [], "obs": [], "next_obs": [], "success": []}
+    parts: dict[str, list] = {"actions": [], "labels": [], "rewards": [], "dones": [], "obs": [], "next_obs": [],
+                              "success": []}
     for ep, m in zip(dataset.iterate_episodes(), meta):
         if successful_only and not m["success"]:
             continue
@@ -118,6 +138,7 @@ def transitions(dataset, successful_only: bool = True) -> dict[str, Any]:
         parts["obs"].append({k: v[:-1] for k, v in o.items()})
         parts["next_obs"].append({k: v[1:] for k, v in o.items()})
         parts["actions"].append(ep.actions)
+        parts["labels"].append(np.asarray(ep.infos["expert_action"])[:-1] if "expert_action" in ep.infos else ep.actions)
         parts["rewards"].append(ep.rewards)
         parts["dones"].append(np.logical_or(ep.terminations, ep.truncations))
         parts["success"].append(np.asarray(ep.infos["is_success"])[1:])
@@ -125,6 +146,7 @@ def transitions(dataset, successful_only: bool = True) -> dict[str, Any]:
         raise ManipEnvError("the dataset has no successful episodes to learn from")
     cat = lambda ds: {k: np.concatenate([d[k] for d in ds]) for k in ds[0]}  # noqa: E731
     return {"obs": cat(parts["obs"]), "next_obs": cat(parts["next_obs"]), "actions": np.concatenate(parts["actions"]),
+            "labels": np.concatenate(parts["labels"]),
             "rewards": np.concatenate(parts["rewards"]), "dones": np.concatenate(parts["dones"]),
             "success": np.concatenate(parts["success"]), "episodes": len(parts["actions"])}
 
@@ -152,7 +174,10 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--control-mode", default="ee_delta", choices=["joint_pos", "joint_delta", "ee_delta"])
     ap.add_argument("--object-shape", default=None, choices=["box", "cylinder", "capsule"])
     ap.add_argument("--workers", type=int, default=1)
+    ap.add_argument("--action-noise", type=float, default=0.0,
+                    help="std of the noise on executed arm actions (DART); the expert's labels are kept apart")
     ap.add_argument("--out", default=None, help="Minari dataset id (default: <env id>/planner-<mode>-v0)")
     args = ap.parse_args(argv)
     kwargs = {"object_shape": args.object_shape} if args.object_shape else {}
-    collect(args.env, args.episodes, args.seed, args.control_mode, args.workers, args.out, **kwargs)
+    collect(args.env, args.episodes, args.seed, args.control_mode, args.workers, args.out,
+            action_noise=args.action_noise, **kwargs)

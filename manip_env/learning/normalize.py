@@ -1,5 +1,8 @@
 """Observation standardization inside an SB3 policy: a features extractor with fixed per-entry
-means and scales (from demonstrations), saved and loaded with the model."""
+means and scales (from demonstrations), saved and loaded with the model. For tasks with an
+object it also feeds the offsets object - TCP, goal - object and goal - TCP (Fetch observes the
+first as ``object_rel_pos``): a grasp needs millimetres, which a network finds hard to get from
+differences of two standardized absolute positions."""
 
 from __future__ import annotations
 
@@ -8,28 +11,48 @@ import torch
 from gymnasium import spaces
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 
+TCP, OBJECT = slice(15, 18), slice(22, 25)  # in the 'full' observation (see PandaEnv's table)
+
+
+def relative_features(observation, desired_goal):
+    """[object - TCP, goal - object, goal - TCP] along the last axis (numpy arrays or torch tensors)."""
+    tcp, obj = observation[..., TCP], observation[..., OBJECT]
+    parts = [obj - tcp, desired_goal - obj, desired_goal - tcp]
+    return torch.cat(parts, -1) if isinstance(observation, torch.Tensor) else np.concatenate(parts, -1)
+
 
 class StandardizedDictExtractor(BaseFeaturesExtractor):
-    """Concatenates the Dict observation's entries (in ``keys`` order) as (x - mean) / std."""
+    """Concatenates the Dict observation's entries (in ``keys`` order), plus the relative offsets
+    when ``relative``, as (x - mean) / std."""
 
-    def __init__(self, observation_space: spaces.Dict, mean: dict, std: dict) -> None:
+    def __init__(self, observation_space: spaces.Dict, mean: dict, std: dict, relative: bool = False) -> None:
         keys = sorted(observation_space.spaces)
-        dim = sum(int(np.prod(observation_space[k].shape)) for k in keys)
+        dim = sum(int(np.prod(observation_space[k].shape)) for k in keys) + (9 if relative else 0)
         super().__init__(observation_space, features_dim=dim)
-        self.keys = keys
-        self.register_buffer("mean", torch.as_tensor(np.concatenate([np.ravel(mean[k]) for k in keys]),
+        self.keys, self.relative = keys, relative
+        names = keys + (["relative"] if relative else [])
+        self.register_buffer("mean", torch.as_tensor(np.concatenate([np.ravel(mean[k]) for k in names]),
                                                      dtype=torch.float32))
-        self.register_buffer("std", torch.as_tensor(np.concatenate([np.ravel(std[k]) for k in keys]),
+        self.register_buffer("std", torch.as_tensor(np.concatenate([np.ravel(std[k]) for k in names]),
                                                     dtype=torch.float32))
 
     def forward(self, obs: dict) -> torch.Tensor:
-        x = torch.cat([obs[k].flatten(1) for k in self.keys], dim=1)
-        return (x - self.mean) / self.std
+        parts = [obs[k].flatten(1) for k in self.keys]
+        if self.relative:
+            parts.append(relative_features(obs["observation"], obs["desired_goal"]))
+        return (torch.cat(parts, dim=1) - self.mean) / self.std
 
 
-def standardizer_kwargs(obs: dict[str, np.ndarray]) -> dict:
-    """policy_kwargs that standardize observations by the statistics of ``obs`` (arrays by key)."""
-    mean = {k: v.mean(axis=0).tolist() for k, v in obs.items()}
-    std = {k: np.maximum(v.std(axis=0), 1e-3).tolist() for k, v in obs.items()}  # constant entries stay finite
+def standardizer_kwargs(obs: dict[str, np.ndarray], relative: bool | None = None) -> dict:
+    """policy_kwargs that standardize observations by the statistics of ``obs`` (arrays by key);
+    ``relative`` (default: whether the observation has an object) adds the relative offsets."""
+    if relative is None:
+        relative = obs["observation"].shape[-1] >= 41
+    stats = dict(obs)
+    if relative:
+        stats["relative"] = relative_features(obs["observation"], obs["desired_goal"])
+    mean = {k: v.mean(axis=0).tolist() for k, v in stats.items()}
+    std = {k: np.maximum(v.std(axis=0), 1e-3).tolist() for k, v in stats.items()}  # constant entries stay finite
     return {"features_extractor_class": StandardizedDictExtractor,
-            "features_extractor_kwargs": {"mean": mean, "std": std}, "share_features_extractor": False}
+            "features_extractor_kwargs": {"mean": mean, "std": std, "relative": relative},
+            "share_features_extractor": False}

@@ -6,9 +6,10 @@ model (``DIR/model.zip``, with ``DIR/policy.json`` saying how to run it).
         --seed 0 --minutes 10 --out runs/bc_pnp
 
 Methods (the learned policy needs no planner at test time except ``residual``):
-- ``bc``: planner demonstrations (``--demos`` episodes, recorded here, or a Minari ``--dataset``),
-  then the SAC actor regressed onto the expert's actions (inputs standardized by the
-  demonstrations' statistics, inside the saved policy).
+- ``bc``: planner demonstrations (``--demos`` episodes, recorded here with ``--action-noise`` on
+  the executed actions, or a Minari ``--dataset``), then the SAC actor regressed onto the expert's
+  actions (inputs standardized by the demonstrations' statistics, plus the object's and the goal's
+  offsets, inside the saved policy).
 - ``dagger``: bc, then rounds of: the learner acts, the planner labels every visited state
   (``PlannerPolicy.expert_action``, which replans from states off its plan), retrain on all labels.
 - ``sac_demos``: SAC (or ``--algo tqc``) + HER whose replay buffer starts with the demonstrations
@@ -87,7 +88,8 @@ def _fill_replay(model, demos: dict) -> None:
                 demos["actions"][i:i + 1], np.array([demos["rewards"][i]]), np.array([done]), info)
 
 
-def _demos(env_id: str, control_mode: str, episodes: int, seed: int, dataset: str | None, workers: int) -> dict:
+def _demos(env_id: str, control_mode: str, episodes: int, seed: int, dataset: str | None, workers: int,
+           action_noise: float) -> dict:
     import minari
 
     from manip_env.learning.demos import collect, transitions
@@ -95,12 +97,14 @@ def _demos(env_id: str, control_mode: str, episodes: int, seed: int, dataset: st
     if dataset:
         return transitions(minari.load_dataset(dataset))
     # the same seeds give the same episodes: a dataset recorded before is reused
-    name = f"{env_id}/train-demos-{control_mode.replace('_', '')}-s{seed}-n{episodes}-v0"
+    name = (f"{env_id}/train-demos-{control_mode.replace('_', '')}-s{seed}-n{episodes}"
+            f"-noise{round(action_noise * 1000)}-v0")
     if name in minari.list_local_datasets():
         ds = minari.load_dataset(name)
     else:
         try:
-            ds = collect(env_id, episodes, seed, control_mode, workers, out=name, progress=False)
+            ds = collect(env_id, episodes, seed, control_mode, workers, out=name, progress=False,
+                         action_noise=action_noise)
         except ValueError:  # another process wrote the same dataset meanwhile: the same episodes
             if name not in minari.list_local_datasets():
                 raise
@@ -110,11 +114,14 @@ def _demos(env_id: str, control_mode: str, episodes: int, seed: int, dataset: st
 
 def train(method: str, env_id: str, control_mode: str = "ee_delta", seed: int = 0, minutes: float = 10.0,
           out: str | Path = "runs/model", *, demos: int = 50, dataset: str | None = None, algo: str = "sac",
-          workers: int = 1, residual_scale: float = 0.5, dagger_episodes: int = 10, env_kwargs: dict | None = None,
-          pose_noise: float = 0.0, verbose: int = 0) -> dict[str, Any]:
+          workers: int = 1, residual_scale: float = 0.5, dagger_episodes: int = 25, env_kwargs: dict | None = None,
+          pose_noise: float = 0.0, action_noise: float = 0.15, verbose: int = 0) -> dict[str, Any]:
     """Train ``method`` within ``minutes`` of wall time (demonstration recording included); writes
     ``out/model.zip`` and ``out/policy.json``; returns what it did (times, steps, losses).
-    ``pose_noise`` [m]: the residual method's planner perceives the object with this noise."""
+    ``action_noise``: the demonstrations execute the expert's arm actions plus this much Gaussian
+    noise (normalized units; DART), so they show how the expert recovers; the learner imitates
+    the expert's labels. ``pose_noise`` [m]: the residual method's planner perceives the object
+    with this noise."""
     import torch
 
     from manip_env.policies import PlannerPolicy
@@ -139,8 +146,9 @@ def train(method: str, env_id: str, control_mode: str = "ee_delta", seed: int = 
         model.learn(10**9, callback=wall_clock_budget(deadline - time.perf_counter()))
         log["env_steps"] = int(model.num_timesteps)
     else:
-        data = _demos(env_id, control_mode, demos, seed, dataset, workers)
+        data = _demos(env_id, control_mode, demos, seed, dataset, workers, action_noise)
         log["demo_episodes"], log["demo_steps"] = data["episodes"], len(data["actions"])
+        log["action_noise"] = action_noise if not dataset else None
         log["demo_s"] = time.perf_counter() - t0
         from manip_env.learning.normalize import standardizer_kwargs
 
@@ -148,7 +156,7 @@ def train(method: str, env_id: str, control_mode: str = "ee_delta", seed: int = 
         if method in ("bc", "dagger"):
             model = make_model(algo, env, {"policy": "MultiInputPolicy", "buffer_size": 1, "learning_starts": 0,
                                            "policy_kwargs": standardize}, seed)
-            obs, acts = data["obs"], data["actions"]
+            obs, acts = data["obs"], data["labels"]
             if method == "bc":
                 log["bc_loss"] = behaviour_clone(model, obs, acts, deadline - time.perf_counter(), seed=seed)
             else:  # DAgger: a fifth of the remaining time per round of BC, the rest labelling learner rollouts
@@ -175,7 +183,7 @@ def train(method: str, env_id: str, control_mode: str = "ee_delta", seed: int = 
             model._setup_learn(1, None)  # the buffer and logger exist before learn()
             _fill_replay(model, data)
             left = deadline - time.perf_counter()
-            log["bc_loss"] = behaviour_clone(model, data["obs"], data["actions"], min(60.0, left / 4), seed=seed)
+            log["bc_loss"] = behaviour_clone(model, data["obs"], data["labels"], min(60.0, left / 4), seed=seed)
             model.learn(10**9, callback=wall_clock_budget(deadline - time.perf_counter()), reset_num_timesteps=False)
             log["env_steps"] = int(model.num_timesteps)
     log["train_s"] = time.perf_counter() - t0
@@ -251,13 +259,15 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--demos", type=int, default=50, help="planner episodes recorded for bc/dagger/sac_demos")
     ap.add_argument("--dataset", default=None, help="a Minari dataset id to learn from instead of recording")
     ap.add_argument("--workers", type=int, default=1, help="processes recording demonstrations")
+    ap.add_argument("--action-noise", type=float, default=0.15,
+                    help="std of the noise on the demonstrations' executed arm actions (DART; 0: none)")
     ap.add_argument("--residual-scale", type=float, default=0.5)
     ap.add_argument("--pose-noise", type=float, default=0.0, metavar="M",
                     help="residual: std [m] of the noise on the object position the planner perceives")
     args = ap.parse_args(argv)
     log = train(args.method, args.env, args.control_mode, args.seed, args.minutes, args.out, demos=args.demos,
                 dataset=args.dataset, algo=args.algo, workers=args.workers, residual_scale=args.residual_scale,
-                pose_noise=args.pose_noise, verbose=1)
+                pose_noise=args.pose_noise, action_noise=args.action_noise, verbose=1)
     print(json.dumps(log, indent=1))
     print(f"model: {args.out / 'model.zip'}; evaluate with: python scripts/rollout.py --policy "
           f"{args.out / 'model.zip'} --env {args.env} --control-mode {args.control_mode}")

@@ -6,7 +6,10 @@ a fixed order (top grasps for boxes, the cylinder grasp for round objects). Wayp
 pick-and-place (grasp at 1, object at the goal at 2); motions: ``sub_motion`` with retract and
 approach, ``sub_rrt`` where a motion is infeasible. Execution: TOPPRA-timed joint targets streamed
 at the control rate (``joint_pos``; in ``joint_delta`` as clipped deltas, in ``ee_delta`` as TCP
-deltas towards the planned TCP positions, the plan waiting for the arm); the gripper closes with force; a missed grasp (fingers closed on nothing) triggers a replan.
+deltas towards the planned TCP positions, the plan waiting for the arm); the gripper closes with
+force; a missed grasp (fingers closed on nothing) triggers a replan. Pick-and-place in ``ee_delta``
+instead follows the planned TCP paths with a feedback law of the observation alone (the phase read
+from the fingers and the object), so its actions can be imitated and label any state.
 Push tasks: closed fingers, tilted back, behind the object (a KOMO motion, RRT as fallback), then a
 straight Cartesian push through mink IK, repeated from where the object ended up while it is not at
 the goal. Optional seeded pose noise models perception error.
@@ -53,6 +56,9 @@ class PlannerPolicyConfig:
         max_wait_steps: in joint_delta mode, steps the plan waits for a lagging arm before it moves on.
         replan_distance: [m] expert_action replans when the TCP is this much farther from the
             tracked target than one step, or the object moved this far before the grasp.
+        ee_aim_distance, arrive_tolerance, max_tracking_replans: ee_delta pick-and-place follows the
+            planned TCP paths aiming this far [m] ahead; it closes (releases) the fingers within
+            arrive_tolerance [m] of the grasp (place) point; it replans this many more times.
         pose_noise_position, pose_noise_rotation: standard deviations [m], [rad] of Gaussian noise on
             the perceived object x, y and yaw (and the obstacle's x, y), drawn at every (re)plan.
     """
@@ -74,6 +80,9 @@ class PlannerPolicyConfig:
     pose_noise_rotation: float = 0.0
     slip_distance: float = 0.05
     replan_distance: float = 0.03
+    ee_aim_distance: float = 0.02
+    arrive_tolerance: float = 0.01
+    max_tracking_replans: int = 3
 
     @classmethod
     def from_yaml(cls, path: str | Path, task: str | None = None) -> "PlannerPolicyConfig":
@@ -126,7 +135,8 @@ class PlannerPolicy:
     the orientation ee_delta's IK holds: fingers down, closing along world x).
 
     ``expert_action(obs)`` answers for arbitrary observations (DAgger's labels): it replans when
-    the state has left the plan."""
+    the state has left the plan (in ee_delta pick-and-place: when the object is not where the
+    plan expects it; the arm is steered back onto the planned path from anywhere)."""
 
     def __init__(self, env, config: PlannerPolicyConfig | None = None, seed: int | None = None) -> None:
         u = env.unwrapped
@@ -146,6 +156,7 @@ class PlannerPolicy:
         self.dt = u.dt
         self.shape = u.scene_spec.objects[0].shape if not self.reach else None
         self.goal_in_air_above = u.task.object_rest_height() + 0.01 if not self.reach else 0.0
+        self.tracking = self.control_mode == "ee_delta" and not self.reach and not self.push
         self.C0 = Config()  # perception's model of the world, built once from the env's scene (one
         self.C0.add_file(cached_xml_file("policy_scene", u.scene_xml))  # file per distinct scene, shared)
         self.has_obstacle = bool(u.scene_spec.obstacles)
@@ -168,6 +179,7 @@ class PlannerPolicy:
         self.pending_tcp: np.ndarray | None = None  # ee_delta: its TCP position [m]
         self.waited = 0
         self.planned_object: np.ndarray | None = None  # where the object was when the plan was made
+        self.paths: tuple | None = None  # tracking: the reach and carry TCP paths, release at the end
 
     # --- perception ------------------------------------------------------------------------
     def sense(self, obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -231,6 +243,15 @@ class PlannerPolicy:
             if M.feasible:
                 return M
         return None
+
+    @staticmethod
+    def _tilt_lift(o: np.ndarray) -> float:
+        """[m] how much higher a tilted object's centre sits than upright: the plan keeps the
+        object's orientation in hand and releases it this much (plus 3 mm) above the goal."""
+        R, size = quat_to_mat(o[25:29]), o[35:38]
+        up = int(np.argmax(np.abs(R[2])))
+        extra = 0.5 * (np.abs(R[2]) @ size - size[up])
+        return float(extra + 0.003) if extra > 1e-3 else 0.0
 
     @staticmethod
     def _hold_orientation(M: ManipulationModelling, times: list) -> None:
@@ -382,7 +403,9 @@ class PlannerPolicy:
             return self._plan_push(obs)
         t = time.perf_counter()
         C = self.perceive(obs)
-        goal = np.asarray(obs["desired_goal"], dtype=float)
+        # the plan opens the fingers first: a replan from half-closed fingers plans with them open
+        C.get_frame("l_panda_finger_joint1").set_joint_state([robot.GRIPPER_WIDTH_MAX / 2])
+        goal = np.asarray(obs["desired_goal"], dtype=float) + [0.0, 0.0, self._tilt_lift(obs["observation"])]
         M = self._waypoints(C, goal)
         self.diag.planning_time["waypoints"] = self.diag.planning_time.get("waypoints", 0.0) + time.perf_counter() - t
         if M is None:
@@ -415,9 +438,14 @@ class PlannerPolicy:
         queue += [np.append(traj_carry[-1], closed_w if in_air else open_w)] * c.close_steps
         self.queue = queue
         self.diag.phase = "executing"
+        if self.tracking:  # ee_delta: the planned TCP paths, followed from wherever the TCP is
+            self.paths = (np.array([self._tcp_of(q) for q in traj_reach]),
+                          np.array([self._tcp_of(q) for q in traj_carry]), not in_air)
 
     # --- acting ------------------------------------------------------------------------------
     def __call__(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        if self.tracking:
+            return self._track(obs)
         if self.control_mode == "joint_pos":
             target = self._next_target(obs)
             return target[:7] if self.block_gripper else target
@@ -443,6 +471,70 @@ class PlannerPolicy:
             action = np.append(action, 2.0 * width / robot.GRIPPER_WIDTH_MAX - 1.0)
         return action.astype(np.float32)
 
+    # --- ee_delta pick-and-place: a feedback law on the planned paths -----------------------
+    def _track(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        """The ee_delta action for picking and placing: a function of the observation and the plan
+        alone (no step counters), so a learner can imitate it and DAgger's labels agree with it.
+        The phase is read from the state: not holding and away from the grasp: follow the reach
+        path; at the grasp: close the fingers step by step; holding (fingers stopped on the object):
+        follow the carry path, then release at its end (goals on the table). It replans when the
+        object, not in hand, is off where the plan expects it (a missed grasp, a drop, a push)."""
+        o, c = obs["observation"], self.config
+        tcp, width, obj = o[15:18], o[14], o[22:25]
+        holding = c.min_grasp_width < width <= self._grip_extent(o) + 0.003 \
+            and np.linalg.norm(obj - tcp) < c.slip_distance
+        if self.diag.phase == "placed" and not holding and \
+                np.linalg.norm(obs["achieved_goal"] - obs["desired_goal"]) <= c.replan_distance:
+            return self._ee_action(tcp, tcp, robot.GRIPPER_WIDTH_MAX)  # released at the goal: stay
+        if not self.done and (self.paths is None or (not holding and self._object_off_plan(o))):
+            if self.paths is not None:
+                self.diag.replans += 1
+                self.diag.expert_replans += 1
+                if self.diag.replans > c.max_replans + c.max_tracking_replans:
+                    self.diag.failure, self.done = "the object left the plan too often", True
+            if not self.done:
+                self.paths = None
+                self.plan(obs)
+        if self.paths is None:  # planning failed: hold still, fingers open
+            return self._ee_action(tcp, tcp, robot.GRIPPER_WIDTH_MAX)
+        reach, carry, release = self.paths
+        step = robot.GRIPPER_WIDTH_MAX / c.close_steps  # the closing ramp, as a function of the width
+        if holding:
+            if np.linalg.norm(carry[-1] - tcp) <= c.arrive_tolerance:
+                self.diag.phase = "placed"
+                return self._ee_action(tcp, carry[-1], robot.GRIPPER_WIDTH_MAX if release else 0.0)
+            return self._ee_action(tcp, self._ahead(carry, tcp), 0.0)
+        if np.linalg.norm(obj - self.planned_object) <= c.replan_distance and \
+                np.linalg.norm(reach[-1] - tcp) <= c.arrive_tolerance and width > c.min_grasp_width:
+            return self._ee_action(tcp, reach[-1], max(width - step, 0.0))
+        return self._ee_action(tcp, self._ahead(reach, tcp), robot.GRIPPER_WIDTH_MAX)
+
+    def _ahead(self, path: np.ndarray, tcp: np.ndarray) -> np.ndarray:
+        """The aim on ``path``: the first point after the one nearest the TCP that is at least
+        ``ee_aim_distance`` from it (else the path's end)."""
+        d = np.linalg.norm(path - tcp, axis=1)
+        far = np.nonzero(d[int(np.argmin(d)):] >= self.config.ee_aim_distance)[0]
+        return path[int(np.argmin(d)) + far[0]] if len(far) else path[-1]
+
+    def _ee_action(self, tcp: np.ndarray, aim: np.ndarray, width: float) -> np.ndarray:
+        action = np.clip((aim - tcp) / self.max_ee_delta, -1.0, 1.0)
+        return np.append(action, 2.0 * width / robot.GRIPPER_WIDTH_MAX - 1.0).astype(np.float32)
+
+    def _grip_extent(self, o: np.ndarray) -> float:
+        """[m] the object's extent along world x, the axis the fingers close along in ee_delta."""
+        if self.shape != "box":
+            return float(o[35])  # a round object's diameter
+        return float(np.abs(quat_to_mat(o[25:29])[0]) @ o[35:38])
+
+    def _object_off_plan(self, o: np.ndarray) -> bool:
+        return self.planned_object is None or \
+            bool(np.linalg.norm(o[22:25] - self.planned_object) > self.config.replan_distance)
+
+    def _tcp_of(self, target: np.ndarray) -> np.ndarray:
+        """The TCP position [m] of a planned joint target."""
+        self._fk.set_joint_state(target[:7])
+        return self._fk.get_frame(GRIPPER).get_position().copy()
+
     def left_plan(self, obs: dict[str, np.ndarray]) -> bool:
         """Whether the state has left the plan: the TCP farther than ``replan_distance`` from the
         target being tracked, or the object (not yet grasped) moved by more than that since planning."""
@@ -460,8 +552,8 @@ class PlannerPolicy:
     def expert_action(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         """The expert's action at an arbitrary observation (DAgger's labels): it follows its plan
         while the state stays on it and replans from ``obs`` when the state has left it (a held
-        object is put down and grasped again)."""
-        if self.left_plan(obs):
+        object is put down and grasped again; ee_delta pick-and-place replans by itself)."""
+        if not self.tracking and self.left_plan(obs):
             replans, expert = self.diag.replans, self.diag.expert_replans
             self.reset()
             self.diag.replans, self.diag.expert_replans = replans, expert + 1
