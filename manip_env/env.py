@@ -358,7 +358,7 @@ class PandaEnv(gym.Env):
         rng = self._np_random.bit_generator.state if self._np_random is not None else None
         obstacle = self.model.body_pos[self._obstacle_body].copy() if self._has_obstacle else None
         return {"kwargs": self._init_kwargs, "physics": state, "goal": self.goal, "rng": rng,
-                "obstacle": obstacle}
+                "obstacle": obstacle, "last_good": self._last_good_state.copy()}
 
     def __setstate__(self, s: dict[str, Any]) -> None:
         self.__init__(**s["kwargs"])
@@ -371,3 +371,4 @@ class PandaEnv(gym.Env):
         self.model.site_pos[self._goal_site] = self.goal
         mujoco.mj_setState(self.model, self.data, s["physics"], mujoco.mjtState.mjSTATE_INTEGRATION)
         mujoco.mj_forward(self.model, self.data)
+        self._last_good_state[:] = s.get("last_good", s["physics"])  # where a physics error restores to

@@ -70,7 +70,21 @@ def _setup(args: argparse.Namespace, render: str | None = None) -> None:
                    render_mode=render, width=480, height=360, max_joint_delta=args.max_joint_delta, **extra)
     env.action_space.seed(args.seed)
     policy, reset_policy, *wrapped = make_policy(args.policy, env, (args.pose_noise, args.pose_noise_rotation))
-    _WORKER.update(env=wrapped[0] if wrapped else env, policy=policy, reset=reset_policy)
+    _WORKER.update(env=wrapped[0] if wrapped else env, policy=policy, reset=reset_policy,
+                   warmup_s=warm_up(policy, env, args.seed))
+
+
+def warm_up(policy, env: gym.Env, seed: int) -> float:
+    """Plan once, untimed by the episodes: numba's kernels compile on first use (a minute or two,
+    once per machine) and load from the cache in every new process (~0.3 s); the seconds it took."""
+    if not isinstance(policy, PlannerPolicy):
+        return 0.0
+    t = time.perf_counter()
+    obs, _ = env.reset(seed=seed)
+    policy.reset(seed=seed)
+    policy.plan(obs)
+    policy.reset(seed=seed)
+    return time.perf_counter() - t
 
 
 def run_episode(seed: int, frames: list | None = None) -> dict:
@@ -92,7 +106,20 @@ def run_episode(seed: int, frames: list | None = None) -> dict:
             "physics_error": info.get("physics_error"),
             "planning_time_s": dict(diag.planning_time) if diag else {},
             "replans": diag.replans if diag else 0,
-            "failure": (diag.failure if diag and diag.failure else None) if not info["is_success"] else None}
+            "failure": None if info["is_success"] else failure_reason(info, diag)}
+
+
+def failure_reason(info: dict, diag) -> str:
+    """Why an episode failed: the physics error, the planner's own reason, or where its plan stood."""
+    if info.get("physics_error"):
+        return f"physics error: {info['physics_error']}"
+    if diag is None:
+        return "episode ended, goal not reached"
+    if diag.failure:
+        return diag.failure
+    if diag.phase == "done":
+        return "plan executed, object not at the goal"
+    return f"time limit reached with the plan in phase '{diag.phase}'"
 
 
 def plot_summary(summary: dict, path: Path, threshold: float) -> None:
@@ -179,7 +206,7 @@ def main(argv: list[str] | None = None) -> None:
                "episodes": len(results), "success_rate": n_ok / max(1, len(results)), "success_ci95": [lo, hi],
                "within_2cm": float(np.mean(dist < 0.02)) if len(dist) else 0.0,
                "median_final_distance_m": float(np.median(dist)) if len(dist) else None,
-               "wall_time_s": wall, "episodes_detail": results}
+               "wall_time_s": wall, "warmup_s": _WORKER["warmup_s"], "episodes_detail": results}
     plan_times = [sum(r["planning_time_s"].values()) for r in results if r["planning_time_s"]]
     if plan_times:
         stages = sorted({k for r in results for k in r["planning_time_s"]})
@@ -189,14 +216,14 @@ def main(argv: list[str] | None = None) -> None:
     failures: dict[str, int] = {}
     for r in results:
         if not r["success"]:
-            fallback = "plan executed, object not at the goal" if args.policy == "planner" else \
-                "episode ended, goal not reached"
-            reason = r["failure"] or r["physics_error"] or fallback
-            failures[reason] = failures.get(reason, 0) + 1
+            failures[r["failure"]] = failures.get(r["failure"], 0) + 1
     summary["failure_reasons"] = failures
     print(f"\n{args.env} / {args.policy} / {args.object_shape}: success {n_ok}/{len(results)} "
           f"= {summary['success_rate']:.1%} (95% CI {lo:.1%}..{hi:.1%}), within 2 cm {summary['within_2cm']:.1%}, "
           f"median final distance {summary['median_final_distance_m']:.4f} m, {wall:.1f} s")
+    if summary["warmup_s"] > 0:
+        print(f"planner warm-up (numba kernels compiled, or loaded from their cache; not in the planning "
+              f"times): {summary['warmup_s']:.1f} s")
     if "planning_time_median_s" in summary:
         print("median planning time per episode [s]: " + ", ".join(f"{k} {v:.3f}" for k, v in
                                                                   summary["planning_time_median_s"].items()))

@@ -18,10 +18,12 @@ import numpy as np
 from dm_control import mjcf
 
 from manip_env import robot
-from manip_env.errors import InvalidOptionError, ManipEnvError, check_choice
+from manip_env.errors import InvalidOptionError, ManipEnvError, check_choice, check_lengths
 
 ASSETS = Path(__file__).parent / "assets"
 SHAPES = ("box", "cylinder", "capsule")
+SIZE_RANGE = (0.005, 1.0)  # [m]: full lengths of objects and obstacles the scene accepts
+MASS_RANGE = (0.001, 50.0)  # [kg]
 
 
 @dataclass(frozen=True)
@@ -55,12 +57,8 @@ class ObjectSpec:
     def __post_init__(self) -> None:
         check_choice("shape", self.shape, SHAPES)
         n = 3 if self.shape == "box" else 2
-        size = np.asarray(self.size, dtype=float)
-        if size.shape != (n,) or not np.all(np.isfinite(size)) or np.any(size <= 0):
-            raise InvalidOptionError(f"size of {self.shape} {self.name!r}", self.size,
-                                     f"{n} positive lengths [m]")
-        if not (np.isfinite(self.mass) and self.mass > 0):
-            raise InvalidOptionError(f"mass of {self.name!r}", self.mass, "a positive mass [kg]")
+        check_lengths(f"size of {self.shape} {self.name!r}", self.size, n, *SIZE_RANGE)
+        check_lengths(f"mass of {self.name!r}", [self.mass], 1, *MASS_RANGE, "mass [kg]")
         limit = min(self.size) / 2 if self.shape == "box" else 0.0
         if not (np.isfinite(self.rounding) and 0 <= self.rounding and (self.rounding < limit or self.rounding == 0)):
             raise InvalidOptionError(f"rounding of {self.shape} {self.name!r}", self.rounding,

@@ -64,7 +64,10 @@ def solve_ik(C: Config, frame: str, position: Sequence[float], rotation: np.ndar
     dt = 0.05
     converged = False
     for _ in range(iterations):
-        vel = mink.solve_ik(cfg, [task, post], dt, "daqp", damping=1e-3, limits=limits)
+        try:
+            vel = mink.solve_ik(cfg, [task, post], dt, "daqp", damping=1e-3, limits=limits)
+        except mink.exceptions.NoSolutionFound:  # the QP gave up (a target far out of reach): not converged
+            break
         cfg.integrate_inplace(vel, dt)
         err = task.compute_error(cfg)
         if np.linalg.norm(err[:3]) < tolerance and (rotation is None or np.linalg.norm(err[3:]) < 10 * tolerance):

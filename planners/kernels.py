@@ -19,9 +19,30 @@ from numba import njit
 
 from planners.narrowphase import shape_queries
 
-if not os.environ.get("NUMBA_CACHE_DIR") and not any((Path(__file__).parent / "__pycache__").glob("kernels.*.nbi")):
-    warnings.warn("planners: numba compiles the planning kernels on first use (about a minute on 2 cores); they "
-                  "are cached in planners/__pycache__ for later runs", stacklevel=2)
+
+def kernel_cache_dir() -> Path:
+    """Where numba caches these kernels: NUMBA_CACHE_DIR, else planners/__pycache__ where it is
+    writable, else the user-wide cache (~/.cache/numba/...); numba's own choice, in its order."""
+    from numba.core.caching import CacheImpl
+
+    for locator in CacheImpl._locator_classes:
+        found = locator.from_function(_locator_probe, __file__)
+        if found is not None:
+            return Path(found.get_cache_path())
+    return Path(__file__).parent / "__pycache__"
+
+
+def _locator_probe():  # a function of this file, for numba's cache locators
+    pass
+
+
+try:
+    _CACHE = kernel_cache_dir()
+except Exception:  # numba's locators are internal: never fail an import on them
+    _CACHE = Path(os.environ.get("NUMBA_CACHE_DIR") or Path(__file__).parent / "__pycache__")
+if not any(_CACHE.glob("kernels.*.nbi")):
+    warnings.warn(f"planners: numba compiles the planning kernels on first use (one to two minutes on 2 cores); "
+                  f"they are cached in {_CACHE} for later runs", stacklevel=2)
 
 # feature ids of the compiled evaluation (planners.features.KERNEL_FEATURES maps FS to these)
 POSITION, POSITION_DIFF, POSITION_REL, QUATERNION, QUATERNION_DIFF, QUATERNION_REL, POSE_REL = range(7)

@@ -59,6 +59,31 @@ class SolverOptions:
     restarts: int = 0
     restart_noise: float = 0.1
 
+    def __post_init__(self) -> None:
+        from planners.errors import InvalidArgumentError
+
+        positive = ("stop_tolerance", "lambda_max", "mu_init", "max_step")
+        counts = ("stop_inners", "stop_evals", "stop_outers")
+        for name, value in ((f, getattr(self, f)) for f in (*positive, "damping", "mu_max", "mu_inc",
+                                                             "inner_rel_decrease", "restart_noise")):
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value):
+                raise InvalidArgumentError(f"SolverOptions.{name} = {value!r}: must be a finite number")
+        for name in positive:
+            if getattr(self, name) <= 0:
+                raise InvalidArgumentError(f"SolverOptions.{name} = {getattr(self, name)}: must be > 0")
+        for name in ("damping", "restart_noise", "inner_rel_decrease"):
+            if getattr(self, name) < 0:
+                raise InvalidArgumentError(f"SolverOptions.{name} = {getattr(self, name)}: must be >= 0")
+        if self.mu_inc < 1:
+            raise InvalidArgumentError(f"SolverOptions.mu_inc = {self.mu_inc}: must be >= 1 (the penalty grows)")
+        if self.mu_max < self.mu_init:
+            raise InvalidArgumentError(f"SolverOptions.mu_max = {self.mu_max} is below mu_init = {self.mu_init}")
+        for name in (*counts, "restarts"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < (0 if name == "restarts" else 1):
+                raise InvalidArgumentError(f"SolverOptions.{name} = {value!r}: must be an integer >= "
+                                           f"{0 if name == 'restarts' else 1}")
+
 
 @dataclass
 class SolverReturn:

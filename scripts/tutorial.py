@@ -7,13 +7,14 @@ Config's joint state); ``--physics N`` also executes the integrated cells in MuJ
 SimBot: pick-and-place over the obstacle, N iterations of the endless pick-and-place, random
 pushes (their lines count placements within 2 cm, pushes within 3 cm, and time the execution).
 
-    python scripts/tutorial.py [--out tutorial_out] [--seed 0] [--no-images]
+    python scripts/tutorial.py [--out tutorial_out] [--seed 0] [--no-images] [--physics 20]
 """
 
 from __future__ import annotations
 
 import argparse
 import random
+import re
 import time
 from pathlib import Path
 
@@ -56,7 +57,7 @@ class Cell:
 
     def picture(self, C: Config) -> None:
         if self.out is not None and not self.saved:
-            C.view(path=self.out / f"{self.name}.png")
+            C.view(path=self.out / f"{re.sub(r'[^a-z0-9]+', '_', self.name.lower()).strip('_')}.png")
             self.saved = True
 
     def line(self) -> str:
@@ -461,8 +462,9 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=Path("tutorial_out"))
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--no-images", action="store_true")
-    ap.add_argument("--physics", type=int, default=20, metavar="N",
-                    help="iterations of the endless pick-and-place cell executed in physics (0: no physics cells)")
+    ap.add_argument("--physics", type=int, default=0, metavar="N",
+                    help="also execute the integrated cells in MuJoCo, with N iterations of the endless "
+                         "pick-and-place (default 0: no physics cells)")
     args = ap.parse_args()
     random.seed(args.seed)
     np.random.seed(args.seed)

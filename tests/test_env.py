@@ -214,7 +214,7 @@ def test_max_joint_delta_scales_joint_delta_actions():
 
 
 def test_bad_range_rejected():
-    with pytest.raises(InvalidOptionError, match="object range"):
+    with pytest.raises(InvalidOptionError, match="object_low"):
         gym.make("manip_env/PandaPick-v0", object_low=(0.3, 0.1), object_high=(0.1, 0.2))
 
 

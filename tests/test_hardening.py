@@ -107,3 +107,61 @@ def test_path_finder_and_ik_refuse_bad_numbers():
             PathFinder(C, q, q, **kwargs)
     with pytest.raises(InvalidArgumentError, match="position"):
         solve_ik(C, "l_gripper", [np.nan, 0.0, 1.0])
+
+
+def test_a_physics_error_after_unpickling_restores_the_last_good_state():
+    import pickle
+
+    env = gym.make("manip_env/PandaPickAndPlace-v0", control_mode="joint_delta").unwrapped
+    env.reset(seed=0)
+    for _ in range(3):
+        env.step(np.full(8, 0.5))
+    q = env.data.qpos[:7].copy()
+    copy = pickle.loads(pickle.dumps(env))
+    copy.data.qvel[:] = np.nan  # a blow-up in the next step
+    _, _, _, truncated, info = copy.step(np.zeros(8))
+    assert truncated and "physics_error" in info
+    np.testing.assert_allclose(copy.data.qpos[:7], q)  # not the all-zero state
+
+
+def test_solver_options_are_validated():
+    from planners.nlp import SolverOptions
+
+    SolverOptions(restarts=2, damping=0.0)
+    for kwargs in (dict(stop_tolerance=-1), dict(stop_inners=0), dict(restarts=1.5), dict(mu_inc=0.5),
+                   dict(damping=np.nan), dict(stop_evals="3"), dict(mu_max=1.0)):
+        with pytest.raises(InvalidArgumentError, match=next(iter(kwargs))):
+            SolverOptions(**kwargs)
+
+
+@pytest.mark.parametrize("kwargs, named", [(dict(object_size=(1e-300, 0.05, 0.05)), "object_size"),
+                                           (dict(object_size=(5.0, 5.0, 5.0)), "object_size"),
+                                           (dict(object_size=("a", 1, 1)), "object_size"),
+                                           (dict(obstacle_size=(1e300, 1, 1)), "obstacle_size"),
+                                           (dict(object_mass=1e9), "object_mass"),
+                                           (dict(object_low="xy"), "object_low")])
+def test_sizes_and_masses_are_bounded(kwargs, named):
+    with pytest.raises(InvalidOptionError, match=named):
+        gym.make("manip_env/PandaPickAndPlaceObstacle-v0", **kwargs)
+
+
+def test_every_failed_episode_says_why(tmp_path):
+    import json
+
+    from manip_env.rollout import main
+
+    main(["--env", "manip_env/PandaPush-v0", "--policy", "random", "--episodes", "2",
+          "--summary", str(tmp_path / "s.json")])
+    summary = json.loads((tmp_path / "s.json").read_text())
+    failed = [e for e in summary["episodes_detail"] if not e["success"]]
+    assert failed and all(e["failure"] == "episode ended, goal not reached" for e in failed)
+
+
+def test_ik_far_out_of_reach_is_not_converged_rather_than_a_crash():
+    from manip_env import scene_path
+    from planners.ik import solve_ik
+
+    C = Config()
+    C.add_file(scene_path("panda_single"))
+    q, converged = solve_ik(C, "l_gripper", [0.0, 0.0, 6e7], iterations=20)
+    assert not converged and np.isfinite(q).all()

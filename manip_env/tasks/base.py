@@ -6,8 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from manip_env.errors import InvalidOptionError, check_choice
-from manip_env.scene import ObjectSpec, SceneSpec
+from manip_env.errors import InvalidOptionError, check_choice, check_lengths
+from manip_env.scene import MASS_RANGE, SIZE_RANGE, ObjectSpec, SceneSpec
 
 OBJECT_SHAPES = ("box", "cylinder", "capsule")
 REWARD_TYPES = ("sparse", "dense")
@@ -22,8 +22,12 @@ DEFAULT_OBJECTS: dict[str, tuple[tuple[float, ...], tuple[float, float, float, f
 
 
 def check_range(name: str, low: tuple[float, ...], high: tuple[float, ...]) -> None:
-    lo, hi = np.asarray(low, float), np.asarray(high, float)
-    if lo.shape != hi.shape or not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))) or np.any(lo > hi):
+    try:
+        lo, hi = np.asarray(low, float), np.asarray(high, float)
+    except (TypeError, ValueError):
+        lo = hi = np.full(2, np.nan)
+    if lo.ndim != 1 or lo.shape != hi.shape or not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))) \
+            or np.any(lo > hi):
         raise InvalidOptionError(name, (low, high), "finite (low, high) of equal length with low <= high")
 
 
@@ -60,8 +64,11 @@ class TaskConfig:
     def __post_init__(self) -> None:
         check_choice("reward_type", self.reward_type, REWARD_TYPES)
         check_choice("object_shape", self.object_shape, OBJECT_SHAPES)
-        if not (np.isfinite(self.success_threshold) and self.success_threshold > 0):
-            raise InvalidOptionError("success_threshold", self.success_threshold, "a positive distance [m]")
+        check_lengths("success_threshold", [self.success_threshold], 1, 1e-4, 1.0, "distance [m]")
+        check_lengths("object_mass", [self.object_mass], 1, *MASS_RANGE, "mass [kg]")
+        if self.object_size is not None:
+            check_lengths("object_size", self.object_size, 3 if self.object_shape == "box" else 2, *SIZE_RANGE,
+                          "full lengths [m] (box: x, y, z; cylinder and capsule: length, radius)")
 
 
 class Task:

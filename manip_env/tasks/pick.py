@@ -20,7 +20,7 @@ class PickConfig(TaskConfig):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        check_range("object range", self.object_low, self.object_high)
+        check_range("object_low/object_high", self.object_low, self.object_high)
         check_range("object_yaw_range", self.object_yaw_range[:1], self.object_yaw_range[1:])
         check_range("lift_range", self.lift_range[:1], self.lift_range[1:])
 

@@ -6,8 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from manip_env.errors import InvalidOptionError
-from manip_env.scene import ObjectSpec, SceneSpec
+from manip_env.errors import InvalidOptionError, check_lengths
+from manip_env.scene import SIZE_RANGE, ObjectSpec, SceneSpec
 from manip_env.tasks.base import TABLE_TOP, Task, TaskConfig, check_range
 
 TABLE_HALF = 1.25  # [m]: the table spans +-1.25 m in x and y
@@ -30,8 +30,8 @@ class PickAndPlaceConfig(TaskConfig):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        check_range("object range", self.object_low, self.object_high)
-        check_range("goal range", self.goal_low, self.goal_high)
+        check_range("object_low/object_high", self.object_low, self.object_high)
+        check_range("goal_low/goal_high", self.goal_low, self.goal_high)
         check_range("goal_air_range", self.goal_air_range[:1], self.goal_air_range[1:])
         check_range("goal_in_air_prob", (0.0,), (self.goal_in_air_prob,))
         check_range("goal_in_air_prob", (self.goal_in_air_prob,), (1.0,))
@@ -85,9 +85,7 @@ class PickAndPlaceObstacleConfig(PickAndPlaceConfig):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        size = np.asarray(self.obstacle_size, float)
-        if size.shape != (3,) or not np.all(np.isfinite(size)) or np.any(size <= 0):
-            raise InvalidOptionError("obstacle_size", self.obstacle_size, "3 positive full lengths [m]")
+        check_lengths("obstacle_size", self.obstacle_size, 3, *SIZE_RANGE, "full lengths [m]")
         if self.obstacle_xy is not None:
             xy = np.asarray(self.obstacle_xy, float)
             if xy.shape != (2,) or not np.all(np.isfinite(xy)) or np.any(np.abs(xy) > TABLE_HALF):

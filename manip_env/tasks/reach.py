@@ -19,7 +19,7 @@ class ReachConfig(TaskConfig):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        check_range("goal range", self.goal_low, self.goal_high)
+        check_range("goal_low/goal_high", self.goal_low, self.goal_high)
 
 
 class Reach(Task):
