@@ -15,7 +15,7 @@ $(BIN)/.installed: pyproject.toml
 
 demo: $(BIN)/.installed
 	$(BIN)/python scripts/rollout.py --env manip_env/PandaPickAndPlace-v0 --episodes 4 --seed 1000 \
-		--policy planner --video demo/pick_and_place.mp4 --summary demo/summary.json --plot demo/summary.png
+		--policy planner --video demo/pick_and_place.mp4 --video-episodes 4 --summary demo/summary.json --plot demo/summary.png
 
 test: $(BIN)/.installed
 	$(BIN)/python -m pytest -n 2 -q tests

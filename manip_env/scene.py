@@ -142,15 +142,19 @@ def build_scene(spec: SceneSpec) -> mjcf.RootElement:
     root.visual.headlight.diffuse = [0.6, 0.6, 0.6]
     getattr(root.visual, "global").offwidth = 1280
     getattr(root.visual, "global").offheight = 960
+    root.asset.add("texture", name="sky", type="skybox", builtin="gradient", width=256, height=256,
+                   rgb1=[0.55, 0.62, 0.7], rgb2=[0.12, 0.13, 0.16])
     root.asset.add("texture", name="grid", type="2d", builtin="checker", width=512, height=512,
-                   rgb1=[0.32, 0.34, 0.38], rgb2=[0.28, 0.3, 0.34])
-    root.asset.add("material", name="table_mat", texture="grid", texrepeat=[10, 10])
+                   rgb1=[0.62, 0.5, 0.38], rgb2=[0.58, 0.46, 0.35])  # a light wooden table, 10 cm squares
+    root.asset.add("material", name="table_mat", texture="grid", texrepeat=[25, 25])
     root.worldbody.add("light", name="top", pos=[0, 0, 3], dir=[0, 0, -1], diffuse=[0.5, 0.5, 0.5])
     table = root.worldbody.add("body", name="table", pos=spec.table_pos)
     table.add("geom", name="table", type="box", size=[s / 2 for s in spec.table_size],
               material="table_mat", friction=[1.0, 0.005, 0.0001])
     if spec.cameras:
-        root.worldbody.add("camera", name="front", pos=[0, 1.5, 1.6], xyaxes=[-1, 0, 0, 0, -0.447, 0.894])
+        # front: a three-quarter view in which the workspace (objects and goals at y 0.1-0.4) fills the frame
+        root.worldbody.add("camera", name="front", pos=[0.9, 1.25, 1.4], xyaxes=_look_at([0.9, 1.25, 1.4],
+                                                                                          [0.0, 0.1, 0.82]))
         root.worldbody.add("camera", name="side", pos=[1.4, 0.2, 1.3], xyaxes=[0, 1, 0, -0.5, 0, 0.87])
         root.worldbody.add("camera", name="top", pos=[0, 0.25, 2.2], xyaxes=[1, 0, 0, 0, 1, 0])
     if spec.goal_marker:  # visual only: moved to the goal at reset
@@ -168,6 +172,15 @@ def build_scene(spec: SceneSpec) -> mjcf.RootElement:
     root.keyframe.add("key", name="ready", qpos=list(robot.READY_Q) + qpos[7:],
                       ctrl=list(robot.READY_Q) + [robot.GRIPPER_WIDTH_MAX])
     return root
+
+
+def _look_at(pos, target) -> list[float]:
+    """A camera's xyaxes looking from ``pos`` at ``target``, the image's up towards world +z."""
+    back = np.asarray(pos, float) - np.asarray(target, float)
+    back /= np.linalg.norm(back)
+    right = np.cross([0.0, 0.0, 1.0], back)
+    right /= np.linalg.norm(right)
+    return [round(float(v), 4) for v in (*right, *np.cross(back, right))]
 
 
 def scene_xml(spec: SceneSpec) -> str:

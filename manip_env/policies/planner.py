@@ -486,7 +486,14 @@ class PlannerPolicy:
         if self.diag.phase == "placed" and not holding and \
                 np.linalg.norm(obs["achieved_goal"] - obs["desired_goal"]) <= c.replan_distance:
             return self._ee_action(tcp, tcp, robot.GRIPPER_WIDTH_MAX)  # released at the goal: stay
-        if not self.done and (self.paths is None or (not holding and self._object_off_plan(o))):
+        off_plan = self.paths is not None and not holding and self._object_off_plan(o)
+        moving = np.linalg.norm(o[29:32]) > 0.05 or np.linalg.norm(o[32:35]) > 0.5
+        if off_plan and (moving or (np.linalg.norm(tcp[:2] - obj[:2]) < 0.08 and tcp[2] < obj[2] + 0.06)):
+            # back off upwards, fingers open, until the object rests and the hand is clear of it:
+            # a plan from the fingers around (or in) a knocked, tumbling object starts in collision
+            up = tcp + [0.0, 0.0, c.ee_aim_distance] if tcp[2] < obj[2] + 0.1 else tcp
+            return self._ee_action(tcp, up, robot.GRIPPER_WIDTH_MAX)
+        if not self.done and (self.paths is None or off_plan):
             if self.paths is not None:
                 self.diag.replans += 1
                 self.diag.expert_replans += 1
