@@ -3,7 +3,8 @@
     manip-rollout --env manip_env/PandaPickAndPlace-v0 --episodes 20 --seed 1000 \\
         --policy planner --workers 2 --video out.mp4 --summary out.json
 
-Episode i uses seed S + i, whichever worker runs it, so the summary does not depend on --workers.
+Episode i uses seed S + i, whichever worker runs it (plans that use the RRT are the exception: OMPL
+seeds once per process, so their paths depend on the episodes a worker ran before).
 Policies: 'planner' (PlannerPolicy: KOMO waypoints and motions; any control mode), 'scripted' (Cartesian
 pick-and-place, ee_delta), 'random', or a model trained by scripts/train.py or the zoo (SAC or TQC .zip).
 """

@@ -63,6 +63,23 @@ def test_minari_dataset_round_trip_and_replay(minari_path):
     np.testing.assert_array_equal(tr["obs"]["observation"][1], tr["next_obs"]["observation"][0])
 
 
+def test_noisy_demonstrations_keep_the_experts_labels(minari_path):
+    """DART: the env executes the expert's action plus noise; the dataset keeps both, and replaying
+    the executed actions reproduces each outcome."""
+    import minari
+
+    from manip_env.learning.demos import collect, episode_metadata, replay, transitions
+
+    collect(PNP, 2, seed=7, control_mode="ee_delta", out="test/pnp-noisy-v0", progress=False, action_noise=0.15)
+    ds = minari.load_dataset("test/pnp-noisy-v0")
+    tr = transitions(ds, successful_only=False)
+    arm = tr["actions"][:, :3] - tr["labels"][:, :3]
+    assert 0.05 < arm.std() < 0.3  # the executed actions are the labels plus noise
+    np.testing.assert_array_equal(tr["actions"][:, 3], tr["labels"][:, 3])  # the gripper is not perturbed
+    for i, m in enumerate(episode_metadata(ds)):
+        assert replay(ds, i) == bool(m["success"])
+
+
 def test_residual_wrapper_passes_check_env_and_zero_residual_is_the_planner():
     from gymnasium.utils.env_checker import check_env
 
@@ -97,3 +114,21 @@ def test_training_methods_run_and_save_loadable_models(method, tmp_path, minari_
     assert a.shape == (4,) and np.all(np.abs(a) <= 1.0)
     if method == "residual":
         assert isinstance(env, ResidualPlannerWrapper)
+
+
+def test_standardizer_adds_the_object_and_goal_offsets():
+    import torch
+
+    from manip_env.learning.normalize import StandardizedDictExtractor, standardizer_kwargs
+
+    env = gym.make(PNP, control_mode="ee_delta")
+    obs = {k: np.stack([env.reset(seed=s)[0][k] for s in range(4)]) for k in env.observation_space.spaces}
+    kw = standardizer_kwargs(obs)["features_extractor_kwargs"]
+    assert kw["relative"]
+    ext = StandardizedDictExtractor(env.observation_space, **kw)
+    x = ext({k: torch.as_tensor(v, dtype=torch.float32) for k, v in obs.items()})
+    assert x.shape == (4, 41 + 3 + 3 + 9)
+    o, g = obs["observation"], obs["desired_goal"]
+    rel = x[:, -9:].numpy() * np.array(kw["std"]["relative"]) + np.array(kw["mean"]["relative"])
+    np.testing.assert_allclose(rel[:, :3], o[:, 22:25] - o[:, 15:18], atol=1e-5)
+    np.testing.assert_allclose(rel[:, 3:6], g - o[:, 22:25], atol=1e-5)

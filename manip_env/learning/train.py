@@ -14,7 +14,8 @@ Methods (the learned policy needs no planner at test time except ``residual``):
   (``PlannerPolicy.expert_action``, which replans from states off its plan), retrain on all labels.
 - ``sac_demos``: SAC (or ``--algo tqc``) + HER whose replay buffer starts with the demonstrations
   and whose actor starts from behaviour cloning (Nair et al. 2018, without the Q-filter).
-- ``residual``: SAC + HER on ``ResidualPlannerWrapper``: the planner's action plus a learned residual.
+- ``residual``: SAC + HER on ``ResidualPlannerWrapper``: the planner's action plus a learned residual
+  that starts at zero (the actor's mean layer zeroed, exploration std 0.05; one warm-up episode).
 """
 
 from __future__ import annotations
@@ -141,8 +142,12 @@ def train(method: str, env_id: str, control_mode: str = "ee_delta", seed: int = 
 
         env = ResidualPlannerWrapper(env, residual_scale, _noisy_planner_config(env_id, pose_noise))
         log["residual_scale"], log["pose_noise"] = residual_scale, pose_noise
-        hp = {**sb3_defaults(algo), "learning_starts": 200}
+        # the residual starts as (almost) nothing and explores little; HER samples only after one
+        # whole episode, which SB3 fills with random residuals
+        hp = {**sb3_defaults(algo), "learning_starts": env.spec.max_episode_steps if env.spec else 100,
+              "ent_coef": "auto_0.01"}
         model = make_model(algo, env, hp, seed, verbose)
+        _start_near_zero(model)
         model.learn(10**9, callback=wall_clock_budget(deadline - time.perf_counter()))
         log["env_steps"] = int(model.num_timesteps)
     else:
@@ -190,6 +195,17 @@ def train(method: str, env_id: str, control_mode: str = "ee_delta", seed: int = 
     model.save(out / "model.zip")
     (out / "policy.json").write_text(json.dumps(log, indent=1))
     return log
+
+
+def _start_near_zero(model, log_std: float = -3.0) -> None:
+    """Zero the actor's mean layer and make its exploration std small (e^-3 = 0.05)."""
+    import torch
+
+    with torch.no_grad():
+        model.actor.mu.weight.zero_()
+        model.actor.mu.bias.zero_()
+        model.actor.log_std.weight.zero_()
+        model.actor.log_std.bias.fill_(log_std)
 
 
 def _noisy_planner_config(env_id: str, pose_noise: float):
