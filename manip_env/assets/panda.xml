@@ -8,14 +8,15 @@
 
   <default>
     <default class="panda">
-      <joint armature="0.1" damping="1"/>
+      <joint armature="0.1" damping="1" solreflimit="0.004 1" solimplimit="0.95 0.99 0.001"/>
       <geom type="capsule" contype="1" conaffinity="1" group="2" density="0"
             rgba="0.95 0.95 0.95 1" condim="3" friction="1 0.005 0.0001"/>
       <default class="dark">
         <geom rgba="0.25 0.25 0.27 1"/>
       </default>
       <default class="finger">
-        <joint type="slide" axis="0 1 0" range="0 0.04" armature="0.01" damping="20"/>
+        <joint type="slide" axis="0 1 0" range="0 0.04" armature="0.01" damping="20" solreflimit="0.004 1"
+               solimplimit="0.95 0.99 0.001"/>
         <geom type="box" condim="4" friction="1.5 0.02 0.001" solref="0.01 1" solimp="0.95 0.99 0.001"
               rgba="0.25 0.25 0.27 1" priority="1"/>
       </default>
@@ -37,7 +38,7 @@
   </actuator>
 
   <tendon>
-    <fixed name="gripper_width">
+    <fixed name="gripper_width" range="0 0.08" solreflimit="0.004 1" solimplimit="0.95 0.99 0.001">
       <joint joint="l_panda_finger_joint1" coef="1"/>
       <joint joint="l_panda_finger_joint2" coef="1"/>
     </fixed>

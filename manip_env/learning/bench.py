@@ -115,11 +115,18 @@ def plot_curves(rows: list[Row], path: Path) -> None:
             color = colors[g % len(colors)]
             a1.plot(c[:, 0], c[:, 2] * 100, color=color, alpha=0.8, label=label if i == 0 else None)
             a2.plot(c[:, 1] / 60, c[:, 2] * 100, color=color, alpha=0.8)
+    for r in rows:  # methods without a curve (the planner, bc, dagger): their final success
+        if not r.result.get("curve") and "success" in r.result:
+            a2.scatter(r.result.get("train_s", 0.0) / 60, 100 * r.result["success"], marker="*", s=90,
+                       label=f"{r.env.split('/')[-1]} {r.method}", zorder=3)
     a1.set_xlabel("env steps")
     a2.set_xlabel("training wall time [min]")
     for a in (a1, a2):
         a.set_ylabel("success [%]")
+        a.set_ylim(-3, 103)
         a.grid(alpha=0.3)
+    if a2.get_legend_handles_labels()[0]:
+        a2.legend(fontsize=7)
     a1.legend(fontsize=7)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)

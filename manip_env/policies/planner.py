@@ -483,14 +483,14 @@ class PlannerPolicy:
         tcp, width, obj = o[15:18], o[14], o[22:25]
         holding = c.min_grasp_width < width <= self._grip_extent(o) + 0.003 \
             and np.linalg.norm(obj - tcp) < c.slip_distance
-        if self.diag.phase == "placed" and not holding and \
-                np.linalg.norm(obs["achieved_goal"] - obs["desired_goal"]) <= c.replan_distance:
-            return self._ee_action(tcp, tcp, robot.GRIPPER_WIDTH_MAX)  # released at the goal: stay
+        if not holding and np.linalg.norm(obs["achieved_goal"] - obs["desired_goal"]) <= c.replan_distance:
+            return self._ee_action(tcp, tcp, robot.GRIPPER_WIDTH_MAX)  # at the goal, released: stay
         off_plan = self.paths is not None and not holding and self._object_off_plan(o)
         moving = np.linalg.norm(o[29:32]) > 0.05 or np.linalg.norm(o[32:35]) > 0.5
-        if off_plan and (moving or (np.linalg.norm(tcp[:2] - obj[:2]) < 0.08 and tcp[2] < obj[2] + 0.06)):
-            # back off upwards, fingers open, until the object rests and the hand is clear of it:
-            # a plan from the fingers around (or in) a knocked, tumbling object starts in collision
+        if off_plan and moving:
+            # back off upwards, fingers open, until a knocked object rests: a plan from the fingers
+            # around a tumbling object starts in collision (the object's velocity is observed, so
+            # this stays a function of the state)
             up = tcp + [0.0, 0.0, c.ee_aim_distance] if tcp[2] < obj[2] + 0.1 else tcp
             return self._ee_action(tcp, up, robot.GRIPPER_WIDTH_MAX)
         if not self.done and (self.paths is None or off_plan):
