@@ -22,8 +22,9 @@ from manip_env.errors import InvalidOptionError, ManipEnvError, check_choice, ch
 
 ASSETS = Path(__file__).parent / "assets"
 SHAPES = ("box", "cylinder", "capsule")
-SIZE_RANGE = (0.005, 1.0)  # [m]: full lengths of objects and obstacles the scene accepts
+SIZE_RANGE = (0.005, 1.0)  # [m]: full lengths of task objects and obstacles (the tasks' options)
 MASS_RANGE = (0.001, 50.0)  # [kg]
+SPEC_SIZE_RANGE = (1e-5, 10.0)  # [m]: what a scene accepts at all (probes in tests are tiny)
 
 
 @dataclass(frozen=True)
@@ -57,7 +58,7 @@ class ObjectSpec:
     def __post_init__(self) -> None:
         check_choice("shape", self.shape, SHAPES)
         n = 3 if self.shape == "box" else 2
-        check_lengths(f"size of {self.shape} {self.name!r}", self.size, n, *SIZE_RANGE)
+        check_lengths(f"size of {self.shape} {self.name!r}", self.size, n, *SPEC_SIZE_RANGE)
         check_lengths(f"mass of {self.name!r}", [self.mass], 1, *MASS_RANGE, "mass [kg]")
         limit = min(self.size) / 2 if self.shape == "box" else 0.0
         if not (np.isfinite(self.rounding) and 0 <= self.rounding and (self.rounding < limit or self.rounding == 0)):

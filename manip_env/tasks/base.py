@@ -64,7 +64,7 @@ class TaskConfig:
     def __post_init__(self) -> None:
         check_choice("reward_type", self.reward_type, REWARD_TYPES)
         check_choice("object_shape", self.object_shape, OBJECT_SHAPES)
-        check_lengths("success_threshold", [self.success_threshold], 1, 1e-4, 1.0, "distance [m]")
+        check_lengths("success_threshold", [self.success_threshold], 1, 1e-4, 1e3, "distance [m]")
         check_lengths("object_mass", [self.object_mass], 1, *MASS_RANGE, "mass [kg]")
         if self.object_size is not None:
             check_lengths("object_size", self.object_size, 3 if self.object_shape == "box" else 2, *SIZE_RANGE,
