@@ -26,9 +26,12 @@ _WORKER: dict[str, Any] = {}
 
 def _setup(env_id: str, control_mode: str, env_kwargs: dict, action_noise: float = 0.0) -> None:
     from manip_env.policies import PlannerPolicy
+    from manip_env.rollout import warm_up
 
     env = gym.make(env_id, control_mode=control_mode, **env_kwargs)
-    _WORKER.update(env=env, policy=PlannerPolicy(env), noise=action_noise)
+    policy = PlannerPolicy(env)
+    warm_up(policy, env, 0)  # numba's kernels load (or compile) here, not in the first episode's planning time
+    _WORKER.update(env=env, policy=policy, noise=action_noise)
 
 
 def record_episode(seed: int) -> dict[str, Any]:
