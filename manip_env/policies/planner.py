@@ -455,8 +455,7 @@ class PlannerPolicy:
         if self.pending is None:
             self.pending, self.waited = self._next_target(obs), 0
             if self.control_mode == "ee_delta":
-                self._fk.set_joint_state(self.pending[:7])
-                self.pending_tcp = self._fk.get_frame(GRIPPER).get_position()
+                self.pending_tcp = self._tcp_of(self.pending)
         if self.control_mode == "ee_delta":
             delta = (self.pending_tcp - o[15:18]) / self.max_ee_delta
         else:
@@ -520,8 +519,9 @@ class PlannerPolicy:
         """The aim on ``path``: the first point after the one nearest the TCP that is at least
         ``ee_aim_distance`` from it (else the path's end)."""
         d = np.linalg.norm(path - tcp, axis=1)
-        far = np.nonzero(d[int(np.argmin(d)):] >= self.config.ee_aim_distance)[0]
-        return path[int(np.argmin(d)) + far[0]] if len(far) else path[-1]
+        nearest = int(np.argmin(d))
+        far = np.nonzero(d[nearest:] >= self.config.ee_aim_distance)[0]
+        return path[nearest + far[0]] if len(far) else path[-1]
 
     def _ee_action(self, tcp: np.ndarray, aim: np.ndarray, width: float) -> np.ndarray:
         action = np.clip((aim - tcp) / self.max_ee_delta, -1.0, 1.0)

@@ -38,8 +38,7 @@ class PickAndPlaceConfig(TaskConfig):
         check_range("object_yaw_range", self.object_yaw_range[:1], self.object_yaw_range[1:])
         for name, value in (("object_low", self.object_low), ("object_high", self.object_high),
                             ("goal_low", self.goal_low), ("goal_high", self.goal_high)):
-            if len(value) != 2 or np.any(np.abs(np.asarray(value, float)) > TABLE_HALF):
-                raise InvalidOptionError(name, value, f"(x, y) on the table, within +-{TABLE_HALF} m")
+            check_lengths(name, value, 2, -TABLE_HALF, TABLE_HALF, "(x, y) on the table [m]")
         gl, gh, ol, oh = (np.asarray(v, float) for v in (self.goal_low, self.goal_high, self.object_low,
                                                           self.object_high))
         reach = float(np.hypot(*np.maximum(gh - ol, oh - gl)))  # the farthest goal from any object start
@@ -87,9 +86,7 @@ class PickAndPlaceObstacleConfig(PickAndPlaceConfig):
         super().__post_init__()
         check_lengths("obstacle_size", self.obstacle_size, 3, *SIZE_RANGE, "full lengths [m]")
         if self.obstacle_xy is not None:
-            xy = np.asarray(self.obstacle_xy, float)
-            if xy.shape != (2,) or not np.all(np.isfinite(xy)) or np.any(np.abs(xy) > TABLE_HALF):
-                raise InvalidOptionError("obstacle_xy", self.obstacle_xy, f"(x, y) within +-{TABLE_HALF} m")
+            check_lengths("obstacle_xy", self.obstacle_xy, 2, -TABLE_HALF, TABLE_HALF, "(x, y) on the table [m]")
 
 
 class PickAndPlaceObstacle(PickAndPlace):
