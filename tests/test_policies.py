@@ -237,3 +237,23 @@ def test_policy_config_from_yaml(tmp_path):
     bad.write_text("sped: 0.5\n")
     with pytest.raises(InvalidOptionError, match="speed"):
         PlannerPolicyConfig.from_yaml(bad)
+
+
+def test_ee_delta_push_expert_is_a_function_of_the_state():
+    """ee_delta push: a feedback law on the line from the goal through the object; a fresh expert
+    asked at any state answers the same, and a push knocked off course is taken up again."""
+    env = gym.make("manip_env/PandaPush-v0", control_mode="ee_delta")
+    expert = PlannerPolicy(env)
+    obs, _ = env.reset(seed=4)
+    u = env.unwrapped
+    info = {}
+    for t in range(100):
+        action = expert.expert_action(obs)
+        if t % 10 == 0:
+            np.testing.assert_allclose(PlannerPolicy(env).expert_action(obs), action, atol=1e-6, err_msg=f"step {t}")
+        if t == 25:  # mid-push, the object is moved 4 cm across the line
+            u.data.qpos[u._obj_qadr:u._obj_qadr + 2] += [0.04, 0.0]
+        obs, _, terminated, _, info = env.step(action)
+        if terminated:
+            break
+    assert info["is_success"], expert.diag

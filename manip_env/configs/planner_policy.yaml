@@ -13,6 +13,8 @@ push_overshoot: 0.0    # [m] pushes aim this far past the goal
 push_speed: 0.4        # speed scale of the straight push
 push_retry_distance: 0.02  # [m] push again (up to max_replans) when the object ends farther from the goal
 push_tilt: 0.5        # [rad] fingers lean back from vertical while pushing, so the palm trails the object
+push_step: 0.02       # [m] ee_delta pushes lead the contact point by this much a step
+push_lateral_tolerance: 0.015  # [m] ee_delta pushes start again behind the object when this far off its line
 max_wait_steps: 4      # joint_delta mode: steps the plan waits for a lagging arm
 pose_noise_position: 0.0  # [m] std of Gaussian noise on the perceived object pose (0: exact)
 pose_noise_rotation: 0.0  # [rad]

@@ -59,6 +59,9 @@ class PlannerPolicyConfig:
         ee_aim_distance, arrive_tolerance, max_tracking_replans: ee_delta pick-and-place follows the
             planned TCP paths aiming this far [m] ahead; it closes (releases) the fingers within
             arrive_tolerance [m] of the grasp (place) point; it replans this many more times.
+        push_step, push_lateral_tolerance: ee_delta pushes lead the contact point by up to push_step
+            [m] a step and lift off to start again behind the object when the TCP is more than
+            push_lateral_tolerance [m] off the line from the goal through the object.
         pose_noise_position, pose_noise_rotation: standard deviations [m], [rad] of Gaussian noise on
             the perceived object x, y and yaw (and the obstacle's x, y), drawn at every (re)plan.
     """
@@ -83,6 +86,8 @@ class PlannerPolicyConfig:
     ee_aim_distance: float = 0.02
     arrive_tolerance: float = 0.01
     max_tracking_replans: int = 3
+    push_step: float = 0.01
+    push_lateral_tolerance: float = 0.015
 
     @classmethod
     def from_yaml(cls, path: str | Path, task: str | None = None) -> "PlannerPolicyConfig":
@@ -157,6 +162,7 @@ class PlannerPolicy:
         self.shape = u.scene_spec.objects[0].shape if not self.reach else None
         self.goal_in_air_above = u.task.object_rest_height() + 0.01 if not self.reach else 0.0
         self.tracking = self.control_mode == "ee_delta" and not self.reach and not self.push
+        self.push_tracking = self.control_mode == "ee_delta" and self.push
         self.C0 = Config()  # perception's model of the world, built once from the env's scene (one
         self.C0.add_file(cached_xml_file("policy_scene", u.scene_xml))  # file per distinct scene, shared)
         self.has_obstacle = bool(u.scene_spec.obstacles)
@@ -296,9 +302,7 @@ class PlannerPolicy:
         obj, goal = o[22:25].copy(), np.asarray(obs["desired_goal"], dtype=float)
         d = (goal - obj)[:2]
         d = np.append(d / max(np.linalg.norm(d), 1e-9), 0.0)
-        Ro = quat_to_mat(o[25:29])
-        reach = 0.5 * np.sum(np.abs(Ro.T @ d) * o[35:38])  # object half extent along the push
-        lead = reach + 0.01  # the finger face is 1 cm ahead of the TCP
+        lead = self._half_extent(o, d) + 0.01  # the finger face is 1 cm ahead of the TCP
         height = max(obj[2], 0.672)  # fingertips clear the table
         behind = np.array([*(obj - d * (lead + 0.02))[:2], height])
         end = np.array([*(goal - d * (lead - self.config.push_overshoot))[:2], height])
@@ -446,6 +450,8 @@ class PlannerPolicy:
     def __call__(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         if self.tracking:
             return self._track(obs)
+        if self.push_tracking:
+            return self._push_track(self.sense(obs))
         if self.control_mode == "joint_pos":
             target = self._next_target(obs)
             return target[:7] if self.block_gripper else target
@@ -515,6 +521,46 @@ class PlannerPolicy:
             return self._ee_action(tcp, reach[-1], max(width - step, 0.0))
         return self._ee_action(tcp, self._ahead(reach, tcp), robot.GRIPPER_WIDTH_MAX)
 
+    # --- ee_delta push: a feedback law on the line from the goal through the object -------------
+    def _push_track(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        """The ee_delta push action, a function of the observation alone (no plan, no counters):
+        behind the object on the line from the goal through its centre and low: push, aiming
+        ``push_step`` past the contact point (slower near the goal); above that spot: descend to it;
+        low elsewhere: lift to the travel height; high: travel to above the spot. The line follows
+        the object at every step, so a turned or deflected object is pushed from its new side."""
+        o, c = obs["observation"], self.config
+        tcp, obj = o[15:18], o[22:25]
+        self.diag.phase = "executing"
+        to_goal = np.append((obs["desired_goal"] - obj)[:2], 0.0)
+        dist = float(np.linalg.norm(to_goal))
+        if dist <= c.push_retry_distance:
+            self.diag.phase = "done"
+            return self._ee_action(tcp, tcp, 0.0)
+        d = to_goal / dist
+        lead = self._half_extent(o, d) + 0.01  # the finger face is 1 cm ahead of the TCP
+        top = obj[2] + self._half_extent(o, np.array([0.0, 0.0, 1.0]))
+        height, travel = max(obj[2], 0.672), top + c.lift  # fingertips clear the table; and the object
+        behind = np.array([*(obj - d * (lead + 0.02))[:2], height])
+        rel = tcp - obj
+        along, lateral = rel @ d, rel[0] * -d[1] + rel[1] * d[0]
+        if abs(lateral) <= c.push_lateral_tolerance and -(lead + 0.04) <= along <= -(lead - 0.015) \
+                and tcp[2] <= height + 0.01:
+            # lead the contact point along the line; steer onto it by at most 3 mm a step (the
+            # line turns quickly near the goal, and a fast sideways sweep knocks the object away)
+            advance = min(-lead + min(c.push_step, 0.25 * dist) - along, c.push_step)  # no faster on contact
+            side = np.clip(-lateral, -0.003, 0.003)
+            aim = tcp + advance * d + side * np.array([-d[1], d[0], 0.0])
+            aim[2] = height
+        elif np.linalg.norm((tcp - behind)[:2]) <= 0.01:
+            aim = behind
+        elif tcp[2] < travel - 0.01:
+            aim = np.array([tcp[0], tcp[1], travel])
+        else:
+            aim = np.array([behind[0], behind[1], travel])
+        step = aim - tcp  # at most 3 cm a step: the IK keeps up
+        aim = tcp + step * min(1.0, 0.03 / max(np.linalg.norm(step), 1e-9))
+        return self._ee_action(tcp, aim, 0.0)
+
     def _ahead(self, path: np.ndarray, tcp: np.ndarray) -> np.ndarray:
         """The aim on ``path``: the first point after the one nearest the TCP that is at least
         ``ee_aim_distance`` from it (else the path's end)."""
@@ -529,9 +575,17 @@ class PlannerPolicy:
 
     def _grip_extent(self, o: np.ndarray) -> float:
         """[m] the object's extent along world x, the axis the fingers close along in ee_delta."""
-        if self.shape != "box":
-            return float(o[35])  # a round object's diameter
-        return float(np.abs(quat_to_mat(o[25:29])[0]) @ o[35:38])
+        return 2.0 * self._half_extent(o, np.array([1.0, 0.0, 0.0]))
+
+    def _half_extent(self, o: np.ndarray, d: np.ndarray) -> float:
+        """[m] how far the object reaches from its centre along the unit vector d (its support)."""
+        R, e = quat_to_mat(o[25:29]), o[35:38]
+        if self.shape == "box":
+            return float(0.5 * np.abs(R.T @ d) @ e)
+        c, r = abs(float(R[:, 2] @ d)), 0.5 * e[0]  # round objects: the axis is the local z
+        if self.shape == "cylinder":
+            return r * np.sqrt(max(0.0, 1.0 - c * c)) + c * 0.5 * e[2]
+        return r + c * (0.5 * e[2] - r)  # capsule: e[2] is its full length, caps included
 
     def _object_off_plan(self, o: np.ndarray) -> bool:
         return self.planned_object is None or \
@@ -560,7 +614,7 @@ class PlannerPolicy:
         """The expert's action at an arbitrary observation (DAgger's labels): it follows its plan
         while the state stays on it and replans from ``obs`` when the state has left it (a held
         object is put down and grasped again; ee_delta pick-and-place replans by itself)."""
-        if not self.tracking and self.left_plan(obs):
+        if not (self.tracking or self.push_tracking) and self.left_plan(obs):
             replans, expert = self.diag.replans, self.diag.expert_replans
             self.reset()
             self.diag.replans, self.diag.expert_replans = replans, expert + 1
