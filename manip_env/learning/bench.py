@@ -91,8 +91,8 @@ SUITES = {  # (env, method, settings); run pick-and-place and push with --minute
     "pick_and_place": [(_PNP, "planner", "-"), (_PNP, "bc", "-"), (_PNP, "dagger", "-"), (_PNP, "sac_demos", "sb3"),
                        (_PNP, "residual", "sb3"), (_PNP, "sac_her", "sb3"), (_PNP, "tqc_her", "sb3"),
                        ("PandaPickAndPlace-v3", "sac_her", "sb3")],
-    "push": [(_PUSH, "planner", "-"), (_PUSH, "bc", "-"), (_PUSH, "dagger", "-"), (_PUSH, "sac_her", "sb3"),
-             ("PandaPush-v3", "sac_her", "sb3")],
+    "push": [(_PUSH, "planner", "-"), (_PUSH, "bc", "-"), (_PUSH, "dagger", "-"), (_PUSH, "sac_demos", "sb3"),
+             (_PUSH, "sac_her", "sb3"), (_PUSH, "tqc_her", "sb3"), ("PandaPush-v3", "sac_her", "sb3")],
 }
 
 
