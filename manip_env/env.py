@@ -13,6 +13,7 @@ import mujoco
 import numpy as np
 from gymnasium import spaces
 
+from manip_env import observation as L
 from manip_env import robot
 from manip_env.control import CONTROL_MODES, make_controller
 from manip_env.errors import InvalidOptionError, check_choice
@@ -162,7 +163,7 @@ class PandaEnv(gym.Env):
         check_choice("observation", observation, ("full", "tcp") if not self._has_object else ("full",))
         self.observation_mode = observation
         self._tcp_vel = np.zeros(6)
-        n_obs = 22 + (19 if self._has_object else 0) + (6 if self._has_obstacle else 0)
+        n_obs = L.ROBOT_SIZE + (L.OBJECT_SIZE if self._has_object else 0) + (L.OBSTACLE_SIZE if self._has_obstacle else 0)
         if observation == "tcp":
             n_obs = 6
         self._obs = np.zeros(n_obs)
@@ -182,14 +183,14 @@ class PandaEnv(gym.Env):
     def _observation_bounds(self, n_obs: int) -> np.ndarray:
         high = np.full(n_obs, OBS_POS_BOUND)
         if self.observation_mode == "tcp":  # position, velocity
-            high[3:6] = OBS_VEL_BOUND
+            high[L.TCP_ONLY_VELOCITY] = OBS_VEL_BOUND
             return high
-        high[0:7] = np.pi + 1.0  # joint positions [rad] (limits are within +-3.1)
-        high[7:14] = OBS_VEL_BOUND
-        high[18:22] = 1.0
-        if n_obs > 22:
-            high[25:29] = 1.0
-            high[29:35] = OBS_VEL_BOUND
+        high[L.JOINTS] = np.pi + 1.0  # joint positions [rad] (limits are within +-3.1)
+        high[L.JOINT_VELOCITIES] = OBS_VEL_BOUND
+        high[L.TCP_QUAT] = 1.0
+        if n_obs > L.ROBOT_SIZE:
+            high[L.OBJECT_QUAT] = 1.0
+            high[L.OBJECT_VELOCITIES] = OBS_VEL_BOUND
         return high
 
     def _static_observation(self) -> np.ndarray:
@@ -212,25 +213,25 @@ class PandaEnv(gym.Env):
         tcp_pos = d.site_xpos[self._tcp]
         if self.observation_mode == "tcp":
             mujoco.mj_objectVelocity(self.model, d, mujoco.mjtObj.mjOBJ_SITE, self._tcp, self._tcp_vel, 0)
-            o[0:3] = tcp_pos
-            o[3:6] = self._tcp_vel[3:6]
+            o[L.TCP_ONLY] = tcp_pos
+            o[L.TCP_ONLY_VELOCITY] = self._tcp_vel[3:6]
             np.clip(o, -self._obs_high, self._obs_high, out=o)
             achieved = np.clip(tcp_pos, -OBS_POS_BOUND, OBS_POS_BOUND)
             return {"observation": o.copy(), "achieved_goal": achieved, "desired_goal": self.goal.copy()}
-        o[0:7] = d.qpos[0:7]
-        o[7:14] = d.qvel[0:7]
-        o[14] = d.qpos[7] + d.qpos[8]
-        o[15:18] = tcp_pos
+        o[L.JOINTS] = d.qpos[0:7]
+        o[L.JOINT_VELOCITIES] = d.qvel[0:7]
+        o[L.FINGER_WIDTH] = d.qpos[7] + d.qpos[8]
+        o[L.TCP] = tcp_pos
         mujoco.mju_mat2Quat(self._tcp_quat, d.site_xmat[self._tcp])
-        o[18:22] = self._tcp_quat
+        o[L.TCP_QUAT] = self._tcp_quat
         if self._has_object:
             a, v = self._obj_qadr, self._obj_vadr
-            o[22:29] = d.qpos[a:a + 7]
-            o[29:35] = d.qvel[v:v + 6]
-            o[35:41] = self._static_obs
+            o[L.OBJECT_POSE] = d.qpos[a:a + 7]
+            o[L.OBJECT_VELOCITIES] = d.qvel[v:v + 6]
+            o[L.OBJECT_STATIC] = self._static_obs
         if self._has_obstacle:
-            o[41:44] = self.model.body_pos[self._obstacle_body]
-            o[44:47] = self.scene_spec.obstacles[0].size
+            o[L.OBSTACLE] = self.model.body_pos[self._obstacle_body]
+            o[L.OBSTACLE_EXTENTS] = self.scene_spec.obstacles[0].size
         np.clip(o, -self._obs_high, self._obs_high, out=o)
         achieved = np.clip(self.task.achieved_goal(tcp_pos, self._object_pos()), -OBS_POS_BOUND, OBS_POS_BOUND)
         return {"observation": o.copy(), "achieved_goal": achieved, "desired_goal": self.goal.copy()}

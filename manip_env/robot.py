@@ -14,8 +14,7 @@ FINGER_BODIES: tuple[str, ...] = ("l_finger1", "l_finger2")
 
 Q_MIN = np.array([-2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973])
 Q_MAX = np.array([2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, 2.8973])
-DQ_MAX = np.array([2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61])  # [rad/s]
-DDQ_MAX = np.array([15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0])  # [rad/s^2]
+# velocity and acceleration limits: planners.motion.trajectory (DQ_MAX, DDQ_MAX), which times the plans
 TORQUE_MAX = np.array([87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0])  # [Nm]
 HOME_Q = np.array([0.0, -0.5, 0.0, -2.0, 0.0, 2.0, -0.5])  # [rad], rai's home (the planning scene's)
 # The envs' start: the TCP 0.2 m above the table at (0, 0.2), fingers pointing down and closing along

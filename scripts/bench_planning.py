@@ -27,7 +27,7 @@ import numpy as np
 from manip_env import ObjectSpec, scene_path
 from manip_env.scene import penetrations
 from planners import ST, Config, ManipulationModelling
-from planners.nlp import SolverOptions
+from planners.optim.nlp import SolverOptions
 
 sys.path.insert(0, str(Path(__file__).parent))
 

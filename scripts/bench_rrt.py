@@ -24,8 +24,8 @@ import numpy as np
 from manip_env import scene_path
 from planners import ST, Config
 from planners.errors import PlanningFailed
-from planners.rrt import PathFinder, path_length
-from planners.trajectory import stop_and_go_duration, time_parameterize
+from planners.motion.rrt import PathFinder, path_length
+from planners.motion.trajectory import stop_and_go_duration, time_parameterize
 
 HOME = np.array([0.0, -0.5, 0.0, -2.0, 0.0, 2.0, -0.5])
 WALL = ([0.0, 0.4, 0.85], [0.04, 0.35, 0.4])

@@ -22,9 +22,9 @@ import numpy as np
 
 from manip_env import scene_path
 from planners import JT, ST, Config
-from planners.features import FS
-from planners.komo import OT
-from planners.manipulation import ManipulationModelling
+from planners.komo.features import FS
+from planners.komo.komo import OT
+from planners.komo.manipulation import ManipulationModelling
 
 GRIPPER, PALM, BOX, TABLE = "l_gripper", "l_palm", "box", "table"
 # The seed keeps the carried box 1 mm (no_collisions' default margin) off the table over the whole
@@ -404,7 +404,7 @@ def run_physics_push(iterations: int = 10) -> Cell:
     satisfied by pulls and side-on starts once the hand may turn the attached box), and the push
     itself moves the TCP from the push-start waypoint in a straight line by the box's planned
     displacement, through IK. A push counts when the box ends within 3 cm (x, y) of its target."""
-    from planners.ik import solve_ik
+    from planners.motion.ik import solve_ik
 
     env, C, bot = physics_env("manip_env/PandaPush-v0")
     u, obj = env.unwrapped, "object"

@@ -4,8 +4,9 @@ import pytest
 
 from manip_env import scene_path
 from planners import JT, ST, Config
-from planners.config import KinematicModel, pair_distances
 from planners.errors import InvalidArgumentError, UnknownNameError
+from planners.kin.collision import pair_distances
+from planners.kin.model import KinematicModel
 
 
 @pytest.fixture(scope="module")
@@ -125,7 +126,7 @@ def test_capsule_distances_match_coal(C):
     """The closed-form capsule-capsule distance equals coal's signed distance, penetrations included."""
     import coal
 
-    from planners.config import capsule_distances
+    from planners.kin.collision import capsule_distances
 
     M = KinematicModel(C, 200)
     lo, hi = C.get_joint_limits()
@@ -155,7 +156,7 @@ def test_models_of_one_structure_share_it_and_nothing_else(C, monkeypatch):
     """KinematicModel reuses the structure (DOFs, shapes, collision pairs) of an earlier Config of
     the same structure; poses and joint values are always this Config's, and a structural change
     (a shape's size, a contact flag) builds anew."""
-    from planners import config
+    from planners.kin import model
 
     def build(pos, q, size=(0.06, 0.06, 0.06, 0.005), contact=1):
         D = C.copy()
@@ -166,11 +167,11 @@ def test_models_of_one_structure_share_it_and_nothing_else(C, monkeypatch):
     rng = np.random.default_rng(0)
     lo, hi = C.get_joint_limits()
     C1, C2 = build([0.1, 0.3, 0.8], rng.uniform(lo, hi)), build([-0.2, 0.4, 0.9], rng.uniform(lo, hi))
-    config._STRUCTURES.clear()
+    model._STRUCTURES.clear()
     M1, M2 = KinematicModel(C1, 3), KinematicModel(C2, 3)
     assert M2.mode_pairs is M1.mode_pairs  # shared
     Q = rng.uniform(lo, hi, (4, 7))
-    monkeypatch.setattr(config, "_STRUCTURES", {})  # a fresh build of C2 for reference
+    monkeypatch.setattr(model, "_STRUCTURES", {})  # a fresh build of C2 for reference
     fresh = KinematicModel(C2, 3)
     for a, b in ((M2.forward(Q), fresh.forward(Q)), (M2.forward(M2.q0[None]), fresh.forward(fresh.q0[None]))):
         np.testing.assert_allclose(a.p, b.p, atol=1e-12)

@@ -79,10 +79,11 @@ def test_accumulated_collisions_jacobian_in_contact():
 
 
 @pytest.mark.parametrize("slices", [1, 12], ids=["dense", "sparse"])
-def test_kernels_match_numpy_reference(slices, monkeypatch):
-    """The numba kernels (planners.kernels) compute what the numpy code computes, to rounding:
-    every feature, orders 0-2, targets, vector and matrix scales, a stable free joint and a switch."""
-    from planners import config
+def test_kernels_match_numpy_reference(slices):
+    """The numba kernels (kin/, komo/ and optim/kernels.py) compute what the numpy code computes,
+    to rounding: every feature, orders 0-2, targets, vector and matrix scales, a stable free
+    joint and a switch."""
+    from planners import backend
 
     komo = KOMO()
     komo.set_config(C0)
@@ -99,8 +100,8 @@ def test_kernels_match_numpy_reference(slices, monkeypatch):
     lo, hi = C0.get_joint_limits()
     x = np.concatenate([(rng.uniform(lo, hi, (komo.T, 7)) * 0.6).ravel(), rng.normal(size=M.m) * 0.1])
     r1, J1 = komo.evaluate(x)
-    monkeypatch.setattr(config, "COMPILED", False)
-    r2, J2 = komo.evaluate(x)
+    with backend.numpy_reference():
+        r2, J2 = komo.evaluate(x)
     J1, J2 = (J.toarray() if hasattr(J, "toarray") else J for J in (J1, J2))
     assert np.abs(J2).max() > 1.0  # a real comparison, not of zeros
     np.testing.assert_allclose(r1, r2, atol=1e-9)
@@ -117,8 +118,9 @@ SHAPE_FEATURES = (FS.distance, FS.negDistance, FS.accumulatedCollisions)
 def test_closed_form_distances_match_coal():
     """narrowphase.narrow_phase (capsules, spheres, boxes) against coal on random pairs and poses:
     the same signed distances and normals; witness points lie on the shapes' surfaces."""
-    from planners import narrowphase
-    from planners.config import KinematicModel, pair_witnesses
+    from planners.geom import narrowphase
+    from planners.kin.collision import pair_witnesses
+    from planners.kin.model import KinematicModel
 
     C = C0.copy()
     C.add_frame("cube").set_position([0.2, 0.3, 0.9]).set_quaternion([0.9, 0.1, 0.3, 0.2]) \
@@ -146,8 +148,8 @@ def test_box_box_gjk_matches_coal():
     wrong answer) where they touch or overlap."""
     import coal
 
-    from planners import narrowphase
-    from planners.config import quat_to_mat
+    from planners.geom import narrowphase
+    from planners.geom.rotations import quat_to_mat
 
     rng = np.random.default_rng(1)
     req = coal.DistanceRequest()

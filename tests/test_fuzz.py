@@ -12,7 +12,7 @@ import manip_env  # noqa: F401
 from manip_env.errors import ManipEnvError
 from planners import Config
 from planners.errors import PlannerError
-from planners.nlp import SolverOptions
+from planners.optim.nlp import SolverOptions
 
 FUZZ = settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow], derandomize=True)
 TYPED = (ManipEnvError, PlannerError)
@@ -115,7 +115,7 @@ def panda():
 @FUZZ
 @given(target=st.lists(ANY_FLOAT, min_size=0, max_size=4))
 def test_ik_targets(panda, target):
-    from planners.ik import solve_ik
+    from planners.motion.ik import solve_ik
 
     try:
         q, _ = solve_ik(panda, "l_gripper", target, iterations=20)
@@ -129,7 +129,7 @@ def test_ik_targets(panda, target):
 @given(kwargs=st.fixed_dictionaries({}, optional={"step": ANY_FLOAT, "max_time": ANY_FLOAT, "margin": ANY_FLOAT,
                                                   "tolerance": ANY_FLOAT}))
 def test_path_finder_options(panda, kwargs):
-    from planners.rrt import PathFinder
+    from planners.motion.rrt import PathFinder
 
     q = panda.get_joint_state()
     kwargs = {k: v for k, v in kwargs.items() if k != "max_time" or not (isinstance(v, (int, float)) and v > 1)}

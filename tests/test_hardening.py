@@ -65,12 +65,26 @@ def test_policy_settings_file_must_exist_and_defaults_are_packaged():
         PlannerPolicyConfig.from_yaml("no/such/file.yaml")
 
 
-def test_policies_share_one_scene_file_named_by_content():
-    from manip_env.policies import PlannerPolicy
+def test_config_takes_an_mjmodel_mjcf_text_or_a_path():
+    """Config.add_mjcf: the same frames from a compiled model, its XML text and its file; copies
+    share the model (IK works on it without loading files); bad sources name what is expected."""
+    import mujoco
 
-    env = gym.make("manip_env/PandaPickAndPlace-v0", control_mode="joint_pos")
-    a, b = PlannerPolicy(env), PlannerPolicy(env)
-    assert a.C0.mjcf_paths == b.C0.mjcf_paths
+    from manip_env import scene_path
+    from planners import Config
+
+    path = scene_path("panda_single")
+    text = open(path).read()
+    configs = [Config().add_mjcf(src) for src in (mujoco.MjModel.from_xml_path(path), text, path)]
+    names = configs[0].get_frame_names()
+    assert len(names) > 20 and all(c.get_frame_names() == names for c in configs)
+    np.testing.assert_allclose(configs[1].get_frame("l_gripper").get_position(),
+                               configs[2].get_frame("l_gripper").get_position())
+    assert configs[1].copy().mjcf_models[0] is configs[1].mjcf_models[0]
+    with pytest.raises(InvalidArgumentError, match="does not compile"):
+        Config().add_mjcf("<mujoco><worldbody><geom type='nonsense'/></worldbody></mujoco>")
+    with pytest.raises(InvalidArgumentError, match="expected an MjModel"):
+        Config().add_mjcf(42)
 
 
 def test_scene_path_is_a_str_mujoco_loads():
@@ -96,8 +110,8 @@ def test_task_options_are_validated(kwargs, named):
 
 def test_path_finder_and_ik_refuse_bad_numbers():
     from manip_env import scene_path
-    from planners.ik import solve_ik
-    from planners.rrt import PathFinder
+    from planners.motion.ik import solve_ik
+    from planners.motion.rrt import PathFinder
 
     C = Config()
     C.add_file(scene_path("panda_single"))
@@ -125,7 +139,7 @@ def test_a_physics_error_after_unpickling_restores_the_last_good_state():
 
 
 def test_solver_options_are_validated():
-    from planners.nlp import SolverOptions
+    from planners.optim.nlp import SolverOptions
 
     SolverOptions(restarts=2, damping=0.0)
     for kwargs in (dict(stop_tolerance=-1), dict(stop_inners=0), dict(restarts=1.5), dict(mu_inc=0.5),
@@ -159,7 +173,7 @@ def test_every_failed_episode_says_why(tmp_path):
 
 def test_ik_far_out_of_reach_is_not_converged_rather_than_a_crash():
     from manip_env import scene_path
-    from planners.ik import solve_ik
+    from planners.motion.ik import solve_ik
 
     C = Config()
     C.add_file(scene_path("panda_single"))

@@ -4,7 +4,7 @@ import pytest
 from manip_env import scene_path
 from planners import Config
 from planners.errors import InvalidArgumentError, UnknownNameError
-from planners.ik import solve_ik
+from planners.motion.ik import solve_ik
 
 
 @pytest.fixture(scope="module")

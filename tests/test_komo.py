@@ -108,3 +108,25 @@ def test_stable_frame_and_switch_sub_problem(C):
     np.testing.assert_allclose(C1.get_frame("box").get_position(), [0.1, 0.3, 0.9], atol=2e-4)
     C0, _, _ = k.get_sub_problem(0)
     np.testing.assert_allclose(C0.get_frame("box").get_position(), [-0.25, 0.1, 1.0], atol=1e-9)
+
+
+def test_the_cached_problem_follows_the_objectives(C):
+    """A KOMO caches its compiled problem on the objectives' identities: objectives are immutable
+    (their arrays read-only), and replacing one in the list re-plans with the new one."""
+    import dataclasses
+
+    k = komo(C, 1, 1, 1)
+    k.add_objective([], FS.position, ["l_gripper"], OT.eq, [1e1], [0.3, 0.3, 1.0])
+    k.add_control_objective([], 0, 1e-2)
+    target = np.array([0.3, 0.3, 1.0])
+    assert k.objectives[0].target is not target  # a copy: the caller's array stays writable
+    with pytest.raises(ValueError, match="read-only"):
+        k.objectives[0].target[0] = 0.0
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        k.objectives[0].order = 1
+    k.solve()
+    assert k.ret.feasible
+    k.objectives[0] = dataclasses.replace(k.objectives[0], target=np.array([0.1, 0.4, 0.9]))
+    k.solve()
+    assert k.ret.feasible
+    np.testing.assert_allclose(k.get_frame("l_gripper", 1.0).position, [0.1, 0.4, 0.9], atol=2e-3)

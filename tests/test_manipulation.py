@@ -189,7 +189,7 @@ def test_stable_frame_rejects_unknown_parent(C):
 def test_restarts_recover_a_grasp_next_to_an_obstacle():
     """A box beside the capsule: from the home posture the arm ends against the capsule; seeded
     restarts from perturbed starts find a feasible grasp, the same one on every run."""
-    from planners.nlp import SolverOptions
+    from planners.optim.nlp import SolverOptions
 
     def solve(restarts):
         C = Config()

@@ -1,6 +1,6 @@
 import numpy as np
 
-from planners.nlp import EQ, INEQ, SOS, SolverOptions, solve
+from planners.optim.nlp import EQ, INEQ, SOS, SolverOptions, solve
 
 
 class Quadratic:
@@ -54,7 +54,8 @@ def test_compiled_dense_solver_takes_the_python_solvers_steps(monkeypatch):
     takes exactly the steps of nlp's Python loop: the same evaluations and the same solution,
     on a box grasp, whose fingers' penetrations need coal, and on pick-and-place waypoints."""
     from manip_env import scene_path
-    from planners import ST, Config, ManipulationModelling, komo
+    from planners import ST, Config, ManipulationModelling
+    from planners.komo import komo
 
     C = Config()
     C.add_file(scene_path("panda_single"))

@@ -202,7 +202,7 @@ def test_planner_rejects_an_unknown_control_mode():
 
 def test_simbot_moves_within_limits_and_syncs():
     from manip_env.policies import SimBot
-    from planners.trajectory import DDQ_MAX, DQ_MAX
+    from planners.motion.trajectory import DDQ_MAX, DQ_MAX
 
     env = gym.make("manip_env/PandaPick-v0", control_mode="joint_pos", max_episode_steps=1000)
     env.reset(seed=0)

@@ -9,8 +9,8 @@ from manip_env import ObjectSpec, scene_path
 from manip_env.scene import SceneSpec, scene_xml
 from planners import ST, Config, ManipulationModelling
 from planners.errors import InvalidArgumentError, PlanningFailed, UnknownNameError
-from planners.rrt import PathFinder, path_length
-from planners.trajectory import DDQ_MAX, DQ_MAX, time_parameterize
+from planners.motion.rrt import PathFinder, path_length
+from planners.motion.trajectory import DDQ_MAX, DQ_MAX, time_parameterize
 
 WALL_POS, WALL_SIZE = [0.0, 0.4, 0.85], [0.04, 0.35, 0.4]
 Q0 = np.array([-0.8, 0.5, 0.0, -1.7, 0.0, 2.2, 0.5])
@@ -95,7 +95,7 @@ DETERMINISM = """
 import numpy as np, sys
 sys.path.insert(0, "tests")
 from test_rrt import wall_config, Q0, Q1
-from planners.rrt import PathFinder
+from planners.motion.rrt import PathFinder
 print(PathFinder(wall_config(), Q0, Q1, max_time=2.0, seed=3).solve().round(9).tolist())
 """
 
@@ -134,7 +134,7 @@ def test_sub_rrt_for_a_phase():
 
 
 def test_stop_and_go_respects_limits_and_ends():
-    from planners.trajectory import stop_and_go
+    from planners.motion.trajectory import stop_and_go
 
     path = np.array([Q0, Q0 + 0.3, Q1, Q1])
     traj = stop_and_go(path, dt=0.01, speed=0.7)
@@ -146,7 +146,7 @@ def test_stop_and_go_respects_limits_and_ends():
 def test_reach_bounds_hold_along_random_motions():
     """The travel bounds behind conservative advancement: no shape centre moves farther than
     reach @ |dq|, and no pair's distance changes by more than pair_reach @ |dq|."""
-    from planners.config import pair_distances
+    from planners.kin.collision import pair_distances
 
     pf = PathFinder(wall_config(held=True), Q0, Q0)
     M = pf.model

@@ -11,7 +11,7 @@ import torch
 from gymnasium import spaces
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 
-TCP, OBJECT = slice(15, 18), slice(22, 25)  # in the 'full' observation (see PandaEnv's table)
+from manip_env.observation import OBJECT, OBJECT_STATIC, TCP
 
 
 def relative_features(observation, desired_goal):
@@ -47,7 +47,7 @@ def standardizer_kwargs(obs: dict[str, np.ndarray], relative: bool | None = None
     """policy_kwargs that standardize observations by the statistics of ``obs`` (arrays by key);
     ``relative`` (default: whether the observation has an object) adds the relative offsets."""
     if relative is None:
-        relative = obs["observation"].shape[-1] >= 41
+        relative = obs["observation"].shape[-1] >= OBJECT_STATIC.stop
     stats = dict(obs)
     if relative:
         stats["relative"] = relative_features(obs["observation"], obs["desired_goal"])

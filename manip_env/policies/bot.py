@@ -14,7 +14,7 @@ import numpy as np
 from manip_env import robot
 from manip_env.errors import ManipEnvError
 from planners import Config
-from planners.trajectory import Trajectory, time_parameterize
+from planners.motion.trajectory import Trajectory, time_parameterize
 
 
 class SimBot:

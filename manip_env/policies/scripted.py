@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from manip_env import observation as L
 from manip_env.errors import ManipEnvError
 
 
@@ -29,7 +30,7 @@ class ScriptedPickPlace:
 
     def __call__(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         o = obs["observation"]
-        tcp, obj, goal = o[15:18], o[22:25], obs["desired_goal"]
+        tcp, obj, goal = o[L.TCP], o[L.OBJECT], obs["desired_goal"]
         up = np.array([0.0, 0.0, self.hover])
         if self.rest_z is None:
             self.rest_z = obj[2]

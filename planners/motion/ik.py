@@ -11,8 +11,8 @@ from typing import Sequence
 
 import numpy as np
 
-from planners.config import Config
 from planners.errors import InvalidArgumentError, UnknownNameError
+from planners.kin.config import Config
 
 
 def solve_ik(C: Config, frame: str, position: Sequence[float], rotation: np.ndarray | None = None, *,
@@ -28,9 +28,9 @@ def solve_ik(C: Config, frame: str, position: Sequence[float], rotation: np.ndar
     import mink
     import mujoco
 
-    if not C.mjcf_paths:
-        raise InvalidArgumentError("solve_ik needs a Config built with add_file (mink works on the MJCF model)")
-    m = mujoco.MjModel.from_xml_path(str(C.mjcf_paths[0]))
+    if not C.mjcf_models:
+        raise InvalidArgumentError("solve_ik needs a Config built with add_mjcf or add_file (mink works on the MuJoCo model)")
+    m = C.mjcf_models[0]
     if mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, frame) >= 0:
         ftype = "site"
     elif mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, frame) >= 0:

@@ -15,9 +15,10 @@ from typing import Callable
 
 import numpy as np
 
-from planners import config, narrowphase
-from planners import kernels as K
-from planners.config import KinState, cross, mat_to_quat, pair_distances, skew
+from planners.geom.rotations import cross, mat_to_quat, skew
+from planners.kin.collision import lower_bound_gaps, pair_distances
+from planners.kin.model import KinState
+from planners.komo import kernels as K
 
 
 class FS(Enum):
@@ -248,50 +249,8 @@ def f_accumulated_collisions(c: Ctx) -> tuple[np.ndarray, Blocks]:
     return val, [(0, J)]
 
 
-def lower_bound_gaps(ks: KinState, s: np.ndarray, pairs: np.ndarray) -> np.ndarray:
-    """Cheap lower bounds [len(s), P] of the distances of shape pairs: bounding spheres, refined
-    for a sphere against an oriented box where one shape is a box (tables are large and flat)."""
-    M = ks.model
-    a, b = pairs[:, 0], pairs[:, 1]
-    if config.COMPILED:
-        cols, box, sign, half, rad = _box_columns(M, pairs)
-        return narrowphase.sphere_box_gaps(ks.p, ks.R, s, a, b, M.shape_radius, cols, box, sign, half, rad)
-    P = ks.p[s]
-    diff = P[:, b] - P[:, a]  # b's centre seen from a
-    gap = np.sqrt(np.einsum("spi,spi->sp", diff, diff)) - M.shape_radius[a] - M.shape_radius[b]
-    cols, box, sign, half, rad = _box_columns(M, pairs)
-    if not len(cols):
-        return gap
-    if len(s) < 64:  # few slices: all box pairs in one pass (fewer numpy calls)
-        local = ((sign[:, None] * diff[:, cols])[..., None, :] @ ks.R[s[:, None], box[None]])[..., 0, :]
-    else:  # many slices: one batched rotation per box frame (no [slices x pairs] gather of rotations)
-        local = np.empty((len(s), len(cols), 3))
-        for u in np.unique(box):
-            k = np.flatnonzero(box == u)
-            local[:, k] = (sign[k, None] * diff[:, cols[k]]) @ ks.R[s, u]
-    out = np.maximum(np.abs(local) - half, 0.0)
-    gap[:, cols] = np.maximum(gap[:, cols], np.sqrt(np.einsum("spi,spi->sp", out, out)) - rad)
-    return gap
 
 
-def _box_columns(M, pairs: np.ndarray) -> tuple:
-    """Pair columns that involve a box, with the box, the sign of the centre difference, the box's
-    half extents and the other shape's radius (cached per model and pair list)."""
-    cache = M._box_column_cache
-    key = pairs.tobytes()
-    if key not in cache:
-        parts = []
-        a_box = M.shape_is_box[pairs[:, 0]]
-        b_box = M.shape_is_box[pairs[:, 1]]
-        # one side per pair (each column once); two boxes: the one whose partner's sphere is smaller
-        use_a = a_box & (~b_box | (M.shape_radius[pairs[:, 1]] <= M.shape_radius[pairs[:, 0]]))
-        for side, sign, use in ((0, 1.0, use_a), (1, -1.0, b_box & ~use_a)):
-            box, other = pairs[:, side], pairs[:, 1 - side]
-            cols = np.flatnonzero(use)
-            parts.append((cols, box[cols], np.full(len(cols), sign), M.shape_half[box[cols]],
-                          M.shape_radius[other[cols]]))
-        cache[key] = tuple(np.concatenate(x) for x in zip(*parts))
-    return cache[key]
 
 
 def f_align_y_with_diff(c: Ctx) -> tuple[np.ndarray, Blocks]:
@@ -336,50 +295,39 @@ def f_camera_look_at(c: Ctx) -> tuple[np.ndarray, Blocks]:
 
 @dataclass(frozen=True)
 class FeatureSpec:
+    """One feature: its numpy value and Jacobian (``fn``), the frame counts it takes, its
+    dimension, whether it reads shapes, and its compiled form (``kernel``: the feature id of
+    ``komo.kernels.feature`` and two axis arguments; None where only numpy evaluates it)."""
+
     fn: Callable
     n_frames: tuple[int, ...]  # accepted frame counts
     dim: int | None  # None: depends on the problem (qItself, jointLimits)
     needs_shapes: bool = False
+    kernel: tuple[int, int, int] | None = None
 
 
 FEATURES: dict[FS, FeatureSpec] = {
-    FS.position: FeatureSpec(f_position, (1,), 3),
-    FS.positionDiff: FeatureSpec(f_position_diff, (2,), 3),
-    FS.positionRel: FeatureSpec(f_position_rel, (2,), 3),
-    FS.quaternion: FeatureSpec(f_quaternion, (1,), 4),
-    FS.quaternionDiff: FeatureSpec(f_quaternion_diff, (2,), 4),
-    FS.quaternionRel: FeatureSpec(f_quaternion_rel, (2,), 4),
-    FS.poseRel: FeatureSpec(f_pose_rel, (2,), 7),
-    FS.vectorX: FeatureSpec(make_vector(0), (1,), 3),
-    FS.vectorY: FeatureSpec(make_vector(1), (1,), 3),
-    FS.vectorZ: FeatureSpec(make_vector(2), (1,), 3),
-    FS.vectorXDiff: FeatureSpec(make_vector_diff(0), (2,), 3),
-    FS.vectorYDiff: FeatureSpec(make_vector_diff(1), (2,), 3),
-    FS.vectorZDiff: FeatureSpec(make_vector_diff(2), (2,), 3),
-    FS.qItself: FeatureSpec(f_q_itself, (0, 1, 2, 3, 4, 5, 6, 7, 8, 9), None),
-    FS.jointLimits: FeatureSpec(f_joint_limits, (0,), None),
+    FS.position: FeatureSpec(f_position, (1,), 3, kernel=(K.POSITION, 0, 0)),
+    FS.positionDiff: FeatureSpec(f_position_diff, (2,), 3, kernel=(K.POSITION_DIFF, 0, 0)),
+    FS.positionRel: FeatureSpec(f_position_rel, (2,), 3, kernel=(K.POSITION_REL, 0, 0)),
+    FS.quaternion: FeatureSpec(f_quaternion, (1,), 4, kernel=(K.QUATERNION, 0, 0)),
+    FS.quaternionDiff: FeatureSpec(f_quaternion_diff, (2,), 4, kernel=(K.QUATERNION_DIFF, 0, 0)),
+    FS.quaternionRel: FeatureSpec(f_quaternion_rel, (2,), 4, kernel=(K.QUATERNION_REL, 0, 0)),
+    FS.poseRel: FeatureSpec(f_pose_rel, (2,), 7, kernel=(K.POSE_REL, 0, 0)),
+    FS.qItself: FeatureSpec(f_q_itself, (0, 1, 2, 3, 4, 5, 6, 7, 8, 9), None, kernel=(K.Q_ITSELF, 0, 0)),
+    FS.jointLimits: FeatureSpec(f_joint_limits, (0,), None, kernel=(K.JOINT_LIMITS, 0, 0)),
+    # on shapes: the kernels evaluate them from komo.kernels' pair queries (feature id SHAPES)
     FS.distance: FeatureSpec(f_neg_distance, (2,), 1, True),
     FS.negDistance: FeatureSpec(f_neg_distance, (2,), 1, True),
     FS.accumulatedCollisions: FeatureSpec(f_accumulated_collisions, (0,), 1),
-    FS.AlignYWithDiff: FeatureSpec(f_align_y_with_diff, (2,), 3),
-    FS.planarMotion: FeatureSpec(f_planar_motion, (2,), 3),
-    FS.cameraLookAt: FeatureSpec(f_camera_look_at, (2,), 2),
+    FS.AlignYWithDiff: FeatureSpec(f_align_y_with_diff, (2,), 3, kernel=(K.ALIGN_Y_WITH_DIFF, 0, 0)),
+    FS.planarMotion: FeatureSpec(f_planar_motion, (2,), 3, kernel=(K.PLANAR_MOTION, 0, 0)),
+    FS.cameraLookAt: FeatureSpec(f_camera_look_at, (2,), 2, kernel=(K.CAMERA_LOOK_AT, 0, 0)),
 }
 for _a in "XYZ":
+    FEATURES[FS[f"vector{_a}"]] = FeatureSpec(make_vector(AXES[_a]), (1,), 3, kernel=(K.VECTOR, AXES[_a], 0))
+    FEATURES[FS[f"vector{_a}Diff"]] = FeatureSpec(make_vector_diff(AXES[_a]), (2,), 3,
+                                                 kernel=(K.VECTOR_DIFF, AXES[_a], 0))
     for _b in "XYZ":
-        FEATURES[FS[f"scalarProduct{_a}{_b}"]] = FeatureSpec(make_scalar_product(AXES[_a], AXES[_b]), (2,), 1)
-
-# features that planners.kernels evaluates: FS -> (kernel feature id, axis a, axis b)
-KERNEL_FEATURES: dict[FS, tuple[int, int, int]] = {
-    FS.position: (K.POSITION, 0, 0), FS.positionDiff: (K.POSITION_DIFF, 0, 0),
-    FS.positionRel: (K.POSITION_REL, 0, 0), FS.quaternion: (K.QUATERNION, 0, 0),
-    FS.quaternionDiff: (K.QUATERNION_DIFF, 0, 0), FS.quaternionRel: (K.QUATERNION_REL, 0, 0),
-    FS.poseRel: (K.POSE_REL, 0, 0), FS.qItself: (K.Q_ITSELF, 0, 0), FS.jointLimits: (K.JOINT_LIMITS, 0, 0),
-    FS.AlignYWithDiff: (K.ALIGN_Y_WITH_DIFF, 0, 0), FS.planarMotion: (K.PLANAR_MOTION, 0, 0),
-    FS.cameraLookAt: (K.CAMERA_LOOK_AT, 0, 0),
-}
-for _a in "XYZ":
-    KERNEL_FEATURES[FS[f"vector{_a}"]] = (K.VECTOR, AXES[_a], 0)
-    KERNEL_FEATURES[FS[f"vector{_a}Diff"]] = (K.VECTOR_DIFF, AXES[_a], 0)
-    for _b in "XYZ":
-        KERNEL_FEATURES[FS[f"scalarProduct{_a}{_b}"]] = (K.SCALAR_PRODUCT, AXES[_a], AXES[_b])
+        FEATURES[FS[f"scalarProduct{_a}{_b}"]] = FeatureSpec(make_scalar_product(AXES[_a], AXES[_b]), (2,), 1,
+                                                            kernel=(K.SCALAR_PRODUCT, AXES[_a], AXES[_b]))

@@ -16,9 +16,11 @@ from typing import Sequence
 
 import numpy as np
 
-from planners.config import JT, Config, KinematicModel, pair_distances
 from planners.errors import InvalidArgumentError, PlanningFailed, UnknownNameError
-from planners.features import lower_bound_gaps
+from planners.kin.collision import lower_bound_gaps, pair_distances
+from planners.kin.config import Config
+from planners.kin.joints import JT
+from planners.kin.model import KinematicModel
 
 REACH = 1.2  # [m]: fallback bound on the distance of any robot point from a joint axis
 

@@ -12,10 +12,12 @@ import threading
 import numpy as np
 from numba import njit, objmode
 
-from planners.config import KinState, answer_open_pairs
-from planners.kernels import evaluate, evaluate_at, gauss_newton_step, merit
+from planners.kin.collision import answer_open_pairs
+from planners.kin.model import KinState
+from planners.komo.kernels import evaluate, evaluate_at
+from planners.optim.kernels import gauss_newton_step, merit
+from planners.optim.nlp import FEASIBILITY_TOLERANCE
 
-FEASIBILITY_TOLERANCE = 1e-3  # as nlp
 SOLVING = threading.local()  # .model: the KinematicModel this thread solves (coal answers its open pairs)
 
 

@@ -16,22 +16,18 @@ from typing import Sequence
 import numpy as np
 import scipy.sparse
 
-from planners import config, dense_solver, kernels
-from planners.config import (
-    JOINT_DOFS,
-    JT,
-    ST,
-    Config,
-    KinematicModel,
-    KinState,
-    answer_open_pairs,
-    joint_transform,
-    mat_to_quat,
-    quat_to_mat,
-)
+from planners import backend
 from planners.errors import InvalidArgumentError, NoDecisionVariablesError, UnknownNameError
-from planners.features import FEATURES, FS, KERNEL_FEATURES, Ctx
-from planners.nlp import EQ, INEQ, SOS, SolverOptions, SolverReturn, solve
+from planners.geom.rotations import mat_to_quat, quat_to_mat
+from planners.geom.shapes import ST
+from planners.kin.collision import answer_open_pairs
+from planners.kin.config import Config
+from planners.kin.joints import JOINT_DOFS, JT, joint_transform
+from planners.kin.model import KinematicModel, KinState
+from planners.komo import dense_solver, kernels
+from planners.komo.features import FEATURES, FS, Ctx
+from planners.optim.kernels import triplets_to_csr
+from planners.optim.nlp import EQ, FEASIBILITY_TOLERANCE, INEQ, SOS, SolverOptions, SolverReturn, solve
 
 DENSE_MAX_VARS = 160  # above this many variables the Jacobian is assembled sparse
 
@@ -46,8 +42,11 @@ class OT(Enum):
     __hash__ = object.__hash__  # members are singletons; Enum's name hash is slow in hot lookups
 
 
-@dataclass
+@dataclass(frozen=True)
 class Objective:
+    """One objective as added (immutable, its arrays read-only: the compiled problem is cached
+    on the identity of the objectives)."""
+
     feature: FS
     frames: tuple[str, ...]
     type: OT
@@ -179,7 +178,7 @@ class KOMO:
             raise InvalidArgumentError(f"order {order}: expected 0, 1 or 2")
         data = self._feature_data(feature, frames)
         dim = spec.dim if spec.dim is not None else data["dim"]
-        scale = np.asarray(scale, dtype=float)
+        scale = np.array(scale, dtype=float)  # copies: the objective's arrays become read-only
         if scale.ndim == 0:
             scale = scale.reshape(1)
         if not np.all(np.isfinite(scale)):
@@ -192,7 +191,7 @@ class KOMO:
             raise InvalidArgumentError(f"scale with shape {scale.shape}: expected a scalar, vector or matrix")
         tgt = None
         if target is not None and np.size(target) > 0:
-            tgt = np.asarray(target, dtype=float).reshape(-1)
+            tgt = np.array(target, dtype=float).reshape(-1)
             if tgt.size != dim:
                 raise InvalidArgumentError(f"target {tgt.tolist()} has {tgt.size} entries; {feature.name} has {dim}")
             if not np.all(np.isfinite(tgt)):
@@ -200,6 +199,9 @@ class KOMO:
         slices = self.time_to_slices(times)
         rows = scale.shape[0] if scale.ndim == 2 else dim
         name = f"{feature.name}{list(frames)}@{list(times or [])}" + (f"/order{order}" if order else "")
+        for a in (scale, tgt, slices, *data.values()):
+            if isinstance(a, np.ndarray):
+                a.flags.writeable = False
         obj = Objective(feature, frames, type, scale, tgt, order, tuple(times or ()), slices, name, dim, rows, data)
         self.objectives.append(obj)
         return obj
@@ -403,14 +405,23 @@ class KOMO:
             return (0,) * len(obj.frames)
         return tuple(M.index[self.C._joint_aliases.get(f, f)] for f in obj.frames)
 
+    def _objectives_key(self) -> tuple:
+        """What the cached problem depends on besides the model: the objectives themselves (held,
+        so their identities stay unique) and whether the end is fixed."""
+        return tuple(self.objectives), self.fixed_end is None
+
+    @staticmethod
+    def _same_key(a: tuple, b: tuple) -> bool:
+        return a[1] == b[1] and len(a[0]) == len(b[0]) and all(x is y for x, y in zip(a[0], b[0]))
+
     def _objective_plan(self) -> list:
         """Per objective, what its evaluation needs that does not depend on x (feature function,
         frame indices, the shifted slices of each finite-difference term and their memo keys,
         the scale); cached on the compiled model until objectives or the fixed end change."""
         M = self._compile()
-        key = (len(self.objectives), self.fixed_end is None)
+        key = self._objectives_key()
         cached = M.__dict__.get("_objective_plan")
-        if cached is not None and cached[0] == key:
+        if cached is not None and self._same_key(cached[0], key):
             return cached[1]
         plan = []
         for obj in self.objectives:
@@ -464,7 +475,7 @@ class KOMO:
         nv = T * n + M.m
         dense = nv <= DENSE_MAX_VARS
         trip: tuple[list, list, list] = ([], [], [])
-        if config.COMPILED:  # the kernels evaluate all objectives (coal answers the pairs they leave)
+        if backend.compiled():  # the kernels evaluate all objectives (coal answers the pairs they leave)
             prog = self._program()
             r = np.empty(prog.rows)
             Jd = np.zeros((prog.rows, nv) if dense else (0, nv))
@@ -495,7 +506,7 @@ class KOMO:
         if not trip[0]:
             return r, scipy.sparse.csr_matrix((R, nv))
         rows, cols, vals = (np.concatenate(t) if len(t) > 1 else t[0] for t in trip)
-        indptr, indices, data = kernels.triplets_to_csr(R, rows.astype(np.int64), cols.astype(np.int64), vals)
+        indptr, indices, data = triplets_to_csr(R, rows.astype(np.int64), cols.astype(np.int64), vals)
         return r, scipy.sparse.csr_matrix((data, indices, indptr), shape=(R, nv))
 
     @staticmethod
@@ -509,9 +520,9 @@ class KOMO:
     def _program(self) -> "_Program":
         """The objectives as ``kernels.evaluate`` takes them, cached like ``_objective_plan``."""
         M = self._compile()
-        key = (len(self.objectives), self.fixed_end is None)
+        key = self._objectives_key()
         cached = M.__dict__.get("_program")
-        if cached is not None and cached[0] == key:
+        if cached is not None and self._same_key(cached[0], key):
             return cached[1]
         ints, floats, sl, sc, tg, cols, lo, hi = [], [], [], [], [], [], [], []
         numpy, numpy_row0, collisions, queries = [], [], [], []
@@ -523,12 +534,12 @@ class KOMO:
             s = self._eval_slices(obj) + 1
             kind_counts.append((obj.type.value, len(s) * obj.rows))
             on_shapes = FEATURES[obj.feature].needs_shapes or obj.feature == FS.accumulatedCollisions
-            if obj.feature not in KERNEL_FEATURES and not (on_shapes and obj.order == 0):
+            if FEATURES[obj.feature].kernel is None and not (on_shapes and obj.order == 0):
                 numpy.append(i)
                 numpy_row0.append(row0)
                 row0 += len(s) * obj.rows
                 continue
-            fid, ia, ib = KERNEL_FEATURES[obj.feature] if not on_shapes else (kernels.SHAPES, 0, 0)
+            fid, ia, ib = FEATURES[obj.feature].kernel if not on_shapes else (kernels.SHAPES, 0, 0)
             if on_shapes and obj.feature == FS.accumulatedCollisions:
                 collisions.append((s, n_groups, obj.data.get("margin", 0.0)))
             elif on_shapes:
@@ -596,7 +607,7 @@ class KOMO:
                 v = float((phi**2).sum())
             out.append({"name": obj.name, "type": obj.type.name, "violation": v,
                         "max": float(np.abs(phi).max() if obj.type != OT.ineq else phi.max()),
-                        "feasible": obj.type == OT.sos or (np.abs(phi).max() if obj.type == OT.eq else phi.max()) <= 1e-3})
+                        "feasible": obj.type == OT.sos or (np.abs(phi).max() if obj.type == OT.eq else phi.max()) <= FEASIBILITY_TOLERANCE})
         out.sort(key=lambda d: (d["type"] == "sos", -d["violation"]))
         return out
 
@@ -677,7 +688,7 @@ def _add_blocks(Jd: np.ndarray | None, trip: tuple[list, list, list], row0: int,
 class _Problem:
     def __init__(self, komo: KOMO) -> None:
         self.komo = komo
-        self.kinds, self.bounds = komo._program().kinds_bounds if config.COMPILED else (komo.kinds(), komo.bounds())
+        self.kinds, self.bounds = komo._program().kinds_bounds if backend.compiled() else (komo.kinds(), komo.bounds())
 
     def evaluate(self, x: np.ndarray):
         return self.komo.evaluate(x)

@@ -10,11 +10,13 @@ from typing import Sequence
 
 import numpy as np
 
-from planners.config import JT, ST, Config
 from planners.errors import InvalidArgumentError, UnknownNameError
-from planners.features import FS
-from planners.komo import KOMO, OT
-from planners.nlp import SolverOptions, SolverReturn
+from planners.geom.shapes import ST
+from planners.kin.config import Config
+from planners.kin.joints import JT
+from planners.komo.features import FS
+from planners.komo.komo import KOMO, OT
+from planners.optim.nlp import SolverOptions, SolverReturn
 
 TOP_GRASPS = {
     "xz": (FS.scalarProductXY, FS.scalarProductXZ, FS.scalarProductYZ),
@@ -340,7 +342,7 @@ class ManipulationModelling:
 
     def sub_rrt(self, phase: int, explicit_collision_pairs: Sequence[str] = ()):
         """A PathFinder (RRTConnect) for one phase's sub-problem."""
-        from planners.rrt import PathFinder
+        from planners.motion.rrt import PathFinder
 
         C, q0, q1 = self.komo.get_sub_problem(phase)
         return PathFinder(C, q0, q1, explicit_collision_pairs=list(explicit_collision_pairs) or None)

@@ -20,7 +20,8 @@ import scipy.linalg
 import scipy.sparse
 import scipy.sparse.linalg
 
-from planners import config, kernels
+from planners import backend
+from planners.optim import kernels
 
 SOS, EQ, INEQ = 0, 1, 2
 TRACE = False  # print one line per outer iteration
@@ -125,7 +126,7 @@ class _Merit:
         return self.ineq & ((r > 0) | (self.lam > 0))
 
     def value(self, r: np.ndarray) -> float:
-        if config.COMPILED:
+        if backend.compiled():
             return kernels.merit(r, self.kinds, self.lam, self.mu)
         act = self.active(r)
         c = self.eq | act
@@ -148,7 +149,7 @@ def _normal_solve(J, w: np.ndarray, grad: np.ndarray, damping: float | np.ndarra
             return np.linalg.solve(H, -grad)
         except (np.linalg.LinAlgError, ValueError):
             return np.linalg.lstsq(H, -grad, rcond=None)[0]
-    if config.COMPILED and scipy.sparse.isspmatrix_csr(J):  # banded trajectories: the band straight from J
+    if backend.compiled() and scipy.sparse.isspmatrix_csr(J):  # banded trajectories: the band straight from J
         ab = kernels.banded_normal_matrix(J.indptr.astype(np.int64), J.indices.astype(np.int64), J.data,
                                           np.asarray(w, dtype=float), n,
                                           np.broadcast_to(damping, (n,)).astype(float))
@@ -196,7 +197,7 @@ def _solve_once(problem: Problem, x0: np.ndarray, options: SolverOptions) -> Sol
     x = np.clip(np.array(x0, dtype=float), lo, hi)
     merit = _Merit(problem.kinds, options)
     kinds = merit.kinds
-    compiled = config.COMPILED
+    compiled = backend.compiled()
     if compiled and hasattr(problem, "solve_dense"):  # the whole solve compiled, where the problem allows
         opt = np.array([options.damping, options.stop_tolerance, options.lambda_max, options.stop_inners,
                         options.stop_evals, options.mu_init, options.mu_inc, options.mu_max, options.max_step,
@@ -274,7 +275,7 @@ def _solve_once(problem: Problem, x0: np.ndarray, options: SolverOptions) -> Sol
 
 
 def _result(merit: _Merit, r: np.ndarray, x: np.ndarray, evals: int, t0: float) -> SolverReturn:
-    if config.COMPILED:
+    if backend.compiled():
         max_eq, max_ineq, eq, ineq, sos = kernels.residual_summary(r, merit.kinds)
     else:
         h, g, s = r[merit.eq], r[merit.ineq], r[merit.sos]

@@ -1,0 +1,350 @@
+"""Config: the planning model, a tree of frames with joints and shapes (rai's Config).
+
+Frames carry a pose relative to their parent, an optional joint applied after that pose,
+and optionally a shape (type, size, colour, contact flag, mass). ``add_file`` reads any MJCF
+(bodies, joints, geoms, sites become frames, joints and shapes) through MuJoCo's compiler
+(``kin.mjcf``). Batched kinematics over many configurations is ``kin.model.KinematicModel``.
+"""
+
+from __future__ import annotations
+
+import copy as _copy
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from planners.errors import InvalidArgumentError, UnknownNameError
+from planners.geom.rotations import mat_to_quat, quat_to_mat
+from planners.geom.shapes import SIZE_LENGTHS, ST
+from planners.kin.joints import JOINT_DOFS, JT, joint_transform
+from planners.kin.mjcf import add_mjcf, load_mjcf, render_config
+
+
+@dataclass
+class FrameData:
+    name: str
+    parent: str | None
+    pos: np.ndarray = field(default_factory=lambda: np.zeros(3))  # relative to parent, before the joint
+    quat: np.ndarray = field(default_factory=lambda: np.array([1.0, 0, 0, 0]))
+    joint: JT = JT.none
+    q: np.ndarray = field(default_factory=lambda: np.zeros(0))  # joint values
+    limits: np.ndarray | None = None  # [dofs, 2]
+    active: bool = True
+    shape: ST | None = None
+    size: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    color: np.ndarray = field(default_factory=lambda: np.array([0.7, 0.7, 0.7, 1.0]))
+    contact: int = 0
+    mass: float = 0.0
+
+
+class Frame:
+    """A handle to one frame of a Config; setters return the frame for chaining (as rai)."""
+
+    def __init__(self, config: "Config", name: str) -> None:
+        self._C, self.name = config, name
+
+    @property
+    def _d(self) -> FrameData:
+        return self._C._frame_data(self.name)
+
+    # setters ---------------------------------------------------------------------------
+    def set_position(self, pos: Sequence[float]) -> "Frame":
+        """Set the world position [m] (the relative pose is adjusted)."""
+        pos = _vec(pos, 3, "position")
+        R, p = self._C._world_of(self._d.parent)
+        self._d.pos = R.T @ (pos - p)
+        return self
+
+    def set_quaternion(self, quat: Sequence[float]) -> "Frame":
+        """Set the world orientation (w, x, y, z); normalized, a zero quaternion is refused."""
+        quat = _vec(quat, 4, "quaternion")
+        if np.linalg.norm(quat) < 1e-9:
+            raise InvalidArgumentError(f"quaternion {list(quat)} has zero norm")
+        quat = quat / np.linalg.norm(quat)
+        R, _ = self._C._world_of(self._d.parent)
+        self._d.quat = mat_to_quat(R.T @ quat_to_mat(quat))
+        return self
+
+    def set_relative_position(self, pos: Sequence[float]) -> "Frame":
+        self._d.pos = _vec(pos, 3, "relative position")
+        return self
+
+    def set_relative_quaternion(self, quat: Sequence[float]) -> "Frame":
+        q = _vec(quat, 4, "relative quaternion")
+        if np.linalg.norm(q) < 1e-9:
+            raise InvalidArgumentError(f"relative quaternion {list(quat)} has zero norm")
+        self._d.quat = q / np.linalg.norm(q)
+        return self
+
+    def set_shape(self, shape: ST, size: Sequence[float]) -> "Frame":
+        if not isinstance(shape, ST):
+            raise UnknownNameError("shape type", shape, [s.name for s in ST])
+        size = np.asarray(size, dtype=float).reshape(-1)
+        if len(size) not in SIZE_LENGTHS[shape] or not np.all(np.isfinite(size)) or np.any(size < 0):
+            raise InvalidArgumentError(f"size {size.tolist()} of {shape.name} {self.name!r}: expected "
+                                       f"{' or '.join(map(str, SIZE_LENGTHS[shape]))} non-negative lengths [m]")
+        self._d.shape, self._d.size = shape, size
+        return self
+
+    def set_color(self, color: Sequence[float]) -> "Frame":
+        c = np.asarray(color, dtype=float).reshape(-1)
+        if len(c) == 1:
+            c = np.array([c[0], c[0], c[0], 1.0])
+        elif len(c) == 3:
+            c = np.append(c, 1.0)
+        elif len(c) != 4:
+            raise InvalidArgumentError(f"color {list(color)}: expected 1 (grey), 3 (rgb) or 4 (rgba) values")
+        self._d.color = c
+        return self
+
+    def set_contact(self, contact: int) -> "Frame":
+        self._d.contact = int(contact)
+        return self
+
+    def set_mass(self, mass: float) -> "Frame":
+        if not (np.isfinite(mass) and mass >= 0):
+            raise InvalidArgumentError(f"mass {mass} of {self.name!r}: expected a non-negative mass [kg]")
+        self._d.mass = float(mass)
+        return self
+
+    def set_joint(self, joint: JT, limits: Sequence[float] | None = None) -> "Frame":
+        if not isinstance(joint, JT):
+            raise UnknownNameError("joint type", joint, [j.name for j in JT])
+        d = self._d
+        d.joint = joint
+        n = len(JOINT_DOFS[joint])
+        d.q = np.zeros(n)
+        d.limits = None if limits is None else np.asarray(limits, dtype=float).reshape(n, 2)
+        self._C._changed()
+        return self
+
+    def set_joint_state(self, q: Sequence[float]) -> "Frame":
+        d = self._d
+        q = np.asarray(q, dtype=float).reshape(-1)
+        if q.shape != d.q.shape:
+            raise InvalidArgumentError(f"joint state of {self.name!r} has {len(d.q)} values, got {q.tolist()}")
+        d.q = q.copy()
+        for other in self._C._coupled.get(self.name, []):
+            self._C._frames[other].q = q.copy()
+        return self
+
+    # getters ---------------------------------------------------------------------------
+    def get_position(self) -> np.ndarray:
+        return self._C._world_of(self.name)[1].copy()
+
+    def get_rotation_matrix(self) -> np.ndarray:
+        return self._C._world_of(self.name)[0].copy()
+
+    def get_quaternion(self) -> np.ndarray:
+        return mat_to_quat(self._C._world_of(self.name)[0])
+
+    def get_pose(self) -> np.ndarray:
+        """World pose (x, y, z, qw, qx, qy, qz)."""
+        return np.concatenate([self.get_position(), self.get_quaternion()])
+
+    def get_relative_position(self) -> np.ndarray:
+        return self._d.pos.copy()
+
+    def get_relative_quaternion(self) -> np.ndarray:
+        return self._d.quat.copy()
+
+    def get_size(self) -> np.ndarray:
+        return self._d.size.copy()
+
+    def get_shape_type(self) -> ST | None:
+        return self._d.shape
+
+    def get_joint_state(self) -> np.ndarray:
+        return self._d.q.copy()
+
+    def get_parent(self) -> str | None:
+        return self._d.parent
+
+    def __repr__(self) -> str:
+        return f"Frame({self.name!r}, parent={self._d.parent!r}, joint={self._d.joint.name}, shape={self._d.shape})"
+
+
+def _vec(v: Sequence[float], n: int, what: str) -> np.ndarray:
+    a = np.asarray(v, dtype=float).reshape(-1)
+    if a.shape != (n,) or not np.all(np.isfinite(a)):
+        raise InvalidArgumentError(f"{what} {list(np.atleast_1d(v))}: expected {n} finite numbers")
+    return a
+
+
+class Config:
+    """The planning model: frames (tree), joints, shapes. See the module docstring."""
+
+    def __init__(self) -> None:
+        self._frames: dict[str, FrameData] = {}
+        self.collision_excludes: set[frozenset[str]] = set()  # pairs of frame names (links)
+        self._joint_aliases: dict[str, str] = {}  # MJCF joint name -> frame name
+        self._coupled: dict[str, list[str]] = {}  # joint frame -> frames that mirror its state (gripper)
+        self.mjcf_models: list = []  # the MuJoCo models added (motion.ik's mink works on the first); shared by copies
+        self._version = 0
+
+    # --- construction ------------------------------------------------------------------
+    def _changed(self) -> None:
+        self._version += 1
+
+    def add_frame(self, name: str, parent: str | None = None) -> Frame:
+        """Add a frame (at the parent's origin, or the world's)."""
+        if not isinstance(name, str) or not name:
+            raise InvalidArgumentError(f"frame name {name!r}: expected a non-empty string")
+        if name in self._frames:
+            raise InvalidArgumentError(f"frame {name!r} exists already")
+        if parent is not None and parent != "":
+            self._frame_data(parent)
+        self._frames[name] = FrameData(name, parent or None)
+        self._changed()
+        return Frame(self, name)
+
+    def del_frame(self, name: str) -> None:
+        """Delete a frame; its children are re-parented to its parent keeping their world poses."""
+        d = self._frame_data(name)
+        for child in [c for c in self._frames.values() if c.parent == name]:
+            self._reparent(child.name, d.parent)
+        del self._frames[name]
+        self.collision_excludes = {p for p in self.collision_excludes if name not in p}
+        self._changed()
+
+    def add_mjcf(self, source) -> "Config":
+        """Add the bodies, joints, geoms and sites of an MJCF model as frames, joints and shapes:
+        ``source`` is a ``mujoco.MjModel``, MJCF text (a str starting with '<') or a file path."""
+        m = load_mjcf(source)
+        add_mjcf(self, m)
+        self.mjcf_models.append(m)
+        self._changed()
+        return self
+
+    def add_file(self, path: str | Path) -> "Config":
+        """Add an MJCF file (rai's name for ``add_mjcf`` with a path)."""
+        if isinstance(path, str) and path.lstrip().startswith("<"):
+            raise InvalidArgumentError("add_file takes a path; MJCF text goes to add_mjcf")
+        return self.add_mjcf(Path(path))
+
+    def copy(self) -> "Config":
+        """A deep copy; the MuJoCo models it was built from are shared (nothing changes them)."""
+        return _copy.deepcopy(self, {id(m): m for m in self.mjcf_models})
+
+    # --- access ------------------------------------------------------------------------
+    def _frame_data(self, name: str) -> FrameData:
+        try:
+            return self._frames[self._joint_aliases.get(name, name)]
+        except (KeyError, TypeError):
+            raise UnknownNameError("frame", name, list(self._frames)) from None
+
+    def get_frame(self, name: str, warn_if_missing: bool = True) -> Frame | None:
+        """The frame called ``name``; raises UnknownNameError listing the frames (or None if not warn)."""
+        name = self._joint_aliases.get(name, name)
+        if name not in self._frames:
+            if not warn_if_missing:
+                return None
+            self._frame_data(name)
+        return Frame(self, name)
+
+    def has_frame(self, name: str) -> bool:
+        return name in self._frames
+
+    def get_frame_names(self) -> list[str]:
+        return list(self._frames)
+
+    def frames(self) -> list[FrameData]:
+        return list(self._frames.values())
+
+    # --- joints --------------------------------------------------------------------------
+    def active_joint_frames(self) -> list[FrameData]:
+        return [d for d in self._frames.values() if d.active and JOINT_DOFS[d.joint]]
+
+    def get_joint_names(self) -> list[str]:
+        return [d.name for d in self.active_joint_frames()]
+
+    def get_joint_state(self) -> np.ndarray:
+        frames = self.active_joint_frames()
+        return np.concatenate([d.q for d in frames]) if frames else np.zeros(0)
+
+    def set_joint_state(self, q: Sequence[float], joints: Sequence[str] | None = None) -> "Config":
+        frames = self.active_joint_frames() if joints is None else [self._frame_data(j) for j in joints]
+        q = np.asarray(q, dtype=float).reshape(-1)
+        n = sum(len(d.q) for d in frames)
+        if q.shape != (n,):
+            raise InvalidArgumentError(f"joint state has {q.size} values; the joints {[d.name for d in frames]} "
+                                       f"have {n} DOFs")
+        if not np.all(np.isfinite(q)):
+            raise InvalidArgumentError(f"joint state {q.tolist()} is not finite")
+        i = 0
+        for d in frames:
+            d.q = q[i:i + len(d.q)].copy()
+            i += len(d.q)
+        return self
+
+    def get_joint_limits(self) -> tuple[np.ndarray, np.ndarray]:
+        """(lower, upper) limits of the active DOFs; -inf/inf where a DOF has none."""
+        lo, hi = [], []
+        for d in self.active_joint_frames():
+            n = len(d.q)
+            lim = d.limits if d.limits is not None else np.tile([-np.inf, np.inf], (n, 1))
+            lo += list(lim[:, 0])
+            hi += list(lim[:, 1])
+        return np.array(lo), np.array(hi)
+
+    # --- poses -------------------------------------------------------------------------
+    def _local(self, d: FrameData) -> tuple[np.ndarray, np.ndarray]:
+        R, p = quat_to_mat(d.quat), d.pos.copy()
+        Rj, pj = joint_transform(d.joint, d.q)
+        return R @ Rj, p + R @ pj
+
+    def _world_of(self, name: str | None) -> tuple[np.ndarray, np.ndarray]:
+        if name is None:
+            return np.eye(3), np.zeros(3)
+        d = self._frame_data(name)
+        R0, p0 = self._world_of(d.parent)
+        R, p = self._local(d)
+        return R0 @ R, R0 @ p + p0
+
+    def _reparent(self, name: str, new_parent: str | None) -> None:
+        """Change a frame's parent keeping its world pose; its joint becomes rigid."""
+        R, p = self._world_of(name)
+        d = self._frame_data(name)
+        Rp, pp = self._world_of(new_parent)
+        d.parent = new_parent
+        d.joint, d.q, d.limits = JT.none, np.zeros(0), None
+        d.pos = Rp.T @ (p - pp)
+        d.quat = mat_to_quat(Rp.T @ R)
+
+    def attach(self, parent: str, child: str) -> "Config":
+        """Re-parent ``child`` to ``parent`` keeping its world pose (kinematic grasp or release)."""
+        self._frame_data(parent)
+        self._frame_data(child)
+        if parent in self._ancestors(parent) | {child} or child in self._ancestors(parent):
+            raise InvalidArgumentError(f"attaching {child!r} to {parent!r} would make a cycle")
+        self._reparent(child, parent)
+        self._changed()
+        return self
+
+    def _ancestors(self, name: str) -> set[str]:
+        out, d = set(), self._frame_data(name)
+        while d.parent is not None:
+            out.add(d.parent)
+            d = self._frame_data(d.parent)
+        return out
+
+    # --- viewing -----------------------------------------------------------------------
+    def view(self, pause: bool = False, message: str | None = None, *, path: str | Path | None = None,
+             width: int = 480, height: int = 360, camera: str | None = None):
+        """Render the configuration; returns the image [H, W, 3] and saves it where ``path`` is given.
+
+        Headless (no screen) this only renders; ``pause`` is accepted for the seed's signature.
+        """
+        img = render_config(self, width=width, height=height, camera=camera)
+        if path is not None:
+            import imageio.v2 as imageio
+
+            imageio.imwrite(path, img)
+        return img
+
+    def eval_frame(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+        """World (rotation matrix, position) of a frame."""
+        R, p = self._world_of(name)
+        return R.copy(), p.copy()

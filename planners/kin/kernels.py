@@ -1,0 +1,248 @@
+"""Compiled (numba) kernels of the kinematics: forward kinematics of all slices, point and rotation Jacobians.
+
+They compute exactly what the numpy code in ``kin.model`` computes (the tests compare them to
+rounding), one slice at a time in loops instead of batched numpy calls: for the small problems
+of planning (one to a few hundred slices) numpy's per-call overhead, not arithmetic, was the cost.
+Kernels are compiled on first use and cached on disk (``planners.kernel_cache``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+DOF_T, DOF_R, DOF_V = 0, 1, 2  # translation, hinge rotation, rotation-vector component
+
+
+# --- small linear algebra -------------------------------------------------------------------
+@njit(cache=True, inline="always")
+def _skew_mul(v, J, out):
+    """out = skew(v) @ J for J [3, D] (that is, v x each column)."""
+    for d in range(J.shape[1]):
+        out[0, d] = v[1] * J[2, d] - v[2] * J[1, d]
+        out[1, d] = v[2] * J[0, d] - v[0] * J[2, d]
+        out[2, d] = v[0] * J[1, d] - v[1] * J[0, d]
+
+
+@njit(cache=True, inline="always")
+def _mul44(A, B, out):
+    for i in range(4):
+        for j in range(4):
+            out[i, j] = A[i, 0] * B[0, j] + A[i, 1] * B[1, j] + A[i, 2] * B[2, j] + A[i, 3] * B[3, j]
+
+
+@njit(cache=True, inline="always")
+def _rot_vec(T, v, out):
+    """out = T[:3, :3] @ v."""
+    for i in range(3):
+        out[i] = T[i, 0] * v[0] + T[i, 1] * v[1] + T[i, 2] * v[2]
+
+
+@njit(cache=True, inline="always")
+def _rodrigues(axis, angle, R):
+    """R = rotation by angle about the unit axis: c I + s [axis]x + (1 - c) axis axis^T."""
+    s, c = np.sin(angle), np.cos(angle)
+    x, y, z = axis[0], axis[1], axis[2]
+    C = 1.0 - c
+    R[0, 0], R[0, 1], R[0, 2] = c + C * x * x, C * x * y - s * z, C * x * z + s * y
+    R[1, 0], R[1, 1], R[1, 2] = C * x * y + s * z, c + C * y * y, C * y * z - s * x
+    R[2, 0], R[2, 1], R[2, 2] = C * x * z - s * y, C * y * z + s * x, c + C * z * z
+
+
+@njit(cache=True)
+def _rotvec_left_jacobian(v, out):
+    th = np.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+    if th < 1e-6:
+        a, b = 0.5, 1.0 / 6.0
+    else:
+        a, b = (1 - np.cos(th)) / th**2, (th - np.sin(th)) / th**3
+    K = np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+    KK = K @ K
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = (1.0 if i == j else 0.0) + a * K[i, j] + b * KK[i, j]
+
+
+@njit(cache=True)
+def quats_to_mats(Q):
+    """Rotation matrices [N, 3, 3] of quaternions (w, x, y, z) [N, 4], normalized first."""
+    out = np.empty((Q.shape[0], 3, 3))
+    for k in range(Q.shape[0]):
+        n = np.sqrt(Q[k, 0] ** 2 + Q[k, 1] ** 2 + Q[k, 2] ** 2 + Q[k, 3] ** 2)
+        w, x, y, z = Q[k, 0] / n, Q[k, 1] / n, Q[k, 2] / n, Q[k, 3] / n
+        out[k, 0, 0], out[k, 0, 1], out[k, 0, 2] = 1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)
+        out[k, 1, 0], out[k, 1, 1], out[k, 1, 2] = 2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)
+        out[k, 2, 0], out[k, 2, 1], out[k, 2, 2] = 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
+    return out
+
+
+@njit(cache=True)
+def _mat_to_quat(R, q):
+    m00, m11, m22 = R[0, 0], R[1, 1], R[2, 2]
+    c = np.array([1 + m00 + m11 + m22, 1 + m00 - m11 - m22, 1 - m00 + m11 - m22, 1 - m00 - m11 + m22])
+    i = np.argmax(c)
+    s = np.sqrt(max(c[i], 1e-12)) * 2
+    r21, r12, r02, r20, r10, r01 = R[2, 1], R[1, 2], R[0, 2], R[2, 0], R[1, 0], R[0, 1]
+    if i == 0:
+        q[0], q[1], q[2], q[3] = s / 4, (r21 - r12) / s, (r02 - r20) / s, (r10 - r01) / s
+    elif i == 1:
+        q[0], q[1], q[2], q[3] = (r21 - r12) / s, s / 4, (r01 + r10) / s, (r02 + r20) / s
+    elif i == 2:
+        q[0], q[1], q[2], q[3] = (r02 - r20) / s, (r01 + r10) / s, s / 4, (r12 + r21) / s
+    else:
+        q[0], q[1], q[2], q[3] = (r10 - r01) / s, (r02 + r20) / s, (r12 + r21) / s, s / 4
+    sign = -1.0 if q[0] < 0 else 1.0
+    nrm = np.sqrt(q[0] ** 2 + q[1] ** 2 + q[2] ** 2 + q[3] ** 2)
+    for k in range(4):
+        q[k] = q[k] * sign / nrm
+
+
+@njit(cache=True)
+def _quat_jac(q, W, out):
+    """out [4, D] = d q for angular-velocity Jacobian W [3, D]: dq = 1/2 [0, w] * q."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    for d in range(W.shape[1]):
+        a, b, c = W[0, d], W[1, d], W[2, d]
+        out[0, d] = 0.5 * (-x * a - y * b - z * c)
+        out[1, d] = 0.5 * (w * a + z * b - y * c)
+        out[2, d] = 0.5 * (-z * a + w * b + x * c)
+        out[3, d] = 0.5 * (y * a - x * b + w * c)
+
+
+# --- forward kinematics -------------------------------------------------------------------
+@njit(cache=True)
+def link_form(order, parent, rel_R, rel_p, jpos, dof0, ndof, D):
+    """Every frame as (link, fixed transform): the link is its nearest joint-frame ancestor-or-self
+    (``jpos[f]`` >= 0: its position among the joints; Jn: the world). Frames in ``order`` (parents
+    first). Returns frame_link [F], fix_R [F, 3, 3], fix_p [F, 3], per joint its link and the fixed
+    transform from there to its pre-joint pose, anc [F, D]: which DOFs move each frame, and the
+    fixed transforms as 4x4 matrices (joints [Jn, 4, 4], frames [F, 4, 4])."""
+    F, Jn = parent.shape[0], dof0.shape[0]
+    frame_link = np.full(F, Jn)
+    fix_R, fix_p = np.empty((F, 3, 3)), np.empty((F, 3))
+    pre_R, pre_p, joint_link = np.empty((Jn, 3, 3)), np.empty((Jn, 3)), np.full(Jn, Jn)
+    anc = np.zeros((F, D), dtype=np.bool_)
+    pre4, fix4 = np.zeros((Jn, 4, 4)), np.zeros((F, 4, 4))
+    for i in order:
+        par = parent[i]
+        if par == F:
+            link, R, p = Jn, np.eye(3), np.zeros(3)
+        else:
+            link, R, p = frame_link[par], fix_R[par], fix_p[par]
+            anc[i] = anc[par]
+        Rr, pr = R @ rel_R[i], R @ rel_p[i] + p
+        ji = jpos[i]
+        if ji >= 0:  # a joint frame's own pose is post-joint: its fixed transform is identity
+            pre_R[ji], pre_p[ji], joint_link[ji] = Rr, pr, link
+            frame_link[i], fix_R[i], fix_p[i] = ji, np.eye(3), np.zeros(3)
+            anc[i, dof0[ji]:dof0[ji] + ndof[ji]] = True
+        else:
+            frame_link[i], fix_R[i], fix_p[i] = link, Rr, pr
+    for f in range(F):
+        fix4[f, :3, :3], fix4[f, :3, 3], fix4[f, 3, 3] = fix_R[f], fix_p[f], 1.0
+    for j in range(Jn):
+        pre4[j, :3, :3], pre4[j, :3, 3], pre4[j, 3, 3] = pre_R[j], pre_p[j], 1.0
+    return frame_link, fix_R, fix_p, pre_R, pre_p, joint_link, anc, pre4, fix4
+
+
+@njit(cache=True)
+def forward(vals, slice_mode, dof_kind, dof_axis, dof_joint, joint_dof0, joint_ndof,
+            joint_order, joint_link, pre, frame_link, fix, with_axes):
+    """World poses R [S, F, 3, 3], p [S, F, 3] of all frames, and the world axes and origins of
+    every DOF [S, D, 3] (when ``with_axes``), for values [S, D]; per mode (``slice_mode``) the
+    joint order, links and fixed transforms (4x4) as ``KinematicModel`` compiles them."""
+    S, D = vals.shape
+    Jn = joint_dof0.shape[0]
+    F = frame_link.shape[1]
+    R = np.empty((S, F, 3, 3))
+    p = np.empty((S, F, 3))
+    dof_a = np.zeros((S, D if with_axes else 0, 3))
+    dof_o = np.zeros((S, D if with_axes else 0, 3))
+    T = np.empty((Jn + 1, 4, 4))
+    Tpre = np.empty((Jn, 4, 4))
+    Jt = np.eye(4)
+    Jl = np.empty((3, 3))
+    T[Jn] = np.eye(4)
+    for s in range(S):
+        mo = slice_mode[s]
+        for k in range(Jn):
+            ji = joint_order[mo, k]
+            _mul44(T[joint_link[mo, ji]], pre[mo, ji], Tpre[ji])
+            for i in range(3):  # the joint's own transform: translations, then the rotation
+                for j in range(4):
+                    Jt[i, j] = 1.0 if i == j else 0.0
+            d0, nd = joint_dof0[ji], joint_ndof[ji]
+            for d in range(d0, d0 + nd):
+                if dof_kind[d] == DOF_T:
+                    for i in range(3):
+                        Jt[i, 3] += vals[s, d] * dof_axis[d, i]
+                elif dof_kind[d] == DOF_R:
+                    _rodrigues(dof_axis[d], vals[s, d], Jt)
+                elif dof_kind[d] == DOF_V and (d == d0 or dof_kind[d - 1] != DOF_V):
+                    v = vals[s, d:d + 3]
+                    th = np.sqrt(v[0] ** 2 + v[1] ** 2 + v[2] ** 2)
+                    _rodrigues(v / (1.0 if th < 1e-12 else th), th, Jt)
+            _mul44(Tpre[ji], Jt, T[ji])
+        for f in range(F):
+            A, B = T[frame_link[mo, f]], fix[mo, f]
+            for i in range(3):
+                for j in range(3):
+                    R[s, f, i, j] = A[i, 0] * B[0, j] + A[i, 1] * B[1, j] + A[i, 2] * B[2, j]
+                p[s, f, i] = A[i, 0] * B[0, 3] + A[i, 1] * B[1, 3] + A[i, 2] * B[2, 3] + A[i, 3]
+        if with_axes:
+            for d in range(D):
+                ji = dof_joint[d]
+                dof_o[s, d] = T[ji, :3, 3]
+                if dof_kind[d] == DOF_V:
+                    d0 = d
+                    while d0 > joint_dof0[ji] and dof_kind[d0 - 1] == DOF_V:
+                        d0 -= 1
+                    _rotvec_left_jacobian(vals[s, d0:d0 + 3], Jl)
+                    _rot_vec(Tpre[ji], np.ascontiguousarray(Jl[:, d - d0]), dof_a[s, d])
+                else:
+                    _rot_vec(Tpre[ji], dof_axis[d], dof_a[s, d])
+    return R, p, dof_a, dof_o
+
+
+# --- Jacobians of one slice -----------------------------------------------------------------
+@njit(cache=True)
+def _jac_point(s, f, x, mode, anc, dof_a, dof_o, dof_rot, out):
+    """out [3, D]: Jacobian of the world point x fixed on frame f at slice s."""
+    for d in range(out.shape[1]):
+        if not anc[mode, f, d]:
+            out[0, d] = out[1, d] = out[2, d] = 0.0
+        elif dof_rot[d]:
+            a, o = dof_a[s, d], dof_o[s, d]
+            r0, r1, r2 = x[0] - o[0], x[1] - o[1], x[2] - o[2]
+            out[0, d] = a[1] * r2 - a[2] * r1
+            out[1, d] = a[2] * r0 - a[0] * r2
+            out[2, d] = a[0] * r1 - a[1] * r0
+        else:
+            out[0, d], out[1, d], out[2, d] = dof_a[s, d, 0], dof_a[s, d, 1], dof_a[s, d, 2]
+
+
+@njit(cache=True)
+def _jac_rot(s, f, mode, anc, dof_a, dof_rot, out):
+    """out [3, D]: angular-velocity Jacobian of frame f at slice s."""
+    for d in range(out.shape[1]):
+        if anc[mode, f, d] and dof_rot[d]:
+            out[0, d], out[1, d], out[2, d] = dof_a[s, d, 0], dof_a[s, d, 1], dof_a[s, d, 2]
+        else:
+            out[0, d] = out[1, d] = out[2, d] = 0.0
+
+
+@njit(cache=True)
+def pair_jacobians(s, a, b, pa, pb, nrm, slice_mode, anc, dof_a, dof_o, dof_rot):
+    """Jacobians [N, D] of pair distances from their witness points pa, pb and normals (a to b):
+    d(dist) = n . (dpb - dpa)."""
+    N, D = s.shape[0], dof_a.shape[1]
+    out = np.empty((N, D))
+    Ja, Jb = np.empty((3, D)), np.empty((3, D))
+    for i in range(N):
+        mode = slice_mode[s[i]]
+        _jac_point(s[i], a[i], pa[i], mode, anc, dof_a, dof_o, dof_rot, Ja)
+        _jac_point(s[i], b[i], pb[i], mode, anc, dof_a, dof_o, dof_rot, Jb)
+        for d in range(D):
+            out[i, d] = (nrm[i, 0] * (Jb[0, d] - Ja[0, d]) + nrm[i, 1] * (Jb[1, d] - Ja[1, d])
+                         + nrm[i, 2] * (Jb[2, d] - Ja[2, d]))
+    return out

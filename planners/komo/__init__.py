@@ -1,0 +1,1 @@
+"""KOMO: features, the optimizer's problem (KOMO) and the manipulation vocabulary (ManipulationModelling)."""

@@ -1,0 +1,324 @@
+"""Compiled (numba) kernels of KOMO's evaluation: every feature (those on shapes from the pair queries of ``geom.narrowphase``) and the assembly of residuals and Jacobians of a problem.
+
+They compute exactly what the numpy code in ``komo.features`` and ``komo.komo`` computes (the tests compare them to
+rounding), one slice at a time in loops instead of batched numpy calls: for the small problems
+of planning (one to a few hundred slices) numpy's per-call overhead, not arithmetic, was the cost.
+Kernels are compiled on first use and cached on disk (``planners.kernel_cache``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from planners.geom.narrowphase import shape_queries
+from planners.kin.kernels import (
+    _jac_point,
+    _jac_rot,
+    _mat_to_quat,
+    _quat_jac,
+    _skew_mul,
+    forward,
+    pair_jacobians,
+)
+
+# feature ids of the compiled evaluation (komo.features.FEATURES[fs].kernel names them)
+POSITION, POSITION_DIFF, POSITION_REL, QUATERNION, QUATERNION_DIFF, QUATERNION_REL, POSE_REL = range(7)
+
+
+VECTOR, VECTOR_DIFF, SCALAR_PRODUCT, Q_ITSELF, JOINT_LIMITS, ALIGN_Y_WITH_DIFF, PLANAR_MOTION = range(7, 14)
+
+
+CAMERA_LOOK_AT, SHAPES = 14, 15
+
+
+@njit(cache=True)
+def _position_rel(s, a, b, R, p, mode, anc, dof_a, dof_o, dof_rot, v_out, J_out):
+    """Position of frame a in frame b's coordinates, and its Jacobian [3, D]."""
+    D = J_out.shape[1]
+    Ja, Jb, Wb = np.empty((3, D)), np.empty((3, D)), np.empty((3, D))
+    _jac_point(s, a, p[s, a], mode, anc, dof_a, dof_o, dof_rot, Ja)
+    _jac_point(s, b, p[s, b], mode, anc, dof_a, dof_o, dof_rot, Jb)
+    _jac_rot(s, b, mode, anc, dof_a, dof_rot, Wb)
+    v = p[s, a] - p[s, b]
+    vW = np.empty((3, D))
+    _skew_mul(v, Wb, vW)
+    Rb = R[s, b]
+    for i in range(3):
+        v_out[i] = Rb[0, i] * v[0] + Rb[1, i] * v[1] + Rb[2, i] * v[2]
+        for d in range(D):
+            J_out[i, d] = (Rb[0, i] * (Ja[0, d] - Jb[0, d] + vW[0, d]) + Rb[1, i] * (Ja[1, d] - Jb[1, d] + vW[1, d])
+                           + Rb[2, i] * (Ja[2, d] - Jb[2, d] + vW[2, d]))
+
+
+@njit(cache=True)
+def _quat_rel(s, a, b, R, mode, anc, dof_a, dof_rot, q_out, J_out):
+    D = J_out.shape[1]
+    Wa, Wb = np.empty((3, D)), np.empty((3, D))
+    _jac_rot(s, a, mode, anc, dof_a, dof_rot, Wa)
+    _jac_rot(s, b, mode, anc, dof_a, dof_rot, Wb)
+    RbT = np.ascontiguousarray(R[s, b].T)
+    _mat_to_quat(RbT @ R[s, a], q_out)
+    _quat_jac(q_out, RbT @ (Wa - Wb), J_out)
+
+
+@njit(cache=True)
+def _vector(s, f, axis, R, mode, anc, dof_a, dof_rot, e_out, J_out):
+    """Axis ``axis`` of frame f in world coordinates and its Jacobian (de = w x e)."""
+    D = J_out.shape[1]
+    W = np.empty((3, D))
+    _jac_rot(s, f, mode, anc, dof_a, dof_rot, W)
+    for i in range(3):
+        e_out[i] = R[s, f, i, axis]
+    _skew_mul(e_out, W, J_out)
+    for i in range(3):
+        for d in range(D):
+            J_out[i, d] = -J_out[i, d]
+
+
+@njit(cache=True)
+def feature(fid, s, f0, f1, ia, ib, cols, lo, hi, R, p, vals, mode, anc, dof_a, dof_o, dof_rot, phi, J, Jprev):
+    """One feature at slice s into phi [dim], J [dim, D] and (AlignYWithDiff only) Jprev, the
+    block of slice s - 1. ia, ib: axes of vector features; cols, lo, hi: qItself/jointLimits."""
+    D = J.shape[1]
+    if fid == POSITION or fid == POSITION_DIFF:
+        _jac_point(s, f0, p[s, f0], mode, anc, dof_a, dof_o, dof_rot, J)
+        phi[:3] = p[s, f0]
+        if fid == POSITION_DIFF:
+            Jb = np.empty((3, D))
+            _jac_point(s, f1, p[s, f1], mode, anc, dof_a, dof_o, dof_rot, Jb)
+            phi[:3] -= p[s, f1]
+            J[:3] -= Jb
+    elif fid == POSITION_REL:
+        _position_rel(s, f0, f1, R, p, mode, anc, dof_a, dof_o, dof_rot, phi[:3], J[:3])
+    elif fid == QUATERNION:
+        W = np.empty((3, D))
+        _jac_rot(s, f0, mode, anc, dof_a, dof_rot, W)
+        _mat_to_quat(R[s, f0], phi[:4])
+        _quat_jac(phi[:4], W, J[:4])
+    elif fid == QUATERNION_DIFF:
+        Wa, Wb = np.empty((3, D)), np.empty((3, D))
+        _jac_rot(s, f0, mode, anc, dof_a, dof_rot, Wa)
+        _jac_rot(s, f1, mode, anc, dof_a, dof_rot, Wb)
+        qa, qb = np.empty(4), np.empty(4)
+        _mat_to_quat(R[s, f0], qa)
+        _mat_to_quat(R[s, f1], qb)
+        if qa @ qb < 0:
+            qb = -qb
+        Ja, Jb = np.empty((4, D)), np.empty((4, D))
+        _quat_jac(qa, Wa, Ja)
+        _quat_jac(qb, Wb, Jb)
+        phi[:4] = qa - qb
+        J[:4] = Ja - Jb
+    elif fid == QUATERNION_REL:
+        _quat_rel(s, f0, f1, R, mode, anc, dof_a, dof_rot, phi[:4], J[:4])
+    elif fid == POSE_REL:
+        _position_rel(s, f0, f1, R, p, mode, anc, dof_a, dof_o, dof_rot, phi[:3], J[:3])
+        _quat_rel(s, f0, f1, R, mode, anc, dof_a, dof_rot, phi[3:7], J[3:7])
+    elif fid == VECTOR:
+        _vector(s, f0, ia, R, mode, anc, dof_a, dof_rot, phi[:3], J[:3])
+    elif fid == VECTOR_DIFF:
+        eb, Jb = np.empty(3), np.empty((3, D))
+        _vector(s, f0, ia, R, mode, anc, dof_a, dof_rot, phi[:3], J[:3])
+        _vector(s, f1, ia, R, mode, anc, dof_a, dof_rot, eb, Jb)
+        phi[:3] -= eb
+        J[:3] -= Jb
+    elif fid == SCALAR_PRODUCT:
+        ea, eb, Ja, Jb = np.empty(3), np.empty(3), np.empty((3, D)), np.empty((3, D))
+        _vector(s, f0, ia, R, mode, anc, dof_a, dof_rot, ea, Ja)
+        _vector(s, f1, ib, R, mode, anc, dof_a, dof_rot, eb, Jb)
+        phi[0] = ea[0] * eb[0] + ea[1] * eb[1] + ea[2] * eb[2]
+        for d in range(D):
+            J[0, d] = (eb[0] * Ja[0, d] + eb[1] * Ja[1, d] + eb[2] * Ja[2, d]
+                       + ea[0] * Jb[0, d] + ea[1] * Jb[1, d] + ea[2] * Jb[2, d])
+    elif fid == Q_ITSELF or fid == JOINT_LIMITS:
+        k = cols.shape[0]
+        J[:] = 0.0
+        for i in range(k):
+            q = vals[s, cols[i]]
+            if fid == Q_ITSELF:
+                phi[i] = q
+                J[i, cols[i]] = 1.0
+            else:
+                phi[i], phi[k + i] = q - hi[i], lo[i] - q
+                J[i, cols[i]], J[k + i, cols[i]] = 1.0, -1.0
+    elif fid == ALIGN_Y_WITH_DIFF:
+        y, Jy = np.empty(3), np.empty((3, D))
+        _vector(s, f0, 1, R, mode, anc, dof_a, dof_rot, y, Jy)
+        prev = max(s - 1, 0)
+        J1, J0 = np.empty((3, D)), np.empty((3, D))
+        _jac_point(s, f1, p[s, f1], mode, anc, dof_a, dof_o, dof_rot, J1)
+        _jac_point(prev, f1, p[prev, f1], mode, anc, dof_a, dof_o, dof_rot, J0)
+        v = p[s, f1] - p[prev, f1]
+        phi[0] = y[1] * v[2] - y[2] * v[1]
+        phi[1] = y[2] * v[0] - y[0] * v[2]
+        phi[2] = y[0] * v[1] - y[1] * v[0]
+        A, B = np.empty((3, D)), np.empty((3, D))
+        _skew_mul(v, Jy, A)
+        _skew_mul(y, J1, B)
+        J[:3] = B - A
+        _skew_mul(y, J0, Jprev[:3])
+        Jprev[:3] = -Jprev[:3]
+    elif fid == PLANAR_MOTION:
+        v, Jv = np.empty(3), np.empty((3, D))
+        _position_rel(s, f0, f1, R, p, mode, anc, dof_a, dof_o, dof_rot, v, Jv)
+        z1, Jz1 = np.empty(3), np.empty((3, D))
+        _vector(s, f1, 2, R, mode, anc, dof_a, dof_rot, z1, Jz1)
+        phi[0] = v[2]
+        J[0] = Jv[2]
+        e, Je = np.empty(3), np.empty((3, D))
+        for ax in range(2):
+            _vector(s, f0, ax, R, mode, anc, dof_a, dof_rot, e, Je)
+            phi[1 + ax] = e[0] * z1[0] + e[1] * z1[1] + e[2] * z1[2]
+            for d in range(D):
+                J[1 + ax, d] = (z1[0] * Je[0, d] + z1[1] * Je[1, d] + z1[2] * Je[2, d]
+                                + e[0] * Jz1[0, d] + e[1] * Jz1[1, d] + e[2] * Jz1[2, d])
+    elif fid == CAMERA_LOOK_AT:
+        v, Jv = np.empty(3), np.empty((3, D))
+        _position_rel(s, f1, f0, R, p, mode, anc, dof_a, dof_o, dof_rot, v, Jv)
+        depth = max(-v[2], 1e-3)
+        for i in range(2):
+            phi[i] = v[i] / depth
+            for d in range(D):
+                J[i, d] = Jv[i, d] / depth + v[i] / depth**2 * Jv[2, d]
+
+
+# --- the objectives of a problem ------------------------------------------------------------
+@njit(cache=True)
+def evaluate(R, p, vals, slice_mode, anc, dof_a, dof_o, dof_rot, n, T,
+             o_int, o_float, sl_flat, sc_flat, tg_flat, cols_flat, lo_flat, hi_flat,
+             n_groups, w_s, w_a, w_b, w_group, w_const, w_below, w_dist, w_pa, w_pb, w_n, r, Jd, t_rows, t_cols, t_vals):
+    """Residuals of the compiled objectives into r, their Jacobian into Jd (dense [rows, vars])
+    or, where Jd has no rows, as triplets; returns the triplet count.
+
+    Per objective o_int holds (feature id, frame 0, frame 1, axis a, axis b, order, dim, rows,
+    first row, has target, slice offset, slice count, scale offset, target offset, cols offset,
+    cols count, first shape group, diagonal scale), o_float the 1 / tau^order factor; scales are
+    [rows, dim] matrices row by row, or their diagonal. Features on shapes (SHAPES: distances and accumulated collisions, order
+    0) read their values from the pair queries w_* (``shape_queries``): per query its slice,
+    shapes, group (the objective's first group plus the slice's position), a constant, a bound,
+    the distance, witness points and normal; a group's value is the sum of (constant - distance)
+    over its queries closer than their bound."""
+    D = dof_a.shape[1]
+    g_phi = np.zeros(n_groups)
+    g_J = np.zeros((n_groups, D))
+    for k in range(w_group.shape[0]):
+        if not w_dist[k] < w_below[k]:  # apart by at least the margin (collisions): no term
+            continue
+        g = w_group[k]
+        g_phi[g] += w_const[k] - w_dist[k]
+        pj = pair_jacobians(w_s[k:k + 1], w_a[k:k + 1], w_b[k:k + 1], w_pa[k:k + 1], w_pb[k:k + 1], w_n[k:k + 1],
+                            slice_mode, anc, dof_a, dof_o, dof_rot)
+        g_J[g] -= pj[0]
+    m = D - n
+    dense = Jd.shape[0] > 0
+    nt = 0
+    coef = np.array([[1.0, 0.0, 0.0], [1.0, -1.0, 0.0], [1.0, -2.0, 1.0]])
+    dmax = max(7, np.max(o_int[:, 6])) if o_int.shape[0] else 7
+    phi = np.empty(dmax)
+    Jf = np.empty((dmax, D))
+    Jp = np.empty((dmax, D))
+    acc = np.empty(dmax)
+    B = np.empty((max(dmax, np.max(o_int[:, 7]) if o_int.shape[0] else 1), D))
+    for o in range(o_int.shape[0]):
+        fid, f0, f1, ia, ib, order, dim, rows = o_int[o, 0], o_int[o, 1], o_int[o, 2], o_int[o, 3], \
+            o_int[o, 4], o_int[o, 5], o_int[o, 6], o_int[o, 7]
+        row0, has_tg, sl0, ns = o_int[o, 8], o_int[o, 9], o_int[o, 10], o_int[o, 11]
+        sc0, tg0, c0, nc = o_int[o, 12], o_int[o, 13], o_int[o, 14], o_int[o, 15]
+        diag = o_int[o, 17] != 0
+        inv = o_float[o]
+        sc = sc_flat[sc0:sc0 + (rows if diag else rows * dim)]  # the diagonal, or the matrix row by row
+        tg = tg_flat[tg0:tg0 + dim]
+        cols, lo, hi = cols_flat[c0:c0 + nc], lo_flat[c0:c0 + nc], hi_flat[c0:c0 + nc]
+        ph, Jfd, Jpd = phi[:dim], Jf[:dim], Jp[:dim]
+        for i in range(ns):
+            s = sl_flat[sl0 + i]
+            acc[:dim] = 0.0
+            rbase = row0 + i * rows
+            for j in range(order + 1):
+                c = coef[order, j]
+                sj = max(s - j, 0)
+                if fid == SHAPES:
+                    ph[0] = g_phi[o_int[o, 16] + i]
+                    Jfd[0] = g_J[o_int[o, 16] + i]
+                else:
+                    feature(fid, sj, f0, f1, ia, ib, cols, lo, hi, R, p, vals, slice_mode[sj], anc, dof_a, dof_o,
+                            dof_rot, ph, Jfd, Jpd)
+                if has_tg and order == 0:
+                    ph -= tg
+                acc[:dim] += c * ph
+                for blk in range(2 if fid == ALIGN_Y_WITH_DIFF else 1):
+                    at = sj - blk
+                    if at < 1:
+                        continue
+                    Jsrc = Jfd if blk == 0 else Jpd
+                    for a in range(rows):  # B = c / tau^order * scale @ J
+                        if diag:
+                            f = c * inv * sc[a]
+                            for d in range(D):
+                                B[a, d] = f * Jsrc[a, d]
+                            continue
+                        for d in range(D):
+                            v = 0.0
+                            for q in range(dim):
+                                v += sc[a * dim + q] * Jsrc[q, d]
+                            B[a, d] = c * inv * v
+                    if dense:
+                        for a in range(rows):
+                            for d in range(n):
+                                Jd[rbase + a, (at - 1) * n + d] += B[a, d]
+                            for d in range(m):
+                                Jd[rbase + a, T * n + d] += B[a, n + d]
+                    else:
+                        for a in range(rows):
+                            for d in range(D):
+                                if B[a, d] == 0.0:  # structural zeros (joint features, static frames)
+                                    continue
+                                t_rows[nt] = rbase + a
+                                t_cols[nt] = (at - 1) * n + d if d < n else T * n + d - n
+                                t_vals[nt] = B[a, d]
+                                nt += 1
+            val = acc[:dim] * inv if order else acc[:dim].copy()
+            if has_tg and order:
+                val -= tg
+            for a in range(rows):
+                if diag:
+                    r[rbase + a] = sc[a] * val[a]
+                    continue
+                v = 0.0
+                for q in range(dim):
+                    v += sc[a * dim + q] * val[q]
+                r[rbase + a] = v
+    return nt
+
+
+@njit(cache=True)
+def evaluate_at(x, q0, T, n, slice_mode, dof_kind, dof_axis, dof_joint, joint_dof0, joint_ndof, joint_order,
+                joint_link, pre, frame_link, fix, anc, dof_rot,
+                o_int, o_float, sl_flat, sc_flat, tg_flat, cols_flat, lo_flat, hi_flat, n_groups,
+                q_s, q_a, q_b, q_g, q_c, q_below, c_slices, c_ptr, c_g0, c_margin, radius,
+                pair_ptr, pairs, box_ptr, box_col, box_frame, box_sign, box_half, box_rad,
+                is_capsule, is_box, capsule, half, inflate, r, Jd, t_rows, t_cols, t_vals):
+    """One evaluation at the decision variables x: the values of every slice (the prefix q0
+    first), forward kinematics, the pair queries and, where every query has a closed-form
+    answer, all objectives (``evaluate``). Returns the triplet count (-1: some pair queries are
+    left to coal; the caller answers them and calls ``evaluate``), the values, the kinematic state
+    and the pair queries."""
+    D = dof_kind.shape[0]
+    vals = np.empty((T + 1, D))
+    vals[0, :n] = q0
+    for t in range(T):
+        vals[t + 1, :n] = x[t * n:(t + 1) * n]
+    for t in range(T + 1):
+        vals[t, n:] = x[T * n:]
+    R, p, dof_a, dof_o = forward(vals, slice_mode, dof_kind, dof_axis, dof_joint, joint_dof0, joint_ndof,
+                                 joint_order, joint_link, pre, frame_link, fix, True)
+    s, a, b, g, const, below, d, pa, pb, nrm, done = shape_queries(
+        p, R, slice_mode, q_s, q_a, q_b, q_g, q_c, q_below, c_slices, c_ptr, c_g0, c_margin, radius, pair_ptr,
+        pairs, box_ptr, box_col, box_frame, box_sign, box_half, box_rad, is_capsule, is_box, capsule, half, inflate)
+    nt = -1
+    if np.all(done):
+        nt = evaluate(R, p, vals, slice_mode, anc, dof_a, dof_o, dof_rot, n, T, o_int, o_float, sl_flat, sc_flat,
+                      tg_flat, cols_flat, lo_flat, hi_flat, n_groups, s, a, b, g, const, below, d, pa, pb, nrm,
+                      r, Jd, t_rows, t_cols, t_vals)
+    return nt, vals, R, p, dof_a, dof_o, s, a, b, g, const, below, d, pa, pb, nrm, done

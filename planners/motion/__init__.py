@@ -1,0 +1,1 @@
+"""Motion: IK (mink), path planning (OMPL RRTConnect) and time parameterization."""

@@ -1,0 +1,127 @@
+"""Compiled (numba) kernels of the solver's inner step: the augmented-Lagrangian merit, the dense Gauss-Newton step, the banded normal matrix, sparse assembly and residual summaries.
+
+They compute exactly what the numpy code in ``optim.nlp`` computes (the tests compare them to
+rounding), one slice at a time in loops instead of batched numpy calls: for the small problems
+of planning (one to a few hundred slices) numpy's per-call overhead, not arithmetic, was the cost.
+Kernels are compiled on first use and cached on disk (``planners.kernel_cache``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True)
+def _row_weight(kind, r, lam, mu):
+    """(w, b) of one row in the augmented Lagrangian sum w r^2 + b r (kinds: 0 sos, 1 eq, 2 ineq)."""
+    if kind == 0:
+        return 1.0, 0.0
+    if kind == 1 or r > 0 or lam > 0:
+        return mu, lam
+    return 0.0, 0.0
+
+
+@njit(cache=True)
+def merit(r, kinds, lam, mu):
+    """The augmented Lagrangian: sum of squares, plus mu h^2 + lambda h over equalities and active
+    inequalities (positive, or with a positive multiplier)."""
+    F = 0.0
+    for i in range(r.shape[0]):
+        w, b = _row_weight(kinds[i], r[i], lam[i], mu)
+        F += w * r[i] * r[i] + b * r[i]
+    return F
+
+
+@njit(cache=True)
+def gauss_newton_step(J, r, kinds, lam, mu, x, lo, hi, damping, max_step):
+    """The damped Gauss-Newton step on the augmented Lagrangian, as ``nlp._solve_once`` takes it
+    for dense Jacobians: variables at a bound that the gradient pushes outward stay fixed, the step
+    is capped at max_step and projected onto the bounds. Returns (step, gradient)."""
+    R, n = J.shape
+    g, w2 = np.empty(R), np.empty(R)
+    for i in range(R):
+        w, b = _row_weight(kinds[i], r[i], lam[i], mu)
+        g[i] = 2 * w * r[i] + b
+        w2[i] = 2 * w
+    grad = J.T @ g
+    H = (J.T * w2) @ J
+    rhs = np.empty(n)
+    for j in range(n):
+        fixed = (x[j] <= lo[j] + 1e-9 and grad[j] > 0) or (x[j] >= hi[j] - 1e-9 and grad[j] < 0)
+        rhs[j] = 0.0 if fixed else -grad[j]
+        H[j, j] += damping + (1e12 if fixed else 0.0)
+    step = np.linalg.solve(H, rhs)
+    big = np.max(np.abs(step)) if n else 0.0
+    if big > max_step:
+        step *= max_step / big
+    for j in range(n):
+        step[j] = min(max(x[j] + step[j], lo[j]), hi[j]) - x[j]
+    return step, grad
+
+
+@njit(cache=True)
+def banded_normal_matrix(indptr, indices, data, w, n, damping):
+    """J^T diag(w) J + diag(damping) of a CSR Jacobian in LAPACK's upper banded form ab
+    [u + 1, n] (ab[u + i - j, j] = H[i, j], i <= j), or an empty array when the bandwidth u is
+    not below n / 4 (then a sparse factorization is quicker)."""
+    R = indptr.shape[0] - 1
+    u = 0
+    for r in range(R):
+        if indptr[r + 1] > indptr[r]:
+            lo, hi = n, -1
+            for k in range(indptr[r], indptr[r + 1]):
+                lo, hi = min(lo, indices[k]), max(hi, indices[k])
+            u = max(u, hi - lo)
+    if u >= n // 4:
+        return np.zeros((0, n))
+    ab = np.zeros((u + 1, n))
+    for r in range(R):
+        if w[r] == 0.0:
+            continue
+        for k in range(indptr[r], indptr[r + 1]):
+            ck, vk = indices[k], w[r] * data[k]
+            for q in range(indptr[r], indptr[r + 1]):
+                cq = indices[q]
+                if ck < cq or (ck == cq and k == q):
+                    ab[u + ck - cq, cq] += vk * data[q]
+                elif ck == cq and k < q:  # duplicate entries of one column: both cross terms
+                    ab[u, cq] += 2 * vk * data[q]
+    for j in range(n):
+        ab[u, j] += damping[j]
+    return ab
+
+
+@njit(cache=True)
+def triplets_to_csr(n_rows, rows, cols, vals):
+    """CSR arrays (indptr, indices, data) of (row, column, value) triplets, by a counting sort on
+    rows (duplicates are kept; CSR products sum them)."""
+    indptr = np.zeros(n_rows + 1, np.int64)
+    for r in rows:
+        indptr[r + 1] += 1
+    for i in range(n_rows):
+        indptr[i + 1] += indptr[i]
+    fill = indptr[:-1].copy()
+    indices, data = np.empty(rows.shape[0], np.int64), np.empty(rows.shape[0])
+    for k in range(rows.shape[0]):
+        j = fill[rows[k]]
+        indices[j], data[j] = cols[k], vals[k]
+        fill[rows[k]] += 1
+    return indptr, indices, data
+
+
+@njit(cache=True)
+def residual_summary(r, kinds):
+    """(largest |h|, largest g (at least 0), sum |h|, sum max(0, g), sum of squares) of the
+    residuals r by kind (0 sos, 1 eq, 2 ineq): what a solver's result reports. A NaN residual
+    counts as an infinite violation (numba's max(a, nan) would drop it)."""
+    max_eq = max_ineq = eq = ineq = sos = 0.0
+    for i in range(r.shape[0]):
+        v = r[i] if r[i] == r[i] else np.inf
+        if kinds[i] == 0:
+            sos += v * v
+        elif kinds[i] == 1:
+            max_eq, eq = max(max_eq, abs(v)), eq + abs(v)
+        else:
+            max_ineq, ineq = max(max_ineq, v), ineq + max(v, 0.0)
+    return max_eq, max_ineq, eq, ineq, sos
