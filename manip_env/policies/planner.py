@@ -12,7 +12,9 @@ instead follows the planned TCP paths with a feedback law of the observation alo
 from the fingers and the object), so its actions can be imitated and label any state.
 Push tasks: closed fingers, tilted back, behind the object (a KOMO motion, RRT as fallback), then a
 straight Cartesian push through mink IK, repeated from where the object ended up while it is not at
-the goal. Optional seeded pose noise models perception error.
+the goal; in ``ee_delta`` a feedback law on the line from the goal through the object instead
+(travel above the spot behind it, descend, push; lift off and start again when the object leaves
+the line). Optional seeded pose noise models perception error.
 """
 
 from __future__ import annotations
@@ -23,14 +25,14 @@ from pathlib import Path
 
 import numpy as np
 
+from manip_env import observation as L
 from manip_env import robot
 from manip_env.errors import ManipEnvError, check_choice
-from manip_env.scene import cached_xml_file
 from planners import FS, OT, Config, ManipulationModelling
-from planners.config import quat_to_mat
 from planners.errors import InvalidArgumentError, PlanningFailed
-from planners.rrt import PathFinder
-from planners.trajectory import time_parameterize
+from planners.geom.rotations import quat_to_mat
+from planners.motion.rrt import PathFinder
+from planners.motion.trajectory import time_parameterize
 
 GRIPPER, PALM, OBJ, TABLE = "l_gripper", "l_palm", "object", "table"
 
@@ -164,7 +166,7 @@ class PlannerPolicy:
         self.tracking = self.control_mode == "ee_delta" and not self.reach and not self.push
         self.push_tracking = self.control_mode == "ee_delta" and self.push
         self.C0 = Config()  # perception's model of the world, built once from the env's scene (one
-        self.C0.add_file(cached_xml_file("policy_scene", u.scene_xml))  # file per distinct scene, shared)
+        self.C0.add_mjcf(u.scene_xml)  # compiled afresh: the env's own model moves goal and obstacle at each reset
         self.has_obstacle = bool(u.scene_spec.obstacles)
         self._fk = self.C0.copy()  # forward kinematics of planned joint targets (ee_delta)
         self.rng = np.random.default_rng(seed)
@@ -198,26 +200,26 @@ class PlannerPolicy:
         from scipy.spatial.transform import Rotation
 
         o = obs["observation"].copy()
-        o[22:24] += self.rng.normal(0.0, c.pose_noise_position, 2)
+        o[L.OBJECT_XY] += self.rng.normal(0.0, c.pose_noise_position, 2)
         R = Rotation.from_rotvec([0.0, 0.0, self.rng.normal(0.0, c.pose_noise_rotation)]) \
-            * Rotation.from_quat(o[25:29], scalar_first=True)
-        o[25:29] = R.as_quat(scalar_first=True)
+            * Rotation.from_quat(o[L.OBJECT_QUAT], scalar_first=True)
+        o[L.OBJECT_QUAT] = R.as_quat(scalar_first=True)
         if self.has_obstacle:
-            o[41:43] += self.rng.normal(0.0, c.pose_noise_position, 2)
+            o[L.OBSTACLE_XY] += self.rng.normal(0.0, c.pose_noise_position, 2)
         return {**obs, "observation": o}
 
     def perceive(self, obs: dict[str, np.ndarray]) -> Config:
         """The planning Config synced from an observation (robot joints, finger width, object pose)."""
         o = obs["observation"]
         C = self.C0.copy()
-        C.set_joint_state(o[0:7])
-        C.get_frame("l_panda_finger_joint1").set_joint_state([o[14] / 2])
+        C.set_joint_state(o[L.JOINTS])
+        C.get_frame("l_panda_finger_joint1").set_joint_state([o[L.FINGER_WIDTH] / 2])
         if self.reach:
             return C
         f = C.get_frame(OBJ)
-        f.set_position(o[22:25]).set_quaternion(o[25:29])
+        f.set_position(o[L.OBJECT]).set_quaternion(o[L.OBJECT_QUAT])
         if self.has_obstacle:
-            C.get_frame("obstacle").set_position(o[41:44])
+            C.get_frame("obstacle").set_position(o[L.OBSTACLE])
         return C
 
     # --- planning ----------------------------------------------------------------------------
@@ -254,7 +256,7 @@ class PlannerPolicy:
     def _tilt_lift(o: np.ndarray) -> float:
         """[m] how much higher a tilted object's centre sits than upright: the plan keeps the
         object's orientation in hand and releases it this much (plus 3 mm) above the goal."""
-        R, size = quat_to_mat(o[25:29]), o[35:38]
+        R, size = quat_to_mat(o[L.OBJECT_QUAT]), o[L.OBJECT_EXTENTS]
         up = int(np.argmax(np.abs(R[2])))
         extra = 0.5 * (np.abs(R[2]) @ size - size[up])
         return float(extra + 0.003) if extra > 1e-3 else 0.0
@@ -293,13 +295,13 @@ class PlannerPolicy:
     def _plan_push(self, obs: dict[str, np.ndarray]) -> None:
         """Closed fingers behind the object, then a straight Cartesian push through IK (mink) along
         the line to the goal; the move to the pre-push pose is a KOMO motion with an approach."""
-        from planners.ik import solve_ik
+        from planners.motion.ik import solve_ik
 
         t = time.perf_counter()
         o = obs["observation"]
         C = self.perceive(obs)
         C.get_frame("l_panda_finger_joint1").set_joint_state([0.0])
-        obj, goal = o[22:25].copy(), np.asarray(obs["desired_goal"], dtype=float)
+        obj, goal = o[L.OBJECT].copy(), np.asarray(obs["desired_goal"], dtype=float)
         d = (goal - obj)[:2]
         d = np.append(d / max(np.linalg.norm(d), 1e-9), 0.0)
         lead = self._half_extent(o, d) + 0.01  # the finger face is 1 cm ahead of the TCP
@@ -310,7 +312,7 @@ class PlannerPolicy:
         tilts = ((self.config.push_tilt, False), (self.config.push_tilt, True), (0.0, False), (0.0, True))
         for tilt, flip in tilts:
             R = np.eye(3) if self.control_mode == "ee_delta" else push_orientation(d, tilt, flip)  # held by the IK
-            line = self._push_line(C, o[0:7], behind, end, R)
+            line = self._push_line(C, o[L.JOINTS], behind, end, R)
             if line is not None:  # else the hand turned, then upright fingers, where the wrist cannot
                 break
         self.diag.planning_time["waypoints"] = time.perf_counter() - t
@@ -321,12 +323,12 @@ class PlannerPolicy:
         q_above, line = line[0], line[1:]
         q_behind = line[0]
         t = time.perf_counter()
-        q_now = o[0:7]
+        q_now = o[L.JOINTS]
         lift_path = np.zeros((0, 7))
         if self.diag.replans:  # after a push the fingers touch the object: lift off it first
             tcp = C.get_frame(GRIPPER)
             q_now, _ = solve_ik(C, GRIPPER, tcp.get_position() + [0, 0, 0.08], tcp.get_rotation_matrix(),
-                                q_init=o[0:7], posture=o[0:7])
+                                q_init=o[L.JOINTS], posture=o[L.JOINTS])
             lift_path = q_now[None]
             C.set_joint_state(q_now)
         path = self._point_to_point(C, q_now, q_above, "the pre-push pose")
@@ -335,7 +337,7 @@ class PlannerPolicy:
         to_above = np.vstack([lift_path, path])
         self.diag.planning_time["motions"] = time.perf_counter() - t
         c = self.config
-        parts = [time_parameterize(np.vstack([o[0:7], to_above]), self.dt, c.speed).q,
+        parts = [time_parameterize(np.vstack([o[L.JOINTS], to_above]), self.dt, c.speed).q,
                  time_parameterize(np.stack([q_above, q_behind]), self.dt, c.speed).q,
                  time_parameterize(np.array(line), self.dt, c.push_speed).q]
         self.queue = [np.append(q, 0.0) for part in parts for q in part]
@@ -361,7 +363,7 @@ class PlannerPolicy:
                    R: np.ndarray) -> list[np.ndarray] | None:
         """Joint states above the pre-push point, at it, and along the straight push (IK, each
         from the previous one); None where any point has no IK solution."""
-        from planners.ik import solve_ik
+        from planners.motion.ik import solve_ik
 
         q_behind, ok = solve_ik(C, GRIPPER, behind, R, q_init=q0)
         q_above, ok_above = solve_ik(C, GRIPPER, behind + [0, 0, self.config.lift], R, q_init=q_behind, posture=q_behind)
@@ -389,7 +391,7 @@ class PlannerPolicy:
             self.done = True
             return
         t = time.perf_counter()
-        q0 = obs["observation"][0:7]
+        q0 = obs["observation"][L.JOINTS]
         path = self._point_to_point(C, q0, q1, "the goal")
         if path is None:
             return
@@ -402,7 +404,7 @@ class PlannerPolicy:
         obs = self.sense(obs)
         if self.reach:
             return self._plan_reach(obs)
-        self.planned_object = obs["observation"][22:25].copy()
+        self.planned_object = obs["observation"][L.OBJECT].copy()
         if self.push:
             return self._plan_push(obs)
         t = time.perf_counter()
@@ -427,7 +429,7 @@ class PlannerPolicy:
         self.diag.planning_time["motions"] = self.diag.planning_time.get("motions", 0.0) + time.perf_counter() - t
         c = self.config
         open_w, closed_w = robot.GRIPPER_WIDTH_MAX, 0.0
-        q_start = obs["observation"][0:7]
+        q_start = obs["observation"][L.JOINTS]
         traj_reach = time_parameterize(np.vstack([q_start, reach]), self.dt, c.speed).q
         traj_carry = time_parameterize(carry, self.dt, c.speed).q
         queue = [np.append(q, open_w) for q in traj_reach]
@@ -463,9 +465,9 @@ class PlannerPolicy:
             if self.control_mode == "ee_delta":
                 self.pending_tcp = self._tcp_of(self.pending)
         if self.control_mode == "ee_delta":
-            delta = (self.pending_tcp - o[15:18]) / self.max_ee_delta
+            delta = (self.pending_tcp - o[L.TCP]) / self.max_ee_delta
         else:
-            delta = (self.pending[:7] - o[0:7]) / self.max_joint_delta
+            delta = (self.pending[:7] - o[L.JOINTS]) / self.max_joint_delta
         width = self.pending[7]
         if np.max(np.abs(delta)) <= 1.0 or self.waited >= self.config.max_wait_steps:
             self.pending = None
@@ -485,13 +487,13 @@ class PlannerPolicy:
         follow the carry path, then release at its end (goals on the table). It replans when the
         object, not in hand, is off where the plan expects it (a missed grasp, a drop, a push)."""
         o, c = obs["observation"], self.config
-        tcp, width, obj = o[15:18], o[14], o[22:25]
+        tcp, width, obj = o[L.TCP], o[L.FINGER_WIDTH], o[L.OBJECT]
         holding = c.min_grasp_width < width <= self._grip_extent(o) + 0.003 \
             and np.linalg.norm(obj - tcp) < c.slip_distance
         if not holding and np.linalg.norm(obs["achieved_goal"] - obs["desired_goal"]) <= c.replan_distance:
             return self._ee_action(tcp, tcp, robot.GRIPPER_WIDTH_MAX)  # at the goal, released: stay
         off_plan = self.paths is not None and not holding and self._object_off_plan(o)
-        moving = np.linalg.norm(o[29:32]) > 0.05 or np.linalg.norm(o[32:35]) > 0.5
+        moving = np.linalg.norm(o[L.OBJECT_VELOCITY]) > 0.05 or np.linalg.norm(o[L.OBJECT_ANGULAR_VELOCITY]) > 0.5
         if off_plan and moving:
             # back off upwards, fingers open, until a knocked object rests: a plan from the fingers
             # around a tumbling object starts in collision (the object's velocity is observed, so
@@ -523,13 +525,16 @@ class PlannerPolicy:
 
     # --- ee_delta push: a feedback law on the line from the goal through the object -------------
     def _push_track(self, obs: dict[str, np.ndarray]) -> np.ndarray:
-        """The ee_delta push action, a function of the observation alone (no plan, no counters):
-        behind the object on the line from the goal through its centre and low: push, aiming
-        ``push_step`` past the contact point (slower near the goal); above that spot: descend to it;
-        low elsewhere: lift to the travel height; high: travel to above the spot. The line follows
-        the object at every step, so a turned or deflected object is pushed from its new side."""
+        """The ee_delta push action, a function of the observation alone (no plan, no counters),
+        continuous except at the edge of the pushing region. Behind the object on the line from
+        the goal through its centre and low: push, aiming ``push_step`` past the contact point
+        (slower near the goal). Elsewhere: a funnel onto the spot behind the object: the height
+        allowed falls with the distance to the spot (the travel height above the object, the
+        pushing height at the spot), and the TCP moves across only once it is up at that height
+        (so it lifts before going around the object). The line follows the object at every step,
+        so a turned or deflected object is pushed from its new side."""
         o, c = obs["observation"], self.config
-        tcp, obj = o[15:18], o[22:25]
+        tcp, obj = o[L.TCP], o[L.OBJECT]
         self.diag.phase = "executing"
         to_goal = np.append((obs["desired_goal"] - obj)[:2], 0.0)
         dist = float(np.linalg.norm(to_goal))
@@ -551,12 +556,10 @@ class PlannerPolicy:
             side = np.clip(-lateral, -0.003, 0.003)
             aim = tcp + advance * d + side * np.array([-d[1], d[0], 0.0])
             aim[2] = height
-        elif np.linalg.norm((tcp - behind)[:2]) <= 0.01:
-            aim = behind
-        elif tcp[2] < travel - 0.01:
-            aim = np.array([tcp[0], tcp[1], travel])
         else:
-            aim = np.array([behind[0], behind[1], travel])
+            allowed = min(travel, height + 3.0 * max(0.0, np.linalg.norm((tcp - behind)[:2]) - 0.01))
+            across = np.clip((tcp[2] - allowed + 0.02) / 0.02, 0.0, 1.0)  # 0 well below it: rise first
+            aim = np.array([*(tcp[:2] + across * (behind[:2] - tcp[:2])), allowed])
         step = aim - tcp  # at most 3 cm a step: the IK keeps up
         aim = tcp + step * min(1.0, 0.03 / max(np.linalg.norm(step), 1e-9))
         return self._ee_action(tcp, aim, 0.0)
@@ -579,7 +582,7 @@ class PlannerPolicy:
 
     def _half_extent(self, o: np.ndarray, d: np.ndarray) -> float:
         """[m] how far the object reaches from its centre along the unit vector d (its support)."""
-        R, e = quat_to_mat(o[25:29]), o[35:38]
+        R, e = quat_to_mat(o[L.OBJECT_QUAT]), o[L.OBJECT_EXTENTS]
         if self.shape == "box":
             return float(0.5 * np.abs(R.T @ d) @ e)
         c, r = abs(float(R[:, 2] @ d)), 0.5 * e[0]  # round objects: the axis is the local z
@@ -589,7 +592,7 @@ class PlannerPolicy:
 
     def _object_off_plan(self, o: np.ndarray) -> bool:
         return self.planned_object is None or \
-            bool(np.linalg.norm(o[22:25] - self.planned_object) > self.config.replan_distance)
+            bool(np.linalg.norm(o[L.OBJECT] - self.planned_object) > self.config.replan_distance)
 
     def _tcp_of(self, target: np.ndarray) -> np.ndarray:
         """The TCP position [m] of a planned joint target."""
@@ -602,12 +605,12 @@ class PlannerPolicy:
         o, d = obs["observation"], self.config.replan_distance
         if self.last is not None and self.diag.phase == "executing":
             if self.control_mode == "ee_delta" and self.pending_tcp is not None:
-                if np.linalg.norm(self.pending_tcp - o[15:18]) > d + self.max_ee_delta:
+                if np.linalg.norm(self.pending_tcp - o[L.TCP]) > d + self.max_ee_delta:
                     return True
-            elif np.linalg.norm(self.last[:7] - o[0:7]) > 10 * d:  # [rad]: about d at the TCP per 0.1 m of arm
+            elif np.linalg.norm(self.last[:7] - o[L.JOINTS]) > 10 * d:  # [rad]: about d at the TCP per 0.1 m of arm
                 return True
         if self.planned_object is not None and self.carry_left is None and self.grasp_check_at is not None:
-            return bool(np.linalg.norm(o[22:25] - self.planned_object) > d)
+            return bool(np.linalg.norm(o[L.OBJECT] - self.planned_object) > d)
         return False
 
     def expert_action(self, obs: dict[str, np.ndarray]) -> np.ndarray:
@@ -630,14 +633,14 @@ class PlannerPolicy:
             self.done = True
         else:
             self.diag.phase = "replan"
-        self.last = np.append(o[0:7], robot.GRIPPER_WIDTH_MAX)
+        self.last = np.append(o[L.JOINTS], robot.GRIPPER_WIDTH_MAX)
         return self.last
 
     def _next_target(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         """The next joint_pos action of the plan (replanning where needed)."""
         o = obs["observation"]
         if not self.queue and not self.done:
-            off = np.linalg.norm(o[22:24] - obs["desired_goal"][:2]) if self.push else 0.0
+            off = np.linalg.norm(o[L.OBJECT_XY] - obs["desired_goal"][:2]) if self.push else 0.0
             if self.diag.phase == "executing" and self.push and off > self.config.push_retry_distance \
                     and self.diag.replans < self.config.max_replans:
                 self.diag.replans += 1  # closed loop: push again from where the object ended up
@@ -649,11 +652,11 @@ class PlannerPolicy:
                 self.plan(obs)
         if self.grasp_check_at is not None and self.grasp_check_at == 0:
             self.grasp_check_at = None
-            if o[14] < self.config.min_grasp_width:  # fingers closed on (almost) nothing: the grasp failed
+            if o[L.FINGER_WIDTH] < self.config.min_grasp_width:  # fingers closed on (almost) nothing: the grasp failed
                 return self._replan(o, "grasp failed after replanning")
             self.carry_left = self.carry_steps
         if self.carry_left:  # carrying: the object must stay between the fingers
-            if o[14] < self.config.min_grasp_width or np.linalg.norm(o[15:18] - o[22:25]) > self.config.slip_distance:
+            if o[L.FINGER_WIDTH] < self.config.min_grasp_width or np.linalg.norm(o[L.TCP] - o[L.OBJECT]) > self.config.slip_distance:
                 return self._replan(o, "object slipped out of the grasp after replanning")
         if self.queue:
             if self.grasp_check_at is not None:
@@ -662,4 +665,4 @@ class PlannerPolicy:
                 self.carry_left -= 1
             self.last = self.queue.pop(0)
             return self.last
-        return self.last if self.last is not None else np.append(o[0:7], robot.GRIPPER_WIDTH_MAX)
+        return self.last if self.last is not None else np.append(o[L.JOINTS], robot.GRIPPER_WIDTH_MAX)
