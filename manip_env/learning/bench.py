@@ -74,13 +74,21 @@ def run_rl(row: Row, eval_episodes: int, curve_every: int, curve_episodes: int) 
 
 
 def run_row(args: tuple) -> Row:
-    row, eval_episodes, curve_every, curve_episodes = args
-    if row.method in ("sac_her", "tqc_her"):
-        row.result = run_rl(row, eval_episodes, curve_every, curve_episodes)
-    else:
-        from manip_env.learning.train import train_and_evaluate
+    """One row; a row that raises is returned with ``result["error"]`` (its traceback) so the
+    other rows still finish and land in the table."""
+    import traceback
 
-        row.result = train_and_evaluate(row, eval_episodes)
+    row, eval_episodes, curve_every, curve_episodes = args
+    try:
+        if row.method in ("sac_her", "tqc_her"):
+            row.result = run_rl(row, eval_episodes, curve_every, curve_episodes)
+        else:
+            from manip_env.learning.train import train_and_evaluate
+
+            row.result = train_and_evaluate(row, eval_episodes)
+    except Exception:
+        row.result = {"error": traceback.format_exc()}
+        print(f"row {row.env} {row.method} {row.settings} seed {row.seed} failed:\n{row.result['error']}", flush=True)
     return row
 
 
@@ -141,6 +149,13 @@ def table(rows: list[Row]) -> str:
     out = ["| env | method | settings | seeds | success (mean, per seed) | env steps | train min | steps/s |",
            "|---|---|---|---|---|---|---|---|"]
     for (env, method, settings, _), rs in groups.items():
+        failed = [r for r in rs if "error" in r.result]
+        if failed:
+            last = failed[0].result["error"].strip().splitlines()[-1]
+            out.append(f"| {env} | {method} | {settings} | {len(rs)} | failed in {len(failed)} seed(s): {last} | | | |")
+            rs = [r for r in rs if "error" not in r.result]
+            if not rs:
+                continue
         s = [r.result["success"] for r in rs]
         out.append(f"| {env} | {method} | {settings} | {len(rs)} | {100 * np.mean(s):.0f} % "
                    f"({', '.join(f'{100 * x:.0f}' for x in s)}) | {np.mean([r.result['env_steps'] for r in rs]):.0f} | "
@@ -186,12 +201,12 @@ def main(argv: list[str] | None = None) -> None:
             for f in tqdm(as_completed(futures), total=len(jobs), desc="rows"):
                 done.append(f.result())
                 with partial.open("a") as fh:
-                    fh.write(json.dumps(asdict(done[-1])) + "\n")
+                    fh.write(json.dumps(asdict(done[-1]), default=str) + "\n")
     else:
         done = [run_row(j) for j in tqdm(jobs, desc="rows")]
     order = {(r.env, r.method, r.settings, r.seed): i for i, r in enumerate(rows)}
     done.sort(key=lambda r: order[r.env, r.method, r.settings, r.seed])  # the suite's order
-    (args.out / f"{args.suite}.json").write_text(json.dumps([asdict(r) for r in done], indent=1))
+    (args.out / f"{args.suite}.json").write_text(json.dumps([asdict(r) for r in done], indent=1, default=str))
     md = table(done)
     (args.out / f"{args.suite}.md").write_text(md + "\n")
     plot_curves(done, args.out / f"{args.suite}_curves.png")
