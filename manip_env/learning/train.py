@@ -15,7 +15,8 @@ Methods (the learned policy needs no planner at test time except ``residual``):
 - ``sac_demos``: SAC (or ``--algo tqc``) + HER whose replay buffer starts with the demonstrations
   and whose actor starts from behaviour cloning (Nair et al. 2018, without the Q-filter).
 - ``residual``: SAC + HER on ``ResidualPlannerWrapper``: the planner's action plus a learned residual
-  that starts at zero (the actor's mean layer zeroed, exploration std 0.05; one warm-up episode).
+  that starts at zero (the actor's mean layer zeroed, exploration std 0.05; one warm-up episode)
+  and stays there while the critic warms up (``--critic-warmup`` gradient steps).
 """
 
 from __future__ import annotations
@@ -116,13 +117,14 @@ def _demos(env_id: str, control_mode: str, episodes: int, seed: int, dataset: st
 def train(method: str, env_id: str, control_mode: str = "ee_delta", seed: int = 0, minutes: float = 10.0,
           out: str | Path = "runs/model", *, demos: int = 50, dataset: str | None = None, algo: str = "sac",
           workers: int = 1, residual_scale: float = 0.5, dagger_episodes: int = 25, env_kwargs: dict | None = None,
-          pose_noise: float = 0.0, action_noise: float = 0.15, verbose: int = 0) -> dict[str, Any]:
+          pose_noise: float = 0.0, action_noise: float = 0.15, critic_warmup: int = 2000,
+          verbose: int = 0) -> dict[str, Any]:
     """Train ``method`` within ``minutes`` of wall time (demonstration recording included); writes
     ``out/model.zip`` and ``out/policy.json``; returns what it did (times, steps, losses).
     ``action_noise``: the demonstrations execute the expert's arm actions plus this much Gaussian
     noise (normalized units; DART), so they show how the expert recovers; the learner imitates
     the expert's labels. ``pose_noise`` [m]: the residual method's planner perceives the object
-    with this noise."""
+    with this noise; ``critic_warmup``: its actor stays still for this many gradient steps."""
     import torch
 
     from manip_env.policies import PlannerPolicy
@@ -148,6 +150,8 @@ def train(method: str, env_id: str, control_mode: str = "ee_delta", seed: int = 
               "ent_coef": "auto_0.01"}
         model = make_model(algo, env, hp, seed, verbose)
         _start_near_zero(model)
+        _freeze_actor_for(model, critic_warmup)
+        log["critic_warmup"] = critic_warmup
         model.learn(10**9, callback=wall_clock_budget(deadline - time.perf_counter()))
         log["env_steps"] = int(model.num_timesteps)
     else:
@@ -195,6 +199,20 @@ def train(method: str, env_id: str, control_mode: str = "ee_delta", seed: int = 
     model.save(out / "model.zip")
     (out / "policy.json").write_text(json.dumps(log, indent=1))
     return log
+
+
+def _freeze_actor_for(model, updates: int) -> None:
+    """Critic warm-up: the actor's learning rate is 0 for the first ``updates`` gradient steps, so
+    the critic learns the values of the (near-zero) residual before the actor follows its gradient."""
+    update_lr = model._update_learning_rate
+
+    def frozen_first(optimizers) -> None:
+        update_lr(optimizers)
+        if model._n_updates < updates:
+            for group in model.actor.optimizer.param_groups:
+                group["lr"] = 0.0
+
+    model._update_learning_rate = frozen_first
 
 
 def _start_near_zero(model, log_std: float = -3.0) -> None:
@@ -280,10 +298,13 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--residual-scale", type=float, default=0.5)
     ap.add_argument("--pose-noise", type=float, default=0.0, metavar="M",
                     help="residual: std [m] of the noise on the object position the planner perceives")
+    ap.add_argument("--critic-warmup", type=int, default=2000,
+                    help="residual: gradient steps during which only the critic learns (the actor stays still)")
     args = ap.parse_args(argv)
     log = train(args.method, args.env, args.control_mode, args.seed, args.minutes, args.out, demos=args.demos,
                 dataset=args.dataset, algo=args.algo, workers=args.workers, residual_scale=args.residual_scale,
-                pose_noise=args.pose_noise, action_noise=args.action_noise, verbose=1)
+                pose_noise=args.pose_noise, action_noise=args.action_noise, critic_warmup=args.critic_warmup,
+                verbose=1)
     print(json.dumps(log, indent=1))
     print(f"model: {args.out / 'model.zip'}; evaluate with: python scripts/rollout.py --policy "
           f"{args.out / 'model.zip'} --env {args.env} --control-mode {args.control_mode}")
