@@ -88,7 +88,7 @@ class PlannerPolicyConfig:
     ee_aim_distance: float = 0.02
     arrive_tolerance: float = 0.01
     max_tracking_replans: int = 3
-    push_step: float = 0.01
+    push_step: float = 0.02
     push_lateral_tolerance: float = 0.015
 
     @classmethod
