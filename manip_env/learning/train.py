@@ -135,6 +135,7 @@ def train(method: str, env_id: str, control_mode: str = "ee_delta", seed: int = 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(seed)
+    torch.set_num_threads(1)  # SB3's small networks: one thread is quicker, and rows run side by side
     env_kwargs = {"observation": "full", **(env_kwargs or {})}  # the planner (expert) reads the joints
     env = gym.make(env_id, control_mode=control_mode, **env_kwargs)
     log: dict[str, Any] = {"method": method, "env": env_id, "control_mode": control_mode, "seed": seed,
@@ -238,7 +239,11 @@ def _noisy_planner_config(env_id: str, pose_noise: float):
 def load_policy(path: str | Path, env: gym.Env | None = None):
     """(env, act) for a trained model: ``path`` is ``DIR/model.zip`` (or DIR); the env is built from
     ``policy.json`` (the residual wrapper included) unless given."""
+    import torch
+
     from manip_env.learning.rl import load_model
+
+    torch.set_num_threads(1)  # one small network per process; evaluation workers run side by side
 
     path = Path(path)
     if path.is_dir():
