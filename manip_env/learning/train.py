@@ -90,6 +90,17 @@ def _fill_replay(model, demos: dict) -> None:
                 demos["actions"][i:i + 1], np.array([demos["rewards"][i]]), np.array([done]), info)
 
 
+def _expert_version() -> str:
+    """8 hex digits naming the expert's code and settings (the policy's source and its default
+    settings file): a recorded dataset is reused only while they are unchanged."""
+    import hashlib
+
+    from manip_env.policies import planner
+
+    src = Path(planner.__file__).read_bytes() + Path(planner.DEFAULT_CONFIG).read_bytes()
+    return hashlib.sha256(src).hexdigest()[:8]
+
+
 def _demos(env_id: str, control_mode: str, episodes: int, seed: int, dataset: str | None, workers: int,
            action_noise: float) -> dict:
     import minari
@@ -98,9 +109,9 @@ def _demos(env_id: str, control_mode: str, episodes: int, seed: int, dataset: st
 
     if dataset:
         return transitions(minari.load_dataset(dataset))
-    # the same seeds give the same episodes: a dataset recorded before is reused
+    # the same seeds and the same expert give the same episodes: a dataset recorded before is reused
     name = (f"{env_id}/train-demos-{control_mode.replace('_', '')}-s{seed}-n{episodes}"
-            f"-noise{round(action_noise * 1000)}-v0")
+            f"-noise{round(action_noise * 1000)}-e{_expert_version()}-v0")
     if name in minari.list_local_datasets():
         ds = minari.load_dataset(name)
     else:
