@@ -114,6 +114,7 @@ def test_training_methods_run_and_save_loadable_models(method, tmp_path, minari_
     assert a.shape == (4,) and np.all(np.abs(a) <= 1.0)
     if method == "residual":
         assert isinstance(env, ResidualPlannerWrapper)
+    assert (tmp_path / method / "model.zip").stat().st_size < 20e6  # no replay buffer or env pickled inside
 
 
 def test_critic_warmup_keeps_the_actor_still_then_lets_it_learn():

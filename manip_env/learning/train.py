@@ -165,6 +165,7 @@ def train(method: str, env_id: str, control_mode: str = "ee_delta", seed: int = 
         _freeze_actor_for(model, critic_warmup)
         log["critic_warmup"] = critic_warmup
         model.learn(10**9, callback=wall_clock_budget(deadline - time.perf_counter()))
+        del model._update_learning_rate  # the warm-up's hook holds the model: it must not be saved
         log["env_steps"] = int(model.num_timesteps)
     else:
         data = _demos(env_id, control_mode, demos, seed, dataset, workers, action_noise)
@@ -224,7 +225,7 @@ def _freeze_actor_for(model, updates: int) -> None:
             for group in model.actor.optimizer.param_groups:
                 group["lr"] = 0.0
 
-    model._update_learning_rate = frozen_first
+    model._update_learning_rate = frozen_first  # an instance attribute: delete it before saving
 
 
 def _start_near_zero(model, log_std: float = -3.0) -> None:
