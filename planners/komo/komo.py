@@ -513,8 +513,9 @@ class KOMO:
     def _kernel_inputs(M: KinematicModel, prog: "_Program") -> tuple[tuple, tuple]:
         """The model (prefix state, slice modes, kinematics, DOF masks) and the pair-query inputs
         as ``kernels.evaluate_at`` and ``dense_solver.solve`` take them."""
-        model = (M.q0, M.slice_mode, *M._kernel_arrays(), M.anc_stack, M.dof_rot)
-        queries = (*prog.distance_queries, *prog.collisions, M.shape_radius, *prog.pair_arrays, *M.narrow_phase_arrays())
+        model = dense_solver.Model(M.q0, M.slice_mode, *M._kernel_arrays(), M.anc_stack, M.dof_rot)
+        queries = dense_solver.PairQueries(*prog.distance_queries, *prog.collisions, M.shape_radius, *prog.pair_arrays,
+                                           *M.narrow_phase_arrays())
         return model, queries
 
     def _program(self) -> "_Program":
@@ -703,7 +704,8 @@ class _Problem:
         model, queries = k._kernel_inputs(M, prog)
         dense_solver.SOLVING.model = M
         try:
-            return dense_solver.solve(x, lo, hi, kinds, opt, k.T, M.n, model, (prog.n_groups,), prog.arrays, queries)
+            return dense_solver.solve(x, lo, hi, kinds, opt, k.T, M.n, model, prog.n_groups,
+                                      dense_solver.Objectives(*prog.arrays), queries)
         except np.linalg.LinAlgError:  # a singular step (NaNs): nlp's loop, which falls back to least squares
             return None
         finally:
