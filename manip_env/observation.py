@@ -10,6 +10,7 @@ TCP_QUAT = slice(18, 22)  # (w, x, y, z)
 ROBOT_SIZE = 22  # entries before the object's
 
 OBJECT = slice(22, 25)  # object position [m]
+OBJECT_XY = slice(22, 24)  # where perception noise acts: objects rest on the table
 OBJECT_QUAT = slice(25, 29)
 OBJECT_POSE = slice(22, 29)  # position and quaternion, as MuJoCo's free joint holds them
 OBJECT_VELOCITY = slice(29, 32)  # linear, world frame [m/s]
@@ -21,11 +22,10 @@ OBJECT_STATIC = slice(35, 41)  # extents and shape: constant over an episode
 OBJECT_SIZE = 19  # entries of the object
 
 OBSTACLE = slice(41, 44)  # obstacle position [m]
+OBSTACLE_XY = slice(41, 43)
 OBSTACLE_EXTENTS = slice(44, 47)  # full lengths, axis-aligned [m]
 OBSTACLE_SIZE = 6
 
 # observation="tcp" (Reach's default, as panda-gym's)
 TCP_ONLY = slice(0, 3)
 TCP_ONLY_VELOCITY = slice(3, 6)
-OBJECT_XY = slice(22, 24)  # where perception noise acts: objects rest on the table
-OBSTACLE_XY = slice(41, 43)

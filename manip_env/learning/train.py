@@ -22,10 +22,11 @@ Methods (the learned policy needs no planner at test time except ``residual``):
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterator
 
 import gymnasium as gym
 import numpy as np
@@ -162,10 +163,9 @@ def train(method: str, env_id: str, control_mode: str = "ee_delta", seed: int = 
               "ent_coef": "auto_0.01"}
         model = make_model(algo, env, hp, seed, verbose)
         _start_near_zero(model)
-        _freeze_actor_for(model, critic_warmup)
         log["critic_warmup"] = critic_warmup
-        model.learn(10**9, callback=wall_clock_budget(deadline - time.perf_counter()))
-        del model._update_learning_rate  # the warm-up's hook holds the model: it must not be saved
+        with actor_frozen_for(model, critic_warmup):
+            model.learn(10**9, callback=wall_clock_budget(deadline - time.perf_counter()))
         log["env_steps"] = int(model.num_timesteps)
     else:
         data = _demos(env_id, control_mode, demos, seed, dataset, workers, action_noise)
@@ -214,9 +214,12 @@ def train(method: str, env_id: str, control_mode: str = "ee_delta", seed: int = 
     return log
 
 
-def _freeze_actor_for(model, updates: int) -> None:
-    """Critic warm-up: the actor's learning rate is 0 for the first ``updates`` gradient steps, so
-    the critic learns the values of the (near-zero) residual before the actor follows its gradient."""
+@contextlib.contextmanager
+def actor_frozen_for(model, updates: int) -> Iterator[None]:
+    """Critic warm-up inside the block: the actor's learning rate is 0 for the first ``updates``
+    gradient steps, so the critic learns the values of the (near-zero) residual before the actor
+    follows its gradient. The hook is an instance attribute holding the model, so it is removed on
+    leaving (else ``model.save`` would pickle the replay buffer with it)."""
     update_lr = model._update_learning_rate
 
     def frozen_first(optimizers) -> None:
@@ -225,7 +228,11 @@ def _freeze_actor_for(model, updates: int) -> None:
             for group in model.actor.optimizer.param_groups:
                 group["lr"] = 0.0
 
-    model._update_learning_rate = frozen_first  # an instance attribute: delete it before saving
+    model._update_learning_rate = frozen_first
+    try:
+        yield
+    finally:
+        del model._update_learning_rate
 
 
 def _start_near_zero(model, log_std: float = -3.0) -> None:

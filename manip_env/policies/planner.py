@@ -65,7 +65,8 @@ class PlannerPolicyConfig:
             [m] a step and lift off to start again behind the object when the TCP is more than
             push_lateral_tolerance [m] off the line from the goal through the object.
         pose_noise_position, pose_noise_rotation: standard deviations [m], [rad] of Gaussian noise on
-            the perceived object x, y and yaw (and the obstacle's x, y), drawn at every (re)plan.
+            the perceived object x, y and yaw (and the obstacle's x, y), drawn at every (re)plan
+            (ee_delta pushes, which do not plan: at every step).
     """
 
     top_grasps: tuple[str, ...] = ("xz", "yz")
@@ -304,9 +305,7 @@ class PlannerPolicy:
         obj, goal = o[L.OBJECT].copy(), np.asarray(obs["desired_goal"], dtype=float)
         d = (goal - obj)[:2]
         d = np.append(d / max(np.linalg.norm(d), 1e-9), 0.0)
-        lead = self._half_extent(o, d) + 0.01  # the finger face is 1 cm ahead of the TCP
-        height = max(obj[2], 0.672)  # fingertips clear the table
-        behind = np.array([*(obj - d * (lead + 0.02))[:2], height])
+        lead, height, behind = self._push_start(o, d)
         end = np.array([*(goal - d * (lead - self.config.push_overshoot))[:2], height])
         line = None
         tilts = ((self.config.push_tilt, False), (self.config.push_tilt, True), (0.0, False), (0.0, True))
@@ -542,10 +541,8 @@ class PlannerPolicy:
             self.diag.phase = "done"
             return self._ee_action(tcp, tcp, 0.0)
         d = to_goal / dist
-        lead = self._half_extent(o, d) + 0.01  # the finger face is 1 cm ahead of the TCP
-        top = obj[2] + self._half_extent(o, np.array([0.0, 0.0, 1.0]))
-        height, travel = max(obj[2], 0.672), top + c.lift  # fingertips clear the table; and the object
-        behind = np.array([*(obj - d * (lead + 0.02))[:2], height])
+        lead, height, behind = self._push_start(o, d)
+        travel = obj[2] + self._half_extent(o, np.array([0.0, 0.0, 1.0])) + c.lift  # clear of the object's top
         rel = tcp - obj
         along, lateral = rel @ d, rel[0] * -d[1] + rel[1] * d[0]
         if abs(lateral) <= c.push_lateral_tolerance and -(lead + 0.04) <= along <= -(lead - 0.015) \
@@ -563,6 +560,15 @@ class PlannerPolicy:
         step = aim - tcp  # at most 3 cm a step: the IK keeps up
         aim = tcp + step * min(1.0, 0.03 / max(np.linalg.norm(step), 1e-9))
         return self._ee_action(tcp, aim, 0.0)
+
+    def _push_start(self, o: np.ndarray, d: np.ndarray) -> tuple[float, float, np.ndarray]:
+        """For a push along the horizontal unit vector d: the lead [m] from the object's centre to
+        the TCP at contact (the finger face is 1 cm ahead of the TCP), the pushing height (the
+        fingertips clear the table) and the TCP's start 2 cm behind the contact."""
+        obj = o[L.OBJECT]
+        lead = self._half_extent(o, d) + 0.01
+        height = max(obj[2], 0.672)
+        return lead, height, np.array([*(obj - d * (lead + 0.02))[:2], height])
 
     def _ahead(self, path: np.ndarray, tcp: np.ndarray) -> np.ndarray:
         """The aim on ``path``: the first point after the one nearest the TCP that is at least
