@@ -24,6 +24,6 @@ ENV_IDS: dict[str, tuple[str, int]] = {
 for _env_id, (_task, _steps) in ENV_IDS.items():
     if _env_id not in gym.registry:
         gym.register(id=_env_id, entry_point="manip_env.env:PandaEnv", kwargs={"task": _task},
-                     max_episode_steps=_steps)
+                     max_episode_steps=_steps, vector_entry_point="manip_env.vector:PandaVectorEnv")
 
 __all__ = ["ENV_IDS", "ObjectSpec", "SceneSpec", "build_scene", "scene_path"]

@@ -37,8 +37,9 @@ def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, flo
     return (max(0.0, centre - half), min(1.0, centre + half))
 
 
-def make_policy(name: str, env: gym.Env, pose_noise: tuple[float, float] = (0.0, 0.0)):
-    """(policy, reset(seed)) for a policy name or an SB3 model path."""
+def make_policy(name: str, env: gym.Env, perception: dict | None = None):
+    """(policy, reset(seed)) for a policy name or an SB3 model path; ``perception``: PlannerPolicy
+    settings of the planner's perception (pose_noise_position, pose_noise_rotation, pose_bias)."""
     if name == "random":
         return lambda obs: env.action_space.sample(), lambda seed: env.action_space.seed(seed)
     if name == "scripted":
@@ -46,7 +47,7 @@ def make_policy(name: str, env: gym.Env, pose_noise: tuple[float, float] = (0.0,
         return p, lambda seed: p.reset()
     if name == "planner":
         config = PlannerPolicyConfig.from_yaml(DEFAULT_CONFIG, env.unwrapped.task.name)
-        config = dataclasses.replace(config, pose_noise_position=pose_noise[0], pose_noise_rotation=pose_noise[1])
+        config = dataclasses.replace(config, **(perception or {}))
         p = PlannerPolicy(env, config)
         return p, lambda seed: p.reset(seed=seed)
     path = Path(name)
@@ -70,7 +71,9 @@ def _setup(args: argparse.Namespace, render: str | None = None) -> None:
     env = gym.make(args.env, control_mode=mode, object_shape=args.object_shape,
                    render_mode=render, width=480, height=360, max_joint_delta=args.max_joint_delta, **extra)
     env.action_space.seed(args.seed)
-    policy, reset_policy, *wrapped = make_policy(args.policy, env, (args.pose_noise, args.pose_noise_rotation))
+    perception = {"pose_noise_position": args.pose_noise, "pose_noise_rotation": args.pose_noise_rotation,
+                  "pose_bias": tuple(args.pose_bias)}
+    policy, reset_policy, *wrapped = make_policy(args.policy, env, perception)
     _WORKER.update(env=wrapped[0] if wrapped else env, policy=policy, reset=reset_policy,
                    warmup_s=warm_up(policy, env, args.seed))
 
@@ -166,6 +169,8 @@ def main(argv: list[str] | None = None) -> None:
                     help="planner: std [m] of Gaussian noise on the perceived object position")
     ap.add_argument("--pose-noise-rotation", type=float, default=0.0, metavar="RAD",
                     help="planner: std [rad] of the noise on the perceived object orientation")
+    ap.add_argument("--pose-bias", type=float, nargs=2, default=(0.0, 0.0), metavar=("X", "Y"),
+                    help="planner: constant offset [m] of the perceived object x, y (a miscalibrated camera)")
     ap.add_argument("--workers", type=int, default=1, help="processes running episodes in parallel")
     ap.add_argument("--video", type=Path, default=None, help="write an mp4 of the first episodes")
     ap.add_argument("--video-episodes", type=int, default=2)

@@ -2,16 +2,24 @@
 """Env stepping speed: every id and control mode, against the physics limit measured in the same run.
 
     python scripts/bench_env.py [--steps 2000] [--fetch-python /path/to/venv/bin/python]
+    python scripts/bench_env.py --vector [--vector-mode joint_pos] [--sizes 1 2 4 8 16]
 
 Columns: single-process env steps/s (random actions, through gym.make's wrappers), the physics
 limit (raw ``mj_step`` x substeps replaying the same controls from the same state), their ratio, and 2-worker
 AsyncVectorEnv steps/s. Reference envs (Gymnasium-Robotics Fetch, panda-gym) are timed in the
 same run when importable here, or via ``--fetch-python`` (Fetch needs mujoco < 3.17: a separate venv).
+
+``--vector``: env steps/s of N envs for each N, side by side in one run: the batched vector env
+(``gym.make_vec(..., vectorization_mode="vector_entry_point")``, threads), Gymnasium's
+``SyncVectorEnv`` and ``AsyncVectorEnv`` (N processes), SB3's ``SubprocVecEnv`` (N processes), one
+env in one process, and two physics limits of N x substeps x ``mj_step`` on all cores: Python
+threads each stepping their share of the MjData, and ``mujoco.rollout`` (its C++ thread pool).
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import subprocess
 import sys
 import time
@@ -85,6 +93,102 @@ def time_vector(env_id: str, mode: str, steps: int) -> float:
     return rate
 
 
+ENV_ID = "manip_env/PandaPickAndPlace-v0"
+
+
+def _rate(venv, n_envs: int, steps: int, sample) -> float:
+    """Env steps/s of a vector env (N sub-steps per step) over ``steps`` env steps, after a warm-up."""
+    venv.reset(seed=0)
+    for _ in range(10):
+        venv.step(sample())
+    n = max(1, steps // n_envs)
+    t = time.perf_counter()
+    for _ in range(n):
+        venv.step(sample())
+    return n * n_envs / (time.perf_counter() - t)
+
+
+def time_vector_envs(mode: str, n_envs: int, steps: int, subproc: bool = True) -> dict[str, float]:
+    from concurrent.futures import ThreadPoolExecutor
+
+    out: dict[str, float] = {}
+    rng = np.random.default_rng(0)
+    venv = gym.make_vec(ENV_ID, num_envs=n_envs, vectorization_mode="vector_entry_point", control_mode=mode)
+    space = venv.action_space
+    out["batched"] = _rate(venv, n_envs, steps, lambda: rng.uniform(space.low, space.high).astype(space.dtype))
+    envs = venv.unwrapped.envs  # the physics limits: the same models, raw mj_step, the last controls
+    venv.close()
+    for name, cls in (("sync", gym.vector.SyncVectorEnv), ("async", gym.vector.AsyncVectorEnv)):
+        v = cls([lambda: gym.make(ENV_ID, control_mode=mode) for _ in range(n_envs)])
+        out[name] = _rate(v, n_envs, steps, v.action_space.sample)
+        v.close()
+    if subproc:
+        from stable_baselines3.common.vec_env import SubprocVecEnv
+
+        v = SubprocVecEnv([lambda: gym.make(ENV_ID, control_mode=mode) for _ in range(n_envs)])
+        v.seed(0)
+        v.reset()
+        acts = lambda: np.stack([v.action_space.sample() for _ in range(n_envs)])  # noqa: E731
+        for _ in range(10):
+            v.step(acts())
+        n = max(1, steps // n_envs)
+        t = time.perf_counter()
+        for _ in range(n):
+            v.step(acts())
+        out["subproc"] = n * n_envs / (time.perf_counter() - t)
+        v.close()
+    substeps = envs[0].n_substeps
+    threads = min(n_envs, os.cpu_count() or 1)
+    chunks = np.array_split(np.arange(n_envs), threads)
+    pool = ThreadPoolExecutor(threads)
+
+    def physics(chunk) -> None:
+        for i in chunk:
+            mujoco.mj_step(envs[i].model, envs[i].data, nstep=substeps)
+
+    n = max(1, steps // n_envs)
+    t = time.perf_counter()
+    for _ in range(n):
+        list(pool.map(physics, chunks))
+    out["physics"] = n * n_envs / (time.perf_counter() - t)
+    pool.shutdown()
+    try:
+        from mujoco import rollout
+
+        models = [e.model for e in envs]
+        datas = [mujoco.MjData(envs[0].model) for _ in range(threads)]
+        spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+        state = np.zeros((n_envs, mujoco.mj_stateSize(envs[0].model, spec)))
+        for i, e in enumerate(envs):
+            mujoco.mj_getState(e.model, e.data, state[i], spec)
+        ctrl = np.repeat(np.stack([e.data.ctrl for e in envs])[:, None], substeps, axis=1)
+        with rollout.Rollout(nthread=threads) as r:
+            r.rollout(models, datas, state, ctrl, nstep=substeps)
+            t = time.perf_counter()
+            for _ in range(n):
+                state_out, _ = r.rollout(models, datas, state, ctrl, nstep=substeps)
+                state = state_out[:, -1]
+            out["rollout"] = n * n_envs / (time.perf_counter() - t)
+    except (ImportError, AttributeError, TypeError) as e:  # mujoco without the rollout module
+        print(f"  mujoco.rollout not timed: {e}")
+    return out
+
+
+def vector_table(mode: str, sizes: list[int], steps: int) -> None:
+    env = gym.make(ENV_ID, control_mode=mode)
+    one, _ = time_env(env, steps)
+    env.close()
+    print(f"{ENV_ID}, {mode}, {os.cpu_count()} cores; env steps/s (one env in one process: {one:.0f})\n")
+    cols = ("batched", "sync", "async", "subproc", "physics", "rollout")
+    header = f"{'N':>3s} " + " ".join(f"{c:>9s}" for c in cols) + f" {'batched/one':>12s} {'physics/batched':>16s}"
+    print(header)
+    print("-" * len(header))
+    for n in sizes:
+        r = time_vector_envs(mode, n, steps)
+        cells = " ".join(f"{r.get(c, float('nan')):9.0f}" for c in cols)
+        print(f"{n:3d} {cells} {r['batched'] / one:11.2f}x {r['physics'] / r['batched']:15.2f}x", flush=True)
+
+
 def time_reference(env_id: str, steps: int, python: str) -> float | None:
     code = REFERENCE_SNIPPET.format(env_id=env_id, steps=steps)
     try:
@@ -99,7 +203,13 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=2000)
     ap.add_argument("--fetch-python", default=sys.executable, help="interpreter with gymnasium-robotics / panda-gym")
     ap.add_argument("--no-vector", action="store_true")
+    ap.add_argument("--vector", action="store_true", help="only the vector env table (see above)")
+    ap.add_argument("--vector-mode", default="joint_pos", choices=["joint_pos", "joint_delta", "ee_delta"])
+    ap.add_argument("--sizes", type=int, nargs="+", default=[1, 2, 4, 8, 16])
     args = ap.parse_args()
+    if args.vector:
+        vector_table(args.vector_mode, args.sizes, args.steps)
+        return
 
     print(f"mujoco {mujoco.__version__}, {args.steps} steps per cell, 25 Hz control, 2 ms physics\n")
     header = f"{'env id':40s} {'mode':12s} {'steps/s':>9s} {'physics/s':>10s} {'step/physics':>13s} {'async x2':>9s}"

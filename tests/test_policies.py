@@ -96,6 +96,25 @@ def test_pose_noise_moves_the_plan_and_is_seeded():
     assert not np.allclose(actions[0], actions[1])
 
 
+def test_pose_bias_offsets_the_perceived_object_and_rejects_bad_values():
+    import dataclasses
+
+    from manip_env import observation as L
+    from manip_env.errors import InvalidOptionError
+
+    env = gym.make("manip_env/PandaPickAndPlace-v0", control_mode="ee_delta", observation="full")
+    obs, _ = env.reset(seed=5)
+    exact = PlannerPolicy(env)
+    biased = PlannerPolicy(env, dataclasses.replace(exact.config, pose_bias=(0.02, -0.01)))
+    o, seen = obs["observation"], biased.sense(obs)["observation"]
+    np.testing.assert_allclose(seen[L.OBJECT_XY] - o[L.OBJECT_XY], [0.02, -0.01])
+    xy = np.arange(len(o))[L.OBJECT_XY]
+    np.testing.assert_allclose(np.delete(seen, xy), np.delete(o, xy))  # the quaternion renormalized at most
+    for bad in ((0.1,), (0.0, float("nan")), "xy"):
+        with pytest.raises(InvalidOptionError, match="pose_bias"):
+            dataclasses.replace(exact.config, pose_bias=bad)
+
+
 def test_slip_while_carrying_triggers_replan():
     env = gym.make("manip_env/PandaPickAndPlace-v0", control_mode="joint_pos", goal_in_air_prob=0.0,
                    max_episode_steps=400)

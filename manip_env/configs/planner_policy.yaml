@@ -18,4 +18,5 @@ push_lateral_tolerance: 0.015  # [m] ee_delta pushes start again behind the obje
 max_wait_steps: 4      # joint_delta mode: steps the plan waits for a lagging arm
 pose_noise_position: 0.0  # [m] std of Gaussian noise on the perceived object pose (0: exact)
 pose_noise_rotation: 0.0  # [rad]
+pose_bias: [0.0, 0.0]   # [m] constant offset of the perceived object (and obstacle) x, y
 tasks: {}             # per-task overrides, e.g. {pick_and_place_obstacle: {speed: 0.6}}

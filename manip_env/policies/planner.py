@@ -27,7 +27,7 @@ import numpy as np
 
 from manip_env import observation as L
 from manip_env import robot
-from manip_env.errors import ManipEnvError, check_choice
+from manip_env.errors import InvalidOptionError, ManipEnvError, check_choice
 from planners import FS, OT, Config, ManipulationModelling
 from planners.errors import InvalidArgumentError, PlanningFailed
 from planners.geom.rotations import quat_to_mat
@@ -67,6 +67,8 @@ class PlannerPolicyConfig:
         pose_noise_position, pose_noise_rotation: standard deviations [m], [rad] of Gaussian noise on
             the perceived object x, y and yaw (and the obstacle's x, y), drawn at every (re)plan
             (ee_delta pushes, which do not plan: at every step).
+        pose_bias: [m] a constant offset of the perceived x, y of the object and the obstacle (a
+            miscalibrated camera), added to any noise.
     """
 
     top_grasps: tuple[str, ...] = ("xz", "yz")
@@ -84,6 +86,7 @@ class PlannerPolicyConfig:
     max_wait_steps: int = 4
     pose_noise_position: float = 0.0
     pose_noise_rotation: float = 0.0
+    pose_bias: tuple[float, float] = (0.0, 0.0)
     slip_distance: float = 0.05
     replan_distance: float = 0.03
     ee_aim_distance: float = 0.02
@@ -109,9 +112,15 @@ class PlannerPolicyConfig:
         valid = {f.name for f in dataclasses.fields(cls)}
         for key in data:
             check_choice(f"PlannerPolicy setting in {path}", key, tuple(sorted(valid)))
-        if "top_grasps" in data:
-            data["top_grasps"] = tuple(data["top_grasps"])
+        for key in ("top_grasps", "pose_bias"):
+            if key in data:
+                data[key] = tuple(data[key])
         return cls(**data)
+
+    def __post_init__(self) -> None:
+        bias = np.asarray(self.pose_bias, dtype=float) if np.ndim(self.pose_bias) == 1 else None
+        if bias is None or bias.shape != (2,) or not np.all(np.isfinite(bias)):
+            raise InvalidOptionError("pose_bias", self.pose_bias, "two finite numbers [m]: the x, y offset")
 
 
 def push_orientation(d: np.ndarray, tilt: float, flip: bool = False) -> np.ndarray:
@@ -196,17 +205,17 @@ class PlannerPolicy:
         (x, y and yaw: objects rest on the table, whose height perception knows) and the obstacle's
         x, y; unchanged without noise."""
         c = self.config
-        if self.reach or (c.pose_noise_position <= 0 and c.pose_noise_rotation <= 0):
+        if self.reach or (c.pose_noise_position <= 0 and c.pose_noise_rotation <= 0 and not any(c.pose_bias)):
             return obs
         from scipy.spatial.transform import Rotation
 
         o = obs["observation"].copy()
-        o[L.OBJECT_XY] += self.rng.normal(0.0, c.pose_noise_position, 2)
+        o[L.OBJECT_XY] += self.rng.normal(0.0, c.pose_noise_position, 2) + c.pose_bias
         R = Rotation.from_rotvec([0.0, 0.0, self.rng.normal(0.0, c.pose_noise_rotation)]) \
             * Rotation.from_quat(o[L.OBJECT_QUAT], scalar_first=True)
         o[L.OBJECT_QUAT] = R.as_quat(scalar_first=True)
         if self.has_obstacle:
-            o[L.OBSTACLE_XY] += self.rng.normal(0.0, c.pose_noise_position, 2)
+            o[L.OBSTACLE_XY] += self.rng.normal(0.0, c.pose_noise_position, 2) + c.pose_bias
         return {**obs, "observation": o}
 
     def perceive(self, obs: dict[str, np.ndarray]) -> Config:
