@@ -20,9 +20,9 @@ from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
-from tqdm import tqdm
 
 import manip_env
+from manip_env.parallel import failed, run_tasks
 from manip_env.policies import PlannerPolicy, ScriptedPickPlace
 from manip_env.policies.planner import DEFAULT_CONFIG, PlannerPolicyConfig
 
@@ -172,6 +172,12 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--pose-bias", type=float, nargs=2, default=(0.0, 0.0), metavar=("X", "Y"),
                     help="planner: constant offset [m] of the perceived object x, y (a miscalibrated camera)")
     ap.add_argument("--workers", type=int, default=1, help="processes running episodes in parallel")
+    ap.add_argument("--backend", default="local", choices=["local", "ray"],
+                    help="where workers run: local processes or a Ray cluster (episode i keeps seed S + i)")
+    ap.add_argument("--address", default=None, help="ray: an existing cluster (default: RAY_ADDRESS, "
+                    "else a local one with --workers CPUs)")
+    ap.add_argument("--journal", type=Path, default=None, help="append each finished episode to this JSONL "
+                    "file; a rerun with it runs only the episodes not finished yet")
     ap.add_argument("--video", type=Path, default=None, help="write an mp4 of the first episodes")
     ap.add_argument("--video-episodes", type=int, default=2)
     ap.add_argument("--summary", type=Path, default=None, help="write the summary as JSON")
@@ -185,25 +191,17 @@ def main(argv: list[str] | None = None) -> None:
     frames: list[np.ndarray] = []
     results = []
     t0 = time.perf_counter()
-    bar = tqdm(total=len(seeds), desc=f"{args.policy} on {args.env}", unit="ep")
-    _setup(args, "rgb_array" if n_video else None)
-    env = _WORKER["env"]
+    in_process = args.backend == "local" and args.workers == 1
+    if n_video or in_process:
+        _setup(args, "rgb_array" if n_video else None)
     for seed in seeds[:n_video]:  # recorded episodes run here
         results.append(run_episode(seed, frames))
-        bar.update()
-    rest = seeds[n_video:]
-    if args.workers > 1 and rest:
-        import multiprocessing as mp
-
-        with mp.get_context("spawn").Pool(args.workers, initializer=_setup, initargs=(args,)) as pool:
-            for r in pool.imap(run_episode, rest):
-                results.append(r)
-                bar.update()
-    else:
-        for seed in rest:
-            results.append(run_episode(seed))
-            bar.update()
-    bar.close()
+    timings: dict = {}
+    outcomes = run_tasks(run_episode, seeds[n_video:], setup=None if in_process else _setup, setup_args=(args,),
+                         backend=args.backend, workers=args.workers, address=args.address, journal=args.journal,
+                         desc=f"{args.policy} on {args.env}", timings=timings)
+    lost = [r for r in outcomes if failed(r)]
+    results += [r for r in outcomes if not failed(r)]
     wall = time.perf_counter() - t0
     n_ok = sum(r["success"] for r in results)
     lo, hi = wilson_interval(n_ok, len(results))
@@ -212,7 +210,9 @@ def main(argv: list[str] | None = None) -> None:
                "episodes": len(results), "success_rate": n_ok / max(1, len(results)), "success_ci95": [lo, hi],
                "within_2cm": float(np.mean(dist < 0.02)) if len(dist) else 0.0,
                "median_final_distance_m": float(np.median(dist)) if len(dist) else None,
-               "wall_time_s": wall, "warmup_s": _WORKER["warmup_s"], "episodes_detail": results}
+               "wall_time_s": wall, "startup_s": timings.get("startup_s", 0.0),
+               "warmup_s": _WORKER.get("warmup_s", 0.0), "backend": args.backend, "workers": args.workers,
+               "failed_seeds": [{"seed": r["item"], "error": r["error"]} for r in lost], "episodes_detail": results}
     plan_times = [sum(r["planning_time_s"].values()) for r in results if r["planning_time_s"]]
     if plan_times:
         stages = sorted({k for r in results for k in r["planning_time_s"]})
@@ -235,20 +235,28 @@ def main(argv: list[str] | None = None) -> None:
                                                                   summary["planning_time_median_s"].items()))
     for reason, count in summary["failure_reasons"].items():
         print(f"  {count:3d} x {reason}")
+    if summary["startup_s"] > 0:
+        print(f"workers started in {summary['startup_s']:.1f} s ({args.backend}), not in the episodes' time")
+    if lost:
+        print(f"{len(lost)} episodes did not run to the end (not counted above); rerun with the same --journal "
+              f"to run only those:")
+        for r in lost:
+            print(f"  seed {r['item']}: {r['error']}")
     if args.summary:
         args.summary.parent.mkdir(parents=True, exist_ok=True)
         args.summary.write_text(json.dumps(summary, indent=2))
         print(f"summary: {args.summary}")
     if args.plot:
-        plot_summary(summary, args.plot, env.unwrapped.task.config.success_threshold)
+        plot_summary(summary, args.plot, gym.make(args.env).unwrapped.task.config.success_threshold)
         print(f"plot: {args.plot}")
     if args.video and frames:
         import imageio.v2 as imageio
 
         args.video.parent.mkdir(parents=True, exist_ok=True)
-        imageio.mimsave(args.video, frames, fps=env.metadata["render_fps"], macro_block_size=8)
+        imageio.mimsave(args.video, frames, fps=_WORKER["env"].metadata["render_fps"], macro_block_size=8)
         print(f"video: {args.video} ({len(frames)} frames)")
-    env.close()
+    if "env" in _WORKER:
+        _WORKER["env"].close()
 
 
 if __name__ == "__main__":

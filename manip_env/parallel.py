@@ -1,0 +1,204 @@
+"""Run independent tasks (episodes, dataset episodes, benchmark rows) on local processes or a Ray cluster.
+
+``run_tasks(task, items, setup=..., backend="local" | "ray")`` calls ``setup(*setup_args)`` once
+in each worker process, then ``task(item)`` for every item, and returns the results in the order
+of ``items`` whichever worker finished first, so a summary built from them is the same for every
+backend and worker count. A task that raises, or a worker that dies under it, does not stop the
+others: its result is ``{"item": item, "error": "why"}``. With ``journal`` (a JSONL file) each
+result is appended as it arrives, and a rerun with the same journal loads the items finished
+without error instead of running them again.
+
+On Ray, each worker is an actor holding its env and policy; what travels to it is the setup
+arguments once and one item (an int seed) per task; what comes back is the task's result (a
+small dict for an episode; the episode's arrays for demonstrations). ``address`` (or
+``RAY_ADDRESS``) joins an existing cluster; without it a local one with ``workers`` CPUs starts.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from pathlib import Path
+from typing import Any, Callable, Iterable
+
+from manip_env.errors import InvalidOptionError, check_choice
+
+BACKENDS = ("local", "ray")
+_STATE: dict[str, Any] = {}  # this worker process's task and setup
+
+
+def _init_worker(setup: Callable | None, setup_args: tuple) -> None:
+    if setup is not None:
+        setup(*setup_args)
+
+
+def _run(task: Callable, item: Any) -> Any:
+    return task(item)
+
+
+def _error(item: Any, why: str) -> dict:
+    return {"item": item, "error": why}
+
+
+def failed(result: Any) -> bool:
+    """Whether a result of ``run_tasks`` is a failure record."""
+    return isinstance(result, dict) and "error" in result and set(result) == {"item", "error"}
+
+
+def run_tasks(task: Callable[[Any], Any], items: Iterable, *, setup: Callable | None = None, setup_args: tuple = (),
+              backend: str = "local", workers: int = 1, address: str | None = None, journal: Path | None = None,
+              progress: bool = True, desc: str = "tasks", timings: dict | None = None) -> list[Any]:
+    """``task(item)`` for every item (see the module doc); ``task`` and ``setup`` must be module-level
+    functions (they are pickled by name). ``timings`` (a dict) receives ``startup_s`` (starting the
+    workers: processes, a Ray cluster, their setup) and ``run_s``."""
+    from tqdm import tqdm
+
+    check_choice("backend", backend, BACKENDS)
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise InvalidOptionError("workers", workers, "a positive integer")
+    items = list(items)
+    done: dict[int, Any] = {}
+    keys = [json.dumps(item, sort_keys=True, default=str) for item in items]
+    if journal is not None and Path(journal).exists():
+        logged = {}
+        for line in Path(journal).read_text().splitlines():
+            if line.strip():
+                rec = json.loads(line)
+                logged[rec["key"]] = rec["result"]
+        done = {i: logged[k] for i, k in enumerate(keys) if k in logged and not failed(logged[k])}
+    todo = [i for i in range(len(items)) if i not in done]
+    bar = tqdm(total=len(items), initial=len(done), desc=desc, unit="task", disable=not progress)
+
+    def record(i: int, result: Any) -> None:
+        done[i] = result
+        bar.update()
+        if journal is not None:
+            Path(journal).parent.mkdir(parents=True, exist_ok=True)
+            with Path(journal).open("a") as fh:
+                fh.write(json.dumps({"key": keys[i], "result": result}, default=str) + "\n")
+
+    t0 = time.perf_counter()
+    if todo:
+        runner = {"local": _run_local, "ray": _run_ray}[backend]
+        stamps = runner(task, [(i, items[i]) for i in todo], setup, setup_args, workers, address, record)
+    else:
+        stamps = {"startup_s": 0.0}
+    bar.close()
+    if timings is not None:
+        timings.update(startup_s=stamps["startup_s"], run_s=time.perf_counter() - t0 - stamps["startup_s"])
+    return [done[i] for i in range(len(items))]
+
+
+def _run_local(task, jobs, setup, setup_args, workers, address, record) -> dict:
+    t0 = time.perf_counter()
+    if workers == 1:
+        _init_worker(setup, setup_args)
+        startup = time.perf_counter() - t0
+        for i, item in jobs:
+            try:
+                record(i, task(item))
+            except Exception as e:  # noqa: BLE001  (reported per item, the others go on)
+                record(i, _error(item, f"{type(e).__name__}: {e}"))
+        return {"startup_s": startup}
+    import multiprocessing as mp
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+    from concurrent.futures.process import BrokenProcessPool
+
+    queue = list(jobs)
+    startup = None
+
+    def pool_of(n: int) -> ProcessPoolExecutor:
+        return ProcessPoolExecutor(n, mp_context=mp.get_context("spawn"), initializer=_init_worker,
+                                   initargs=(setup, setup_args))
+
+    def collect(f, i, item) -> bool:
+        """Record a finished future's result; False when its pool broke under it."""
+        try:
+            record(i, f.result())
+        except BrokenProcessPool:
+            return False
+        except Exception as e:  # noqa: BLE001
+            record(i, _error(item, f"{type(e).__name__}: {e}"))
+        return True
+
+    while queue:
+        suspects = []  # running when a worker died: each runs again alone, so the one that kills its worker is known
+        pool = pool_of(workers)
+        running: dict = {}
+        try:
+            while (queue or running) and not (suspects and not running):
+                while queue and len(running) < workers and not suspects:
+                    i, item = queue.pop(0)
+                    running[pool.submit(_run, task, item)] = (i, item)
+                finished, _ = wait(running, return_when=FIRST_COMPLETED)
+                startup = 0.0  # process start-up overlaps the first tasks here
+                for f in finished:
+                    i, item = running.pop(f)
+                    if not collect(f, i, item):
+                        suspects.append((i, item))
+        finally:
+            pool.shutdown(wait=not suspects, cancel_futures=True)
+        for i, item in suspects:
+            alone = pool_of(1)
+            try:
+                if not collect(alone.submit(_run, task, item), i, item):
+                    record(i, _error(item, "its worker process died while running it"))
+            finally:
+                alone.shutdown(wait=False, cancel_futures=True)
+    return {"startup_s": startup or 0.0}
+
+
+def _run_ray(task, jobs, setup, setup_args, workers, address, record) -> dict:
+    try:
+        import ray
+    except ImportError as e:
+        raise InvalidOptionError("backend", "ray", "'local' (Ray is not installed: pip install 'panda-manip[dist]')") \
+            from e
+    t0 = time.perf_counter()
+    address = address or os.environ.get("RAY_ADDRESS")
+    started_here = not ray.is_initialized()
+    if started_here:
+        kwargs: dict[str, Any] = {"address": address} if address else {"num_cpus": workers}
+        ray.init(**kwargs, include_dashboard=False, log_to_driver=False, ignore_reinit_error=True)
+
+    @ray.remote(num_cpus=1, max_restarts=-1)
+    class Worker:
+        def __init__(self) -> None:
+            _init_worker(setup, setup_args)
+
+        def ready(self) -> bool:
+            return True
+
+        def run(self, item):
+            return _run(task, item)
+
+    actors = [Worker.remote() for _ in range(min(workers, len(jobs)))]
+    ray.get([a.ready.remote() for a in actors])
+    startup = time.perf_counter() - t0
+    queue = list(jobs)
+    running: dict = {}
+    idle = list(actors)
+    try:
+        while queue or running:
+            while queue and idle:
+                actor = idle.pop()
+                i, item = queue.pop(0)
+                running[actor.run.remote(item)] = (i, item, actor)
+            ready, _ = ray.wait(list(running), num_returns=1)
+            for ref in ready:
+                i, item, actor = running.pop(ref)
+                idle.append(actor)  # a dead actor restarts (max_restarts) and takes the next item
+                try:
+                    record(i, ray.get(ref))
+                except ray.exceptions.RayActorError as e:
+                    record(i, _error(item, f"its Ray worker died: {str(e).splitlines()[0]}"))
+                except ray.exceptions.RayTaskError as e:
+                    cause = e.cause if getattr(e, "cause", None) is not None else e
+                    record(i, _error(item, f"{type(cause).__name__}: {cause}"))
+    finally:
+        for a in actors:
+            ray.kill(a)
+        if started_here:
+            ray.shutdown()
+    return {"startup_s": startup}
