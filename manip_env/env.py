@@ -24,6 +24,7 @@ RENDER_MODES = ("human", "rgb_array", "depth_array")
 CAMERAS = ("front", "side", "top", "wrist")
 _PHYSICS_WARNINGS = (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL,
                      mujoco.mjtWarning.mjWARN_BADQACC)
+_WARNING_IDS = np.array([int(w) for w in _PHYSICS_WARNINGS])
 SHAPE_IDS = {"box": 0, "cylinder": 1, "capsule": 2}
 OBS_POS_BOUND = 10.0  # [m]: observations are clipped into the observation space's bounds
 OBS_VEL_BOUND = 100.0  # [m/s], [rad/s]
@@ -133,6 +134,9 @@ class PandaEnv(gym.Env):
         self.scene_xml = build_scene(self.scene_spec).to_xml_string(precision=8)
         self.model = mujoco.MjModel.from_xml_string(self.scene_xml)
         self.data = mujoco.MjData(self.model)
+        self._warning_counts = self.data.warning.number  # views of MjData's arrays, read every step
+        self._qpos, self._qvel = self.data.qpos, self.data.qvel
+        self._site_xpos, self._site_xmat = self.data.site_xpos, self.data.site_xmat
         self.n_substeps = max(1, int(round(1.0 / (control_freq * physics_dt))))
         self.dt = self.n_substeps * physics_dt  # control period [s], as MujocoEnv.dt
         self.metadata = {**self.metadata, "render_fps": int(round(1.0 / self.dt))}
@@ -169,6 +173,7 @@ class PandaEnv(gym.Env):
         self._obs = np.zeros(n_obs)
         self._tcp_quat = np.zeros(4)
         self._obs_high = self._observation_bounds(n_obs)
+        self._obs_low = -self._obs_high
         box = spaces.Box(-OBS_POS_BOUND, OBS_POS_BOUND, shape=(3,), dtype=np.float64)
         self.observation_space = spaces.Dict({
             "observation": spaces.Box(-self._obs_high, self._obs_high, dtype=np.float64),
@@ -206,34 +211,36 @@ class PandaEnv(gym.Env):
         return np.concatenate(parts) if parts else np.zeros(0)
 
     def _object_pos(self) -> np.ndarray | None:
-        return self.data.qpos[self._obj_qadr:self._obj_qadr + 3] if self._has_object else None
+        return self._qpos[self._obj_qadr:self._obj_qadr + 3] if self._has_object else None
 
     def _get_obs(self) -> dict[str, np.ndarray]:
-        d, o = self.data, self._obs
-        tcp_pos = d.site_xpos[self._tcp]
+        d, o, high, low = self.data, self._obs, self._obs_high, self._obs_low
+        qpos, qvel = self._qpos, self._qvel  # views: MjData's attributes build a new array per access
+        tcp_pos = self._site_xpos[self._tcp]
         if self.observation_mode == "tcp":
             mujoco.mj_objectVelocity(self.model, d, mujoco.mjtObj.mjOBJ_SITE, self._tcp, self._tcp_vel, 0)
             o[L.TCP_ONLY] = tcp_pos
             o[L.TCP_ONLY_VELOCITY] = self._tcp_vel[3:6]
-            np.clip(o, -self._obs_high, self._obs_high, out=o)
-            achieved = np.clip(tcp_pos, -OBS_POS_BOUND, OBS_POS_BOUND)
+            np.minimum(np.maximum(o, low, out=o), high, out=o)  # np.clip, without its Python overhead
+            achieved = np.minimum(np.maximum(tcp_pos, -OBS_POS_BOUND), OBS_POS_BOUND)
             return {"observation": o.copy(), "achieved_goal": achieved, "desired_goal": self.goal.copy()}
-        o[L.JOINTS] = d.qpos[0:7]
-        o[L.JOINT_VELOCITIES] = d.qvel[0:7]
-        o[L.FINGER_WIDTH] = d.qpos[7] + d.qpos[8]
+        o[L.JOINTS] = qpos[0:7]
+        o[L.JOINT_VELOCITIES] = qvel[0:7]
+        o[L.FINGER_WIDTH] = qpos[7] + qpos[8]
         o[L.TCP] = tcp_pos
-        mujoco.mju_mat2Quat(self._tcp_quat, d.site_xmat[self._tcp])
+        mujoco.mju_mat2Quat(self._tcp_quat, self._site_xmat[self._tcp])
         o[L.TCP_QUAT] = self._tcp_quat
         if self._has_object:
             a, v = self._obj_qadr, self._obj_vadr
-            o[L.OBJECT_POSE] = d.qpos[a:a + 7]
-            o[L.OBJECT_VELOCITIES] = d.qvel[v:v + 6]
+            o[L.OBJECT_POSE] = qpos[a:a + 7]
+            o[L.OBJECT_VELOCITIES] = qvel[v:v + 6]
             o[L.OBJECT_STATIC] = self._static_obs
         if self._has_obstacle:
             o[L.OBSTACLE] = self.model.body_pos[self._obstacle_body]
             o[L.OBSTACLE_EXTENTS] = self.scene_spec.obstacles[0].size
-        np.clip(o, -self._obs_high, self._obs_high, out=o)
-        achieved = np.clip(self.task.achieved_goal(tcp_pos, self._object_pos()), -OBS_POS_BOUND, OBS_POS_BOUND)
+        np.minimum(np.maximum(o, low, out=o), high, out=o)
+        achieved = self.task.achieved_goal(tcp_pos, self._object_pos())
+        achieved = np.minimum(np.maximum(achieved, -OBS_POS_BOUND), OBS_POS_BOUND)
         return {"observation": o.copy(), "achieved_goal": achieved, "desired_goal": self.goal.copy()}
 
     # --- Gymnasium API -----------------------------------------------------------------
@@ -275,8 +282,7 @@ class PandaEnv(gym.Env):
 
     def _physics_error(self) -> str | None:
         d = self.data
-        warned = any(d.warning[w].number for w in _PHYSICS_WARNINGS)
-        if not warned and math.isfinite(d.qvel.sum() + d.qpos.sum()):
+        if not self._warning_counts[_WARNING_IDS].any() and math.isfinite(self._qvel.sum() + self._qpos.sum()):
             return None  # the common case, checked cheaply
         for w in _PHYSICS_WARNINGS:
             if d.warning[w].number > 0:
@@ -284,10 +290,18 @@ class PandaEnv(gym.Env):
         return "non-finite physics state"
 
     def step(self, action: Any):
-        a = self._check_action(action)
+        self._apply_action(action)
+        mujoco.mj_step(self.model, self.data, nstep=self.n_substeps)
+        return self._finish_step()
+
+    def _apply_action(self, action: Any) -> None:
+        """The first part of a step: the action's actuator targets (``PandaVectorEnv`` runs the
+        physics of many envs between this and ``_finish_step``)."""
+        self.data.ctrl[:] = self.controller.ctrl(self._check_action(action), self.data.qpos[0:7])
+
+    def _finish_step(self):
+        """The rest of a step after the physics: a blow-up check, the observation, reward and info."""
         m, d = self.model, self.data
-        d.ctrl[:] = self.controller.ctrl(a, d.qpos[0:7])
-        mujoco.mj_step(m, d, nstep=self.n_substeps)
         error = self._physics_error()
         if error is not None:  # restore the last sane state and end the episode
             for w in _PHYSICS_WARNINGS:

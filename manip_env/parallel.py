@@ -48,10 +48,12 @@ def failed(result: Any) -> bool:
 
 def run_tasks(task: Callable[[Any], Any], items: Iterable, *, setup: Callable | None = None, setup_args: tuple = (),
               backend: str = "local", workers: int = 1, address: str | None = None, journal: Path | None = None,
-              progress: bool = True, desc: str = "tasks", timings: dict | None = None) -> list[Any]:
+              progress: bool = True, desc: str = "tasks", timings: dict | None = None,
+              on_result: Callable[[int, Any], None] | None = None) -> list[Any]:
     """``task(item)`` for every item (see the module doc); ``task`` and ``setup`` must be module-level
     functions (they are pickled by name). ``timings`` (a dict) receives ``startup_s`` (starting the
-    workers: processes, a Ray cluster, their setup) and ``run_s``."""
+    workers: processes, a Ray cluster, their setup) and ``run_s``; ``on_result(index, result)`` is
+    called as each result arrives."""
     from tqdm import tqdm
 
     check_choice("backend", backend, BACKENDS)
@@ -73,6 +75,8 @@ def run_tasks(task: Callable[[Any], Any], items: Iterable, *, setup: Callable | 
     def record(i: int, result: Any) -> None:
         done[i] = result
         bar.update()
+        if on_result is not None:
+            on_result(i, result)
         if journal is not None:
             Path(journal).parent.mkdir(parents=True, exist_ok=True)
             with Path(journal).open("a") as fh:

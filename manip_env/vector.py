@@ -1,20 +1,22 @@
 """Batched vector envs: N PandaEnvs stepped in one process by a pool of threads.
 
 ``gym.make_vec(id, num_envs=N, vectorization_mode="vector_entry_point")`` returns a
-``PandaVectorEnv``. Each thread steps its share of the envs; MuJoCo releases the GIL inside
-``mj_step``, so one env's physics runs while another thread computes its controls and
-observations. Every sub-env is an ordinary ``PandaEnv``: with the same seeds the observations are
+``PandaVectorEnv``. A step computes every env's controls in the calling thread, runs their
+physics (``mj_step`` x substeps, which releases the GIL) in a pool of threads, then builds the
+observations in the calling thread again: Python's parts never contend for the GIL. Every sub-env is an ordinary ``PandaEnv``: with the same seeds the observations are
 bit for bit those of N separate envs. ``manip_env.learning.sb3_vec`` adapts it to stable-baselines3
 (HER included).
 """
 
 from __future__ import annotations
 
+import itertools
 import os
 from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 import gymnasium as gym
+import mujoco
 import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space, concatenate, create_empty_array
@@ -68,8 +70,7 @@ class PandaVectorEnv(VectorEnv):
         self.metadata = {**first.metadata, "autoreset_mode": self.autoreset_mode}
         self.render_mode = first.render_mode
         self.num_threads = min(int(num_threads), self.num_envs)
-        self._chunks = [c for c in np.array_split(np.arange(self.num_envs), self.num_threads) if len(c)]
-        self._pool = ThreadPoolExecutor(self.num_threads, "panda-vec") if self.num_threads > 1 else None
+        self._pool = ThreadPoolExecutor(self.num_threads - 1, "panda-vec") if self.num_threads > 1 else None
         n = self.num_envs
         self._elapsed = np.zeros(n, dtype=np.int64)
         self._needs_reset = np.zeros(n, dtype=bool)
@@ -82,31 +83,32 @@ class PandaVectorEnv(VectorEnv):
         self._batch = create_empty_array(self.single_observation_space, n)
 
     # --- stepping ------------------------------------------------------------------------
-    def _map(self, fn) -> None:
-        """fn(i) for every env, each thread taking its chunk; exceptions propagate."""
-        if self._pool is None:
-            for i in range(self.num_envs):
-                fn(i)
-            return
+    def _physics(self, live: list[int]) -> None:
+        """mj_step of the envs in ``live`` on the calling thread and the pool's: each takes the next
+        env not yet taken (balancing envs in contact, which step slower); the GIL is released inside."""
+        envs = [self.envs[i] for i in live]
+        taken = itertools.count()  # next() on it is atomic under the GIL
 
-        def run(chunk) -> None:
-            for i in chunk:
-                fn(i)
+        def run() -> None:
+            for k in iter(taken.__next__, None):
+                if k >= len(envs):
+                    return
+                e = envs[k]
+                mujoco.mj_step(e.model, e.data, nstep=e.n_substeps)
 
-        for f in [self._pool.submit(run, c) for c in self._chunks]:
+        helpers = [self._pool.submit(run) for _ in range(self.num_threads - 1)] \
+            if self._pool is not None and len(envs) > 1 else []
+        run()
+        for f in helpers:
             f.result()
 
     def _reset_one(self, i: int, seed: int | None = None, options: dict | None = None) -> None:
         self._obs[i], self.env_infos[i] = self.envs[i].reset(seed=seed, options=options)
         self._elapsed[i] = 0
 
-    def _step_one(self, i: int, action: np.ndarray) -> None:
-        self.final[i] = None
-        if self._needs_reset[i]:  # NextStep autoreset: this step only resets
-            self._reset_one(i)
-            self._rewards[i], self._terminated[i], self._truncated[i] = 0.0, False, False
-            return
-        obs, reward, terminated, truncated, info = self.envs[i].step(action)
+    def _finish_one(self, i: int) -> None:
+        """Env i after its physics (as PandaEnv.step's end), with the time limit and SameStep autoreset."""
+        obs, reward, terminated, truncated, info = self.envs[i]._finish_step()
         self._elapsed[i] += 1
         if self.max_episode_steps is not None and self._elapsed[i] >= self.max_episode_steps:
             truncated = True
@@ -124,16 +126,40 @@ class PandaVectorEnv(VectorEnv):
         if self.autoreset_mode == AutoresetMode.DISABLED and self._needs_reset.any():
             raise gym.error.ResetNeeded(f"envs {np.flatnonzero(self._needs_reset).tolist()} ended: reset them with "
                                         "reset(options={'reset_mask': mask}) (autoreset_mode 'Disabled')")
-        self._map(lambda i: self._step_one(i, actions[i]))
+        live = [i for i in range(self.num_envs) if not self._needs_reset[i]]
+        for i in live:  # controls in this thread (ee_delta's IK is Python), physics in the pool, then the rest
+            self.envs[i]._apply_action(actions[i])
+        self._physics(live)
+        self.final = [None] * self.num_envs
+        for i in range(self.num_envs):
+            if self._needs_reset[i]:  # NextStep autoreset: this step only resets
+                self._reset_one(i)
+                self._rewards[i], self._terminated[i], self._truncated[i] = 0.0, False, False
+            else:
+                self._finish_one(i)
         self._needs_reset = self._terminated | self._truncated
         if self.autoreset_mode == AutoresetMode.SAME_STEP:
             self._needs_reset[:] = False
+        return (self._observations(), self._rewards.copy(), self._terminated.copy(), self._truncated.copy(),
+                self._infos())
+
+    def _infos(self) -> dict[str, Any]:
+        """Gymnasium's batched infos (``info[key]`` an array over envs, ``info["_key"]`` where set);
+        keys every env has with a number are stacked at once, the rest go through ``_add_info``."""
         infos: dict[str, Any] = {}
+        common = [k for k, v in self.env_infos[0].items() if isinstance(v, (bool, int, float, np.bool_, np.number))
+                  and all(k in info for info in self.env_infos[1:])]
+        mask = np.ones(self.num_envs, dtype=bool)
+        for k in common:
+            infos[k] = np.array([info[k] for info in self.env_infos])
+            infos[f"_{k}"] = mask.copy()
         for i in range(self.num_envs):
+            extra = {k: v for k, v in self.env_infos[i].items() if k not in infos}
             if self.final[i] is not None:
-                infos = self._add_info(infos, {"final_obs": self.final[i][0], "final_info": self.final[i][1]}, i)
-            infos = self._add_info(infos, self.env_infos[i], i)
-        return (self._observations(), self._rewards.copy(), self._terminated.copy(), self._truncated.copy(), infos)
+                extra = {"final_obs": self.final[i][0], "final_info": self.final[i][1], **extra}
+            if extra:
+                infos = self._add_info(infos, extra, i)
+        return infos
 
     def reset(self, *, seed: int | list[int | None] | None = None, options: dict | None = None):
         """Reset every env (or those in ``options["reset_mask"]``); an int seed S seeds env i with S + i."""

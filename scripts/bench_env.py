@@ -13,7 +13,8 @@ same run when importable here, or via ``--fetch-python`` (Fetch needs mujoco < 3
 (``gym.make_vec(..., vectorization_mode="vector_entry_point")``, threads), Gymnasium's
 ``SyncVectorEnv`` and ``AsyncVectorEnv`` (N processes), SB3's ``SubprocVecEnv`` (N processes), one
 env in one process, and two physics limits of N x substeps x ``mj_step`` on all cores: Python
-threads each stepping their share of the MjData, and ``mujoco.rollout`` (its C++ thread pool).
+threads each stepping their share of the MjData, and ``mujoco.rollout`` (its C++ thread pool),
+replaying the batched env's own controls from its start states.
 """
 
 from __future__ import annotations
@@ -108,85 +109,107 @@ def _rate(venv, n_envs: int, steps: int, sample) -> float:
     return n * n_envs / (time.perf_counter() - t)
 
 
-def time_vector_envs(mode: str, n_envs: int, steps: int, subproc: bool = True) -> dict[str, float]:
-    from concurrent.futures import ThreadPoolExecutor
+def time_batched(mode: str, n_envs: int, steps: int) -> dict[str, float]:
+    """The batched env, then its physics replayed from the same start states with the controls it
+    sent: on all cores by the env's own thread pool (``_physics``: no Python between the steps),
+    and by ``mujoco.rollout``'s C++ threads."""
+    venv = gym.make_vec(ENV_ID, num_envs=n_envs, vectorization_mode="vector_entry_point", control_mode=mode)
+    u = venv.unwrapped
+    rng = np.random.default_rng(0)
+    space = venv.action_space
+    actions = [rng.uniform(space.low, space.high).astype(space.dtype) for _ in range(max(1, steps // n_envs))]
+    venv.reset(seed=0)
+    spec = mujoco.mjtState.mjSTATE_INTEGRATION
+    size = mujoco.mj_stateSize(u.envs[0].model, spec)
+    start = np.zeros((n_envs, size))
+    for i, e in enumerate(u.envs):
+        mujoco.mj_getState(e.model, e.data, start[i], spec)
+    ctrls = np.zeros((len(actions), n_envs, u.envs[0].model.nu))
+    t = time.perf_counter()
+    for k, a in enumerate(actions):
+        venv.step(a)
+        ctrls[k] = [e.data.ctrl for e in u.envs]  # (NextStep resets leave the last controls: same cost)
+    out = {"batched": len(actions) * n_envs / (time.perf_counter() - t)}
+
+    def restore() -> None:
+        for i, e in enumerate(u.envs):
+            mujoco.mj_setState(e.model, e.data, start[i], spec)
+            mujoco.mj_forward(e.model, e.data)
+
+    restore()
+    live = list(range(n_envs))
+    t = time.perf_counter()
+    for c in ctrls:
+        for e, ci in zip(u.envs, c):
+            e.data.ctrl[:] = ci
+        u._physics(live)
+    out["physics"] = len(actions) * n_envs / (time.perf_counter() - t)
+    try:
+        from mujoco import rollout
+
+        restore()
+        full = mujoco.mjtState.mjSTATE_FULLPHYSICS
+        state = np.stack([np.zeros(mujoco.mj_stateSize(e.model, full)) for e in u.envs])
+        for i, e in enumerate(u.envs):
+            mujoco.mj_getState(e.model, e.data, state[i], full)
+        substeps = u.envs[0].n_substeps
+        models = [e.model for e in u.envs]
+        datas = [mujoco.MjData(models[0]) for _ in range(u.num_threads)]
+        with rollout.Rollout(nthread=u.num_threads) as r:
+            t = time.perf_counter()
+            for c in ctrls:
+                states, _ = r.rollout(models, datas, state, np.repeat(c[:, None], substeps, axis=1), nstep=substeps)
+                state = states[:, -1]
+            out["rollout"] = len(actions) * n_envs / (time.perf_counter() - t)
+    except (ImportError, AttributeError, TypeError) as e:  # a mujoco without the rollout module
+        print(f"  mujoco.rollout not timed: {e}")
+    venv.close()
+    return out
+
+
+def time_peers(mode: str, n_envs: int, steps: int) -> dict[str, float]:
+    """Gymnasium's SyncVectorEnv and AsyncVectorEnv, SB3's SubprocVecEnv (N processes each)."""
+    from stable_baselines3.common.vec_env import SubprocVecEnv
 
     out: dict[str, float] = {}
-    rng = np.random.default_rng(0)
-    venv = gym.make_vec(ENV_ID, num_envs=n_envs, vectorization_mode="vector_entry_point", control_mode=mode)
-    space = venv.action_space
-    out["batched"] = _rate(venv, n_envs, steps, lambda: rng.uniform(space.low, space.high).astype(space.dtype))
-    envs = venv.unwrapped.envs  # the physics limits: the same models, raw mj_step, the last controls
-    venv.close()
     for name, cls in (("sync", gym.vector.SyncVectorEnv), ("async", gym.vector.AsyncVectorEnv)):
         v = cls([lambda: gym.make(ENV_ID, control_mode=mode) for _ in range(n_envs)])
         out[name] = _rate(v, n_envs, steps, v.action_space.sample)
         v.close()
-    if subproc:
-        from stable_baselines3.common.vec_env import SubprocVecEnv
-
-        v = SubprocVecEnv([lambda: gym.make(ENV_ID, control_mode=mode) for _ in range(n_envs)])
-        v.seed(0)
-        v.reset()
-        acts = lambda: np.stack([v.action_space.sample() for _ in range(n_envs)])  # noqa: E731
-        for _ in range(10):
-            v.step(acts())
-        n = max(1, steps // n_envs)
-        t = time.perf_counter()
-        for _ in range(n):
-            v.step(acts())
-        out["subproc"] = n * n_envs / (time.perf_counter() - t)
-        v.close()
-    substeps = envs[0].n_substeps
-    threads = min(n_envs, os.cpu_count() or 1)
-    chunks = np.array_split(np.arange(n_envs), threads)
-    pool = ThreadPoolExecutor(threads)
-
-    def physics(chunk) -> None:
-        for i in chunk:
-            mujoco.mj_step(envs[i].model, envs[i].data, nstep=substeps)
-
+    v = SubprocVecEnv([lambda: gym.make(ENV_ID, control_mode=mode) for _ in range(n_envs)])
+    v.seed(0)
+    v.reset()
+    space = v.action_space
+    acts = lambda: np.stack([space.sample() for _ in range(n_envs)])  # noqa: E731
+    for _ in range(10):
+        v.step(acts())
     n = max(1, steps // n_envs)
     t = time.perf_counter()
     for _ in range(n):
-        list(pool.map(physics, chunks))
-    out["physics"] = n * n_envs / (time.perf_counter() - t)
-    pool.shutdown()
-    try:
-        from mujoco import rollout
-
-        models = [e.model for e in envs]
-        datas = [mujoco.MjData(envs[0].model) for _ in range(threads)]
-        spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
-        state = np.zeros((n_envs, mujoco.mj_stateSize(envs[0].model, spec)))
-        for i, e in enumerate(envs):
-            mujoco.mj_getState(e.model, e.data, state[i], spec)
-        ctrl = np.repeat(np.stack([e.data.ctrl for e in envs])[:, None], substeps, axis=1)
-        with rollout.Rollout(nthread=threads) as r:
-            r.rollout(models, datas, state, ctrl, nstep=substeps)
-            t = time.perf_counter()
-            for _ in range(n):
-                state_out, _ = r.rollout(models, datas, state, ctrl, nstep=substeps)
-                state = state_out[:, -1]
-            out["rollout"] = n * n_envs / (time.perf_counter() - t)
-    except (ImportError, AttributeError, TypeError) as e:  # mujoco without the rollout module
-        print(f"  mujoco.rollout not timed: {e}")
+        v.step(acts())
+    out["subproc"] = n * n_envs / (time.perf_counter() - t)
+    v.close()
     return out
 
 
-def vector_table(mode: str, sizes: list[int], steps: int) -> None:
-    env = gym.make(ENV_ID, control_mode=mode)
-    one, _ = time_env(env, steps)
-    env.close()
-    print(f"{ENV_ID}, {mode}, {os.cpu_count()} cores; env steps/s (one env in one process: {one:.0f})\n")
-    cols = ("batched", "sync", "async", "subproc", "physics", "rollout")
-    header = f"{'N':>3s} " + " ".join(f"{c:>9s}" for c in cols) + f" {'batched/one':>12s} {'physics/batched':>16s}"
+def vector_table(mode: str, sizes: list[int], steps: int, repeats: int) -> None:
+    """Best of ``repeats`` runs per cell, interleaved (this machine's speed drifts by tens of %)."""
+    print(f"{ENV_ID}, {mode}, {os.cpu_count()} cores, {steps} env steps per cell, best of {repeats}; env steps/s\n")
+    cols = ("one", "batched", "sync", "async", "subproc", "physics", "rollout")
+    header = f"{'N':>3s} " + " ".join(f"{c:>8s}" for c in cols) + \
+        f" {'batched/one':>12s} {'batched/async':>14s} {'physics/batched':>16s}"
     print(header)
     print("-" * len(header))
     for n in sizes:
-        r = time_vector_envs(mode, n, steps)
-        cells = " ".join(f"{r.get(c, float('nan')):9.0f}" for c in cols)
-        print(f"{n:3d} {cells} {r['batched'] / one:11.2f}x {r['physics'] / r['batched']:15.2f}x", flush=True)
+        best: dict[str, float] = {}
+        for _ in range(repeats):
+            env = gym.make(ENV_ID, control_mode=mode)
+            r = {"one": time_env(env, steps)[0], **time_batched(mode, n, steps), **time_peers(mode, n, steps)}
+            env.close()
+            best = {k: max(v, best.get(k, 0.0)) for k, v in r.items()}
+        cells = " ".join(f"{best.get(c, float('nan')):8.0f}" for c in cols)
+        print(f"{n:3d} {cells} {best['batched'] / best['one']:11.2f}x {best['batched'] / best['async']:13.2f}x "
+              f"{best['physics'] / best['batched']:15.2f}x", flush=True)
 
 
 def time_reference(env_id: str, steps: int, python: str) -> float | None:
@@ -206,9 +229,10 @@ def main() -> None:
     ap.add_argument("--vector", action="store_true", help="only the vector env table (see above)")
     ap.add_argument("--vector-mode", default="joint_pos", choices=["joint_pos", "joint_delta", "ee_delta"])
     ap.add_argument("--sizes", type=int, nargs="+", default=[1, 2, 4, 8, 16])
+    ap.add_argument("--repeats", type=int, default=3, help="--vector: best of this many runs per cell")
     args = ap.parse_args()
     if args.vector:
-        vector_table(args.vector_mode, args.sizes, args.steps)
+        vector_table(args.vector_mode, args.sizes, args.steps, args.repeats)
         return
 
     print(f"mujoco {mujoco.__version__}, {args.steps} steps per cell, 25 Hz control, 2 ms physics\n")

@@ -1,6 +1,7 @@
 import json
 import os
 
+import numpy as np
 import pytest
 
 from manip_env import rollout
@@ -33,6 +34,15 @@ def test_local_pool_survives_a_dying_worker_and_resumes_from_its_journal(tmp_pat
         run_tasks(_square_or_die, [1], backend="slurm")
 
 
+@pytest.fixture(scope="module")
+def local_ray():
+    """A local Ray cluster with 2 CPUs, shared by this module's tests (run_tasks joins it)."""
+    ray = pytest.importorskip("ray")
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    yield ray
+    ray.shutdown()
+
+
 def _summary(tmp_path, name, *extra):
     path = tmp_path / f"{name}.json"
     rollout.main(["--env", "manip_env/PandaReach-v0", "--episodes", "4", "--seed", "40", "--control-mode", "ee_delta",
@@ -41,8 +51,7 @@ def _summary(tmp_path, name, *extra):
     return s, [tuple(e[k] for k in OUTCOME) for e in s["episodes_detail"]]
 
 
-def test_rollout_summary_is_the_same_on_every_backend_and_worker_count(tmp_path):
-    pytest.importorskip("ray")
+def test_rollout_summary_is_the_same_on_every_backend_and_worker_count(tmp_path, local_ray):
     one, episodes = _summary(tmp_path, "one")
     two, episodes_two = _summary(tmp_path, "two", "--workers", "2")
     ray_s, episodes_ray = _summary(tmp_path, "ray", "--workers", "2", "--backend", "ray")
@@ -50,3 +59,20 @@ def test_rollout_summary_is_the_same_on_every_backend_and_worker_count(tmp_path)
     assert [e[0] for e in episodes] == list(range(40, 44))
     assert one["success_rate"] == two["success_rate"] == ray_s["success_rate"] == 1.0
     assert ray_s["backend"] == "ray" and ray_s["failed_seeds"] == [] and ray_s["startup_s"] > 0
+
+
+def test_demonstrations_recorded_on_ray_equal_the_local_ones(tmp_path, monkeypatch, local_ray):
+    pytest.importorskip("minari")
+    import minari
+
+    from manip_env.learning.demos import collect, episode_metadata, transitions
+
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
+    kw = dict(episodes=2, seed=9, control_mode="ee_delta", progress=False)
+    collect("manip_env/PandaPickAndPlace-v0", out="test/local-v0", **kw)
+    collect("manip_env/PandaPickAndPlace-v0", out="test/ray-v0", backend="ray", workers=2, **kw)
+    a, b = (minari.load_dataset(f"test/{n}-v0") for n in ("local", "ray"))
+    assert [m["seed"] for m in episode_metadata(b)] == [9, 10]
+    ta, tb = transitions(a, successful_only=False), transitions(b, successful_only=False)
+    np.testing.assert_array_equal(ta["actions"], tb["actions"])
+    np.testing.assert_array_equal(ta["obs"]["observation"], tb["obs"]["observation"])

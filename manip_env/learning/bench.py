@@ -174,6 +174,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--curve-every", type=int, default=2000, help="env steps between curve points")
     ap.add_argument("--curve-episodes", type=int, default=20)
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--backend", default="local", choices=["local", "ray"], help="rows on local processes or Ray")
+    ap.add_argument("--address", default=None, help="ray: an existing cluster (default: RAY_ADDRESS, else a local one)")
     ap.add_argument("--demos", type=int, default=50, help="planner demonstrations of bc, dagger, sac_demos")
     ap.add_argument("--methods", nargs="+", default=None, help="only these methods of the suite")
     ap.add_argument("--settings", nargs="+", default=None, help="only these settings of the suite")
@@ -187,23 +189,23 @@ def main(argv: list[str] | None = None) -> None:
             and (args.envs is None or env in args.envs)
             if method != "planner" or seed == args.seeds[0]]  # the planner learns nothing: one row
     jobs = [(r, args.eval_episodes, args.curve_every, args.curve_episodes) for r in rows]
-    from tqdm import tqdm
-
     args.out.mkdir(parents=True, exist_ok=True)
-    done: list[Row] = []
-    partial = args.out / f"{args.suite}.partial.jsonl"  # each finished row lands here at once
-    if args.workers > 1:  # a crashed worker raises BrokenProcessPool instead of hanging the run
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor, as_completed
+    partial = args.out / f"{args.suite}.partial.jsonl"
+    from manip_env.parallel import failed, run_tasks
 
-        with ProcessPoolExecutor(args.workers, mp_context=mp.get_context("spawn"), max_tasks_per_child=1) as ex:
-            futures = [ex.submit(run_row, j) for j in jobs]
-            for f in tqdm(as_completed(futures), total=len(jobs), desc="rows"):
-                done.append(f.result())
-                with partial.open("a") as fh:
-                    fh.write(json.dumps(asdict(done[-1]), default=str) + "\n")
-    else:
-        done = [run_row(j) for j in tqdm(jobs, desc="rows")]
+    def save(i: int, row) -> None:  # each finished row lands in the partial file at once
+        if not failed(row):
+            with partial.open("a") as fh:
+                fh.write(json.dumps(asdict(row), default=str) + "\n")
+
+    outcomes = run_tasks(run_row, jobs, backend=args.backend, workers=args.workers, address=args.address,
+                         desc="rows", on_result=save)
+    done: list[Row] = []
+    for (row, *_), r in zip(jobs, outcomes):
+        if failed(r):  # its worker died: the row is reported with the reason
+            row.result = {"error": r["error"]}
+            r = row
+        done.append(r)
     order = {(r.env, r.method, r.settings, r.seed): i for i, r in enumerate(rows)}
     done.sort(key=lambda r: order[r.env, r.method, r.settings, r.seed])  # the suite's order
     (args.out / f"{args.suite}.json").write_text(json.dumps([asdict(r) for r in done], indent=1, default=str))

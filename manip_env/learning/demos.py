@@ -11,7 +11,6 @@ is deterministic, so replaying an episode's actions from its seed reproduces its
 from __future__ import annotations
 
 import argparse
-import multiprocessing as mp
 import time
 from typing import Any
 
@@ -74,14 +73,18 @@ def record_episode(seed: int) -> dict[str, Any]:
 
 
 def collect(env_id: str, episodes: int, seed: int = 0, control_mode: str = "ee_delta", workers: int = 1,
-            out: str | None = None, progress: bool = True, action_noise: float = 0.0, **env_kwargs: Any):
+            out: str | None = None, progress: bool = True, action_noise: float = 0.0, backend: str = "local",
+            address: str | None = None, **env_kwargs: Any):
     """Record ``episodes`` planner episodes (seeds seed .. seed + episodes - 1) as a Minari dataset
     ``out`` (default ``<env id>/planner-<mode>-v0``) under Minari's data path (MINARI_DATASETS_PATH).
     ``action_noise``: standard deviation of the noise added to the executed arm actions (normalized
-    units; the expert's labels are stored apart, see ``record_episode``)."""
+    units; the expert's labels are stored apart, see ``record_episode``). ``backend``, ``address``:
+    where the workers run (``manip_env.parallel``: local processes or a Ray cluster); episode i
+    keeps seed seed + i on every backend, and an episode whose worker failed is left out and named."""
     import minari
     from minari.data_collector import EpisodeBuffer
-    from tqdm import tqdm
+
+    from manip_env.parallel import failed, run_tasks
 
     check_choice("env id", env_id, tuple(manip_env.ENV_IDS))
     env_kwargs = {"observation": "full", **env_kwargs}  # what the planner reads (Reach's default is 'tcp')
@@ -92,32 +95,28 @@ def collect(env_id: str, episodes: int, seed: int = 0, control_mode: str = "ee_d
     out = out or f"{env_id}/planner-{control_mode.replace('_', '')}-v0"
     seeds = [seed + i for i in range(episodes)]
     t0 = time.perf_counter()
-    bar = tqdm(total=episodes, desc=f"planner demos {env_id}", unit="ep", disable=not progress)
-    results = []
-    if workers > 1:
-        with mp.get_context("spawn").Pool(workers, initializer=_setup,
-                                          initargs=(env_id, control_mode, env_kwargs, action_noise)) as pool:
-            for r in pool.imap(record_episode, seeds):
-                results.append(r)
-                bar.update()
-    else:
-        _setup(env_id, control_mode, env_kwargs, action_noise)
-        for s in seeds:
-            results.append(record_episode(s))
-            bar.update()
-    bar.close()
+    outcomes = run_tasks(record_episode, seeds, setup=_setup,
+                         setup_args=(env_id, control_mode, env_kwargs, action_noise), backend=backend, workers=workers, address=address, progress=progress,
+                         desc=f"planner demos {env_id}")
+    results = [r for r in outcomes if not failed(r)]
+    for r in outcomes:
+        if failed(r):
+            print(f"seed {r['item']} not recorded: {r['error']}")
+    if not results:
+        raise ManipEnvError(f"no episode of {env_id} was recorded: every worker failed (see above)")
     buffers = [EpisodeBuffer(id=i, seed=r["seed"], observations=r["observations"], actions=r["actions"],
                              rewards=r["rewards"], terminations=r["terminations"], truncations=r["truncations"],
                              infos=r["infos"]) for i, r in enumerate(results)]
     env = gym.make(env_id, control_mode=control_mode, **env_kwargs)
     n_ok = sum(r["meta"]["success"] for r in results)
+    missing = f" ({episodes - len(results)} seeds failed to record)" if len(results) < episodes else ""
     ds = minari.create_dataset_from_buffers(
         out, buffers, env=env, algorithm_name="manip_env PlannerPolicy", author="panda-manip",
         description=f"PlannerPolicy episodes on {env_id} ({control_mode}), seeds {seed}..{seed + episodes - 1}, "
-                    f"action noise {action_noise}: {n_ok}/{episodes} successful; infos['expert_action'] "
+                    f"action noise {action_noise}: {n_ok}/{len(results)} successful{missing}; infos['expert_action'] "
                     f"holds the expert's labels.", requirements=["panda-manip"])
     ds.storage.update_episode_metadata([r["meta"] for r in results])
-    print(f"{out}: {episodes} episodes, {n_ok} successful, {sum(len(b.rewards) for b in buffers)} steps, "
+    print(f"{out}: {len(results)} episodes{missing}, {n_ok} successful, {sum(len(b.rewards) for b in buffers)} steps, "
           f"{time.perf_counter() - t0:.1f} s")
     return minari.load_dataset(out)
 
@@ -177,10 +176,12 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--control-mode", default="ee_delta", choices=["joint_pos", "joint_delta", "ee_delta"])
     ap.add_argument("--object-shape", default=None, choices=["box", "cylinder", "capsule"])
     ap.add_argument("--workers", type=int, default=1)
+    ap.add_argument("--backend", default="local", choices=["local", "ray"], help="local processes or a Ray cluster")
+    ap.add_argument("--address", default=None, help="ray: an existing cluster (default: RAY_ADDRESS, else a local one)")
     ap.add_argument("--action-noise", type=float, default=0.0,
                     help="std of the noise on executed arm actions (DART); the expert's labels are kept apart")
     ap.add_argument("--out", default=None, help="Minari dataset id (default: <env id>/planner-<mode>-v0)")
     args = ap.parse_args(argv)
     kwargs = {"object_shape": args.object_shape} if args.object_shape else {}
     collect(args.env, args.episodes, args.seed, args.control_mode, args.workers, args.out,
-            action_noise=args.action_noise, **kwargs)
+            action_noise=args.action_noise, backend=args.backend, address=args.address, **kwargs)
