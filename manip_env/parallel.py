@@ -163,7 +163,15 @@ def _run_ray(task, jobs, setup, setup_args, workers, address, record) -> dict:
     address = address or os.environ.get("RAY_ADDRESS")
     started_here = not ray.is_initialized()
     if started_here:
-        kwargs: dict[str, Any] = {"address": address} if address else {"num_cpus": workers}
+        if address:  # an existing cluster: ship this code (its nodes need the dependencies installed)
+            import manip_env
+            import planners
+
+            code = [str(Path(m.__file__).parent) for m in (manip_env, planners)]
+            kwargs: dict[str, Any] = {"address": address, "runtime_env": {
+                "py_modules": code, "excludes": ["__pycache__"]}}  # numba compiles its kernels per node
+        else:
+            kwargs = {"num_cpus": workers}
         ray.init(**kwargs, include_dashboard=False, log_to_driver=False, ignore_reinit_error=True)
 
     @ray.remote(num_cpus=1, max_restarts=-1)

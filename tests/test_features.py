@@ -174,3 +174,31 @@ def test_box_box_gjk_matches_coal():
         assert abs(np.linalg.norm(pb - pa) - d) < 1e-9
         assert np.all(np.abs(Ra.T @ (pa - ca)) <= ha + 1e-9) and np.all(np.abs(Rb.T @ (pb - cb)) <= hb + 1e-9)
     assert apart > 300 and fallbacks <= apart // 50
+
+
+@pytest.mark.parametrize("feature, frames", [(FS.positionDiff, PAIR), (FS.scalarProductXZ, PAIR)])
+def test_a_feature_without_compiled_form_is_evaluated_by_numpy(feature, frames, monkeypatch):
+    """A new feature needs only its FeatureSpec: with ``kernel=None`` the compiled backend hands it
+    to numpy (and solves outside the compiled loop) with the same values and Jacobians."""
+    import dataclasses
+
+    from planners.komo import features
+
+    def residuals():
+        komo = KOMO()
+        komo.set_config(C0)
+        komo.set_timing(1, 1, 1.0, 0)
+        komo.add_objective([], feature, frames, OT.eq, [1.0], [0.1] * features.FEATURES[feature].dim)
+        komo.add_objective([], FS.position, ["l_gripper"], OT.sos, [1.0], [0.3, 0.3, 0.9])
+        x = C0.get_joint_state() + 0.1
+        r, J = komo.evaluate(x)
+        return r, J, komo.solve(), komo._program().numpy
+
+    r, J, path, numpy_objectives = residuals()
+    assert numpy_objectives == []
+    monkeypatch.setitem(features.FEATURES, feature, dataclasses.replace(features.FEATURES[feature], kernel=None))
+    r2, J2, path2, numpy_objectives = residuals()
+    assert numpy_objectives == [0]
+    np.testing.assert_allclose(r2, r, atol=1e-12)
+    np.testing.assert_allclose(J2, J, atol=1e-12)
+    np.testing.assert_allclose(path2, path, atol=1e-6)

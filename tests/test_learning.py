@@ -102,6 +102,19 @@ def test_residual_wrapper_passes_check_env_and_zero_residual_is_the_planner():
         ResidualPlannerWrapper(gym.make(PNP, control_mode="joint_pos"))
 
 
+def test_residual_wrapper_can_show_the_planners_action():
+    from gymnasium.utils.env_checker import check_env
+
+    env = ResidualPlannerWrapper(gym.make(PNP, control_mode="ee_delta"), observe_planner_action=True)
+    check_env(env, skip_render_check=True)
+    obs, _ = env.reset(seed=3)
+    assert obs["observation"].shape == (env.unwrapped.observation_space["observation"].shape[0] + 4,)
+    for _ in range(3):
+        shown = obs["observation"][-4:].copy()
+        obs, _, _, _, info = env.step(np.zeros(4, np.float32))
+        np.testing.assert_array_equal(info["planner_action"], shown)  # the action shown is the one applied
+
+
 @pytest.mark.parametrize("method", ["bc", "sac_demos", "dagger", "residual"])
 def test_training_methods_run_and_save_loadable_models(method, tmp_path, minari_path):
     from manip_env.learning.train import load_policy, train

@@ -129,14 +129,16 @@ def _demos(env_id: str, control_mode: str, episodes: int, seed: int, dataset: st
 def train(method: str, env_id: str, control_mode: str = "ee_delta", seed: int = 0, minutes: float = 10.0,
           out: str | Path = "runs/model", *, demos: int = 50, dataset: str | None = None, algo: str = "sac",
           workers: int = 1, residual_scale: float = 0.5, dagger_episodes: int = 25, env_kwargs: dict | None = None,
-          pose_noise: float = 0.0, pose_bias: tuple[float, float] = (0.0, 0.0), action_noise: float = 0.15, critic_warmup: int = 2000,
+          pose_noise: float = 0.0, pose_bias: tuple[float, float] = (0.0, 0.0),
+          planner_action_input: bool = False, action_noise: float = 0.15, critic_warmup: int = 2000,
           verbose: int = 0) -> dict[str, Any]:
     """Train ``method`` within ``minutes`` of wall time (demonstration recording included); writes
     ``out/model.zip`` and ``out/policy.json``; returns what it did (times, steps, losses).
     ``action_noise``: the demonstrations execute the expert's arm actions plus this much Gaussian
     noise (normalized units; DART), so they show how the expert recovers; the learner imitates
     the expert's labels. ``pose_noise`` [m]: the residual method's planner perceives the object
-    with this noise and offset by ``pose_bias`` [m] (x, y); ``critic_warmup``: its actor stays still for this many gradient steps."""
+    with this noise and offset by ``pose_bias`` [m] (x, y); with ``planner_action_input`` the residual
+    also observes the planner's action; ``critic_warmup``: its actor stays still for this many gradient steps."""
     import torch
 
     from manip_env.policies import PlannerPolicy
@@ -155,8 +157,10 @@ def train(method: str, env_id: str, control_mode: str = "ee_delta", seed: int = 
     if method == "residual":
         from manip_env.learning.residual import ResidualPlannerWrapper
 
-        env = ResidualPlannerWrapper(env, residual_scale, _perceiving_config(env_id, pose_noise, pose_bias))
+        env = ResidualPlannerWrapper(env, residual_scale, _perceiving_config(env_id, pose_noise, pose_bias),
+                                     planner_action_input)
         log["residual_scale"], log["pose_noise"], log["pose_bias"] = residual_scale, pose_noise, list(pose_bias)
+        log["planner_action_input"] = planner_action_input
         # the residual starts as (almost) nothing and explores little; HER samples only after one
         # whole episode, which SB3 fills with random residuals
         hp = {**sb3_defaults(algo), "learning_starts": env.spec.max_episode_steps if env.spec else 100,
@@ -278,7 +282,8 @@ def load_policy(path: str | Path, env: gym.Env | None = None):
 
         env = ResidualPlannerWrapper(env, meta["residual_scale"],
                                      _perceiving_config(meta["env"], meta.get("pose_noise", 0.0),
-                                                        meta.get("pose_bias", (0.0, 0.0))))
+                                                        meta.get("pose_bias", (0.0, 0.0))),
+                                     meta.get("planner_action_input", False))
     model = load_model(path, env)
     return env, (lambda obs: model.predict(obs, deterministic=True)[0])
 
@@ -327,10 +332,13 @@ def main(argv: list[str] | None = None) -> None:
                     help="residual: gradient steps during which only the critic learns (the actor stays still)")
     ap.add_argument("--pose-bias", type=float, nargs=2, default=(0.0, 0.0), metavar=("X", "Y"),
                     help="residual: constant offset [m] of the object x, y the planner perceives")
+    ap.add_argument("--planner-action-input", action="store_true",
+                    help="residual: the learner also observes the planner's action")
     args = ap.parse_args(argv)
     log = train(args.method, args.env, args.control_mode, args.seed, args.minutes, args.out, demos=args.demos,
                 dataset=args.dataset, algo=args.algo, workers=args.workers, residual_scale=args.residual_scale,
-                pose_noise=args.pose_noise, pose_bias=tuple(args.pose_bias), action_noise=args.action_noise, critic_warmup=args.critic_warmup,
+                pose_noise=args.pose_noise, pose_bias=tuple(args.pose_bias),
+                planner_action_input=args.planner_action_input, action_noise=args.action_noise, critic_warmup=args.critic_warmup,
                 verbose=1)
     print(json.dumps(log, indent=1))
     print(f"model: {args.out / 'model.zip'}; evaluate with: python scripts/rollout.py --policy "

@@ -7,8 +7,60 @@ the callers. Tests compare them to coal.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 from numba import njit
+
+
+class PairQueries(NamedTuple):
+    """What a problem asks of the pair queries: distance objectives (q_*: slice, shapes, group,
+    constant, bound), accumulated-collision objectives (c_*: slices, their offsets, first groups,
+    margins), the candidate pairs per slice mode with their box columns, and the shapes'
+    closed-form parameters (``KOMO._kernel_inputs`` builds it)."""
+
+    q_s: np.ndarray
+    q_a: np.ndarray
+    q_b: np.ndarray
+    q_g: np.ndarray
+    q_c: np.ndarray
+    q_below: np.ndarray
+    c_slices: np.ndarray
+    c_ptr: np.ndarray
+    c_g0: np.ndarray
+    c_margin: np.ndarray
+    radius: np.ndarray
+    pair_ptr: np.ndarray
+    pairs: np.ndarray
+    box_ptr: np.ndarray
+    box_col: np.ndarray
+    box_frame: np.ndarray
+    box_sign: np.ndarray
+    box_half: np.ndarray
+    box_rad: np.ndarray
+    is_capsule: np.ndarray
+    is_box: np.ndarray
+    capsule: np.ndarray
+    half: np.ndarray
+    inflate: np.ndarray
+
+
+class PairAnswers(NamedTuple):
+    """Every pair query of one evaluation and its answer: slice, shapes, group, constant, bound
+    (a pair apart by more than it contributes nothing), distance, witness points, normal, and
+    whether a closed form answered it (coal answers the rest in place)."""
+
+    s: np.ndarray
+    a: np.ndarray
+    b: np.ndarray
+    group: np.ndarray
+    const: np.ndarray
+    below: np.ndarray
+    dist: np.ndarray
+    pa: np.ndarray
+    pb: np.ndarray
+    normal: np.ndarray
+    done: np.ndarray
 
 
 # --- lower bounds -------------------------------------------------------------------------
@@ -339,34 +391,32 @@ def narrow_phase(p, R, s, a, b, is_capsule, is_box, capsule, half, inflate, belo
 
 
 @njit(cache=True)
-def shape_queries(p, R, slice_mode, q_s, q_a, q_b, q_g, q_c, q_below, c_slices, c_ptr, c_g0, c_margin,
-                  radius, pair_ptr, pairs, box_ptr, box_col, box_frame, box_sign, box_half, box_rad,
-                  is_capsule, is_box, capsule, half, inflate):
-    """The pair queries of one evaluation and their closed-form answers: the distance queries
-    q_* (slice, shapes, group, constant, below), then for each accumulated-collisions objective k
+def shape_queries(p, R, slice_mode, q):
+    """The pair queries of one evaluation (``q``: PairQueries) and their closed-form answers
+    (PairAnswers): the distance queries first, then for each accumulated-collisions objective k
     (slices c_slices[c_ptr[k]:c_ptr[k + 1]], first group c_g0[k]) the candidate pairs closer than
-    its margin by their bounds. Returns (slice, a, b, group, constant, below) of every query and
-    ``narrow_phase``'s (distance, witness a, witness b, normal, done)."""
-    m = q_s.shape[0]
+    its margin by their bounds."""
+    m = q.q_s.shape[0]
     n = m  # an upper bound: every pair of every slice of every collision objective
-    for s in c_slices:
-        n += pair_ptr[slice_mode[s] + 1] - pair_ptr[slice_mode[s]]
+    for s in q.c_slices:
+        n += q.pair_ptr[slice_mode[s] + 1] - q.pair_ptr[slice_mode[s]]
     s, a, b, g = np.empty(n, np.int64), np.empty(n, np.int64), np.empty(n, np.int64), np.empty(n, np.int64)
     const, below = np.empty(n), np.empty(n)
-    s[:m], a[:m], b[:m], g[:m], const[:m], below[:m] = q_s, q_a, q_b, q_g, q_c, q_below
+    s[:m], a[:m], b[:m], g[:m], const[:m], below[:m] = q.q_s, q.q_a, q.q_b, q.q_g, q.q_c, q.q_below
+    pairs = q.pairs
     gap = np.empty(pairs.shape[0])
-    for k in range(c_ptr.shape[0] - 1):
-        for i in range(c_ptr[k + 1] - c_ptr[k]):
-            si = c_slices[c_ptr[k] + i]
+    for k in range(q.c_ptr.shape[0] - 1):
+        for i in range(q.c_ptr[k + 1] - q.c_ptr[k]):
+            si = q.c_slices[q.c_ptr[k] + i]
             mo = slice_mode[si]
-            p0, p1, b0, b1 = pair_ptr[mo], pair_ptr[mo + 1], box_ptr[mo], box_ptr[mo + 1]
-            _slice_gaps(p, R, si, pairs[p0:p1, 0], pairs[p0:p1, 1], radius, box_col[b0:b1], box_frame[b0:b1],
-                        box_sign[b0:b1], box_half[b0:b1], box_rad[b0:b1], gap)
+            p0, p1, b0, b1 = q.pair_ptr[mo], q.pair_ptr[mo + 1], q.box_ptr[mo], q.box_ptr[mo + 1]
+            _slice_gaps(p, R, si, pairs[p0:p1, 0], pairs[p0:p1, 1], q.radius, q.box_col[b0:b1], q.box_frame[b0:b1],
+                        q.box_sign[b0:b1], q.box_half[b0:b1], q.box_rad[b0:b1], gap)
             for j in range(p1 - p0):
-                if gap[j] < c_margin[k]:
+                if gap[j] < q.c_margin[k]:
                     s[m], a[m], b[m] = si, pairs[p0 + j, 0], pairs[p0 + j, 1]
-                    g[m], const[m], below[m] = c_g0[k] + i, c_margin[k], c_margin[k]
+                    g[m], const[m], below[m] = q.c_g0[k] + i, q.c_margin[k], q.c_margin[k]
                     m += 1
     s, a, b, g, const, below = s[:m], a[:m], b[:m], g[:m], const[:m], below[:m]
-    d, pa, pb, nrm, done = narrow_phase(p, R, s, a, b, is_capsule, is_box, capsule, half, inflate, below)
-    return s, a, b, g, const, below, d, pa, pb, nrm, done
+    d, pa, pb, nrm, done = narrow_phase(p, R, s, a, b, q.is_capsule, q.is_box, q.capsule, q.half, q.inflate, below)
+    return PairAnswers(s, a, b, g, const, below, d, pa, pb, nrm, done)

@@ -8,6 +8,8 @@ Kernels are compiled on first use and cached on disk (``planners.kernel_cache``)
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 from numba import njit
 
@@ -21,6 +23,67 @@ from planners.kin.kernels import (
     forward,
     pair_jacobians,
 )
+
+
+class Model(NamedTuple):
+    """The kinematic model as the kernels take it (``KOMO._kernel_inputs``; ``kin.kernels.forward``'s inputs)."""
+
+    q0: np.ndarray  # the prefix state
+    slice_mode: np.ndarray
+    dof_kind: np.ndarray
+    dof_axis: np.ndarray
+    dof_joint: np.ndarray
+    joint_dof0: np.ndarray
+    joint_ndof: np.ndarray
+    joint_order: np.ndarray
+    joint_link: np.ndarray
+    pre: np.ndarray
+    frame_link: np.ndarray
+    fix: np.ndarray
+    anc: np.ndarray  # which DOFs move each frame, per mode
+    dof_rot: np.ndarray
+
+
+class Objectives(NamedTuple):
+    """The compiled objectives (``KOMO._program``): per objective a row of ``o_int`` (columns
+    ``O_*``) and its 1 / tau^order; slices, scales, targets and joint columns concatenated."""
+
+    o_int: np.ndarray
+    o_float: np.ndarray
+    sl_flat: np.ndarray
+    sc_flat: np.ndarray
+    tg_flat: np.ndarray
+    cols_flat: np.ndarray
+    lo_flat: np.ndarray
+    hi_flat: np.ndarray
+
+
+# the columns of Objectives.o_int
+(O_FEATURE, O_FRAME0, O_FRAME1, O_AXIS_A, O_AXIS_B, O_ORDER, O_DIM, O_ROWS, O_ROW0, O_HAS_TARGET, O_SLICE0,
+ O_SLICES, O_SCALE0, O_TARGET0, O_COLS0, O_COLS, O_GROUP0, O_DIAGONAL) = range(18)
+O_COLUMNS = 18
+
+
+class State(NamedTuple):
+    """The kinematic state of an evaluation: joint values per slice, frame rotations and
+    positions, and the DOFs' axes and origins (``kin.kernels.forward``)."""
+
+    vals: np.ndarray
+    R: np.ndarray
+    p: np.ndarray
+    dof_a: np.ndarray
+    dof_o: np.ndarray
+
+
+class Out(NamedTuple):
+    """Where an evaluation writes: residuals, the dense Jacobian (no rows: triplets instead)."""
+
+    r: np.ndarray
+    Jd: np.ndarray
+    t_rows: np.ndarray
+    t_cols: np.ndarray
+    t_vals: np.ndarray
+
 
 # feature ids of the compiled evaluation (komo.features.FEATURES[fs].kernel names them)
 POSITION, POSITION_DIFF, POSITION_REL, QUATERNION, QUATERNION_DIFF, QUATERNION_REL, POSE_REL = range(7)
@@ -185,62 +248,61 @@ def feature(fid, s, f0, f1, ia, ib, cols, lo, hi, R, p, vals, mode, anc, dof_a, 
 
 # --- the objectives of a problem ------------------------------------------------------------
 @njit(cache=True)
-def evaluate(R, p, vals, slice_mode, anc, dof_a, dof_o, dof_rot, n, T,
-             o_int, o_float, sl_flat, sc_flat, tg_flat, cols_flat, lo_flat, hi_flat,
-             n_groups, w_s, w_a, w_b, w_group, w_const, w_below, w_dist, w_pa, w_pb, w_n, r, Jd, t_rows, t_cols, t_vals):
-    """Residuals of the compiled objectives into r, their Jacobian into Jd (dense [rows, vars])
-    or, where Jd has no rows, as triplets; returns the triplet count.
+def evaluate(st, m, o, n, T, n_groups, w, out):
+    """Residuals of the compiled objectives ``o`` (Objectives) into out.r, their Jacobian into
+    out.Jd (dense [rows, vars]) or, where out.Jd has no rows, as triplets; returns the triplet count.
 
-    Per objective o_int holds (feature id, frame 0, frame 1, axis a, axis b, order, dim, rows,
-    first row, has target, slice offset, slice count, scale offset, target offset, cols offset,
-    cols count, first shape group, diagonal scale), o_float the 1 / tau^order factor; scales are
-    [rows, dim] matrices row by row, or their diagonal. Features on shapes (SHAPES: distances and accumulated collisions, order
-    0) read their values from the pair queries w_* (``shape_queries``): per query its slice,
-    shapes, group (the objective's first group plus the slice's position), a constant, a bound,
-    the distance, witness points and normal; a group's value is the sum of (constant - distance)
-    over its queries closer than their bound."""
+    st: State, m: Model, w: PairAnswers. Scales are [rows, dim] matrices row by row, or their
+    diagonal. Features on shapes (SHAPES: distances and accumulated collisions, order 0) read
+    their values from the pair answers: a group's value is the sum of (constant - distance) over
+    its queries closer than their bound."""
+    R, p, vals, dof_a, dof_o = st.R, st.p, st.vals, st.dof_a, st.dof_o
+    slice_mode, anc, dof_rot = m.slice_mode, m.anc, m.dof_rot
+    r, Jd, t_rows, t_cols, t_vals = out.r, out.Jd, out.t_rows, out.t_cols, out.t_vals
+    o_int = o.o_int
     D = dof_a.shape[1]
     g_phi = np.zeros(n_groups)
     g_J = np.zeros((n_groups, D))
-    for k in range(w_group.shape[0]):
-        if not w_dist[k] < w_below[k]:  # apart by at least the margin (collisions): no term
+    for k in range(w.group.shape[0]):
+        if not w.dist[k] < w.below[k]:  # apart by at least the margin (collisions): no term
             continue
-        g = w_group[k]
-        g_phi[g] += w_const[k] - w_dist[k]
-        pj = pair_jacobians(w_s[k:k + 1], w_a[k:k + 1], w_b[k:k + 1], w_pa[k:k + 1], w_pb[k:k + 1], w_n[k:k + 1],
-                            slice_mode, anc, dof_a, dof_o, dof_rot)
+        g = w.group[k]
+        g_phi[g] += w.const[k] - w.dist[k]
+        pj = pair_jacobians(w.s[k:k + 1], w.a[k:k + 1], w.b[k:k + 1], w.pa[k:k + 1], w.pb[k:k + 1],
+                            w.normal[k:k + 1], slice_mode, anc, dof_a, dof_o, dof_rot)
         g_J[g] -= pj[0]
-    m = D - n
+    mm = D - n
     dense = Jd.shape[0] > 0
     nt = 0
     coef = np.array([[1.0, 0.0, 0.0], [1.0, -1.0, 0.0], [1.0, -2.0, 1.0]])
-    dmax = max(7, np.max(o_int[:, 6])) if o_int.shape[0] else 7
+    dmax = max(7, np.max(o_int[:, O_DIM])) if o_int.shape[0] else 7
     phi = np.empty(dmax)
     Jf = np.empty((dmax, D))
     Jp = np.empty((dmax, D))
     acc = np.empty(dmax)
-    B = np.empty((max(dmax, np.max(o_int[:, 7]) if o_int.shape[0] else 1), D))
-    for o in range(o_int.shape[0]):
-        fid, f0, f1, ia, ib, order, dim, rows = o_int[o, 0], o_int[o, 1], o_int[o, 2], o_int[o, 3], \
-            o_int[o, 4], o_int[o, 5], o_int[o, 6], o_int[o, 7]
-        row0, has_tg, sl0, ns = o_int[o, 8], o_int[o, 9], o_int[o, 10], o_int[o, 11]
-        sc0, tg0, c0, nc = o_int[o, 12], o_int[o, 13], o_int[o, 14], o_int[o, 15]
-        diag = o_int[o, 17] != 0
-        inv = o_float[o]
-        sc = sc_flat[sc0:sc0 + (rows if diag else rows * dim)]  # the diagonal, or the matrix row by row
-        tg = tg_flat[tg0:tg0 + dim]
-        cols, lo, hi = cols_flat[c0:c0 + nc], lo_flat[c0:c0 + nc], hi_flat[c0:c0 + nc]
+    B = np.empty((max(dmax, np.max(o_int[:, O_ROWS]) if o_int.shape[0] else 1), D))
+    for oi in range(o_int.shape[0]):
+        row = o_int[oi]
+        fid, f0, f1, ia, ib = row[O_FEATURE], row[O_FRAME0], row[O_FRAME1], row[O_AXIS_A], row[O_AXIS_B]
+        order, dim, rows, row0, has_tg = row[O_ORDER], row[O_DIM], row[O_ROWS], row[O_ROW0], row[O_HAS_TARGET]
+        sl0, ns, sc0, tg0, c0, nc = row[O_SLICE0], row[O_SLICES], row[O_SCALE0], row[O_TARGET0], row[O_COLS0], \
+            row[O_COLS]
+        diag = row[O_DIAGONAL] != 0
+        inv = o.o_float[oi]
+        sc = o.sc_flat[sc0:sc0 + (rows if diag else rows * dim)]  # the diagonal, or the matrix row by row
+        tg = o.tg_flat[tg0:tg0 + dim]
+        cols, lo, hi = o.cols_flat[c0:c0 + nc], o.lo_flat[c0:c0 + nc], o.hi_flat[c0:c0 + nc]
         ph, Jfd, Jpd = phi[:dim], Jf[:dim], Jp[:dim]
         for i in range(ns):
-            s = sl_flat[sl0 + i]
+            s = o.sl_flat[sl0 + i]
             acc[:dim] = 0.0
             rbase = row0 + i * rows
             for j in range(order + 1):
                 c = coef[order, j]
                 sj = max(s - j, 0)
                 if fid == SHAPES:
-                    ph[0] = g_phi[o_int[o, 16] + i]
-                    Jfd[0] = g_J[o_int[o, 16] + i]
+                    ph[0] = g_phi[row[O_GROUP0] + i]
+                    Jfd[0] = g_J[row[O_GROUP0] + i]
                 else:
                     feature(fid, sj, f0, f1, ia, ib, cols, lo, hi, R, p, vals, slice_mode[sj], anc, dof_a, dof_o,
                             dof_rot, ph, Jfd, Jpd)
@@ -267,7 +329,7 @@ def evaluate(R, p, vals, slice_mode, anc, dof_a, dof_o, dof_rot, n, T,
                         for a in range(rows):
                             for d in range(n):
                                 Jd[rbase + a, (at - 1) * n + d] += B[a, d]
-                            for d in range(m):
+                            for d in range(mm):
                                 Jd[rbase + a, T * n + d] += B[a, n + d]
                     else:
                         for a in range(rows):
@@ -293,32 +355,24 @@ def evaluate(R, p, vals, slice_mode, anc, dof_a, dof_o, dof_rot, n, T,
 
 
 @njit(cache=True)
-def evaluate_at(x, q0, T, n, slice_mode, dof_kind, dof_axis, dof_joint, joint_dof0, joint_ndof, joint_order,
-                joint_link, pre, frame_link, fix, anc, dof_rot,
-                o_int, o_float, sl_flat, sc_flat, tg_flat, cols_flat, lo_flat, hi_flat, n_groups,
-                q_s, q_a, q_b, q_g, q_c, q_below, c_slices, c_ptr, c_g0, c_margin, radius,
-                pair_ptr, pairs, box_ptr, box_col, box_frame, box_sign, box_half, box_rad,
-                is_capsule, is_box, capsule, half, inflate, r, Jd, t_rows, t_cols, t_vals):
-    """One evaluation at the decision variables x: the values of every slice (the prefix q0
-    first), forward kinematics, the pair queries and, where every query has a closed-form
-    answer, all objectives (``evaluate``). Returns the triplet count (-1: some pair queries are
-    left to coal; the caller answers them and calls ``evaluate``), the values, the kinematic state
-    and the pair queries."""
-    D = dof_kind.shape[0]
+def evaluate_at(x, T, n, m, o, n_groups, q, out):
+    """One evaluation at the decision variables x: the values of every slice (the prefix m.q0
+    first), forward kinematics, the pair queries ``q`` (PairQueries) and, where every query has a
+    closed-form answer, all objectives (``evaluate``). Returns (triplet count, State, PairAnswers);
+    the count is -1 where some pair queries are left to coal: the caller answers them in place
+    (``kin.collision.answer_open_pairs``) and calls ``evaluate``."""
+    D = m.dof_kind.shape[0]
     vals = np.empty((T + 1, D))
-    vals[0, :n] = q0
+    vals[0, :n] = m.q0
     for t in range(T):
         vals[t + 1, :n] = x[t * n:(t + 1) * n]
     for t in range(T + 1):
         vals[t, n:] = x[T * n:]
-    R, p, dof_a, dof_o = forward(vals, slice_mode, dof_kind, dof_axis, dof_joint, joint_dof0, joint_ndof,
-                                 joint_order, joint_link, pre, frame_link, fix, True)
-    s, a, b, g, const, below, d, pa, pb, nrm, done = shape_queries(
-        p, R, slice_mode, q_s, q_a, q_b, q_g, q_c, q_below, c_slices, c_ptr, c_g0, c_margin, radius, pair_ptr,
-        pairs, box_ptr, box_col, box_frame, box_sign, box_half, box_rad, is_capsule, is_box, capsule, half, inflate)
+    R, p, dof_a, dof_o = forward(vals, m.slice_mode, m.dof_kind, m.dof_axis, m.dof_joint, m.joint_dof0, m.joint_ndof,
+                                 m.joint_order, m.joint_link, m.pre, m.frame_link, m.fix, True)
+    st = State(vals, R, p, dof_a, dof_o)
+    w = shape_queries(p, R, m.slice_mode, q)
     nt = -1
-    if np.all(done):
-        nt = evaluate(R, p, vals, slice_mode, anc, dof_a, dof_o, dof_rot, n, T, o_int, o_float, sl_flat, sc_flat,
-                      tg_flat, cols_flat, lo_flat, hi_flat, n_groups, s, a, b, g, const, below, d, pa, pb, nrm,
-                      r, Jd, t_rows, t_cols, t_vals)
-    return nt, vals, R, p, dof_a, dof_o, s, a, b, g, const, below, d, pa, pb, nrm, done
+    if np.all(w.done):
+        nt = evaluate(st, m, o, n, T, n_groups, w, out)
+    return nt, st, w

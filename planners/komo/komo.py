@@ -18,6 +18,7 @@ import scipy.sparse
 
 from planners import backend
 from planners.errors import InvalidArgumentError, NoDecisionVariablesError, UnknownNameError
+from planners.geom.narrowphase import PairQueries
 from planners.geom.rotations import mat_to_quat, quat_to_mat
 from planners.geom.shapes import ST
 from planners.kin.collision import answer_open_pairs
@@ -481,13 +482,13 @@ class KOMO:
             Jd = np.zeros((prog.rows, nv) if dense else (0, nv))
             tr, tc, tv = np.empty(prog.n_triplets, np.int64), np.empty(prog.n_triplets, np.int64), np.empty(prog.n_triplets)
             model, queries = self._kernel_inputs(M, prog)
-            out = kernels.evaluate_at(np.ascontiguousarray(x, dtype=float), model[0], T, n, *model[1:], *prog.arrays,
-                                      prog.n_groups, *queries, r, Jd, tr, tc, tv)
-            nt, ks = out[0], KinState(M, out[2], out[3], out[4], out[5], out[1])
+            out = kernels.Out(r, Jd, tr, tc, tv)
+            nt, st, w = kernels.evaluate_at(np.ascontiguousarray(x, dtype=float), T, n, model, prog.arrays,
+                                            prog.n_groups, queries, out)
+            ks = KinState(M, st.R, st.p, st.dof_a, st.dof_o, st.vals)
             if nt < 0:
-                answer_open_pairs(ks, *(out[i] for i in (6, 7, 8, 11, 12, 13, 14, 15, 16)))
-                nt = kernels.evaluate(ks.R, ks.p, ks.vals, M.slice_mode, M.anc_stack, ks.dof_a, ks.dof_o, M.dof_rot,
-                                      n, T, *prog.arrays, prog.n_groups, *out[6:16], r, Jd, tr, tc, tv)
+                answer_open_pairs(ks, w.s, w.a, w.b, w.below, w.dist, w.pa, w.pb, w.normal, w.done)
+                nt = kernels.evaluate(st, model, prog.arrays, n, T, prog.n_groups, w, out)
             for lst, a in zip(trip, (tr, tc, tv)):
                 lst.append(a[:nt])
             rest = zip(prog.row0, self._evaluate_objectives(x, ks, prog.numpy)) if prog.numpy else ()
@@ -513,8 +514,8 @@ class KOMO:
     def _kernel_inputs(M: KinematicModel, prog: "_Program") -> tuple[tuple, tuple]:
         """The model (prefix state, slice modes, kinematics, DOF masks) and the pair-query inputs
         as ``kernels.evaluate_at`` and ``dense_solver.solve`` take them."""
-        model = dense_solver.Model(M.q0, M.slice_mode, *M._kernel_arrays(), M.anc_stack, M.dof_rot)
-        queries = dense_solver.PairQueries(*prog.distance_queries, *prog.collisions, M.shape_radius, *prog.pair_arrays,
+        model = kernels.Model(M.q0, M.slice_mode, *M._kernel_arrays(), M.anc_stack, M.dof_rot)
+        queries = PairQueries(*prog.distance_queries, *prog.collisions, M.shape_radius, *prog.pair_arrays,
                                            *M.narrow_phase_arrays())
         return model, queries
 
@@ -549,8 +550,13 @@ class KOMO:
             scm = scale if scale.ndim == 2 or scale.size == obj.dim else np.full(obj.dim, scale[0])  # or the diagonal
             c = obj.data.get("cols", np.zeros(0, dtype=int))
             fr = tuple(fr) + (0, 0)
-            ints.append([fid, fr[0], fr[1], ia, ib, obj.order, obj.dim, obj.rows, row0, obj.target is not None,
-                         off["sl"], len(s), off["sc"], off["tg"], off["cols"], len(c), n_groups, scale.ndim < 2])
+            K = kernels
+            row = {K.O_FEATURE: fid, K.O_FRAME0: fr[0], K.O_FRAME1: fr[1], K.O_AXIS_A: ia, K.O_AXIS_B: ib,
+                   K.O_ORDER: obj.order, K.O_DIM: obj.dim, K.O_ROWS: obj.rows, K.O_ROW0: row0,
+                   K.O_HAS_TARGET: obj.target is not None, K.O_SLICE0: off["sl"], K.O_SLICES: len(s),
+                   K.O_SCALE0: off["sc"], K.O_TARGET0: off["tg"], K.O_COLS0: off["cols"], K.O_COLS: len(c),
+                   K.O_GROUP0: n_groups, K.O_DIAGONAL: scale.ndim < 2}
+            ints.append([row[k] for k in range(K.O_COLUMNS)])
             n_groups += len(s) if on_shapes else 0
             floats.append(1.0 / self.tau**obj.order)
             sl.append(s)
@@ -569,8 +575,9 @@ class KOMO:
         def cat(parts, dtype):
             return np.ascontiguousarray(np.concatenate(parts) if parts else np.zeros(0), dtype=dtype)
 
-        arrays = (np.array(ints, dtype=np.int64).reshape(-1, 18), np.array(floats, dtype=float), cat(sl, np.int64),
-                  cat(sc, float), cat(tg, float), cat(cols, np.int64), cat(lo, float), cat(hi, float))
+        arrays = kernels.Objectives(np.array(ints, dtype=np.int64).reshape(-1, kernels.O_COLUMNS),
+                                    np.array(floats, dtype=float), cat(sl, np.int64), cat(sc, float), cat(tg, float),
+                                    cat(cols, np.int64), cat(lo, float), cat(hi, float))
         collisions = (cat([c[0] for c in collisions], np.int64), np.cumsum([0] + [len(c[0]) for c in collisions]),
                       np.array([c[1] for c in collisions], dtype=np.int64), np.array([c[2] for c in collisions], dtype=float))
         queries = [(np.zeros(0, dtype=np.int64),) * 4 + (np.zeros(0),) * 2] + queries
@@ -704,8 +711,7 @@ class _Problem:
         model, queries = k._kernel_inputs(M, prog)
         dense_solver.SOLVING.model = M
         try:
-            return dense_solver.solve(x, lo, hi, kinds, opt, k.T, M.n, model, prog.n_groups,
-                                      dense_solver.Objectives(*prog.arrays), queries)
+            return dense_solver.solve(x, lo, hi, kinds, opt, k.T, M.n, model, prog.n_groups, prog.arrays, queries)
         except np.linalg.LinAlgError:  # a singular step (NaNs): nlp's loop, which falls back to least squares
             return None
         finally:
