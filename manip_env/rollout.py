@@ -194,6 +194,7 @@ def main(argv: list[str] | None = None) -> None:
     in_process = args.backend == "local" and args.workers == 1
     if n_video or in_process:
         _setup(args, "rgb_array" if n_video else None)
+    setup_s = time.perf_counter() - t0
     for seed in seeds[:n_video]:  # recorded episodes run here
         results.append(run_episode(seed, frames))
     timings: dict = {}
@@ -210,7 +211,7 @@ def main(argv: list[str] | None = None) -> None:
                "episodes": len(results), "success_rate": n_ok / max(1, len(results)), "success_ci95": [lo, hi],
                "within_2cm": float(np.mean(dist < 0.02)) if len(dist) else 0.0,
                "median_final_distance_m": float(np.median(dist)) if len(dist) else None,
-               "wall_time_s": wall, "startup_s": timings.get("startup_s", 0.0),
+               "wall_time_s": wall, "startup_s": setup_s + timings.get("startup_s", 0.0),
                "warmup_s": _WORKER.get("warmup_s", 0.0), "backend": args.backend, "workers": args.workers,
                "failed_seeds": [{"seed": r["item"], "error": r["error"]} for r in lost], "episodes_detail": results}
     plan_times = [sum(r["planning_time_s"].values()) for r in results if r["planning_time_s"]]
@@ -235,8 +236,9 @@ def main(argv: list[str] | None = None) -> None:
                                                                   summary["planning_time_median_s"].items()))
     for reason, count in summary["failure_reasons"].items():
         print(f"  {count:3d} x {reason}")
-    if summary["startup_s"] > 0:
-        print(f"workers started in {summary['startup_s']:.1f} s ({args.backend}), not in the episodes' time")
+    summary["episodes_per_s"] = len(results) / max(wall - summary["startup_s"], 1e-9)
+    print(f"{summary['episodes_per_s']:.2f} episodes/s after {summary['startup_s']:.1f} s of start-up "
+          f"({args.backend}, {args.workers} worker{'s' if args.workers > 1 else ''})")
     if lost:
         print(f"{len(lost)} episodes did not run to the end (not counted above); rerun with the same --journal "
               f"to run only those:")

@@ -98,8 +98,7 @@ ENV_ID = "manip_env/PandaPickAndPlace-v0"
 
 
 def _rate(venv, n_envs: int, steps: int, sample) -> float:
-    """Env steps/s of a vector env (N sub-steps per step) over ``steps`` env steps, after a warm-up."""
-    venv.reset(seed=0)
+    """Env steps/s of a reset vector env (N sub-steps per step) over ``steps`` env steps, after a warm-up."""
     for _ in range(10):
         venv.step(sample())
     n = max(1, steps // n_envs)
@@ -174,20 +173,14 @@ def time_peers(mode: str, n_envs: int, steps: int) -> dict[str, float]:
     out: dict[str, float] = {}
     for name, cls in (("sync", gym.vector.SyncVectorEnv), ("async", gym.vector.AsyncVectorEnv)):
         v = cls([lambda: gym.make(ENV_ID, control_mode=mode) for _ in range(n_envs)])
+        v.reset(seed=0)
         out[name] = _rate(v, n_envs, steps, v.action_space.sample)
         v.close()
     v = SubprocVecEnv([lambda: gym.make(ENV_ID, control_mode=mode) for _ in range(n_envs)])
     v.seed(0)
     v.reset()
     space = v.action_space
-    acts = lambda: np.stack([space.sample() for _ in range(n_envs)])  # noqa: E731
-    for _ in range(10):
-        v.step(acts())
-    n = max(1, steps // n_envs)
-    t = time.perf_counter()
-    for _ in range(n):
-        v.step(acts())
-    out["subproc"] = n * n_envs / (time.perf_counter() - t)
+    out["subproc"] = _rate(v, n_envs, steps, lambda: np.stack([space.sample() for _ in range(n_envs)]))
     v.close()
     return out
 

@@ -128,7 +128,7 @@ def _demos(env_id: str, control_mode: str, episodes: int, seed: int, dataset: st
 
 def train(method: str, env_id: str, control_mode: str = "ee_delta", seed: int = 0, minutes: float = 10.0,
           out: str | Path = "runs/model", *, demos: int = 50, dataset: str | None = None, algo: str = "sac",
-          workers: int = 1, residual_scale: float = 0.5, dagger_episodes: int = 25, env_kwargs: dict | None = None,
+          workers: int = 1, residual_scale: float = 0.1, dagger_episodes: int = 25, env_kwargs: dict | None = None,
           pose_noise: float = 0.0, pose_bias: tuple[float, float] = (0.0, 0.0),
           planner_action_input: bool = False, action_noise: float = 0.15, critic_warmup: int = 2000,
           verbose: int = 0) -> dict[str, Any]:
@@ -325,7 +325,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--workers", type=int, default=1, help="processes recording demonstrations")
     ap.add_argument("--action-noise", type=float, default=0.15,
                     help="std of the noise on the demonstrations' executed arm actions (DART; 0: none)")
-    ap.add_argument("--residual-scale", type=float, default=0.5)
+    ap.add_argument("--residual-scale", type=float, default=0.1,
+                    help="residual: its share of the action range (0.1 lifted the planner most under a pose bias)")
     ap.add_argument("--pose-noise", type=float, default=0.0, metavar="M",
                     help="residual: std [m] of the noise on the object position the planner perceives")
     ap.add_argument("--critic-warmup", type=int, default=2000,
