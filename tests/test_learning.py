@@ -37,6 +37,17 @@ def test_zoo_trains_with_our_config_and_enjoy_loads_it(tmp_path):
     subprocess.run(enjoy, check=True, capture_output=True, cwd=tmp_path, timeout=300)
 
 
+def test_zoo_optuna_tuning_runs_on_our_config(tmp_path):
+    """rl-zoo3's -optimize (Optuna) with our config: two trials, and its report written."""
+    cmd = [sys.executable, "-m", "rl_zoo3.train", "--algo", "sac", "--env", "manip_env/PandaReach-v0",
+           "--gym-packages", "manip_env", "--conf-file", str(ROOT / "configs/rl/sac.yml"), "-optimize",
+           "--n-trials", "2", "--n-jobs", "1", "--n-timesteps", "300", "--sampler", "random", "--pruner", "none",
+           "--eval-episodes", "2", "--n-evaluations", "1", "-f", str(tmp_path / "logs")]
+    subprocess.run(cmd, check=True, capture_output=True, cwd=tmp_path, timeout=300)
+    report = list((tmp_path / "logs" / "sac").glob("report_manip_env-PandaReach-v0_2-trials-*.csv"))
+    assert report and len(report[0].read_text().strip().splitlines()) == 3  # a header and one row per trial
+
+
 @pytest.mark.parametrize("algo", ["sac", "tqc"])
 def test_every_id_has_zoo_hyperparameters(algo):
     from manip_env.learning.rl import zoo_hyperparams
