@@ -62,6 +62,8 @@ def test_rollout_summary_is_the_same_on_every_backend_and_worker_count(tmp_path,
 
 
 def test_demonstrations_recorded_on_ray_equal_the_local_ones(tmp_path, monkeypatch, local_ray):
+    """Bit for bit between fresh worker processes (recorded in this pytest process after other
+    tests, some actions differed in their last float32 bit)."""
     pytest.importorskip("minari")
     import minari
 
@@ -69,7 +71,7 @@ def test_demonstrations_recorded_on_ray_equal_the_local_ones(tmp_path, monkeypat
 
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
     kw = dict(episodes=2, seed=9, control_mode="ee_delta", progress=False)
-    collect("manip_env/PandaPickAndPlace-v0", out="test/local-v0", **kw)
+    collect("manip_env/PandaPickAndPlace-v0", out="test/local-v0", workers=2, **kw)  # fresh processes, as Ray's
     collect("manip_env/PandaPickAndPlace-v0", out="test/ray-v0", backend="ray", workers=2, **kw)
     a, b = (minari.load_dataset(f"test/{n}-v0") for n in ("local", "ray"))
     assert [m["seed"] for m in episode_metadata(b)] == [9, 10]
