@@ -110,7 +110,6 @@ def _run_local(task, jobs, setup, setup_args, workers, address, record) -> dict:
     from concurrent.futures.process import BrokenProcessPool
 
     queue = list(jobs)
-    startup = None
 
     def pool_of(n: int) -> ProcessPoolExecutor:
         return ProcessPoolExecutor(n, mp_context=mp.get_context("spawn"), initializer=_init_worker,
@@ -136,7 +135,6 @@ def _run_local(task, jobs, setup, setup_args, workers, address, record) -> dict:
                     i, item = queue.pop(0)
                     running[pool.submit(_run, task, item)] = (i, item)
                 finished, _ = wait(running, return_when=FIRST_COMPLETED)
-                startup = 0.0  # process start-up overlaps the first tasks here
                 for f in finished:
                     i, item = running.pop(f)
                     if not collect(f, i, item):
@@ -150,7 +148,7 @@ def _run_local(task, jobs, setup, setup_args, workers, address, record) -> dict:
                     record(i, _error(item, "its worker process died while running it"))
             finally:
                 alone.shutdown(wait=False, cancel_futures=True)
-    return {"startup_s": startup or 0.0}
+    return {"startup_s": 0.0}  # the processes start while the first tasks are queued: not apart
 
 
 def _run_ray(task, jobs, setup, setup_args, workers, address, record) -> dict:

@@ -3,8 +3,9 @@
 ``gym.make_vec(id, num_envs=N, vectorization_mode="vector_entry_point")`` returns a
 ``PandaVectorEnv``. A step computes every env's controls in the calling thread, runs their
 physics (``mj_step`` x substeps, which releases the GIL) in a pool of threads, then builds the
-observations in the calling thread again: Python's parts never contend for the GIL. Every sub-env is an ordinary ``PandaEnv``: with the same seeds the observations are
-bit for bit those of N separate envs. ``manip_env.learning.sb3_vec`` adapts it to stable-baselines3
+observations in the calling thread again: Python's parts never contend for the GIL. Every sub-env
+is an ordinary ``PandaEnv``: with the same seeds the observations are bit for bit those of N
+separate envs. ``manip_env.learning.sb3_vec`` adapts it to stable-baselines3
 (HER included).
 """
 
@@ -28,7 +29,8 @@ AUTORESET_MODES = {m.value: m for m in (AutoresetMode.NEXT_STEP, AutoresetMode.S
 
 
 class PandaVectorEnv(VectorEnv):
-    """``num_envs`` PandaEnvs with the same arguments, stepped by ``num_threads`` threads.
+    """``num_envs`` PandaEnvs with the same arguments, their physics stepped by ``num_threads``
+    threads (the calling one and a pool).
 
     Args:
         num_envs: how many envs (>= 1).
