@@ -49,11 +49,12 @@ def failed(result: Any) -> bool:
 def run_tasks(task: Callable[[Any], Any], items: Iterable, *, setup: Callable | None = None, setup_args: tuple = (),
               backend: str = "local", workers: int = 1, address: str | None = None, journal: Path | None = None,
               progress: bool = True, desc: str = "tasks", timings: dict | None = None,
-              on_result: Callable[[int, Any], None] | None = None) -> list[Any]:
+              on_result: Callable[[int, Any], None] | None = None, fresh_workers: bool = False) -> list[Any]:
     """``task(item)`` for every item (see the module doc); ``task`` and ``setup`` must be module-level
     functions (they are pickled by name). ``timings`` (a dict) receives ``startup_s`` (starting the
     workers: processes, a Ray cluster, their setup) and ``run_s``; ``on_result(index, result)`` is
-    called as each result arrives."""
+    called as each result arrives; ``fresh_workers``: every task in a new process (local backend
+    with several workers: long tasks that must not inherit each other's state, such as training runs)."""
     from tqdm import tqdm
 
     check_choice("backend", backend, BACKENDS)
@@ -84,8 +85,11 @@ def run_tasks(task: Callable[[Any], Any], items: Iterable, *, setup: Callable | 
 
     t0 = time.perf_counter()
     if todo:
-        runner = {"local": _run_local, "ray": _run_ray}[backend]
-        stamps = runner(task, [(i, items[i]) for i in todo], setup, setup_args, workers, address, record)
+        jobs = [(i, items[i]) for i in todo]
+        if backend == "local":
+            stamps = _run_local(task, jobs, setup, setup_args, workers, record, fresh_workers)
+        else:
+            stamps = _run_ray(task, jobs, setup, setup_args, workers, address, record)
     else:
         stamps = {"startup_s": 0.0}
     bar.close()
@@ -94,7 +98,7 @@ def run_tasks(task: Callable[[Any], Any], items: Iterable, *, setup: Callable | 
     return [done[i] for i in range(len(items))]
 
 
-def _run_local(task, jobs, setup, setup_args, workers, address, record) -> dict:
+def _run_local(task, jobs, setup, setup_args, workers, record, fresh_workers) -> dict:
     t0 = time.perf_counter()
     if workers == 1:
         _init_worker(setup, setup_args)
@@ -113,7 +117,7 @@ def _run_local(task, jobs, setup, setup_args, workers, address, record) -> dict:
 
     def pool_of(n: int) -> ProcessPoolExecutor:
         return ProcessPoolExecutor(n, mp_context=mp.get_context("spawn"), initializer=_init_worker,
-                                   initargs=(setup, setup_args))
+                                   initargs=(setup, setup_args), max_tasks_per_child=1 if fresh_workers else None)
 
     def collect(f, i, item) -> bool:
         """Record a finished future's result; False when its pool broke under it."""

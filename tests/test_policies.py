@@ -110,7 +110,7 @@ def test_pose_bias_offsets_the_perceived_object_and_rejects_bad_values():
     np.testing.assert_allclose(seen[L.OBJECT_XY] - o[L.OBJECT_XY], [0.02, -0.01])
     xy = np.arange(len(o))[L.OBJECT_XY]
     np.testing.assert_allclose(np.delete(seen, xy), np.delete(o, xy))  # the quaternion renormalized at most
-    for bad in ((0.1,), (0.0, float("nan")), "xy"):
+    for bad in ((0.1,), (0.0, float("nan")), "xy", ("a", "b")):
         with pytest.raises(InvalidOptionError, match="pose_bias"):
             dataclasses.replace(exact.config, pose_bias=bad)
 

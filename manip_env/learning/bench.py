@@ -199,7 +199,7 @@ def main(argv: list[str] | None = None) -> None:
                 fh.write(json.dumps(asdict(row), default=str) + "\n")
 
     outcomes = run_tasks(run_row, jobs, backend=args.backend, workers=args.workers, address=args.address,
-                         desc="rows", on_result=save)
+                         desc="rows", on_result=save, fresh_workers=True)  # a new process per training run
     done: list[Row] = []
     for (row, *_), r in zip(jobs, outcomes):
         if failed(r):  # its worker died: the row is reported with the reason

@@ -96,8 +96,8 @@ def collect(env_id: str, episodes: int, seed: int = 0, control_mode: str = "ee_d
     seeds = [seed + i for i in range(episodes)]
     t0 = time.perf_counter()
     outcomes = run_tasks(record_episode, seeds, setup=_setup,
-                         setup_args=(env_id, control_mode, env_kwargs, action_noise), backend=backend, workers=workers, address=address, progress=progress,
-                         desc=f"planner demos {env_id}")
+                         setup_args=(env_id, control_mode, env_kwargs, action_noise), backend=backend,
+                         workers=workers, address=address, progress=progress, desc=f"planner demos {env_id}")
     results = [r for r in outcomes if not failed(r)]
     for r in outcomes:
         if failed(r):
@@ -113,11 +113,11 @@ def collect(env_id: str, episodes: int, seed: int = 0, control_mode: str = "ee_d
     ds = minari.create_dataset_from_buffers(
         out, buffers, env=env, algorithm_name="manip_env PlannerPolicy", author="panda-manip",
         description=f"PlannerPolicy episodes on {env_id} ({control_mode}), seeds {seed}..{seed + episodes - 1}, "
-                    f"action noise {action_noise}: {n_ok}/{len(results)} successful{missing}; infos['expert_action'] "
-                    f"holds the expert's labels.", requirements=["panda-manip"])
+                    f"action noise {action_noise}: {n_ok}/{len(results)} successful{missing}; "
+                    f"infos['expert_action'] holds the expert's labels.", requirements=["panda-manip"])
     ds.storage.update_episode_metadata([r["meta"] for r in results])
-    print(f"{out}: {len(results)} episodes{missing}, {n_ok} successful, {sum(len(b.rewards) for b in buffers)} steps, "
-          f"{time.perf_counter() - t0:.1f} s")
+    print(f"{out}: {len(results)} episodes{missing}, {n_ok} successful, "
+          f"{sum(len(b.rewards) for b in buffers)} steps, {time.perf_counter() - t0:.1f} s")
     return minari.load_dataset(out)
 
 

@@ -118,8 +118,11 @@ class PlannerPolicyConfig:
         return cls(**data)
 
     def __post_init__(self) -> None:
-        bias = np.asarray(self.pose_bias, dtype=float) if np.ndim(self.pose_bias) == 1 else None
-        if bias is None or bias.shape != (2,) or not np.all(np.isfinite(bias)):
+        try:
+            bias = np.asarray(self.pose_bias, dtype=float)
+        except (TypeError, ValueError):
+            bias = np.zeros(0)
+        if bias.shape != (2,) or not np.all(np.isfinite(bias)):
             raise InvalidOptionError("pose_bias", self.pose_bias, "two finite numbers [m]: the x, y offset")
 
 
