@@ -115,6 +115,28 @@ def test_pose_bias_offsets_the_perceived_object_and_rejects_bad_values():
             dataclasses.replace(exact.config, pose_bias=bad)
 
 
+def test_joints_past_their_limits_are_perceived_at_the_limits():
+    """Under load the simulated joints pass their limits by a few mrad (a residual learner pushed one
+    there and the RRT's start check raised); the planner perceives them at the limits."""
+    from manip_env import observation as L
+    from planners.motion.rrt import PathFinder
+
+    env = gym.make("manip_env/PandaPickAndPlace-v0", control_mode="ee_delta", observation="full")
+    obs, _ = env.reset(seed=2)
+    policy = PlannerPolicy(env)
+    lo, hi = policy.C0.get_joint_limits()
+    o = obs["observation"].copy()
+    o[L.JOINTS.start + 3] = lo[3] - 0.003
+    obs = {**obs, "observation": o}
+    C = policy.perceive(obs)
+    q = C.get_joint_state()
+    assert q[3] == lo[3] and np.all((q >= lo) & (q <= hi))
+    goal = q.copy()
+    goal[0] += 0.3
+    assert len(PathFinder(C, q, goal).solve()) >= 2  # the start is accepted
+    assert env.action_space.contains(policy(obs))
+
+
 def test_slip_while_carrying_triggers_replan():
     env = gym.make("manip_env/PandaPickAndPlace-v0", control_mode="joint_pos", goal_in_air_prob=0.0,
                    max_episode_steps=400)

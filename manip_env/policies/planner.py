@@ -181,6 +181,7 @@ class PlannerPolicy:
         self.C0 = Config()  # perception's model of the world, built once from the env's scene (one
         self.C0.add_mjcf(u.scene_xml)  # compiled afresh: the env's own model moves goal and obstacle at each reset
         self.has_obstacle = bool(u.scene_spec.obstacles)
+        self._joint_limits = self.C0.get_joint_limits()
         self._fk = self.C0.copy()  # forward kinematics of planned joint targets (ee_delta)
         self.rng = np.random.default_rng(seed)
         self.reset()
@@ -221,11 +222,16 @@ class PlannerPolicy:
             o[L.OBSTACLE_XY] += self.rng.normal(0.0, c.pose_noise_position, 2) + c.pose_bias
         return {**obs, "observation": o}
 
+    def joints(self, o: np.ndarray) -> np.ndarray:
+        """The arm joints of an observation vector, within their limits: the simulated joints may pass
+        them by a few mrad under load, which the planning model (and the RRT's start check) rejects."""
+        return np.clip(o[L.JOINTS], *self._joint_limits)
+
     def perceive(self, obs: dict[str, np.ndarray]) -> Config:
         """The planning Config synced from an observation (robot joints, finger width, object pose)."""
         o = obs["observation"]
         C = self.C0.copy()
-        C.set_joint_state(o[L.JOINTS])
+        C.set_joint_state(self.joints(o))
         C.get_frame("l_panda_finger_joint1").set_joint_state([o[L.FINGER_WIDTH] / 2])
         if self.reach:
             return C
@@ -334,12 +340,12 @@ class PlannerPolicy:
         q_above, line = line[0], line[1:]
         q_behind = line[0]
         t = time.perf_counter()
-        q_now = o[L.JOINTS]
+        q_now = self.joints(o)
         lift_path = np.zeros((0, 7))
         if self.diag.replans:  # after a push the fingers touch the object: lift off it first
             tcp = C.get_frame(GRIPPER)
             q_now, _ = solve_ik(C, GRIPPER, tcp.get_position() + [0, 0, 0.08], tcp.get_rotation_matrix(),
-                                q_init=o[L.JOINTS], posture=o[L.JOINTS])
+                                q_init=q_now, posture=q_now)
             lift_path = q_now[None]
             C.set_joint_state(q_now)
         path = self._point_to_point(C, q_now, q_above, "the pre-push pose")
@@ -402,7 +408,7 @@ class PlannerPolicy:
             self.done = True
             return
         t = time.perf_counter()
-        q0 = obs["observation"][L.JOINTS]
+        q0 = self.joints(obs["observation"])
         path = self._point_to_point(C, q0, q1, "the goal")
         if path is None:
             return
