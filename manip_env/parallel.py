@@ -25,16 +25,11 @@ from typing import Any, Callable, Iterable
 from manip_env.errors import InvalidOptionError, check_choice
 
 BACKENDS = ("local", "ray")
-_STATE: dict[str, Any] = {}  # this worker process's task and setup
 
 
 def _init_worker(setup: Callable | None, setup_args: tuple) -> None:
     if setup is not None:
         setup(*setup_args)
-
-
-def _run(task: Callable, item: Any) -> Any:
-    return task(item)
 
 
 def _error(item: Any, why: str) -> dict:
@@ -137,7 +132,7 @@ def _run_local(task, jobs, setup, setup_args, workers, record, fresh_workers) ->
             while (queue or running) and not (suspects and not running):
                 while queue and len(running) < workers and not suspects:
                     i, item = queue.pop(0)
-                    running[pool.submit(_run, task, item)] = (i, item)
+                    running[pool.submit(task, item)] = (i, item)
                 finished, _ = wait(running, return_when=FIRST_COMPLETED)
                 for f in finished:
                     i, item = running.pop(f)
@@ -148,7 +143,7 @@ def _run_local(task, jobs, setup, setup_args, workers, record, fresh_workers) ->
         for i, item in suspects:
             alone = pool_of(1)
             try:
-                if not collect(alone.submit(_run, task, item), i, item):
+                if not collect(alone.submit(task, item), i, item):
                     record(i, _error(item, "its worker process died while running it"))
             finally:
                 alone.shutdown(wait=False, cancel_futures=True)
@@ -185,7 +180,7 @@ def _run_ray(task, jobs, setup, setup_args, workers, address, record) -> dict:
             return True
 
         def run(self, item):
-            return _run(task, item)
+            return task(item)
 
     actors = [Worker.remote() for _ in range(min(workers, len(jobs)))]
     ray.get([a.ready.remote() for a in actors])

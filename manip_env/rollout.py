@@ -240,8 +240,9 @@ def main(argv: list[str] | None = None) -> None:
     print(f"{summary['episodes_per_s']:.2f} episodes/s after {summary['startup_s']:.1f} s of start-up "
           f"({args.backend}, {args.workers} worker{'s' if args.workers > 1 else ''})")
     if lost:
-        print(f"{len(lost)} episodes did not run to the end (not counted above); rerun with the same --journal "
-              f"to run only those:")
+        again = ("the same command again runs only these" if args.journal else
+                 "with --journal F, a rerun would skip the finished episodes")
+        print(f"{len(lost)} episodes did not run to the end (not counted above; {again}):")
         for r in lost:
             print(f"  seed {r['item']}: {r['error']}")
     if args.summary:

@@ -79,33 +79,28 @@ def time_env(env: gym.Env, steps: int) -> tuple[float, float]:
     return rate, steps / (time.perf_counter() - t)
 
 
-def time_vector(env_id: str, mode: str, steps: int) -> float:
-    envs = gym.vector.AsyncVectorEnv([lambda: gym.make(env_id, control_mode=mode) for _ in range(2)])
-    envs.reset(seed=0)
-    envs.action_space.seed(0)
-    for _ in range(20):
-        envs.step(envs.action_space.sample())
-    n = steps // 2
-    t = time.perf_counter()
-    for _ in range(n):
-        envs.step(envs.action_space.sample())
-    rate = 2 * n / (time.perf_counter() - t)
-    envs.close()
-    return rate
-
-
 ENV_ID = "manip_env/PandaPickAndPlace-v0"
 
 
-def _rate(venv, n_envs: int, steps: int, sample) -> float:
+def _rate(venv, n_envs: int, steps: int, sample, warmup: int = 10) -> float:
     """Env steps/s of a reset vector env (N sub-steps per step) over ``steps`` env steps, after a warm-up."""
-    for _ in range(10):
+    for _ in range(warmup):
         venv.step(sample())
     n = max(1, steps // n_envs)
     t = time.perf_counter()
     for _ in range(n):
         venv.step(sample())
     return n * n_envs / (time.perf_counter() - t)
+
+
+def time_vector(env_id: str, mode: str, steps: int) -> float:
+    """AsyncVectorEnv with 2 workers (the per-id table's last column)."""
+    envs = gym.vector.AsyncVectorEnv([lambda: gym.make(env_id, control_mode=mode) for _ in range(2)])
+    envs.reset(seed=0)
+    envs.action_space.seed(0)
+    rate = _rate(envs, 2, steps, envs.action_space.sample, warmup=20)
+    envs.close()
+    return rate
 
 
 def time_batched(mode: str, n_envs: int, steps: int) -> dict[str, float]:

@@ -339,8 +339,8 @@ def main(argv: list[str] | None = None) -> None:
     log = train(args.method, args.env, args.control_mode, args.seed, args.minutes, args.out, demos=args.demos,
                 dataset=args.dataset, algo=args.algo, workers=args.workers, residual_scale=args.residual_scale,
                 pose_noise=args.pose_noise, pose_bias=tuple(args.pose_bias),
-                planner_action_input=args.planner_action_input, action_noise=args.action_noise, critic_warmup=args.critic_warmup,
-                verbose=1)
+                planner_action_input=args.planner_action_input, action_noise=args.action_noise,
+                critic_warmup=args.critic_warmup, verbose=1)
     print(json.dumps(log, indent=1))
     print(f"model: {args.out / 'model.zip'}; evaluate with: python scripts/rollout.py --policy "
           f"{args.out / 'model.zip'} --env {args.env} --control-mode {args.control_mode}")
