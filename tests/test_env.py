@@ -247,3 +247,33 @@ def test_reach_observes_the_tcp_as_panda_gym():
     assert gym.make("manip_env/PandaReach-v0", observation="full").observation_space["observation"].shape == (22,)
     with pytest.raises(InvalidOptionError, match="full"):
         gym.make("manip_env/PandaPush-v0", observation="tcp")
+
+
+def test_ee_delta_ik_equals_mink_solve_ik():
+    """The ee_delta controller's own QP assembly returns mink.solve_ik's targets bit for bit."""
+    import mink
+
+    from manip_env import robot
+    from manip_env.control import TOP_DOWN
+
+    env = gym.make("manip_env/PandaPickAndPlace-v0", control_mode="ee_delta")
+    env.reset(seed=0)
+    c = env.unwrapped.controller
+    cfg = c.configuration
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        q = rng.uniform(robot.Q_MIN, robot.Q_MAX)
+        action = rng.uniform(-1, 1, 4).astype(np.float32)
+        got = c.ctrl(action, q)
+        # mink's own solve_ik with the same tasks and limit, as the controller did before.
+        qq = np.zeros(cfg.model.nq)
+        qq[:7] = q
+        cfg.update(qq)
+        pos = cfg.data.site_xpos[c._site] + action[:3] * c.max_ee_delta
+        c.frame_task.set_target(mink.SE3.from_rotation_and_translation(mink.SO3.from_matrix(TOP_DOWN), pos))
+        for _ in range(c.iterations):
+            vel = mink.solve_ik(cfg, [c.frame_task, c.posture_task], c.DT, "daqp", damping=c.DAMPING,
+                                limits=[c.limit])
+            cfg.integrate_inplace(vel, c.DT)
+        want = np.append(np.clip(cfg.q[:7], robot.Q_MIN, robot.Q_MAX), c.width(action))
+        np.testing.assert_array_equal(got, want)
