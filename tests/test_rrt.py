@@ -23,7 +23,8 @@ def wall_config(held: bool = False) -> Config:
     C.add_frame("wall").set_position(WALL_POS).set_shape(ST.box, WALL_SIZE).set_contact(1)
     if held:
         C.add_frame("held").set_shape(ST.box, [0.06, 0.06, 0.06]).set_contact(1)
-        C.attach("l_gripper", "held")
+        C.attach("l_gripper", "held")  # then placed at the gripper, as MujocoChecker places it
+        C.get_frame("held").set_relative_position([0, 0, 0]).set_relative_quaternion([1, 0, 0, 0])
     return C
 
 
@@ -49,6 +50,11 @@ class MujocoChecker:
             mujoco.mju_mat2Quat(d.qpos[12:16], d.site("l_gripper").xmat)
         mujoco.mj_forward(m, d)
         return any(c.dist < -1e-3 and self.robot[c.geom1] != self.robot[c.geom2] for c in d.contact[:d.ncon])
+
+
+def check_pose_of_held(check: "MujocoChecker", q: np.ndarray) -> np.ndarray:
+    check.collides(q)
+    return check.d.geom("held").xpos.copy()
 
 
 def _plan_around_the_wall(held: bool) -> tuple[np.ndarray, np.ndarray]:
@@ -186,3 +192,46 @@ def test_excluded_links_give_no_pairs():
     names = {frozenset((pf.model.names[a], pf.model.names[b])) for a, b in pf.pairs}
     assert frozenset(("panda_link0_coll", "panda_link2_coll")) not in names
     assert frozenset(("panda_link0_coll", "panda_link3_coll")) in names
+
+
+def test_accepted_edges_are_free_in_continuum_in_mujoco():
+    """Edges whose two ends are within 2 cm of the wall, the held (sharp) box included: every edge
+    the certificate accepts stays free when MuJoCo re-checks it every 0.2 mm of travel (MuJoCo's
+    own box geometry; penetration beyond the 1 mm tolerance counted as a collision)."""
+    C = wall_config(held=True)
+    pf = PathFinder(C, Q0, Q0)
+    check = MujocoChecker(held=True)
+    np.testing.assert_allclose(pf.model.forward(Q0[None]).p[0, pf.model.index["held"]],
+                               check_pose_of_held(check, Q0), atol=1e-9)  # the same held box in both
+    near_wall = (pf.pairs == pf.model.index["wall"]).any(axis=1)
+
+    def near(q: np.ndarray) -> bool:
+        return bool(pf.valid(q[None])[0]) and pf._clearances(q[None])[0][near_wall].min() < 0.02
+
+    rng = np.random.default_rng(1)
+    accepted = rejected = 0
+    while accepted < 60:
+        qa = rng.uniform(pf.lo, pf.hi)
+        if not near(qa):
+            continue
+        qb = np.clip(qa + rng.normal(0, 0.15, 7), pf.lo, pf.hi)
+        if not near(qb):
+            continue
+        if not pf.edge_valid(qa, qb):
+            rejected += 1
+            continue
+        accepted += 1
+        n = int(np.ceil(pf.reach @ np.abs(qb - qa) / 2e-4))
+        for t in np.linspace(0, 1, n + 1):
+            assert not check.collides(qa + t * (qb - qa)), (qa, qb, t)
+    assert rejected >= 3  # the sample does reach into the wall
+
+
+def test_edges_are_certified_not_sampled():
+    """However coarse the first checks (step = 5 m of travel: both ends only), an edge through the
+    wall is rejected: intervals are accepted by the clearance certificate, never by valid ends."""
+    pf = PathFinder(wall_config(), Q0, Q1, step=5.0)
+    assert pf.n_checks(Q0, Q1) == 1 and pf.valid(np.stack([Q0, Q1])).all()
+    assert not pf.edge_valid(Q0, Q1)
+    free = Q0 + np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.2])  # only the hand turns, far from the wall
+    assert pf.edge_valid(Q0, free)

@@ -5,8 +5,9 @@ attached to the gripper moves with it). Edges (a custom OMPL motion validator) a
 conservative advancement in batches: per shape and joint, a configuration-independent bound on how
 far a point of the shape moves per radian (``joint_reach``) bounds how much a pair's distance can
 shrink between two checked configurations; an interval whose two ends are far enough from every
-collision is certified free in continuum, the others are bisected, down to ``step`` [m] of travel
-between checks (the discrete resolution, 1 cm). Each round of an edge is one numpy pass.
+collision is certified free in continuum, the others are bisected until certified (or found in
+collision): no accepted edge comes closer than ``margin - tolerance`` anywhere along it (to within
+CERTIFY_TRAVEL / 2, 5 um, where an edge grazes the threshold). Each round of an edge is one numpy pass.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from planners.kin.joints import JT
 from planners.kin.model import KinematicModel
 
 REACH = 1.2  # [m]: fallback bound on the distance of any robot point from a joint axis
+CERTIFY_TRAVEL = 1e-5  # [m]: relative travel below which an edge interval is not bisected further
 
 
 class PathFinder:
@@ -33,7 +35,8 @@ class PathFinder:
         q0, q1: start and goal [rad], one value per active joint.
         explicit_collision_pairs: frame names [a1, b1, a2, b2, ...] to check instead of all pairs.
         max_time: planning time limit [s].
-        step: largest travel [m] of any robot point between two checks along an edge.
+        step: travel [m] of any robot point per check that sets the first checks along an edge
+            (``coarse`` steps apart; the rest is bisection until the edge is certified).
         margin: required clearance [m]; tolerance: penetration [m] still accepted (the contact of a
             placed object with the table at a waypoint, solved to DESIGN.md's feasibility tolerance).
         seed: OMPL's random seed (set once per process: OMPL seeds its generator only before first use).
@@ -129,28 +132,28 @@ class PathFinder:
         return max(1, int(np.ceil(self.reach @ np.abs(qb - qa) / self.step)))
 
     def edge_valid(self, qa: np.ndarray, qb: np.ndarray, coarse: int = 32) -> bool:
-        """Whether the straight joint-space motion qa -> qb is valid (qa is assumed valid).
+        """Whether the straight joint-space motion qa -> qb is free in continuum (qa is assumed valid).
 
-        Starts from checks ``coarse`` steps apart (qa's clearances included); an interval is free
-        when, for every pair, the mean clearance of its ends exceeds half the pair's relative travel
-        bound over it plus the margin; other intervals are bisected until their ends are at most
-        ``step`` apart in travel, where the valid ends are the discrete resolution's checks."""
+        Starts from checks about ``coarse`` x ``step`` of travel apart (qa's clearances included). An interval is certified when, for every pair, the mean clearance of its ends
+        exceeds half the pair's relative travel bound over it plus the collision threshold: then no
+        configuration inside it comes closer than ``margin - tolerance``. Other intervals are bisected
+        (their midpoints checked in one batch per round) until certified or found in collision; below
+        ``CERTIFY_TRAVEL`` of travel (where the ends themselves sit at the threshold) an interval
+        is accepted, which bounds any penetration by ``tolerance`` plus half of it."""
         qa, qb = np.asarray(qa, dtype=float), np.asarray(qb, dtype=float)
         k = self.n_checks(qa, qb)
-        if k == 1:
-            return bool(self.valid(qb[None])[0])
         m = max(1, int(np.ceil(k / coarse)))
         t = np.linspace(0.0, 1.0, m + 1)
         ok, L = self._check(qa + t[:, None] * (qb - qa))
         if not ok[1:].all():
             return False
         rel = self.pair_reach @ np.abs(qb - qa)  # [P] relative travel of each pair over the whole edge
+        floor = CERTIFY_TRAVEL / max(float(rel.max(initial=0.0)), 1e-12)  # the smallest interval bisected
         lo_t, hi_t, lo_L, hi_L = t[:-1], t[1:], L[:-1], L[1:]
         while len(lo_t):
             w = hi_t - lo_t
             free = np.all(0.5 * (lo_L + hi_L) - 0.5 * w[:, None] * rel >= self.margin, axis=1)
-            fine = w * k <= 1.0 + 1e-9  # ends already within one step of travel
-            keep = ~(free | fine)
+            keep = ~free & (w > floor)
             if not keep.any():
                 return True
             lo_t, hi_t, lo_L, hi_L = lo_t[keep], hi_t[keep], lo_L[keep], hi_L[keep]
