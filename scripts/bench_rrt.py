@@ -1,10 +1,14 @@
 #!/usr/bin/env python
 """PathFinder (RRTConnect on OMPL) on a fixed, seeded set of tabletop queries.
 
-    python scripts/bench_rrt.py [--queries 60] [--seed 0] [--no-rai]
+    python scripts/bench_rrt.py [--queries 15] [--families ...] [--seed 0] [--no-rai]
 
-Query families: home to pre-grasp (free space), over a tall wall, over the wall holding a box,
-through a narrow gap between two walls. Prints per family: success, median / 95th-percentile
+Query families (``--queries`` each): home to pre-grasp (free space), over a tall wall, over the wall
+holding a box, through a narrow gap between two walls; and from grasp to grasp: top grasps (IK, random
+yaw) of boxes on the table left and right of the wall (``wall-grasp``), the same holding a sharp
+box (``wall-grasp+box``), from under a shelf to the open table (``shelf``). Every path is re-checked
+in MuJoCo every 1 mm of travel against the same (sharp) boxes ("dense hits": paths with a contact
+deeper than the 1 mm tolerance). Prints per family: success, median / 95th-percentile
 planning and simplification times, configuration checks per second during planning (edges are
 certified by conservative advancement, so few and small batches; the batch throughput of the
 validity check is printed separately), path length before and after
@@ -19,44 +23,99 @@ from __future__ import annotations
 import argparse
 import time
 
+import mujoco
 import numpy as np
 
-from manip_env import scene_path
+from manip_env import ObjectSpec, scene_path
+from manip_env.scene import SceneSpec, scene_xml
 from planners import ST, Config
 from planners.errors import PlanningFailed
+from planners.motion.ik import solve_ik
 from planners.motion.rrt import PathFinder, path_length
 from planners.motion.trajectory import stop_and_go_duration, time_parameterize
 
 HOME = np.array([0.0, -0.5, 0.0, -2.0, 0.0, 2.0, -0.5])
 WALL = ([0.0, 0.4, 0.85], [0.04, 0.35, 0.4])
 GAP = (([0.0, 0.25, 0.85], [0.04, 0.14, 0.4]), ([0.0, 0.62, 0.85], [0.04, 0.14, 0.4]))
+TABLE_TOP = 0.65
+BOX = 0.05  # [m]: the grasped boxes' edge
+# A shelf board on two legs, 32 cm of clearance over the table (a top grasp's wrist just fits).
+SHELF = (([0.0, 0.5, 0.98], [0.5, 0.3, 0.02]), ([-0.24, 0.5, 0.81], [0.02, 0.3, 0.32]),
+         ([0.24, 0.5, 0.81], [0.02, 0.3, 0.32]))
+GRASP_FAMILIES = ("wall-grasp", "wall-grasp+box", "shelf")
+FAMILIES = ("free", "wall", "wall+box", "gap") + GRASP_FAMILIES
+
+
+def obstacles(kind: str) -> list[tuple[str, list[float], list[float]]]:
+    """(name, position, size) of the sharp boxes of a family's scene."""
+    if kind in ("wall", "wall+box", "wall-grasp", "wall-grasp+box"):
+        return [("wall", *WALL)]
+    if kind == "gap":
+        return [(f"wall{i}", p, sz) for i, (p, sz) in enumerate(GAP)]
+    if kind == "shelf":
+        return [(f"shelf{i}", p, sz) for i, (p, sz) in enumerate(SHELF)]
+    return []
 
 
 def scene(kind: str) -> Config:
     C = Config()
     C.add_file(scene_path("panda_single"))
-    if kind in ("wall", "wall+box"):
-        C.add_frame("wall").set_position(WALL[0]).set_shape(ST.box, WALL[1]).set_contact(1)
-    if kind == "gap":
-        for i, (p, s) in enumerate(GAP):
-            C.add_frame(f"wall{i}").set_position(p).set_shape(ST.box, s).set_contact(1)
+    for name, p, sz in obstacles(kind):
+        C.add_frame(name).set_position(p).set_shape(ST.box, sz).set_contact(1)
     if kind == "wall+box":
         C.add_frame("held").set_shape(ST.ssBox, [0.06, 0.06, 0.06, 0.005]).set_contact(1)
         C.attach("l_gripper", "held")  # at the gripper, moving with it
-        C.get_frame("held").set_relative_position([0, 0, 0.0])
+        C.get_frame("held").set_relative_position([0, 0, 0.0]).set_relative_quaternion([1, 0, 0, 0])
+    if kind == "wall-grasp+box":  # the grasped box (sharp), held at its centre
+        C.add_frame("held").set_shape(ST.box, [BOX] * 3).set_contact(1)
+        C.attach("l_gripper", "held")
+        C.get_frame("held").set_relative_position([0, 0, 0.0]).set_relative_quaternion([1, 0, 0, 0])
     return C
+
+
+class DenseCheck:
+    """MuJoCo's own check of a path: robot (and held box) against the family's sharp obstacles and
+    the table, every 1 mm of travel; penetration beyond the planner's 1 mm tolerance counts."""
+
+    def __init__(self, kind: str, C: Config) -> None:
+        obs = tuple(ObjectSpec(n, "box", tuple(sz), tuple(p)) for n, p, sz in obstacles(kind))
+        self.held = "held" in C.get_frame_names()
+        size = C.get_frame("held").get_size() if self.held else ()
+        rounding = float(size[3]) if len(size) > 3 else 0.0  # an ssBox: MuJoCo's rounded-box mesh
+        held = (ObjectSpec("held", "box", tuple(size[:3]), rounding=rounding),) if self.held else ()
+        self.m = mujoco.MjModel.from_xml_string(scene_xml(SceneSpec(objects=held, obstacles=obs, cameras=False)))
+        self.d = mujoco.MjData(self.m)
+        self.robot = self.m.body_rootid[self.m.geom_bodyid] == self.m.body("panda_base").id
+        if self.held:
+            self.robot[self.m.geom("held").id] = True
+
+    def collides(self, q: np.ndarray) -> bool:
+        m, d = self.m, self.d
+        d.qpos[:7], d.qpos[7:9] = q, 0.04
+        if self.held:
+            mujoco.mj_kinematics(m, d)
+            d.qpos[9:12] = d.site("l_gripper").xpos
+            mujoco.mju_mat2Quat(d.qpos[12:16], d.site("l_gripper").xmat)
+        mujoco.mj_forward(m, d)
+        return any(c.dist < -1e-3 and self.robot[c.geom1] != self.robot[c.geom2] for c in d.contact[:d.ncon])
+
+    def path_collides(self, pf: PathFinder, path: np.ndarray) -> bool:
+        for a, b in zip(path[:-1], path[1:]):
+            n = int(np.ceil(pf.reach @ np.abs(b - a) / 1e-3))
+            if any(self.collides(a + t * (b - a)) for t in np.linspace(0, 1, n + 1)):
+                return True
+        return False
 
 
 def rai_scene(ry, kind: str):
     C = ry.Config()
     C.addFile(ry.raiPath("scenarios/pandaSingle.g"))
-    if kind in ("wall", "wall+box"):
-        C.addFrame("wall").setPosition(WALL[0]).setShape(ry.ST.box, WALL[1]).setContact(1)
-    if kind == "gap":
-        for i, (p, s) in enumerate(GAP):
-            C.addFrame(f"wall{i}").setPosition(p).setShape(ry.ST.box, s).setContact(1)
+    for name, p, sz in obstacles(kind):
+        C.addFrame(name).setPosition(p).setShape(ry.ST.box, sz).setContact(1)
     if kind == "wall+box":
         C.addFrame("held", "l_gripper").setShape(ry.ST.ssBox, [0.06, 0.06, 0.06, 0.005]).setContact(1)
+    if kind == "wall-grasp+box":
+        C.addFrame("held", "l_gripper").setShape(ry.ST.box, [BOX] * 3).setContact(1)
     return C
 
 
@@ -90,24 +149,50 @@ def sample(rng, C: Config, kind: str, side: float) -> np.ndarray | None:
     return None
 
 
-def queries(n: int, seed: int) -> list[tuple[str, Config, np.ndarray, np.ndarray]]:
+def grasp(rng, C: Config, kind: str, where: str) -> np.ndarray | None:
+    """A collision-free top grasp of a box on the table (IK on the Panda, random yaw): left or
+    right of the wall, under the shelf, or on the open table in front of it."""
+    pf = PathFinder(C, HOME, HOME)
+    lo, hi = C.get_joint_limits()
+    lift = 0.003 if kind == "wall-grasp+box" else 0.0  # a held box just clear of the table
+    for _ in range(100):
+        if where in ("left", "right"):
+            x, y = (-1 if where == "left" else 1) * rng.uniform(0.12, 0.32), rng.uniform(0.15, 0.55)
+        elif where == "under":
+            x, y = rng.uniform(-0.12, 0.12), rng.uniform(0.42, 0.55)
+        else:  # the open table beside the shelf
+            x, y = rng.choice([-1, 1]) * rng.uniform(0.32, 0.5), rng.uniform(0.05, 0.3)
+        yaw = rng.uniform(-np.pi / 2, np.pi / 2)
+        R = np.array([[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1]])
+        q, ok = solve_ik(C, "l_gripper", [x, y, TABLE_TOP + BOX / 2 + lift], R, q_init=HOME, posture=HOME)
+        q = np.clip(q, lo, hi)
+        if ok and not pf.collisions(q[None])[0]:
+            return q
+    return None
+
+
+def queries(n: int, seed: int, kinds: list[str]) -> list[tuple[str, Config, np.ndarray, np.ndarray]]:
+    """n queries per family, seeded."""
     rng = np.random.default_rng(seed)
     out = []
-    kinds = ["free", "wall", "wall+box", "gap"]
-    scenes = {k: scene(k) for k in kinds}
-    for i in range(n):
-        kind = kinds[i % 4]
-        C = scenes[kind]
-        q0 = HOME if kind == "free" else sample(rng, C, kind, -1.0)
-        q1 = sample(rng, C, kind, 1.0)
-        if q0 is not None and q1 is not None:
-            out.append((kind, C, q0, q1))
+    for kind in kinds:
+        C = scene(kind)
+        for _ in range(n):
+            if kind in GRASP_FAMILIES:
+                q0 = grasp(rng, C, kind, "left" if kind != "shelf" else "under")
+                q1 = grasp(rng, C, kind, "right" if kind != "shelf" else "open")
+            else:
+                q0 = HOME if kind == "free" else sample(rng, C, kind, -1.0)
+                q1 = sample(rng, C, kind, 1.0)
+            if q0 is not None and q1 is not None:
+                out.append((kind, C, q0, q1))
     return out
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--queries", type=int, default=60)
+    ap.add_argument("--queries", type=int, default=15, help="queries per family")
+    ap.add_argument("--families", nargs="+", default=list(FAMILIES), choices=list(FAMILIES))
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--no-rai", action="store_true")
     args = ap.parse_args()
@@ -115,7 +200,8 @@ def main() -> None:
     rai_scenes: dict = {}
     rai_rows: dict[str, dict[str, list]] = {}
     rows: dict[str, dict[str, list]] = {}
-    for kind, C, q0, q1 in queries(args.queries, args.seed):
+    checkers: dict[str, DenseCheck] = {}
+    for kind, C, q0, q1 in queries(args.queries, args.seed, args.families):
         if ry is not None:
             rr = rai_rows.setdefault(kind, {"ok": [], "time": []})
             if kind not in rai_scenes:
@@ -129,7 +215,9 @@ def main() -> None:
             rr["time"].append(time.perf_counter() - t)
             rr["ok"].append(bool(ret.feasible) and rr["time"][-1] <= 1.0)
         r = rows.setdefault(kind, {k: [] for k in ("ok", "plan", "simp", "cps", "raw", "smooth", "ratio", "topp",
-                                                   "stopgo", "topp_ms")})
+                                                   "stopgo", "topp_ms", "dense_bad")})
+        if kind not in checkers:
+            checkers[kind] = DenseCheck(kind, C)
         pf = PathFinder(C, q0, q1, max_time=1.0, seed=args.seed)
         t = time.perf_counter()
         try:
@@ -153,6 +241,7 @@ def main() -> None:
         r["topp_ms"].append((time.perf_counter() - t) * 1e3)
         r["topp"].append(traj.duration)
         r["stopgo"].append(stop_and_go_duration(path))
+        r["dense_bad"].append(checkers[kind].path_collides(pf, path))
 
     def med(v, scale=1.0):
         return f"{np.median(v) * scale:8.1f}" if v else f"{'-':>8s}"
@@ -161,7 +250,7 @@ def main() -> None:
         return f"{np.percentile(v, 95) * scale:8.1f}" if v else f"{'-':>8s}"
 
     head = (f"{'family':10s} {'solved':>8s} {'plan ms':>8s} {'p95':>8s} {'simp ms':>8s} {'p95':>8s} {'checks/s':>9s} "
-            f"{'len raw':>8s} {'len':>6s} {'/line':>6s} {'TOPPRA s':>9s} {'stop-go s':>9s} {'topp ms':>8s}")
+            f"{'len raw':>8s} {'len':>6s} {'/line':>6s} {'TOPPRA s':>9s} {'stop-go s':>9s} {'topp ms':>8s} {'dense hits':>10s}")
     print(head)
     print("-" * len(head))
     total_ok = total = 0
@@ -172,7 +261,7 @@ def main() -> None:
         print(f"{kind:10s} {sum(r['ok']):3d}/{len(r['ok']):<4d} {med(r['plan'], 1e3)} {p95(r['plan'], 1e3)} "
               f"{med(r['simp'], 1e3)} {p95(r['simp'], 1e3)} {np.median(r['cps']):9.0f} {np.median(r['raw']):8.2f} "
               f"{np.median(r['smooth']):6.2f} {ratio} {np.median(r['topp']):9.2f} {np.median(r['stopgo']):9.2f} "
-              f"{med(r['topp_ms'])}")
+              f"{med(r['topp_ms'])} {sum(r['dense_bad']):10d}")
     if rai_rows:
         print(f"\n{'family':10s} {'rai solved <=1 s':>16s} {'rai median ms':>14s} {'ours median ms':>15s} {'speed-up':>9s}")
         for kind, rr in rai_rows.items():
