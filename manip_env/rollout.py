@@ -110,6 +110,7 @@ def run_episode(seed: int, frames: list | None = None) -> dict:
             "physics_error": info.get("physics_error"),
             "planning_time_s": dict(diag.planning_time) if diag else {},
             "replans": diag.replans if diag else 0,
+            "uncertified_motions": diag.uncertified_motions if diag else 0,
             "failure": None if info["is_success"] else failure_reason(info, diag)}
 
 
@@ -220,6 +221,7 @@ def main(argv: list[str] | None = None) -> None:
         summary["planning_time_median_s"] = {k: float(np.median([r["planning_time_s"].get(k, 0.0) for r in results]))
                                              for k in stages}
         summary["planning_time_median_s"]["total"] = float(np.median(plan_times))
+    summary["uncertified_motions"] = sum(r.get("uncertified_motions", 0) for r in results)
     failures: dict[str, int] = {}
     for r in results:
         if not r["success"]:
@@ -234,6 +236,9 @@ def main(argv: list[str] | None = None) -> None:
     if "planning_time_median_s" in summary:
         print("median planning time per episode [s]: " + ", ".join(f"{k} {v:.3f}" for k, v in
                                                                   summary["planning_time_median_s"].items()))
+    if summary["uncertified_motions"]:
+        print(f"{summary['uncertified_motions']} KOMO motions came closer than the tolerance between slices: "
+              f"planned with the RRT instead")
     for reason, count in summary["failure_reasons"].items():
         print(f"  {count:3d} x {reason}")
     summary["episodes_per_s"] = len(results) / max(wall - summary["startup_s"], 1e-9)

@@ -298,3 +298,14 @@ def test_ee_delta_push_expert_is_a_function_of_the_state():
         if terminated:
             break
     assert info["is_success"], expert.diag
+
+
+def test_uncertified_komo_motions_are_planned_with_the_rrt(monkeypatch):
+    """A KOMO motion that fails the between-slices certificate is not executed: the RRT plans it."""
+    env = gym.make("manip_env/PandaPickAndPlace-v0", control_mode="joint_pos")
+    policy = PlannerPolicy(env)
+    info = run_episode(env, policy, 11)
+    assert info["is_success"] and policy.diag.uncertified_motions == 0  # the usual case: certified
+    monkeypatch.setattr(PlannerPolicy, "_certified", lambda self, rrt, path: False)
+    info = run_episode(env, policy, 11)
+    assert policy.diag.uncertified_motions >= 2 and info["is_success"], policy.diag

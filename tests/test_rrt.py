@@ -235,3 +235,20 @@ def test_edges_are_certified_not_sampled():
     assert not pf.edge_valid(Q0, Q1)
     free = Q0 + np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.2])  # only the hand turns, far from the wall
     assert pf.edge_valid(Q0, free)
+
+
+def test_path_valid_is_every_edge_valid():
+    """path_valid certifies all edges in shared batches; it agrees with edge_valid edge by edge."""
+    pf = PathFinder(wall_config(held=True), Q0, Q0)
+    rng = np.random.default_rng(5)
+    seen = set()
+    for _ in range(30):
+        path = np.clip(Q0 + np.cumsum(rng.normal(0, 0.3, (6, 7)), axis=0), pf.lo, pf.hi)
+        path[:, 0] = np.linspace(-1.0, 1.0, 6)  # swing across the wall's side
+        path = path[pf.valid(path)]
+        if len(path) < 2:
+            continue
+        want = all(pf.edge_valid(a, b) for a, b in zip(path[:-1], path[1:]))
+        assert pf.path_valid(path) == want
+        seen.add(want)
+    assert seen == {True, False}

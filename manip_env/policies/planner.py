@@ -69,6 +69,10 @@ class PlannerPolicyConfig:
             (ee_delta pushes, which do not plan: at every step).
         pose_bias: [m] a constant offset of the perceived x, y of the object and the obstacle (a
             miscalibrated camera), added to any noise.
+        certify_motions: check every KOMO motion between its slices with PathFinder's clearance
+            certificate (no configuration on the straight joint-space segment between two slices
+            closer than the 1 mm tolerance to a collision); an uncertified motion is replanned with
+            the RRT, whose edges are certified the same way.
     """
 
     top_grasps: tuple[str, ...] = ("xz", "yz")
@@ -94,6 +98,7 @@ class PlannerPolicyConfig:
     max_tracking_replans: int = 3
     push_step: float = 0.02
     push_lateral_tolerance: float = 0.015
+    certify_motions: bool = True
 
     @classmethod
     def from_yaml(cls, path: str | Path, task: str | None = None) -> "PlannerPolicyConfig":
@@ -146,6 +151,7 @@ class EpisodeDiagnostics:
     failure: str | None = None
     replans: int = 0
     expert_replans: int = 0  # expert_action's replans after the state left the plan
+    uncertified_motions: int = 0  # KOMO motions feasible at their slices, not between them (RRT instead)
 
 
 class PlannerPolicy:
@@ -301,14 +307,19 @@ class PlannerPolicy:
             for part in (OBJ, PALM, "l_hand_coll", "l_finger1_coll", "l_finger2_coll"):
                 sub.no_collisions([], [part, "obstacle"], m)
         path = sub.solve()
-        if sub.feasible:
-            return path
         rrt = M.sub_rrt(phase)
         q0 = rrt.q0
+        if sub.feasible and self._certified(rrt, path):
+            return path
+        self.diag.uncertified_motions += int(sub.feasible)  # feasible at its slices, not between them
         try:
             return np.vstack([q0[None], rrt.solve()])
         except PlanningFailed as exc:
             raise PlanningFailed(f"phase {phase}: KOMO motion infeasible and {exc}", exc.query) from exc
+
+    def _certified(self, rrt: PathFinder, path: np.ndarray) -> bool:
+        """Whether a KOMO motion (its slices after ``rrt.q0``) is free between its slices too."""
+        return not self.config.certify_motions or rrt.path_valid(np.vstack([rrt.q0[None], path]))
 
     # --- pushing ----------------------------------------------------------------------------
     def _plan_push(self, obs: dict[str, np.ndarray]) -> None:

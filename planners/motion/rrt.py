@@ -132,41 +132,52 @@ class PathFinder:
         return max(1, int(np.ceil(self.reach @ np.abs(qb - qa) / self.step)))
 
     def edge_valid(self, qa: np.ndarray, qb: np.ndarray, coarse: int = 32) -> bool:
-        """Whether the straight joint-space motion qa -> qb is free in continuum (qa is assumed valid).
+        """Whether the straight joint-space motion qa -> qb is free in continuum (qa is assumed valid)."""
+        return self.edges_valid(np.asarray(qa, dtype=float)[None], np.asarray(qb, dtype=float)[None], coarse)
 
-        Starts from checks about ``coarse`` x ``step`` of travel apart (qa's clearances included). An interval is certified when, for every pair, the mean clearance of its ends
-        exceeds half the pair's relative travel bound over it plus the collision threshold: then no
-        configuration inside it comes closer than ``margin - tolerance``. Other intervals are bisected
-        (their midpoints checked in one batch per round) until certified or found in collision; below
-        ``CERTIFY_TRAVEL`` of travel (where the ends themselves sit at the threshold) an interval
-        is accepted, which bounds any penetration by ``tolerance`` plus half of it."""
-        qa, qb = np.asarray(qa, dtype=float), np.asarray(qb, dtype=float)
-        k = self.n_checks(qa, qb)
-        m = max(1, int(np.ceil(k / coarse)))
-        t = np.linspace(0.0, 1.0, m + 1)
-        ok, L = self._check(qa + t[:, None] * (qb - qa))
-        if not ok[1:].all():
+    def path_valid(self, path: np.ndarray) -> bool:
+        """Whether every edge of a piecewise-linear path is free in continuum (its first waypoint is
+        assumed valid); all edges are certified together, one batch of checks per round."""
+        path = np.asarray(path, dtype=float)
+        return len(path) < 2 or self.edges_valid(path[:-1], path[1:])
+
+    def edges_valid(self, QA: np.ndarray, QB: np.ndarray, coarse: int = 32) -> bool:
+        """Whether every straight motion QA[i] -> QB[i] is free in continuum (each QA[i] assumed valid).
+
+        Starts from checks about ``coarse`` x ``step`` of travel apart along each edge (its start's
+        clearances included). An interval is certified when, for every pair, the mean clearance of
+        its ends exceeds half the pair's relative travel bound over it plus the collision threshold:
+        then no configuration inside it comes closer than ``margin - tolerance``. Other intervals
+        are bisected (the midpoints of all edges checked in one batch per round) until certified or
+        found in collision; below ``CERTIFY_TRAVEL`` of travel (where the ends themselves sit at the
+        threshold) an interval is accepted, which bounds any penetration by ``tolerance`` plus half of it."""
+        D = QB - QA
+        k = np.maximum(1, np.ceil(np.abs(D) @ self.reach / self.step)).astype(int)
+        m = np.maximum(1, np.ceil(k / coarse)).astype(int)
+        e = np.repeat(np.arange(len(QA)), m + 1)  # edge of each first check
+        t = np.concatenate([np.linspace(0.0, 1.0, mi + 1) for mi in m])
+        ok, L = self._check(QA[e] + t[:, None] * D[e])
+        if not ok[t > 0].all():
             return False
-        rel = self.pair_reach @ np.abs(qb - qa)  # [P] relative travel of each pair over the whole edge
-        floor = CERTIFY_TRAVEL / max(float(rel.max(initial=0.0)), 1e-12)  # the smallest interval bisected
-        lo_t, hi_t, lo_L, hi_L = t[:-1], t[1:], L[:-1], L[1:]
-        while len(lo_t):
+        rel = np.abs(D) @ self.pair_reach.T  # [E, P] relative travel of each pair over each whole edge
+        floor = CERTIFY_TRAVEL / np.maximum(rel.max(axis=1, initial=0.0), 1e-12)  # [E] smallest interval bisected
+        i = np.nonzero(e[1:] == e[:-1])[0]  # intervals between consecutive checks of one edge
+        ie, lo_t, hi_t, lo_L, hi_L = e[i], t[i], t[i + 1], L[i], L[i + 1]
+        while len(ie):
             w = hi_t - lo_t
-            free = np.all(0.5 * (lo_L + hi_L) - 0.5 * w[:, None] * rel >= self.margin, axis=1)
-            keep = ~free & (w > floor)
+            free = np.all(0.5 * (lo_L + hi_L) - 0.5 * w[:, None] * rel[ie] >= self.margin, axis=1)
+            keep = ~free & (w > floor[ie])
             if not keep.any():
                 return True
-            lo_t, hi_t, lo_L, hi_L = lo_t[keep], hi_t[keep], lo_L[keep], hi_L[keep]
+            ie, lo_t, hi_t, lo_L, hi_L = ie[keep], lo_t[keep], hi_t[keep], lo_L[keep], hi_L[keep]
             mid = 0.5 * (lo_t + hi_t)
-            ok, Lm = self._check(qa + mid[:, None] * (qb - qa))
+            ok, Lm = self._check(QA[ie] + mid[:, None] * D[ie])
             if not ok.all():
                 return False
+            ie = np.concatenate([ie, ie])
             lo_t, hi_t = np.concatenate([lo_t, mid]), np.concatenate([mid, hi_t])
             lo_L, hi_L = np.concatenate([lo_L, Lm]), np.concatenate([Lm, hi_L])
         return True
-
-    def path_valid(self, path: np.ndarray) -> bool:
-        return all(self.edge_valid(a, b) for a, b in zip(path[:-1], path[1:]))
 
     # --- planning --------------------------------------------------------------------------
     def solve(self) -> np.ndarray:
