@@ -74,6 +74,31 @@ def test_minari_dataset_round_trip_and_replay(minari_path):
     np.testing.assert_array_equal(tr["obs"]["observation"][1], tr["next_obs"]["observation"][0])
 
 
+def test_demonstrations_resume_from_their_journal(minari_path, tmp_path, monkeypatch):
+    """An interrupted recording resumes: the episodes in the journal are not recorded again, and the
+    dataset equals one recorded in a single go."""
+    import minari
+
+    from manip_env.errors import ManipEnvError
+    from manip_env.learning import demos
+
+    journal = tmp_path / "journal"
+    demos.collect(PNP, 3, seed=20, out="test/pnp-whole-v0", progress=False)
+    demos.collect(PNP, 2, seed=20, out="test/pnp-part-v0", progress=False, journal=journal)  # "interrupted"
+    recorded = []
+    original = demos.record_episode
+    monkeypatch.setattr(demos, "record_episode", lambda seed: recorded.append(seed) or original(seed))
+    demos.collect(PNP, 3, seed=20, out="test/pnp-resumed-v0", progress=False, journal=journal)
+    assert recorded == [22] and sorted(p.name for p in journal.glob("seed_*.pkl")) == [
+        "seed_20.pkl", "seed_21.pkl", "seed_22.pkl"]
+    whole, resumed = minari.load_dataset("test/pnp-whole-v0"), minari.load_dataset("test/pnp-resumed-v0")
+    for a, b in zip(whole.iterate_episodes(), resumed.iterate_episodes()):
+        np.testing.assert_array_equal(a.actions, b.actions)
+        np.testing.assert_array_equal(a.observations["observation"], b.observations["observation"])
+    with pytest.raises(ManipEnvError, match="other settings"):
+        demos.collect(PNP, 3, seed=20, out="test/pnp-other-v0", progress=False, journal=journal, action_noise=0.1)
+
+
 def test_noisy_demonstrations_keep_the_experts_labels(minari_path):
     """DART: the env executes the expert's action plus noise; the dataset keeps both, and replaying
     the executed actions reproduces each outcome."""

@@ -11,7 +11,11 @@ is deterministic, so replaying an episode's actions from its seed reproduces its
 from __future__ import annotations
 
 import argparse
+import json
+import os
+import pickle
 import time
+from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
@@ -74,13 +78,15 @@ def record_episode(seed: int) -> dict[str, Any]:
 
 def collect(env_id: str, episodes: int, seed: int = 0, control_mode: str = "ee_delta", workers: int = 1,
             out: str | None = None, progress: bool = True, action_noise: float = 0.0, backend: str = "local",
-            address: str | None = None, **env_kwargs: Any):
+            address: str | None = None, journal: str | Path | None = None, **env_kwargs: Any):
     """Record ``episodes`` planner episodes (seeds seed .. seed + episodes - 1) as a Minari dataset
     ``out`` (default ``<env id>/planner-<mode>-v0``) under Minari's data path (MINARI_DATASETS_PATH).
     ``action_noise``: standard deviation of the noise added to the executed arm actions (normalized
     units; the expert's labels are stored apart, see ``record_episode``). ``backend``, ``address``:
     where the workers run (``manip_env.parallel``: local processes or a Ray cluster); episode i
-    keeps seed seed + i on every backend, and an episode whose worker failed is left out and named."""
+    keeps seed seed + i on every backend, and an episode whose worker failed is left out and named.
+    ``journal``: a folder where each episode lands as soon as it is recorded (``seed_<S>.pkl``); the
+    same call again records only the seeds not in it (after a crash, a killed worker or Ctrl-C)."""
     import minari
     from minari.data_collector import EpisodeBuffer
 
@@ -95,10 +101,24 @@ def collect(env_id: str, episodes: int, seed: int = 0, control_mode: str = "ee_d
     out = out or f"{env_id}/planner-{control_mode.replace('_', '')}-v0"
     seeds = [seed + i for i in range(episodes)]
     t0 = time.perf_counter()
-    outcomes = run_tasks(record_episode, seeds, setup=_setup,
+    settings = {"env_id": env_id, "control_mode": control_mode, "action_noise": action_noise, "env_kwargs": env_kwargs}
+    cached = _open_journal(Path(journal), settings, seeds) if journal is not None else {}
+    if cached:
+        print(f"{len(cached)} of {episodes} episodes already recorded in {journal}")
+
+    def save(i: int, result: Any) -> None:
+        if journal is not None and not failed(result):
+            path = Path(journal) / f"seed_{result['seed']}.pkl"
+            path.with_suffix(".tmp").write_bytes(pickle.dumps(result))
+            os.replace(path.with_suffix(".tmp"), path)  # whole episodes only, even if killed mid-write
+
+    todo = [s for s in seeds if s not in cached]
+    outcomes = run_tasks(record_episode, todo, setup=_setup,
                          setup_args=(env_id, control_mode, env_kwargs, action_noise), backend=backend,
-                         workers=workers, address=address, progress=progress, desc=f"planner demos {env_id}")
-    results = [r for r in outcomes if not failed(r)]
+                         workers=workers, address=address, progress=progress, desc=f"planner demos {env_id}",
+                         on_result=save) if todo else []
+    recorded = {**cached, **{r["seed"]: r for r in outcomes if not failed(r)}}
+    results = [recorded[s] for s in seeds if s in recorded]
     for r in outcomes:
         if failed(r):
             print(f"seed {r['item']} not recorded: {r['error']}")
@@ -119,6 +139,23 @@ def collect(env_id: str, episodes: int, seed: int = 0, control_mode: str = "ee_d
     print(f"{out}: {len(results)} episodes{missing}, {n_ok} successful, "
           f"{sum(len(b.rewards) for b in buffers)} steps, {time.perf_counter() - t0:.1f} s")
     return minari.load_dataset(out)
+
+
+def _open_journal(folder: Path, settings: dict, seeds: list[int]) -> dict[int, dict]:
+    """The episodes already in a journal folder (created with the settings if new); a folder
+    recorded with other settings is refused rather than mixed in."""
+    folder.mkdir(parents=True, exist_ok=True)
+    stamp = folder / "settings.json"
+    if stamp.exists():
+        before = json.loads(stamp.read_text())
+        if before != json.loads(json.dumps(settings)):
+            diff = {k: (before.get(k), v) for k, v in json.loads(json.dumps(settings)).items() if before.get(k) != v}
+            raise ManipEnvError(f"journal {folder} was recorded with other settings {diff} (was, now): "
+                                f"use another folder")
+    else:
+        stamp.write_text(json.dumps(settings, indent=1))
+    return {s: pickle.loads((folder / f"seed_{s}.pkl").read_bytes()) for s in seeds
+            if (folder / f"seed_{s}.pkl").exists()}
 
 
 def episode_metadata(dataset) -> list[dict]:
@@ -181,7 +218,10 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--action-noise", type=float, default=0.0,
                     help="std of the noise on executed arm actions (DART); the expert's labels are kept apart")
     ap.add_argument("--out", default=None, help="Minari dataset id (default: <env id>/planner-<mode>-v0)")
+    ap.add_argument("--journal", default=None,
+                    help="folder keeping each recorded episode; the same command again records only the rest")
     args = ap.parse_args(argv)
     kwargs = {"object_shape": args.object_shape} if args.object_shape else {}
     collect(args.env, args.episodes, args.seed, args.control_mode, args.workers, args.out,
-            action_noise=args.action_noise, backend=args.backend, address=args.address, **kwargs)
+            action_noise=args.action_noise, backend=args.backend, address=args.address, journal=args.journal,
+            **kwargs)
