@@ -5,8 +5,9 @@
 
 Per category: feasible count, median and 95th-percentile solve time, and the ratio to rai; a
 problem's time is the quickest of --repeats solves from scratch (the same for rai).
-Every solution we call feasible is checked independently in MuJoCo (the scene's own MJCF):
-no robot penetration beyond 1 mm, joint limits held, and the grasp geometry right.
+Every solution called feasible, ours and rai's, is checked independently in MuJoCo (the scene's own
+MJCF): no robot penetration beyond 1 mm, joint limits held, and the grasp geometry right ("checked":
+how many pass; rai plans with its own collision model of the Panda, so some of its solutions touch here).
 One untimed warm-up solve of each kind first (our numba kernels load from their cache, or
 compile, on first use). Variants: the box grasps again with random box sizes, positions and yaw; once more with two
 seeded restarts of our solver after an infeasible solve (rai's helper has none: its row repeats
@@ -170,21 +171,33 @@ def solve_ours(p: Problem) -> tuple[bool, float, str | None]:
     return True, dt, None
 
 
-def solve_rai(ry, helper, p: Problem) -> tuple[bool, float]:
+def solve_rai(ry, helper, p: Problem) -> tuple[bool, float, str | None]:
+    """rai's solve; its solutions go through the same MuJoCo check as ours (rai plans with its own
+    collision model of the Panda, pandaSingle.g, so a solution feasible for rai may touch here)."""
     C = rai_config(ry, p)
     man = helper()
     p.build(man, C)
     t = time.perf_counter()
     man.solve(verbose=0)
     dt = time.perf_counter() - t
-    if p.kind != "motion" or not man.ret.feasible:
-        return bool(man.ret.feasible), dt
+    if not man.ret.feasible:
+        return False, dt, None
+    ours = our_config(p)
+    if p.kind != "motion":
+        return True, dt, check(ours, np.asarray(man.path[0]), grasp="cylinder" not in p.category)
     motion = helper()
     motion.setup_point_to_point_motion(C, man.path[0])
     motion.retract([0.0, 0.2], GRIPPER)
     t = time.perf_counter()
     motion.solve(verbose=0)
-    return bool(motion.ret.feasible), time.perf_counter() - t
+    dt = time.perf_counter() - t
+    if not motion.ret.feasible:
+        return False, dt, None
+    for q in np.asarray(motion.path)[::5]:
+        reason = check(ours, q, grasp=False)
+        if reason:
+            return True, dt, reason
+    return True, dt, None
 
 
 def load_rai():
@@ -239,25 +252,29 @@ def main() -> None:
             s.check_failures.append(reason)
         if ry is not None:
             r = rai.setdefault(p.category, Stats())
-            ok, dt = solve_rai(ry, helper, p)
+            ok, dt, reason = solve_rai(ry, helper, p)
             dt = min([dt] + [solve_rai(ry, helper, p)[1] for _ in range(args.repeats - 1)])
             r.total += 1
             r.feasible += ok
             r.times.append(dt)
+            if reason:
+                r.check_failures.append(reason)
     head = f"{'category':30s} {'ours: feas':>10s} {'median':>8s} {'p95 ms':>8s} {'checked':>8s}"
     if rai:
-        head += f" | {'rai: feas':>9s} {'median':>8s} {'p95 ms':>8s} | {'speed-up':>8s}"
+        head += f" | {'rai: feas':>9s} {'median':>8s} {'p95 ms':>8s} {'checked':>8s} | {'speed-up':>8s}"
     print(head)
     print("-" * len(head))
     for cat, s in ours.items():
         line = f"{cat:30s} {s.row()} {s.feasible - len(s.check_failures):4d}/{s.feasible:<3d}"
         if cat in rai:
             r = rai[cat]
-            line += f" | {r.row()} | {np.median(r.times) / np.median(s.times):7.2f}x"
+            line += (f" | {r.row()} {r.feasible - len(r.check_failures):4d}/{r.feasible:<3d} | "
+                     f"{np.median(r.times) / np.median(s.times):7.2f}x")
         print(line)
-    for cat, s in ours.items():
-        for reason in s.check_failures:
-            print(f"  check failed ({cat}): {reason}")
+    for who, stats in (("ours", ours), ("rai", rai)):
+        for cat, s in stats.items():
+            for reason in s.check_failures:
+                print(f"  {who}: check failed ({cat}): {reason}")
 
 
 if __name__ == "__main__":
