@@ -187,24 +187,28 @@ def test_stable_frame_rejects_unknown_parent(C):
 
 
 def test_restarts_recover_a_grasp_next_to_an_obstacle():
-    """A box beside the capsule: from the home posture the arm ends against the capsule; seeded
-    restarts from perturbed starts find a feasible grasp, the same one on every run."""
+    """A box beside the capsule: from the home posture the arm ends against the capsule. Starts
+    with the wrist turned (the default) find a feasible grasp, and so do seeded restarts from
+    perturbed starts without them; each the same on every run."""
     from planners.optim.nlp import SolverOptions
 
-    def solve(restarts):
+    def solve(restarts, wrist_turns=ManipulationModelling.WRIST_TURNS):
         C = Config()
         C.add_file(scene_path("panda_single"))
         yaw = 2.7081616669127744
         C.add_frame(BOX).set_position([0.2965, 0.1198, 0.9156]).set_quaternion([np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)]) \
             .set_shape(ST.ssBox, size=[0.0492, 0.0393, 0.0621, 0.005]).set_contact(1)
         C.add_frame("capsule").set_shape(ST.capsule, [0.2, 0.02]).set_position([0.25, 0.1, 1.0]).set_contact(1)
-        man = ManipulationModelling(options=SolverOptions(restarts=restarts))
+        man = ManipulationModelling(options=SolverOptions(restarts=restarts), wrist_turns=wrist_turns)
         man.setup_inverse_kinematics(C)
         man.grasp_box(1.0, GRIPPER, BOX, PALM, "y", margin=0.01)
         return man, man.solve()
 
-    plain, _ = solve(0)
+    plain, _ = solve(0, wrist_turns=())
     assert not plain.feasible
-    (a, qa), (_, qb) = solve(2), solve(2)
+    (w, qw), (_, qw2) = solve(0), solve(0)
+    assert w.feasible and w.ret.evals > 0
+    np.testing.assert_array_equal(qw, qw2)
+    (a, qa), (_, qb) = solve(2, wrist_turns=()), solve(2, wrist_turns=())
     assert a.feasible and a.ret.evals > plain.ret.evals
     np.testing.assert_array_equal(qa, qb)

@@ -49,12 +49,24 @@ def _check_direction(kind: str, value: str, valid: dict) -> None:
 class ManipulationModelling:
     """Builds KOMO problems from manipulation primitives (see the seed tutorial)."""
 
-    def __init__(self, info: str = "", *, options: SolverOptions | None = None) -> None:
+    # Grasp problems whose first solve is infeasible are solved again from the start with the
+    # gripper's own joint (the wrist, the last joint above it) turned by these angles [rad]: a grasp's
+    # orientation constraints hold at wrist angles pi apart (fingers swapped), and from one start
+    # the local solver reaches the grasp by turning the whole arm, which can end pressed into an
+    # obstacle; turned starts reach the other branches. Deterministic; () turns it off.
+    WRIST_TURNS = (np.pi / 2, -np.pi / 2)
+
+    def __init__(self, info: str = "", *, options: SolverOptions | None = None,
+                 wrist_turns: Sequence[float] = WRIST_TURNS) -> None:
         self.info = info
         self.komo = KOMO()
         self.ret: SolverReturn | None = None
         self.path: np.ndarray | None = None
         self.options = options or SolverOptions()
+        self.wrist_turns = tuple(float(t) for t in wrist_turns)
+        if not all(np.isfinite(self.wrist_turns)):
+            raise InvalidArgumentError(f"wrist_turns {list(wrist_turns)}: expected finite angles [rad]")
+        self._grippers: list[str] = []  # the gripper frames of the grasps added
 
     # --- setups ------------------------------------------------------------------------
     def _common(self, C: Config, accumulated_collisions: bool, joint_limits: bool) -> None:
@@ -132,6 +144,7 @@ class ManipulationModelling:
         """Centered, axis-aligned grasp of a box ('xz', 'yz', 'xy', 'zy', 'yx', 'zx')."""
         _check_direction("grasp direction", grasp_direction, TOP_GRASPS)
         align = TOP_GRASPS[grasp_direction]
+        self._grippers.append(gripper)
         self.komo.add_objective([time], FS.positionDiff, [gripper, obj], OT.eq, [1e1])
         for feature in align:
             self.komo.add_objective([time - 0.2, time], feature, [obj, gripper], OT.eq, [1e0])
@@ -150,6 +163,7 @@ class ManipulationModelling:
         """Squeeze a box along its x, y or z axis, anywhere within ``margin`` [m] of its faces."""
         _check_direction("grasp direction", grasp_direction, BOX_GRASPS)
         x_line, yz_plane, align = BOX_GRASPS[grasp_direction]
+        self._grippers.append(gripper)
         size = self._box_size(obj)
         self.komo.add_objective([time], FS.positionRel, [gripper, obj], OT.eq, x_line * 1e1)
         self.komo.add_objective([time], FS.positionRel, [gripper, obj], OT.ineq, yz_plane * 1e1, 0.5 * size - margin)
@@ -162,6 +176,7 @@ class ManipulationModelling:
     def grasp_cylinder(self, time: float, gripper: str, obj: str, palm: str, margin: float = 0.02) -> None:
         """Squeeze a cylinder or capsule normal to its axis, within ``margin`` of its ends."""
         size = self.komo.C.get_frame(obj).get_size()
+        self._grippers.append(gripper)
         self.komo.add_objective([time], FS.positionRel, [gripper, obj], OT.eq, np.array([[1.0, 0, 0], [0, 1.0, 0]]) * 1e1)
         self.komo.add_objective([time], FS.positionRel, [gripper, obj], OT.ineq, np.array([[0, 0, 1.0]]) * 1e1,
                                 [0.0, 0.0, 0.5 * size[0] - margin])
@@ -295,8 +310,24 @@ class ManipulationModelling:
 
     # --- solving and using solutions --------------------------------------------------------
     def solve(self, verbose: int = 0) -> np.ndarray:
-        """Solve; returns the path [slices x DOFs] (also on failure: check ``feasible``)."""
+        """Solve; returns the path [slices x DOFs] (also on failure: check ``feasible``). An
+        infeasible grasp problem is solved again from wrist-turned starts (``WRIST_TURNS``)."""
+        x0 = self.komo._x.copy() if self.komo.n_vars and self.komo._x is not None else None
         path = self.komo.solve(self.options)
+        wrist = self._wrist_dof() if not self.komo.ret.feasible and x0 is not None else None
+        if wrist is not None:
+            first, (lo, hi) = (self.komo._x.copy(), self.komo.ret), self.komo.C.get_joint_limits()
+            n, T = len(lo), self.komo.T
+            for turn in self.wrist_turns:
+                x = x0.copy()
+                x[wrist:T * n:n] = np.clip(x[wrist:T * n:n] + turn, lo[wrist], hi[wrist])
+                self.komo._x = x
+                path = self.komo.solve(self.options)
+                if self.komo.ret.feasible:
+                    break
+            else:  # none helped: keep the first solve's answer
+                self.komo._x, self.komo.ret = first
+                path = self.komo.get_path()
         self.ret = self.komo.ret
         self.path = path
         if verbose > 0:
@@ -304,6 +335,16 @@ class ManipulationModelling:
             if verbose > 1 and not self.ret.feasible:
                 self.report(print_out=True)
         return path
+
+    def _wrist_dof(self) -> int | None:
+        """Index of the joint that turns the (first) grasp's gripper, if it has one."""
+        if not self.wrist_turns or not self._grippers:
+            return None
+        C = self.komo.C
+        above = C._ancestors(self._grippers[0])
+        names = C.get_joint_names()
+        hits = [i for i, j in enumerate(names) if j in above]
+        return hits[-1] if hits else None
 
     @property
     def feasible(self) -> bool:
