@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """The seed's planning problems solved by us and, when `robotic` is installed, by rai in the same run.
 
-    python scripts/bench_planning.py [--seed 0] [--variants 20] [--repeats 3] [--no-rai]
+    python scripts/bench_planning.py [--seed 0] [--variants 50] [--repeats 3] [--no-rai]
 
 Per category: feasible count, median and 95th-percentile solve time, and the ratio to rai; a
 problem's time is the quickest of --repeats solves from scratch (the same for rai).
@@ -226,7 +226,7 @@ def load_rai():
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--variants", type=int, default=20)
+    ap.add_argument("--variants", type=int, default=50)
     ap.add_argument("--no-rai", action="store_true")
     ap.add_argument("--repeats", type=int, default=3, help="solve each problem this often (each anew), keep the "
                     "quickest time (this machine's speed swings); feasibility is the first solve's")
