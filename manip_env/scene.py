@@ -244,3 +244,36 @@ def penetrations(q: np.ndarray, objects: tuple[ObjectSpec, ...] = (), obstacles:
             g_r, g_o = (c.geom1, c.geom2) if is_robot[c.geom1] else (c.geom2, c.geom1)
             out.append((m.geom(g_r).name or f"geom{g_r}", m.geom(g_o).name or f"geom{g_o}", float(-c.dist)))
     return out
+
+
+class ContactCheck:
+    """MuJoCo's own check of planned arm configurations, for many configurations in one model: the
+    robot, and an object held at the gripper (its centre at the TCP, axes the TCP's), against the
+    table and ``obstacles``; a contact deeper than ``tolerance`` [m] collides."""
+
+    def __init__(self, obstacles: tuple[ObjectSpec, ...] = (), held: ObjectSpec | None = None,
+                 tolerance: float = 0.001, gripper_width: float = robot.GRIPPER_WIDTH_MAX) -> None:
+        import mujoco
+
+        self.m = mujoco.MjModel.from_xml_string(scene_xml(SceneSpec(
+            objects=(held,) if held is not None else (), obstacles=tuple(obstacles), cameras=False)))
+        self.d = mujoco.MjData(self.m)
+        self.held = None if held is None else held.name
+        self.tolerance, self.width = tolerance, gripper_width
+        self.robot = self.m.body_rootid[self.m.geom_bodyid] == self.m.body("panda_base").id
+        if held is not None:
+            self.robot[self.m.geom(held.name).id] = True  # the held object moves with the robot
+
+    def collides(self, q: np.ndarray) -> bool:
+        import mujoco
+
+        m, d = self.m, self.d
+        d.qpos[:7], d.qpos[7:9] = q, self.width / 2
+        if self.held is not None:
+            mujoco.mj_kinematics(m, d)
+            adr = m.jnt_qposadr[m.body(self.held).jntadr[0]]
+            d.qpos[adr:adr + 3] = d.site(robot.TCP_SITE).xpos
+            mujoco.mju_mat2Quat(d.qpos[adr + 3:adr + 7], d.site(robot.TCP_SITE).xmat)
+        mujoco.mj_forward(m, d)
+        return any(c.dist < -self.tolerance and self.robot[c.geom1] != self.robot[c.geom2]
+                   for c in d.contact[:d.ncon])

@@ -23,11 +23,10 @@ from __future__ import annotations
 import argparse
 import time
 
-import mujoco
 import numpy as np
 
 from manip_env import ObjectSpec, scene_path
-from manip_env.scene import SceneSpec, scene_xml
+from manip_env.scene import ContactCheck
 from planners import ST, Config
 from planners.errors import PlanningFailed
 from planners.motion.ik import solve_ik
@@ -73,31 +72,18 @@ def scene(kind: str) -> Config:
     return C
 
 
-class DenseCheck:
+class DenseCheck(ContactCheck):
     """MuJoCo's own check of a path: robot (and held box) against the family's sharp obstacles and
     the table, every 1 mm of travel; penetration beyond the planner's 1 mm tolerance counts."""
 
     def __init__(self, kind: str, C: Config) -> None:
         obs = tuple(ObjectSpec(n, "box", tuple(sz), tuple(p)) for n, p, sz in obstacles(kind))
-        self.held = "held" in C.get_frame_names()
-        size = C.get_frame("held").get_size() if self.held else ()
-        rounding = float(size[3]) if len(size) > 3 else 0.0  # an ssBox: MuJoCo's rounded-box mesh
-        held = (ObjectSpec("held", "box", tuple(size[:3]), rounding=rounding),) if self.held else ()
-        self.m = mujoco.MjModel.from_xml_string(scene_xml(SceneSpec(objects=held, obstacles=obs, cameras=False)))
-        self.d = mujoco.MjData(self.m)
-        self.robot = self.m.body_rootid[self.m.geom_bodyid] == self.m.body("panda_base").id
-        if self.held:
-            self.robot[self.m.geom("held").id] = True
-
-    def collides(self, q: np.ndarray) -> bool:
-        m, d = self.m, self.d
-        d.qpos[:7], d.qpos[7:9] = q, 0.04
-        if self.held:
-            mujoco.mj_kinematics(m, d)
-            d.qpos[9:12] = d.site("l_gripper").xpos
-            mujoco.mju_mat2Quat(d.qpos[12:16], d.site("l_gripper").xmat)
-        mujoco.mj_forward(m, d)
-        return any(c.dist < -1e-3 and self.robot[c.geom1] != self.robot[c.geom2] for c in d.contact[:d.ncon])
+        held = None
+        if "held" in C.get_frame_names():
+            size = C.get_frame("held").get_size()
+            rounding = float(size[3]) if len(size) > 3 else 0.0  # an ssBox: MuJoCo's rounded-box mesh
+            held = ObjectSpec("held", "box", tuple(size[:3]), rounding=rounding)
+        super().__init__(obs, held)
 
     def path_collides(self, pf: PathFinder, path: np.ndarray) -> bool:
         for a, b in zip(path[:-1], path[1:]):

@@ -1,12 +1,11 @@
 import subprocess
 import sys
 
-import mujoco
 import numpy as np
 import pytest
 
 from manip_env import ObjectSpec, scene_path
-from manip_env.scene import SceneSpec, scene_xml
+from manip_env.scene import ContactCheck
 from planners import ST, Config, ManipulationModelling
 from planners.errors import InvalidArgumentError, PlanningFailed, UnknownNameError
 from planners.motion.rrt import PathFinder, path_length
@@ -28,31 +27,13 @@ def wall_config(held: bool = False) -> Config:
     return C
 
 
-class MujocoChecker:
+def MujocoChecker(held: bool) -> ContactCheck:
     """Dense re-check in MuJoCo itself: robot and held box against the wall and the table."""
-
-    def __init__(self, held: bool) -> None:
-        wall = ObjectSpec("wall", "box", tuple(WALL_SIZE), tuple(WALL_POS))
-        objects = (ObjectSpec("held", "box", (0.06, 0.06, 0.06)),) if held else ()
-        self.m = mujoco.MjModel.from_xml_string(scene_xml(SceneSpec(objects=objects, obstacles=(wall,), cameras=False)))
-        self.d = mujoco.MjData(self.m)
-        self.held = held
-        self.robot = self.m.body_rootid[self.m.geom_bodyid] == self.m.body("panda_base").id
-        if held:
-            self.robot[self.m.geom("held").id] = True  # the held box counts as part of the robot
-
-    def collides(self, q: np.ndarray) -> bool:
-        m, d = self.m, self.d
-        d.qpos[:7], d.qpos[7:9] = q, 0.04
-        if self.held:
-            mujoco.mj_kinematics(m, d)
-            d.qpos[9:12] = d.site("l_gripper").xpos
-            mujoco.mju_mat2Quat(d.qpos[12:16], d.site("l_gripper").xmat)
-        mujoco.mj_forward(m, d)
-        return any(c.dist < -1e-3 and self.robot[c.geom1] != self.robot[c.geom2] for c in d.contact[:d.ncon])
+    wall = ObjectSpec("wall", "box", tuple(WALL_SIZE), tuple(WALL_POS))
+    return ContactCheck((wall,), ObjectSpec("held", "box", (0.06, 0.06, 0.06)) if held else None)
 
 
-def check_pose_of_held(check: "MujocoChecker", q: np.ndarray) -> np.ndarray:
+def check_pose_of_held(check: ContactCheck, q: np.ndarray) -> np.ndarray:
     check.collides(q)
     return check.d.geom("held").xpos.copy()
 

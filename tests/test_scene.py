@@ -96,3 +96,22 @@ def test_rounded_box_is_its_hull_in_mujoco():
 def test_bad_rounding(kwargs):
     with pytest.raises(InvalidOptionError, match="rounding"):
         ObjectSpec("obj", **kwargs)
+
+
+def test_contact_check_sees_obstacles_and_the_held_object():
+    from manip_env import robot
+    from manip_env.scene import ContactCheck, scene_xml
+
+    q = robot.READY_Q
+    m = mujoco.MjModel.from_xml_string(scene_xml(SceneSpec(cameras=False)))
+    d = mujoco.MjData(m)
+    d.qpos[:7] = q
+    mujoco.mj_kinematics(m, d)
+    tcp = d.site(robot.TCP_SITE).xpos.copy()
+    assert not ContactCheck().collides(q)
+    block = ObjectSpec("block", "box", (0.05, 0.05, 0.05), tuple(tcp + [0, 0, 0.12]))  # above the hand
+    assert ContactCheck((block,)).collides(q)
+    beside = ObjectSpec("beside", "box", (0.05, 0.05, 0.3), tuple(tcp + [0.2, 0, 0]))
+    assert not ContactCheck((beside,)).collides(q)
+    held = ObjectSpec("held", "box", (0.36, 0.05, 0.05))  # held at the TCP, reaching 18 cm to either side
+    assert ContactCheck((beside,), held).collides(q)
