@@ -9,9 +9,12 @@ Every solution called feasible, ours and rai's, is checked independently in MuJo
 MJCF): no robot penetration beyond 1 mm, joint limits held, and the grasp geometry right ("checked":
 how many pass; rai plans with its own collision model of the Panda, so some of its solutions touch here).
 One untimed warm-up solve of each kind first (our numba kernels load from their cache, or
-compile, on first use). Variants: the box grasps again with random box sizes, positions and yaw; once more with two
-seeded restarts of our solver after an infeasible solve (rai's helper has none: its row repeats
-the plain solve).
+compile, on first use). Random variants (``--variants`` each, seeded): box grasps with random box
+sizes, positions and yaw; capsules lying at random yaw near the edge of the workspace (0.5-0.7 m
+from the base); pick-and-place of boxes from there to random table targets with a random post as
+obstacle; point-to-point motions to the seed's box grasps with a random box obstacle over the table;
+and the box grasps once more with two seeded restarts of our solver after an infeasible solve
+(rai's helper has none: its row repeats the plain solve).
 """
 
 from __future__ import annotations
@@ -32,7 +35,7 @@ from planners.optim.nlp import SolverOptions
 
 sys.path.insert(0, str(Path(__file__).parent))
 
-GRIPPER, PALM, BOX, CAPSULE, TABLE = "l_gripper", "l_palm", "box", "capsule", "table"
+GRIPPER, PALM, BOX, CAPSULE, TABLE, OBSTACLE = "l_gripper", "l_palm", "box", "capsule", "table", "obstacle"
 
 
 @dataclass
@@ -44,6 +47,10 @@ class Problem:
     build: object = None  # (man, C) -> None
     kind: str = "ik"  # ik, pnp or motion (motion: build returns the grasp problem, then a p2p motion)
     restarts: int = 0  # our solver's seeded restarts after an infeasible solve (rai: none)
+    capsule_pos: tuple = (0.25, 0.1, 1.0)
+    capsule_yaw: float = 0.0  # the capsule lies along x rotated by this about z (0: the seed's, upright)
+    capsule_lying: bool = False
+    obstacle: tuple | None = None  # (position, size) of a box obstacle
 
 
 @dataclass
@@ -91,7 +98,46 @@ def seed_problems(rng: np.random.Generator, variants: int) -> list[Problem]:
         g = ["x", "y", "z"][rng.integers(3)]
         out.append(Problem("box grasps, random variants", box_size=size, box_pos=pos, box_yaw=rng.uniform(-np.pi, np.pi),
                            build=lambda m, C, g=g: (m.setup_inverse_kinematics(C), m.grasp_box(1.0, GRIPPER, BOX, PALM, g, margin=0.01))))
+    base = np.array([0.0, -0.2])
+
+    def edge_xy() -> tuple[float, float]:  # near the edge of the workspace: 0.5-0.7 m from the base
+        r, a = rng.uniform(0.5, 0.7), rng.uniform(np.pi / 2 - 1.0, np.pi / 2 + 1.0)
+        return float(base[0] + r * np.cos(a)), float(base[1] + r * np.sin(a))
+
+    for _ in range(variants):
+        x, y = edge_xy()
+        out.append(Problem("cylinder grasps, random", capsule_pos=(x, y, 0.67), capsule_lying=True,
+                           capsule_yaw=rng.uniform(-np.pi, np.pi), box_pos=(-0.25, -0.1, 0.68),
+                           build=lambda m, C: (m.setup_inverse_kinematics(C), m.grasp_cylinder(1.0, GRIPPER, CAPSULE, PALM))))
+    for _ in range(variants):
+        x, y = edge_xy()
+        size = tuple(rng.uniform(0.04, 0.07, 3))
+        g = ["x", "y"][rng.integers(2)]
+        target = [float(rng.uniform(-0.4, 0.4)), float(rng.uniform(-0.1, 0.3))]
+        obstacle = ((float(rng.uniform(-0.3, 0.3)), float(rng.uniform(0.2, 0.45)), 0.75), (0.06, 0.06, 0.2))
+        out.append(Problem("pnp, random target + obstacle", kind="pnp", box_size=size,
+                           box_pos=(x, y, 0.65 + size[2] / 2 + 0.001), box_yaw=rng.uniform(-np.pi, np.pi), obstacle=obstacle,
+                           build=lambda m, C, g=g, target=target: (
+                               m.setup_pick_and_place_waypoints(C, GRIPPER, BOX), m.grasp_box(1.0, GRIPPER, BOX, PALM, g),
+                               m.place_box(2.0, BOX, TABLE, PALM, "z"), m.target_relative_xy_position(2.0, BOX, TABLE, target))))
+    for _ in range(variants):
+        g = ["x", "y", "z"][rng.integers(3)]
+        obstacle = ((float(rng.uniform(-0.2, 0.2)), float(rng.uniform(0.15, 0.35)), float(rng.uniform(1.1, 1.3))),
+                    tuple(rng.uniform(0.05, 0.15, 3)))
+        out.append(Problem("motions, random obstacle", kind="motion", obstacle=obstacle,
+                           build=lambda m, C, g=g: (m.setup_inverse_kinematics(C, accumulated_collisions=True),
+                                                    m.grasp_box(1.0, GRIPPER, BOX, PALM, g))))
     return out
+
+
+def _capsule_quat(p: Problem) -> list[float]:
+    """Upright (the seed's capsule), or lying along the yaw direction."""
+    if not p.capsule_lying:
+        return [1.0, 0.0, 0.0, 0.0]
+    yaw = np.array([np.cos(p.capsule_yaw / 2), 0, 0, np.sin(p.capsule_yaw / 2)])
+    tilt = np.array([np.cos(np.pi / 4), 0, np.sin(np.pi / 4), 0])  # z onto x
+    w1, v1, w2, v2 = yaw[0], yaw[1:], tilt[0], tilt[1:]
+    return [float(w1 * w2 - v1 @ v2), *(w1 * v2 + w2 * v1 + np.cross(v1, v2)).tolist()]
 
 
 def our_config(p: Problem) -> Config:
@@ -100,7 +146,10 @@ def our_config(p: Problem) -> Config:
     q = [np.cos(p.box_yaw / 2), 0, 0, np.sin(p.box_yaw / 2)]
     C.add_frame(BOX).set_position(list(p.box_pos)).set_quaternion(q).set_shape(ST.ssBox, size=list(p.box_size) + [0.005]) \
         .set_color([1, 0.5, 0]).set_contact(1)
-    C.add_frame(CAPSULE).set_shape(ST.capsule, [0.2, 0.02]).set_position([0.25, 0.1, 1.0]).set_contact(1)
+    C.add_frame(CAPSULE).set_shape(ST.capsule, [0.2, 0.02]).set_position(list(p.capsule_pos)) \
+        .set_quaternion(_capsule_quat(p)).set_contact(1)
+    if p.obstacle is not None:
+        C.add_frame(OBSTACLE).set_position(list(p.obstacle[0])).set_shape(ST.box, list(p.obstacle[1])).set_contact(1)
     return C
 
 
@@ -110,15 +159,22 @@ def rai_config(ry, p: Problem):
     q = [np.cos(p.box_yaw / 2), 0, 0, np.sin(p.box_yaw / 2)]
     C.addFrame(BOX).setPosition(list(p.box_pos)).setQuaternion(q).setShape(ry.ST.ssBox, size=list(p.box_size) + [0.005]) \
         .setColor([1, 0.5, 0]).setContact(1)
-    C.addFrame(CAPSULE).setShape(ry.ST.capsule, [0.2, 0.02]).setPosition([0.25, 0.1, 1.0]).setContact(1)
+    C.addFrame(CAPSULE).setShape(ry.ST.capsule, [0.2, 0.02]).setPosition(list(p.capsule_pos)) \
+        .setQuaternion(_capsule_quat(p)).setContact(1)
+    if p.obstacle is not None:
+        C.addFrame(OBSTACLE).setPosition(list(p.obstacle[0])).setShape(ry.ST.box, list(p.obstacle[1])).setContact(1)
     return C
 
 
 def objects_of(C: Config) -> tuple[ObjectSpec, ...]:
     b, c = C.get_frame(BOX), C.get_frame(CAPSULE)
-    return (ObjectSpec(BOX, "box", tuple(b.get_size()[:3]), tuple(b.get_position()), tuple(b.get_quaternion()),
-                       rounding=float(b.get_size()[3])),  # the ssBox's rounded edges, as the planner models them
-            ObjectSpec(CAPSULE, "capsule", tuple(c.get_size()), tuple(c.get_position()), tuple(c.get_quaternion())))
+    out = (ObjectSpec(BOX, "box", tuple(b.get_size()[:3]), tuple(b.get_position()), tuple(b.get_quaternion()),
+                      rounding=float(b.get_size()[3])),  # the ssBox's rounded edges, as the planner models them
+           ObjectSpec(CAPSULE, "capsule", tuple(c.get_size()), tuple(c.get_position()), tuple(c.get_quaternion())))
+    if C.has_frame(OBSTACLE):
+        o = C.get_frame(OBSTACLE)
+        out += (ObjectSpec(OBSTACLE, "box", tuple(o.get_size()[:3]), tuple(o.get_position())),)
+    return out
 
 
 def check(C: Config, q: np.ndarray, grasp: bool) -> str | None:
