@@ -51,9 +51,10 @@ class ManipulationModelling:
 
     # Grasp problems whose first solve is infeasible are solved again from the start with the
     # gripper's own joint (the wrist, the last joint above it) turned by these angles [rad]: a grasp's
-    # orientation constraints hold at wrist angles pi apart (fingers swapped), and from one start
-    # the local solver reaches the grasp by turning the whole arm, which can end pressed into an
-    # obstacle; turned starts reach the other branches. Deterministic; () turns it off.
+    # orientation constraints hold at wrist angles pi apart (fingers swapped); from the start the
+    # local solver may reach the grasp by turning the whole arm and end pressed into an obstacle,
+    # while a start turned by a quarter turn either way leads it to the other branch through the
+    # wrist alone. Deterministic; () turns it off.
     WRIST_TURNS = (np.pi / 2, -np.pi / 2)
 
     def __init__(self, info: str = "", *, options: SolverOptions | None = None,
