@@ -16,13 +16,14 @@ class ResidualPlannerWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
 
     Args:
         env: a PandaEnv (any wrapper of one) in a normalized mode ('ee_delta' or 'joint_delta').
-        scale: the residual's share of the action range (0 < scale <= 1).
+        scale: the residual's share of the action range (0 < scale <= 1; the default 0.1, as
+            ``manip-train``'s, was the best of 0.05-0.5 in the README's residual runs).
         policy_config: PlannerPolicy settings (the package's defaults when None).
         observe_planner_action: append the planner's action for this observation to
             ``observation["observation"]`` (the residual then sees what it corrects).
     """
 
-    def __init__(self, env: gym.Env, scale: float = 0.5, policy_config: Any = None,
+    def __init__(self, env: gym.Env, scale: float = 0.1, policy_config: Any = None,
                  observe_planner_action: bool = False) -> None:
         from manip_env.policies import PlannerPolicy
 
