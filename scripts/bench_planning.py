@@ -198,6 +198,19 @@ def check(C: Config, q: np.ndarray, grasp: bool) -> str | None:
     return None
 
 
+def check_solution(p: Problem, q: np.ndarray, traj: np.ndarray | None = None) -> str | None:
+    """The MuJoCo check of a solution, ours or rai's: the grasp configuration (with its geometry,
+    except for cylinders), or every 5th slice of the motion that follows it."""
+    C = our_config(p)
+    if traj is None:
+        return check(C, q, grasp="cylinder" not in p.category)
+    for qt in np.asarray(traj)[::5]:
+        reason = check(C, qt, grasp=False)
+        if reason:
+            return reason
+    return None
+
+
 def solve_ours(p: Problem) -> tuple[bool, float, str | None]:
     C = our_config(p)
     man = ManipulationModelling(options=SolverOptions(restarts=p.restarts))
@@ -207,11 +220,8 @@ def solve_ours(p: Problem) -> tuple[bool, float, str | None]:
     dt = time.perf_counter() - t
     if not man.feasible:
         return False, dt, None
-    if p.kind == "ik":
-        return True, dt, check(C, path[0], grasp="grasp" in p.category and "cylinder" not in p.category)
-    if p.kind == "pnp":
-        reason = check(C, path[0], grasp=True)
-        return True, dt, reason
+    if p.kind != "motion":
+        return True, dt, check_solution(p, path[0])
     motion = ManipulationModelling()
     motion.setup_point_to_point_motion(C, path[0])
     motion.retract([0.0, 0.2], GRIPPER)
@@ -220,11 +230,7 @@ def solve_ours(p: Problem) -> tuple[bool, float, str | None]:
     dt = time.perf_counter() - t
     if not motion.feasible:
         return False, dt, None
-    for q in traj[::5]:
-        reason = check(C, q, grasp=False)
-        if reason:
-            return True, dt, reason
-    return True, dt, None
+    return True, dt, check_solution(p, path[0], traj)
 
 
 def solve_rai(ry, helper, p: Problem) -> tuple[bool, float, str | None]:
@@ -238,9 +244,8 @@ def solve_rai(ry, helper, p: Problem) -> tuple[bool, float, str | None]:
     dt = time.perf_counter() - t
     if not man.ret.feasible:
         return False, dt, None
-    ours = our_config(p)
     if p.kind != "motion":
-        return True, dt, check(ours, np.asarray(man.path[0]), grasp="cylinder" not in p.category)
+        return True, dt, check_solution(p, np.asarray(man.path[0]))
     motion = helper()
     motion.setup_point_to_point_motion(C, man.path[0])
     motion.retract([0.0, 0.2], GRIPPER)
@@ -249,11 +254,7 @@ def solve_rai(ry, helper, p: Problem) -> tuple[bool, float, str | None]:
     dt = time.perf_counter() - t
     if not motion.ret.feasible:
         return False, dt, None
-    for q in np.asarray(motion.path)[::5]:
-        reason = check(ours, q, grasp=False)
-        if reason:
-            return True, dt, reason
-    return True, dt, None
+    return True, dt, check_solution(p, np.asarray(man.path[0]), motion.path)
 
 
 def load_rai():
