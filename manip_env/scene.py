@@ -225,55 +225,52 @@ def penetrations(q: np.ndarray, objects: tuple[ObjectSpec, ...] = (), obstacles:
     """Contacts deeper than ``tolerance`` [m] between the robot and anything else, in MuJoCo itself,
     with the arm at ``q`` and objects at the poses of their specs (an independent check of plans).
 
-    Returns (robot geom, other geom, depth [m]) for each offending contact.
+    Returns (robot geom, other geom, depth [m]) for each offending contact (``ContactCheck.contacts``).
     """
-    import mujoco
-
-    m = mujoco.MjModel.from_xml_string(scene_xml(SceneSpec(objects=tuple(objects), obstacles=tuple(obstacles),
-                                                           cameras=False)))
-    d = mujoco.MjData(m)
-    mujoco.mj_resetDataKeyframe(m, d, m.key("home").id)
-    d.qpos[:7] = q
-    d.qpos[7:9] = gripper_width / 2
-    mujoco.mj_forward(m, d)
-    base = m.body("panda_base").id
-    is_robot = m.body_rootid[m.geom_bodyid] == base
-    out = []
-    for c in d.contact[:d.ncon]:
-        if c.dist < -tolerance and is_robot[c.geom1] != is_robot[c.geom2]:
-            g_r, g_o = (c.geom1, c.geom2) if is_robot[c.geom1] else (c.geom2, c.geom1)
-            out.append((m.geom(g_r).name or f"geom{g_r}", m.geom(g_o).name or f"geom{g_o}", float(-c.dist)))
-    return out
+    return ContactCheck(obstacles, objects=objects, tolerance=tolerance, gripper_width=gripper_width).contacts(q)
 
 
 class ContactCheck:
     """MuJoCo's own check of planned arm configurations, for many configurations in one model: the
     robot, and an object held at the gripper (its centre at the TCP, axes the TCP's), against the
-    table and ``obstacles``; a contact deeper than ``tolerance`` [m] collides."""
+    table, ``obstacles`` and free ``objects`` (at the poses of their specs); a contact deeper than
+    ``tolerance`` [m] collides."""
 
     def __init__(self, obstacles: tuple[ObjectSpec, ...] = (), held: ObjectSpec | None = None,
-                 tolerance: float = 0.001, gripper_width: float = robot.GRIPPER_WIDTH_MAX) -> None:
+                 tolerance: float = 0.001, gripper_width: float = robot.GRIPPER_WIDTH_MAX,
+                 objects: tuple[ObjectSpec, ...] = ()) -> None:
         import mujoco
 
-        self.m = mujoco.MjModel.from_xml_string(scene_xml(SceneSpec(
-            objects=(held,) if held is not None else (), obstacles=tuple(obstacles), cameras=False)))
+        free = tuple(objects) + ((held,) if held is not None else ())
+        self.m = mujoco.MjModel.from_xml_string(scene_xml(SceneSpec(objects=free, obstacles=tuple(obstacles),
+                                                                    cameras=False)))
         self.d = mujoco.MjData(self.m)
-        self.held = None if held is None else held.name
+        mujoco.mj_resetDataKeyframe(self.m, self.d, self.m.key("home").id)
         self.tolerance, self.width = tolerance, gripper_width
         self.robot = self.m.body_rootid[self.m.geom_bodyid] == self.m.body("panda_base").id
+        self.held_adr = None  # the held object's free-joint qpos address
         if held is not None:
             self.robot[self.m.geom(held.name).id] = True  # the held object moves with the robot
+            self.held_adr = int(self.m.jnt_qposadr[self.m.body(held.name).jntadr[0]])
 
-    def collides(self, q: np.ndarray) -> bool:
+    def contacts(self, q: np.ndarray) -> list[tuple[str, str, float]]:
+        """(robot geom, other geom, depth [m]) of each contact deeper than the tolerance, arm at ``q``."""
         import mujoco
 
         m, d = self.m, self.d
         d.qpos[:7], d.qpos[7:9] = q, self.width / 2
-        if self.held is not None:
+        if self.held_adr is not None:
             mujoco.mj_kinematics(m, d)
-            adr = m.jnt_qposadr[m.body(self.held).jntadr[0]]
+            adr = self.held_adr
             d.qpos[adr:adr + 3] = d.site(robot.TCP_SITE).xpos
             mujoco.mju_mat2Quat(d.qpos[adr + 3:adr + 7], d.site(robot.TCP_SITE).xmat)
         mujoco.mj_forward(m, d)
-        return any(c.dist < -self.tolerance and self.robot[c.geom1] != self.robot[c.geom2]
-                   for c in d.contact[:d.ncon])
+        out = []
+        for c in d.contact[:d.ncon]:
+            if c.dist < -self.tolerance and self.robot[c.geom1] != self.robot[c.geom2]:
+                g_r, g_o = (c.geom1, c.geom2) if self.robot[c.geom1] else (c.geom2, c.geom1)
+                out.append((m.geom(g_r).name or f"geom{g_r}", m.geom(g_o).name or f"geom{g_o}", float(-c.dist)))
+        return out
+
+    def collides(self, q: np.ndarray) -> bool:
+        return bool(self.contacts(q))
