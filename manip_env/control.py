@@ -146,7 +146,7 @@ class EEDelta(Controller):
         np.matmul(w.T, w, out=hess)
         np.matmul(e, w, out=grad)
         np.negative(grad, out=grad)
-        self._hess_diag += self.DAMPING + (0.0 + mu + 0.0)
+        self._hess_diag += self.DAMPING + mu
         h = self._h
         np.subtract(self._upper, q, out=h[: len(q)])
         np.subtract(q, self._lower, out=h[len(q):])

@@ -146,10 +146,11 @@ def _open_journal(folder: Path, settings: dict, seeds: list[int]) -> dict[int, d
     recorded with other settings is refused rather than mixed in."""
     folder.mkdir(parents=True, exist_ok=True)
     stamp = folder / "settings.json"
+    settings = json.loads(json.dumps(settings))  # as the stamp holds them (tuples as lists)
     if stamp.exists():
         before = json.loads(stamp.read_text())
-        if before != json.loads(json.dumps(settings)):
-            diff = {k: (before.get(k), v) for k, v in json.loads(json.dumps(settings)).items() if before.get(k) != v}
+        if before != settings:
+            diff = {k: (before.get(k), v) for k, v in settings.items() if before.get(k) != v}
             raise ManipEnvError(f"journal {folder} was recorded with other settings {diff} (was, now): "
                                 f"use another folder")
     else:

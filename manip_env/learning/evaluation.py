@@ -12,19 +12,23 @@ EVAL_SEED = 1_000_000  # evaluation episodes use seeds EVAL_SEED + i: no trainin
 
 
 def evaluate(env: gym.Env, act: Callable[[dict], np.ndarray], episodes: int, seed: int = EVAL_SEED,
-             reset: Callable[[int], None] | None = None) -> float:
+             reset: Callable[[int], None] | None = None, returns: list | None = None) -> float:
     """Success rate of ``act`` over ``episodes`` episodes with seeds seed, seed + 1, ... (the
-    success at the episode's last step, as Gymnasium-Robotics and panda-gym report it)."""
+    success at the episode's last step, as Gymnasium-Robotics and panda-gym report it); each
+    episode's return is appended to ``returns`` when given."""
     wins = 0
     for i in range(episodes):
         obs, info = env.reset(seed=seed + i)
         if reset is not None:
             reset(seed + i)
-        done = False
+        done, ret = False, 0.0
         while not done:
-            obs, _, terminated, truncated, info = env.step(act(obs))
+            obs, reward, terminated, truncated, info = env.step(act(obs))
+            ret += float(reward)
             done = terminated or truncated
         wins += bool(info.get("is_success", False))
+        if returns is not None:
+            returns.append(ret)
     return wins / max(1, episodes)
 
 

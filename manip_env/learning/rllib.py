@@ -28,6 +28,8 @@ import numpy as np
 
 import manip_env
 from manip_env.errors import check_choice
+from manip_env.learning.evaluation import EVAL_SEED
+from manip_env.learning.evaluation import evaluate as evaluate_policy
 
 ENV_NAME = "manip_env_rllib"
 
@@ -37,6 +39,11 @@ def make_env(env_config: dict[str, Any]) -> gym.Env:
     import manip_env  # noqa: F401, PLC0415  (registers the ids in the env runner's process)
 
     return gym.make(env_config["env_id"], **env_config.get("env_kwargs", {}))
+
+
+def _dense(env_kwargs: dict[str, Any] | None) -> dict[str, Any]:
+    """The env's arguments, with the dense reward unless they say otherwise."""
+    return {"reward_type": "dense", **(env_kwargs or {})}
 
 
 def _flatten_observations(env=None, spaces=None, device=None):
@@ -72,11 +79,10 @@ def ppo_config(env_id: str, env_kwargs: dict[str, Any] | None = None, *, env_run
     if env_runners < 0 or batch < 1 or minibatch < 1 or epochs < 1 or eval_episodes < 0:
         raise ValueError(f"env_runners={env_runners} must be >= 0 and batch={batch}, minibatch={minibatch}, "
                          f"epochs={epochs} >= 1, eval_episodes={eval_episodes} >= 0")
-    kwargs = {"reward_type": "dense", **(env_kwargs or {})}
     register_env(ENV_NAME, make_env)
     config = (
         PPOConfig()
-        .environment(ENV_NAME, env_config={"env_id": env_id, "env_kwargs": kwargs})
+        .environment(ENV_NAME, env_config={"env_id": env_id, "env_kwargs": _dense(env_kwargs)})
         .env_runners(num_env_runners=env_runners, num_envs_per_env_runner=1,
                      env_to_module_connector=_flatten_observations)
         .training(lr=lr, gamma=0.98, train_batch_size_per_learner=batch, minibatch_size=minibatch,
@@ -161,23 +167,15 @@ def greedy_action(module, observation_space: gym.Space, action_space: gym.spaces
 
 
 def evaluate(module, env_id: str, env_kwargs: dict[str, Any] | None = None, *, episodes: int = 100,
-             seed: int = 1_000_000) -> dict[str, Any]:
+             seed: int = EVAL_SEED) -> dict[str, Any]:
     """Success rate of the greedy policy on ``episodes`` episodes with seeds ``seed + i`` (held out:
     training uses seeds near ``--seed``), like ``manip-rollout``'s summaries."""
-    env = make_env({"env_id": env_id, "env_kwargs": {"reward_type": "dense", **(env_kwargs or {})}})
-    successes, returns = [], []
-    for i in range(episodes):
-        obs, info = env.reset(seed=seed + i)
-        done, ret = False, 0.0
-        while not done:
-            obs, reward, terminated, truncated, info = env.step(
-                greedy_action(module, env.observation_space, env.action_space, obs))
-            ret += float(reward)
-            done = terminated or truncated
-        successes.append(bool(info["is_success"]))
-        returns.append(ret)
+    env = make_env({"env_id": env_id, "env_kwargs": _dense(env_kwargs)})
+    returns: list[float] = []
+    rate = evaluate_policy(env, lambda obs: greedy_action(module, env.observation_space, env.action_space, obs),
+                           episodes, seed, returns=returns)
     env.close()
-    return {"env": env_id, "episodes": episodes, "seed": seed, "success_rate": float(np.mean(successes)),
+    return {"env": env_id, "episodes": episodes, "seed": seed, "success_rate": float(rate),
             "mean_return": float(np.mean(returns))}
 
 

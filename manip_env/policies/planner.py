@@ -307,6 +307,8 @@ class PlannerPolicy:
             for part in (OBJ, PALM, "l_hand_coll", "l_finger1_coll", "l_finger2_coll"):
                 sub.no_collisions([], [part, "obstacle"], m)
         path = sub.solve()
+        if sub.feasible and not self.config.certify_motions:
+            return path
         rrt = M.sub_rrt(phase)
         q0 = rrt.q0
         if sub.feasible and self._certified(rrt, path):
@@ -319,7 +321,7 @@ class PlannerPolicy:
 
     def _certified(self, rrt: PathFinder, path: np.ndarray) -> bool:
         """Whether a KOMO motion (its slices after ``rrt.q0``) is free between its slices too."""
-        return not self.config.certify_motions or rrt.path_valid(np.vstack([rrt.q0[None], path]))
+        return rrt.path_valid(np.vstack([rrt.q0[None], path]))
 
     # --- pushing ----------------------------------------------------------------------------
     def _plan_push(self, obs: dict[str, np.ndarray]) -> None:

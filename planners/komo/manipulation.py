@@ -313,7 +313,7 @@ class ManipulationModelling:
     def solve(self, verbose: int = 0) -> np.ndarray:
         """Solve; returns the path [slices x DOFs] (also on failure: check ``feasible``). An
         infeasible grasp problem is solved again from wrist-turned starts (``WRIST_TURNS``)."""
-        x0 = self.komo._x.copy() if self.komo.n_vars and self.komo._x is not None else None
+        x0 = self.komo._x.copy() if self.komo.n_vars else None  # n_vars builds the model and its start
         path = self.komo.solve(self.options)
         wrist = self._wrist_dof() if not self.komo.ret.feasible and x0 is not None else None
         if wrist is not None:
