@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import random
 import sys
 import time
 from dataclasses import dataclass, field
@@ -167,10 +168,12 @@ def rai_config(ry, p: Problem):
 
 
 def objects_of(C: Config) -> tuple[ObjectSpec, ...]:
-    b, c = C.get_frame(BOX), C.get_frame(CAPSULE)
+    b = C.get_frame(BOX)
     out = (ObjectSpec(BOX, "box", tuple(b.get_size()[:3]), tuple(b.get_position()), tuple(b.get_quaternion()),
-                      rounding=float(b.get_size()[3])),  # the ssBox's rounded edges, as the planner models them
-           ObjectSpec(CAPSULE, "capsule", tuple(c.get_size()), tuple(c.get_position()), tuple(c.get_quaternion())))
+                      rounding=float(b.get_size()[3])),)  # the ssBox's rounded edges, as the planner models them
+    if C.has_frame(CAPSULE):
+        c = C.get_frame(CAPSULE)
+        out += (ObjectSpec(CAPSULE, "capsule", tuple(c.get_size()), tuple(c.get_position()), tuple(c.get_quaternion())),)
     if C.has_frame(OBSTACLE):
         o = C.get_frame(OBSTACLE)
         out += (ObjectSpec(OBSTACLE, "box", tuple(o.get_size()[:3]), tuple(o.get_position())),)
@@ -257,6 +260,70 @@ def solve_rai(ry, helper, p: Problem) -> tuple[bool, float, str | None]:
     return True, dt, check_solution(p, np.asarray(man.path[0]), motion.path)
 
 
+ENDLESS_GRASPS, ENDLESS_PLACEMENTS = ("y", "z"), ("x", "y", "z", "xNeg", "yNeg", "zNeg")
+
+
+def endless_draws(seed: int, iterations: int) -> list[tuple[str, str]]:
+    """The tutorial's endless cell's random (grasp, placement) directions, seeded."""
+    rng = random.Random(seed)
+    return [(rng.choice(ENDLESS_GRASPS), rng.choice(ENDLESS_PLACEMENTS)) for _ in range(iterations)]
+
+
+def endless_problem(man, C, grasp: str, place: str) -> None:
+    """The endless cell's waypoint problem (tutorial.endless_waypoints), for our helper or rai's."""
+    man.setup_pick_and_place_waypoints(C, GRIPPER, BOX, homing_scale=1e-1)
+    man.grasp_box(1.0, GRIPPER, BOX, PALM, grasp)
+    man.place_box(2.0, BOX, TABLE, PALM, place)
+    man.no_collisions([], [PALM, TABLE])
+    man.target_relative_xy_position(2.0, BOX, TABLE, [0.2, 0.3])
+
+
+def endless_cell(draws: list[tuple[str, str]], ry=None, helper=None) -> Stats:
+    """The endless pick-and-place cell's waypoint problems in sequence (ours, or rai's with ``ry``):
+    after each feasible one the box is moved to its placement (grasp, carry, release in the model),
+    so each planner goes on from the states its own solutions reach. Every feasible grasp
+    waypoint goes through the MuJoCo check, in our model of the cell with the box where the planner has it."""
+    from tutorial import integrated_config
+
+    stats = Stats()
+    if ry is None:
+        C = integrated_config()
+        C.del_frame(OBSTACLE)
+    else:
+        C = ry.Config()
+        C.addFile(ry.raiPath("scenarios/pandaSingle.g"))
+        C.addFrame(BOX, TABLE).setJoint(ry.JT.rigid).setShape(ry.ST.ssBox, [0.15, 0.06, 0.06, 0.005]) \
+            .setRelativePosition([0.0, 0.3 - 0.055, 0.095]).setContact(1).setMass(0.1)
+        C.delFrame(C.getFrame("panda_collCameraWrist"))
+    for grasp, place in draws:
+        man = ManipulationModelling() if ry is None else helper()
+        endless_problem(man, C, grasp, place)
+        t = time.perf_counter()
+        if ry is None:
+            path = man.solve()
+        else:
+            man.solve(verbose=0)
+            path = man.path
+        stats.times.append(time.perf_counter() - t)
+        stats.total += 1
+        if not (man.feasible if ry is None else man.ret.feasible):
+            continue
+        stats.feasible += 1
+        box = C.get_frame(BOX) if ry is None else C.getFrame(BOX)
+        checked = integrated_config()
+        checked.del_frame(OBSTACLE)
+        pose = (box.get_position(), box.get_quaternion()) if ry is None else (box.getPosition(), box.getQuaternion())
+        checked.get_frame(BOX).set_position(pose[0]).set_quaternion(pose[1])
+        reason = check(checked, np.asarray(path[0]), grasp=True)
+        if reason:
+            stats.check_failures.append(reason)
+        if ry is None:
+            C.set_joint_state(path[0]), C.attach(GRIPPER, BOX), C.set_joint_state(path[1]), C.attach(TABLE, BOX)
+        else:
+            C.setJointState(path[0]), C.attach(GRIPPER, BOX), C.setJointState(path[1]), C.attach(TABLE, BOX)
+    return stats
+
+
 def load_rai():
     try:
         import robotic as ry
@@ -285,6 +352,8 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--variants", type=int, default=50)
     ap.add_argument("--no-rai", action="store_true")
+    ap.add_argument("--endless-seeds", type=int, default=3, help="sequences of 20 draws of the tutorial's endless "
+                    "pick-and-place cell (seeds 0..N-1)")
     ap.add_argument("--repeats", type=int, default=3, help="solve each problem this often (each anew), keep the "
                     "quickest time (this machine's speed swings); feasibility is the first solve's")
     args = ap.parse_args()
@@ -316,6 +385,17 @@ def main() -> None:
             r.times.append(dt)
             if reason:
                 r.check_failures.append(reason)
+    for k in range(args.endless_seeds):  # each sequence once: its states depend on its own solutions
+        draws = endless_draws(args.seed + k, 20)
+        for who, stats, kw in (("ours", ours, {}), ("rai", rai, {"ry": ry, "helper": helper})):
+            if who == "rai" and ry is None:
+                continue
+            s = endless_cell(draws, **kw)
+            total = stats.setdefault("endless pnp cell (20 draws)", Stats())
+            total.feasible += s.feasible
+            total.total += s.total
+            total.times += s.times
+            total.check_failures += s.check_failures
     head = f"{'category':30s} {'ours: feas':>10s} {'median':>8s} {'p95 ms':>8s} {'checked':>8s}"
     if rai:
         head += f" | {'rai: feas':>9s} {'median':>8s} {'p95 ms':>8s} {'checked':>8s} | {'speed-up':>8s}"

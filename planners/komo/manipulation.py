@@ -6,6 +6,8 @@ follows rai's manipulation helper, names and argument order follow the seed in s
 
 from __future__ import annotations
 
+import dataclasses
+
 from typing import Sequence
 
 import numpy as np
@@ -54,8 +56,12 @@ class ManipulationModelling:
     # orientation constraints hold at wrist angles pi apart (fingers swapped); from the start the
     # local solver may reach the grasp by turning the whole arm and end pressed into an obstacle,
     # while a start turned by a quarter turn either way leads it to the other branch through the
-    # wrist alone. Deterministic; () turns it off.
+    # wrist alone. Deterministic; () turns it off. A retry that starts in the right branch converges
+    # quickly (9-50 evaluations on bench_planning's random box grasps, against 100-180 for a failing
+    # solve), so each retry gets at most RETRY_EVALS evaluations: an infeasible problem costs
+    # about twice one solve instead of three times.
     WRIST_TURNS = (np.pi / 2, -np.pi / 2)
+    RETRY_EVALS = 60
 
     def __init__(self, info: str = "", *, options: SolverOptions | None = None,
                  wrist_turns: Sequence[float] = WRIST_TURNS) -> None:
@@ -319,11 +325,12 @@ class ManipulationModelling:
         if wrist is not None:
             first, (lo, hi) = (self.komo._x.copy(), self.komo.ret), self.komo.C.get_joint_limits()
             n, T = len(lo), self.komo.T
+            retry = dataclasses.replace(self.options, stop_evals=min(self.options.stop_evals, self.RETRY_EVALS))
             for turn in self.wrist_turns:
                 x = x0.copy()
                 x[wrist:T * n:n] = np.clip(x[wrist:T * n:n] + turn, lo[wrist], hi[wrist])
                 self.komo._x = x
-                path = self.komo.solve(self.options)
+                path = self.komo.solve(retry)
                 if self.komo.ret.feasible:
                     break
             else:  # none helped: keep the first solve's answer
