@@ -94,7 +94,8 @@ def manip_env_box():
 
 @FUZZ
 @given(field=st.sampled_from(["damping", "stop_tolerance", "lambda_max", "stop_inners", "stop_evals", "mu_init",
-                              "mu_inc", "mu_max", "max_step", "stop_outers", "restarts", "restart_noise"]),
+                              "mu_inc", "mu_max", "max_step", "stop_outers", "stop_stall", "restarts",
+                              "restart_noise"]),
        value=NUMBERS)
 def test_solver_options(field, value):
     try:

@@ -82,3 +82,33 @@ def test_compiled_dense_solver_takes_the_python_solvers_steps(monkeypatch):
         assert ev_c == ev_p and f_c == f_p
         np.testing.assert_allclose(x_c, x_p, atol=1e-9)
     assert any(coal_calls)  # the object-mode path ran
+
+
+def test_a_stalled_solve_ends_early_with_the_same_verdict(monkeypatch):
+    """stop_stall ends a solve stuck at the penalty cap (an infeasible grasp: squeezing a box that
+    lies on the table across its height puts a finger into the table) in fewer evaluations, with
+    the same verdict and nearly the same violation; the compiled solver and nlp's Python loop
+    stop at the same evaluation."""
+    from manip_env import scene_path
+    from planners import ST, Config, ManipulationModelling
+    from planners.komo import komo
+
+    C = Config()
+    C.add_file(scene_path("panda_single"))
+    C.add_frame("box").set_position([0.0, 0.3, 0.68]).set_shape(ST.ssBox, size=[0.15, 0.06, 0.06, 0.005]).set_contact(1)
+
+    def solve(stall: int, compiled: bool = True):
+        man = ManipulationModelling(options=SolverOptions(stop_stall=stall), wrist_turns=())
+        man.setup_inverse_kinematics(C)
+        man.grasp_box(1.0, "l_gripper", "box", "l_palm", "z")
+        with monkeypatch.context() as mp:
+            if not compiled:
+                mp.setattr(komo._Problem, "solve_dense", lambda self, *a: None)
+            man.solve()
+        return man.ret
+
+    full, stalled, python = solve(0), solve(8), solve(8, compiled=False)
+    assert not full.feasible and not stalled.feasible
+    assert stalled.evals < full.evals
+    assert stalled.max_eq + stalled.max_ineq <= 1.05 * (full.max_eq + full.max_ineq)
+    assert python.evals == stalled.evals and np.allclose(python.x, stalled.x, atol=1e-9)

@@ -16,7 +16,7 @@ from planners.kin.collision import answer_open_pairs
 from planners.kin.model import KinState
 from planners.komo.kernels import Out, State, evaluate, evaluate_at
 from planners.optim.kernels import gauss_newton_step, merit
-from planners.optim.nlp import FEASIBILITY_TOLERANCE
+from planners.optim.nlp import FEASIBILITY_TOLERANCE, STALL_DECREASE
 
 SOLVING = threading.local()  # .model: the KinematicModel this thread solves (coal answers its open pairs)
 
@@ -43,14 +43,15 @@ def _evaluate(x, T, n, m, n_groups, o, q, rows, nv):
 def solve(x, lo, hi, kinds, opt, T, n, model, n_groups, objectives, queries):
     """Run the solver from x (within its bounds); model, objectives, queries: ``kernels.Model``,
     ``kernels.Objectives``, ``narrowphase.PairQueries``. opt: damping, stop_tolerance, lambda_max,
-    stop_inners, stop_evals, mu_init, mu_inc, mu_max, max_step, inner_rel_decrease, stop_outers.
+    stop_inners, stop_evals, mu_init, mu_inc, mu_max, max_step, inner_rel_decrease, stop_outers, stop_stall.
     Returns (x, r, lam, mu, evals)."""
     damping0, stop_tol, lam_max, stop_inners, stop_evals = opt[0], opt[1], opt[2], int(opt[3]), int(opt[4])
     mu, mu_inc, mu_max, max_step, rel_dec, stop_outers = opt[5], opt[6], opt[7], opt[8], opt[9], int(opt[10])
+    stop_stall = int(opt[11])
     rows, nv = kinds.shape[0], x.shape[0]
     lam = np.zeros(rows)
     r, J = _evaluate(x, T, n, model, n_groups, objectives, queries, rows, nv)
-    evals, damping, prev_violation = 1, damping0, np.inf
+    evals, damping, prev_violation, stall_ref, stall = 1, damping0, np.inf, np.inf, 0
     for _ in range(stop_outers):
         evals_before = evals
         F = merit(r, kinds, lam, mu)
@@ -88,6 +89,12 @@ def solve(x, lo, hi, kinds, opt, T, n, model, n_groups, objectives, queries):
         if violation <= FEASIBILITY_TOLERANCE or evals >= stop_evals:
             break
         if evals == evals_before and mu >= mu_max:
+            break
+        if mu >= mu_max and violation > (1 - STALL_DECREASE) * stall_ref:
+            stall += 1
+        else:
+            stall, stall_ref = 0, violation
+        if stop_stall > 0 and stall >= stop_stall:
             break
         for i in range(rows):
             if kinds[i] != 0:

@@ -25,6 +25,7 @@ from planners.optim import kernels
 
 SOS, EQ, INEQ = 0, 1, 2
 TRACE = False  # print one line per outer iteration
+STALL_DECREASE = 0.01  # see SolverOptions.stop_stall
 FEASIBILITY_TOLERANCE = 1e-3  # scaled |h| and g, as DESIGN.md defines feasibility
 
 
@@ -41,6 +42,9 @@ class SolverOptions:
         mu_init, mu_inc, mu_max: penalty weight, its growth per outer iteration, and cap.
         max_step: trust-region cap on a step's largest entry.
         inner_rel_decrease: an inner loop also ends when a step lowers the merit by less than this fraction.
+        stop_stall: a solve also ends (infeasible) after this many outer iterations in a row at
+            ``mu_max`` that lower the largest violation by less than STALL_DECREASE (1 %) of it: at
+            the penalty cap with saturated multipliers an infeasible local minimum stays one (0: never).
         restarts: after an infeasible solve, this many more from the start perturbed by Gaussian
             noise of std ``restart_noise`` (seeded: the same problem gives the same result); the
             first feasible one, else the least violating, is returned.
@@ -57,6 +61,7 @@ class SolverOptions:
     max_step: float = 0.5
     inner_rel_decrease: float = 1e-2
     stop_outers: int = 50
+    stop_stall: int = 8
     restarts: int = 0
     restart_noise: float = 0.1
 
@@ -79,11 +84,10 @@ class SolverOptions:
             raise InvalidArgumentError(f"SolverOptions.mu_inc = {self.mu_inc}: must be >= 1 (the penalty grows)")
         if self.mu_max < self.mu_init:
             raise InvalidArgumentError(f"SolverOptions.mu_max = {self.mu_max} is below mu_init = {self.mu_init}")
-        for name in (*counts, "restarts"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < (0 if name == "restarts" else 1):
-                raise InvalidArgumentError(f"SolverOptions.{name} = {value!r}: must be an integer >= "
-                                           f"{0 if name == 'restarts' else 1}")
+        for name in (*counts, "restarts", "stop_stall"):
+            value, least = getattr(self, name), 1 if name in counts else 0
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < least:
+                raise InvalidArgumentError(f"SolverOptions.{name} = {value!r}: must be an integer >= {least}")
 
 
 @dataclass
@@ -201,7 +205,7 @@ def _solve_once(problem: Problem, x0: np.ndarray, options: SolverOptions) -> Sol
     if compiled and hasattr(problem, "solve_dense"):  # the whole solve compiled, where the problem allows
         opt = np.array([options.damping, options.stop_tolerance, options.lambda_max, options.stop_inners,
                         options.stop_evals, options.mu_init, options.mu_inc, options.mu_max, options.max_step,
-                        options.inner_rel_decrease, options.stop_outers], dtype=float)
+                        options.inner_rel_decrease, options.stop_outers, options.stop_stall], dtype=float)
         out = problem.solve_dense(x, lo, hi, kinds, opt)
         if out is not None:
             x, r, merit.lam, merit.mu, evals = out
@@ -209,7 +213,8 @@ def _solve_once(problem: Problem, x0: np.ndarray, options: SolverOptions) -> Sol
     r, J = problem.evaluate(x)
     evals = 1
     damping = options.damping
-    prev_violation = np.inf
+    prev_violation = stall_ref = np.inf
+    stall = 0
     for _outer in range(options.stop_outers):
         # --- inner: damped Gauss-Newton on the augmented Lagrangian ---------------------
         evals_before = evals
@@ -263,6 +268,11 @@ def _solve_once(problem: Problem, x0: np.ndarray, options: SolverOptions) -> Sol
             break
         if evals == evals_before and merit.mu >= options.mu_max:
             break  # no step is possible any more
+        stall = stall + 1 if merit.mu >= options.mu_max and violation > (1 - STALL_DECREASE) * stall_ref else 0
+        if stall == 0:
+            stall_ref = violation
+        if options.stop_stall and stall >= options.stop_stall:
+            break  # stuck at the penalty cap: an infeasible local minimum
         c = merit.eq | merit.ineq
         merit.lam[c] += 2 * merit.mu * r[c]
         merit.lam[merit.ineq] = np.maximum(merit.lam[merit.ineq], 0.0)
