@@ -36,7 +36,9 @@ class SolverOptions:
     Attributes:
         damping: initial Levenberg-Marquardt damping.
         stop_tolerance: inner loop ends when the step's largest entry is below this.
-        lambda_max: cap on the magnitude of Lagrange multipliers.
+        lambda_max: cap on the magnitude of Lagrange multipliers (rai has none; at 100 the
+            multipliers of accumulated collisions saturated before a motion cleared an obstacle:
+            8 of bench_planning's 50 random-obstacle motions ended a few mm inside it, 0 at 1000).
         stop_inners: most inner (Newton) steps per outer iteration.
         stop_evals: most evaluations overall; stop_outers: most outer (multiplier) iterations.
         mu_init, mu_inc, mu_max: penalty weight, its growth per outer iteration, and cap.
@@ -52,7 +54,7 @@ class SolverOptions:
 
     damping: float = 1e-1
     stop_tolerance: float = 1e-3
-    lambda_max: float = 100.0
+    lambda_max: float = 1000.0
     stop_inners: int = 20
     stop_evals: int = 200
     mu_init: float = 10.0
