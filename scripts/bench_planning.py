@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """The seed's planning problems solved by us and, when `robotic` is installed, by rai in the same run.
 
-    python scripts/bench_planning.py [--seed 0] [--variants 50] [--repeats 3] [--no-rai]
+    python scripts/bench_planning.py [--seed 0] [--variants 50] [--repeats 3] [--endless-seeds 3] [--no-rai]
 
 Per category: feasible count, median and 95th-percentile solve time, and the ratio to rai; a
 problem's time is the quickest of --repeats solves from scratch (the same for rai).
@@ -14,7 +14,9 @@ sizes, positions and yaw; capsules lying at random yaw near the edge of the work
 from the base); pick-and-place of boxes from there to random table targets with a random post as
 obstacle; point-to-point motions to the seed's box grasps with a random box obstacle over the table;
 and the box grasps once more with two seeded restarts of our solver after an infeasible solve
-(rai's helper has none: its row repeats the plain solve).
+(rai's helper has none: its row repeats the plain solve). Last, the tutorial's endless
+pick-and-place cell: ``--endless-seeds`` seeded sequences of 20 random (grasp, placement) draws,
+each planner going on from the states its own solutions reach (each problem solved once).
 """
 
 from __future__ import annotations

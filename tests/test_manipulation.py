@@ -212,3 +212,30 @@ def test_restarts_recover_a_grasp_next_to_an_obstacle():
     (a, qa), (_, qb) = solve(2, wrist_turns=()), solve(2, wrist_turns=())
     assert a.feasible and a.ret.evals > plain.ret.evals
     np.testing.assert_array_equal(qa, qb)
+
+
+def test_wrist_turn_retries_of_an_impossible_grasp_stay_short(monkeypatch):
+    """Squeezing a box lying on the table across its height is impossible (a finger would be in
+    the table): both wrist-turned retries run, each within RETRY_EVALS evaluations, and the first
+    solve's answer is kept."""
+    from planners.komo import komo
+
+    C = Config()
+    C.add_file(scene_path("panda_single"))
+    C.add_frame(BOX).set_position([0.0, 0.3, 0.68]).set_shape(ST.ssBox, size=[0.15, 0.06, 0.06, 0.005]).set_contact(1)
+    evals = []
+    solve = komo.KOMO.solve
+
+    def counted(self, *args, **kwargs):
+        out = solve(self, *args, **kwargs)
+        evals.append(self.ret.evals)
+        return out
+
+    monkeypatch.setattr(komo.KOMO, "solve", counted)
+    man = ManipulationModelling()
+    man.setup_inverse_kinematics(C)
+    man.grasp_box(1.0, GRIPPER, BOX, PALM, "z")
+    man.solve()
+    assert not man.feasible and len(evals) == 1 + len(ManipulationModelling.WRIST_TURNS)
+    assert max(evals[1:]) <= ManipulationModelling.RETRY_EVALS < evals[0]
+    assert man.ret.evals == evals[0]
