@@ -7,7 +7,6 @@ follows rai's manipulation helper, names and argument order follow the seed in s
 from __future__ import annotations
 
 import dataclasses
-
 from typing import Sequence
 
 import numpy as np
