@@ -262,22 +262,12 @@ def solve_rai(ry, helper, p: Problem) -> tuple[bool, float, str | None]:
     return True, dt, check_solution(p, np.asarray(man.path[0]), motion.path)
 
 
-ENDLESS_GRASPS, ENDLESS_PLACEMENTS = ("y", "z"), ("x", "y", "z", "xNeg", "yNeg", "zNeg")
-
-
 def endless_draws(seed: int, iterations: int) -> list[tuple[str, str]]:
     """The tutorial's endless cell's random (grasp, placement) directions, seeded."""
+    from tutorial import ENDLESS_GRASPS, ENDLESS_PLACEMENTS
+
     rng = random.Random(seed)
     return [(rng.choice(ENDLESS_GRASPS), rng.choice(ENDLESS_PLACEMENTS)) for _ in range(iterations)]
-
-
-def endless_problem(man, C, grasp: str, place: str) -> None:
-    """The endless cell's waypoint problem (tutorial.endless_waypoints), for our helper or rai's."""
-    man.setup_pick_and_place_waypoints(C, GRIPPER, BOX, homing_scale=1e-1)
-    man.grasp_box(1.0, GRIPPER, BOX, PALM, grasp)
-    man.place_box(2.0, BOX, TABLE, PALM, place)
-    man.no_collisions([], [PALM, TABLE])
-    man.target_relative_xy_position(2.0, BOX, TABLE, [0.2, 0.3])
 
 
 def endless_cell(draws: list[tuple[str, str]], ry=None, helper=None) -> Stats:
@@ -285,7 +275,7 @@ def endless_cell(draws: list[tuple[str, str]], ry=None, helper=None) -> Stats:
     after each feasible one the box is moved to its placement (grasp, carry, release in the model),
     so each planner goes on from the states its own solutions reach. Every feasible grasp
     waypoint goes through the MuJoCo check, in our model of the cell with the box where the planner has it."""
-    from tutorial import integrated_config
+    from tutorial import endless_problem, integrated_config
 
     stats = Stats()
     if ry is None:
@@ -299,7 +289,7 @@ def endless_cell(draws: list[tuple[str, str]], ry=None, helper=None) -> Stats:
         C.delFrame(C.getFrame("panda_collCameraWrist"))
     for grasp, place in draws:
         man = ManipulationModelling() if ry is None else helper()
-        endless_problem(man, C, grasp, place)
+        endless_problem(man, C, BOX, grasp, place)
         t = time.perf_counter()
         if ry is None:
             path = man.solve()
@@ -319,10 +309,11 @@ def endless_cell(draws: list[tuple[str, str]], ry=None, helper=None) -> Stats:
         reason = check(checked, np.asarray(path[0]), grasp=True)
         if reason:
             stats.check_failures.append(reason)
-        if ry is None:
-            C.set_joint_state(path[0]), C.attach(GRIPPER, BOX), C.set_joint_state(path[1]), C.attach(TABLE, BOX)
-        else:
-            C.setJointState(path[0]), C.attach(GRIPPER, BOX), C.setJointState(path[1]), C.attach(TABLE, BOX)
+        set_joints = C.set_joint_state if ry is None else C.setJointState
+        set_joints(path[0])  # grasp, carry, release
+        C.attach(GRIPPER, BOX)
+        set_joints(path[1])
+        C.attach(TABLE, BOX)
     return stats
 
 

@@ -90,18 +90,27 @@ def integrated_config() -> Config:
     return C
 
 
+ENDLESS_GRASPS = ("y", "z")  # 'x' is impossible: the box is too large
+ENDLESS_PLACEMENTS = ("x", "y", "z", "xNeg", "yNeg", "zNeg")
+
+
 def endless_waypoints(C: Config, obj: str) -> ManipulationModelling:
-    """The endless cell's waypoint problem: a random box grasp ('x' is impossible, the box is too
-    large) and a random placement on its face, at (0.2, 0.3) on the table."""
-    grasp_direction = random.choice(["y", "z"])
-    place_direction = random.choice(["x", "y", "z", "xNeg", "yNeg", "zNeg"])
+    """The endless cell's waypoint problem: a random box grasp and a random placement on one of its
+    faces, at (0.2, 0.3) on the table."""
+    grasp_direction, place_direction = random.choice(ENDLESS_GRASPS), random.choice(ENDLESS_PLACEMENTS)
     M = ManipulationModelling(f"grasp {grasp_direction} place {place_direction}")
+    endless_problem(M, C, obj, grasp_direction, place_direction)
+    return M
+
+
+def endless_problem(M, C, obj: str, grasp_direction: str, place_direction: str) -> None:
+    """Build the endless cell's waypoint problem into M: our ManipulationModelling, or rai's
+    helper (bench_planning compares the two), which share the seed's vocabulary."""
     M.setup_pick_and_place_waypoints(C, GRIPPER, obj, homing_scale=1e-1)
     M.grasp_box(1.0, GRIPPER, obj, PALM, grasp_direction)
     M.place_box(2.0, obj, TABLE, PALM, place_direction)
     M.no_collisions([], [PALM, TABLE])
     M.target_relative_xy_position(2.0, obj, TABLE, [0.2, 0.3])
-    return M
 
 
 def endless_motions(M: ManipulationModelling, obj: str) -> tuple[ManipulationModelling, ManipulationModelling]:
