@@ -16,7 +16,7 @@ from planners.kin.collision import answer_open_pairs
 from planners.kin.model import KinState
 from planners.komo.kernels import Out, State, evaluate, evaluate_at
 from planners.optim.kernels import gauss_newton_step, merit
-from planners.optim.nlp import FEASIBILITY_TOLERANCE, STALL_DECREASE
+from planners.optim.nlp import FEASIBILITY_TOLERANCE, STALL_DECREASE, STALL_EVALS
 
 SOLVING = threading.local()  # .model: the KinematicModel this thread solves (coal answers its open pairs)
 
@@ -90,7 +90,7 @@ def solve(x, lo, hi, kinds, opt, T, n, model, n_groups, objectives, queries):
             break
         if evals == evals_before and mu >= mu_max:
             break
-        if mu >= mu_max and violation > (1 - STALL_DECREASE) * stall_ref:
+        if mu >= mu_max and evals - evals_before <= STALL_EVALS and violation > (1 - STALL_DECREASE) * stall_ref:
             stall += 1
         else:
             stall, stall_ref = 0, violation

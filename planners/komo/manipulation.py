@@ -58,9 +58,12 @@ class ManipulationModelling:
     # wrist alone. Deterministic; () turns it off. A retry that starts in the right branch converges
     # quickly (9-50 evaluations on bench_planning's random box grasps, against 100-180 for a failing
     # solve), so each retry gets at most RETRY_EVALS evaluations: an infeasible problem costs
-    # about twice one solve instead of three times.
+    # about twice one solve instead of three times. Retries cap the multipliers at
+    # RETRY_LAMBDA_MAX: from a turned start, larger ones overshoot the grasp's alignment (the
+    # tutorial's obstacle cell loses a placement at 1000 that 100 finds).
     WRIST_TURNS = (np.pi / 2, -np.pi / 2)
     RETRY_EVALS = 60
+    RETRY_LAMBDA_MAX = 100.0
 
     def __init__(self, info: str = "", *, options: SolverOptions | None = None,
                  wrist_turns: Sequence[float] = WRIST_TURNS) -> None:
@@ -324,7 +327,8 @@ class ManipulationModelling:
         if wrist is not None:
             first, (lo, hi) = (self.komo._x.copy(), self.komo.ret), self.komo.C.get_joint_limits()
             n, T = len(lo), self.komo.T
-            retry = dataclasses.replace(self.options, stop_evals=min(self.options.stop_evals, self.RETRY_EVALS))
+            retry = dataclasses.replace(self.options, stop_evals=min(self.options.stop_evals, self.RETRY_EVALS),
+                                        lambda_max=min(self.options.lambda_max, self.RETRY_LAMBDA_MAX))
             for turn in self.wrist_turns:
                 x = x0.copy()
                 x[wrist:T * n:n] = np.clip(x[wrist:T * n:n] + turn, lo[wrist], hi[wrist])

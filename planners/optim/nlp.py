@@ -25,7 +25,7 @@ from planners.optim import kernels
 
 SOS, EQ, INEQ = 0, 1, 2
 TRACE = False  # print one line per outer iteration
-STALL_DECREASE = 0.01  # see SolverOptions.stop_stall
+STALL_DECREASE, STALL_EVALS = 0.01, 2  # see SolverOptions.stop_stall
 FEASIBILITY_TOLERANCE = 1e-3  # scaled |h| and g, as DESIGN.md defines feasibility
 
 
@@ -45,8 +45,10 @@ class SolverOptions:
         max_step: trust-region cap on a step's largest entry.
         inner_rel_decrease: an inner loop also ends when a step lowers the merit by less than this fraction.
         stop_stall: a solve also ends (infeasible) after this many outer iterations in a row at
-            ``mu_max`` that lower the largest violation by less than STALL_DECREASE (1 %) of it: at
-            the penalty cap with saturated multipliers an infeasible local minimum stays one (0: never).
+            ``mu_max`` whose inner loop took at most STALL_EVALS (2) evaluations and lowered the
+            largest violation by less than STALL_DECREASE (1 %): stuck at the penalty cap, an
+            infeasible local minimum stays one (0: never). Slow progress (many evaluations an
+            outer iteration, violation wavering) is not a stall: such motions still converge.
         restarts: after an infeasible solve, this many more from the start perturbed by Gaussian
             noise of std ``restart_noise`` (seeded: the same problem gives the same result); the
             first feasible one, else the least violating, is returned.
@@ -270,7 +272,9 @@ def _solve_once(problem: Problem, x0: np.ndarray, options: SolverOptions) -> Sol
             break
         if evals == evals_before and merit.mu >= options.mu_max:
             break  # no step is possible any more
-        stall = stall + 1 if merit.mu >= options.mu_max and violation > (1 - STALL_DECREASE) * stall_ref else 0
+        stalled = (merit.mu >= options.mu_max and evals - evals_before <= STALL_EVALS
+                   and violation > (1 - STALL_DECREASE) * stall_ref)
+        stall = stall + 1 if stalled else 0
         if stall == 0:
             stall_ref = violation
         if options.stop_stall and stall >= options.stop_stall:
