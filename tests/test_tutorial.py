@@ -21,3 +21,24 @@ def test_integrated_cell_runs_in_physics(cell, iterations):
     assert result.tries == iterations
     assert result.total >= 1  # at least one plan was executed in physics
     assert result.feasible >= 1, result.line()  # and put the box where it was planned to go
+
+
+def test_a_slowly_converging_push_motion_is_not_taken_for_a_stall():
+    """The push cell's motion to the push start for this target converges only after ~190
+    evaluations, its violation wavering at the penalty cap for many outer iterations: the stall
+    rule (SolverOptions.stop_stall) leaves it alone, the same solve as without the rule."""
+    from planners.optim.nlp import SolverOptions
+
+    C = tutorial.integrated_config()
+    C.del_frame("obstacle")
+    C.get_frame("l_panda_finger_joint1").set_joint_state(np.array([0.0]))
+    M, _ = tutorial.push_waypoints(C, tutorial.BOX, np.array([0.12075, 0.46941, -0.09355]), "push")
+    M.solve()
+    assert M.feasible
+    runs = []
+    for stall in (0, SolverOptions().stop_stall):
+        M1 = tutorial.push_approach_motion(M, tutorial.BOX)
+        M1.options = SolverOptions(stop_stall=stall)
+        M1.solve()
+        runs.append((M1.feasible, M1.ret.evals))
+    assert runs[0] == runs[1] and runs[0][0] and runs[0][1] > 150
