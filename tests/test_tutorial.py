@@ -1,4 +1,5 @@
-"""The seed tutorial's integrated cells executed in physics through SimBot (CI-sized)."""
+"""The seed tutorial's cells: the integrated ones executed in physics through SimBot (CI-sized), and
+a push motion the solver's stall rule must not cut short."""
 
 import random
 import sys
