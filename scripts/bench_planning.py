@@ -14,8 +14,9 @@ sizes, positions and yaw; capsules lying at random yaw near the edge of the work
 from the base); pick-and-place of boxes from there to random table targets with a random post as
 obstacle; point-to-point motions to the seed's box grasps with a random box obstacle over the table;
 and the box grasps once more with two seeded restarts of our solver after an infeasible solve
-(rai's helper has none: its row repeats the plain solve). Last, the tutorial's endless
-pick-and-place cell: ``--endless-seeds`` seeded sequences of 20 random (grasp, placement) draws,
+(rai's helper has none: its row repeats the plain solve). Last, two of the tutorial's
+sequences, each problem solved once: its top-box cell (each orientation from the last grasp) and
+its endless pick-and-place cell: ``--endless-seeds`` seeded sequences of 20 random (grasp, placement) draws,
 each planner going on from the states its own solutions reach (each problem solved once).
 """
 
@@ -262,6 +263,36 @@ def solve_rai(ry, helper, p: Problem) -> tuple[bool, float, str | None]:
     return True, dt, check_solution(p, np.asarray(man.path[0]), motion.path)
 
 
+def top_box_cell(ry=None, helper=None) -> Stats:
+    """The tutorial's grasp_top_box cell: the six orientations in turn, each from the last feasible
+    grasp (ours, or rai's with ``ry``); grasps MuJoCo-checked."""
+    p = Problem("top-box grasps, each from the last")
+    C = our_config(p) if ry is None else rai_config(ry, p)
+    stats = Stats()
+    for orientation in ("xy", "xz", "yx", "yz", "zx", "zy"):
+        man = ManipulationModelling() if ry is None else helper()
+        man.setup_inverse_kinematics(C)
+        man.grasp_top_box(1.0, GRIPPER, BOX, orientation)
+        t = time.perf_counter()
+        if ry is None:
+            q = man.solve()[0]
+        else:
+            man.solve(verbose=0)
+            q = np.asarray(man.path[0])
+        stats.times.append(time.perf_counter() - t)
+        stats.total += 1
+        if man.feasible if ry is None else man.ret.feasible:
+            stats.feasible += 1
+            reason = check_solution(p, q)
+            if reason:
+                stats.check_failures.append(reason)
+            if ry is None:
+                C.set_joint_state(q)
+            else:
+                C.setJointState(q)
+    return stats
+
+
 def endless_draws(seed: int, iterations: int) -> list[tuple[str, str]]:
     """The tutorial's endless cell's random (grasp, placement) directions, seeded."""
     from tutorial import ENDLESS_GRASPS, ENDLESS_PLACEMENTS
@@ -378,6 +409,9 @@ def main() -> None:
             r.times.append(dt)
             if reason:
                 r.check_failures.append(reason)
+    ours["top-box grasps, each from the last"] = top_box_cell()  # sequences: each solved once
+    if ry is not None:
+        rai["top-box grasps, each from the last"] = top_box_cell(ry, helper)
     for k in range(args.endless_seeds):  # each sequence once: its states depend on its own solutions
         draws = endless_draws(args.seed + k, 20)
         for who, stats, kw in (("ours", ours, {}), ("rai", rai, {"ry": ry, "helper": helper})):

@@ -61,9 +61,13 @@ class ManipulationModelling:
     # about twice one solve instead of three times. Retries cap the multipliers at
     # RETRY_LAMBDA_MAX: from a turned start, larger ones overshoot the grasp's alignment (the
     # tutorial's obstacle cell loses a placement at 1000 that 100 finds).
+    # A last retry starts with every joint at least LIMIT_CLEARANCE [rad] inside its limits: from a
+    # start near a limit (the last grasp of the tutorial's top-box cell) the solver runs into the
+    # bounds and stays there (that cell: 2/6 -> 6/6; rai's soft limits pass through).
     WRIST_TURNS = (np.pi / 2, -np.pi / 2)
     RETRY_EVALS = 60
     RETRY_LAMBDA_MAX = 100.0
+    LIMIT_CLEARANCE = 0.5
 
     def __init__(self, info: str = "", *, options: SolverOptions | None = None,
                  wrist_turns: Sequence[float] = WRIST_TURNS) -> None:
@@ -320,7 +324,8 @@ class ManipulationModelling:
     # --- solving and using solutions --------------------------------------------------------
     def solve(self, verbose: int = 0) -> np.ndarray:
         """Solve; returns the path [slices x DOFs] (also on failure: check ``feasible``). An
-        infeasible grasp problem is solved again from wrist-turned starts (``WRIST_TURNS``)."""
+        infeasible grasp problem is solved again from wrist-turned starts (``WRIST_TURNS``), then
+        from one inside the joint limits (``LIMIT_CLEARANCE``); ``wrist_turns=()`` turns both off."""
         x0 = self.komo._x.copy() if self.komo.n_vars else None  # n_vars builds the model and its start
         path = self.komo.solve(self.options)
         wrist = self._wrist_dof() if not self.komo.ret.feasible and x0 is not None else None
@@ -329,9 +334,7 @@ class ManipulationModelling:
             n, T = len(lo), self.komo.T
             retry = dataclasses.replace(self.options, stop_evals=min(self.options.stop_evals, self.RETRY_EVALS),
                                         lambda_max=min(self.options.lambda_max, self.RETRY_LAMBDA_MAX))
-            for turn in self.wrist_turns:
-                x = x0.copy()
-                x[wrist:T * n:n] = np.clip(x[wrist:T * n:n] + turn, lo[wrist], hi[wrist])
+            for x in self._retry_starts(x0, wrist, lo, hi, n, T):
                 self.komo._x = x
                 path = self.komo.solve(retry)
                 if self.komo.ret.feasible:
@@ -346,6 +349,21 @@ class ManipulationModelling:
             if verbose > 1 and not self.ret.feasible:
                 self.report(print_out=True)
         return path
+
+    def _retry_starts(self, x0: np.ndarray, wrist: int, lo: np.ndarray, hi: np.ndarray, n: int, T: int):
+        """The starts of the retries: x0 with the wrist turned by each of ``wrist_turns``, then x0
+        with every joint at least LIMIT_CLEARANCE inside its limits (where that moves one)."""
+        for turn in self.wrist_turns:
+            x = x0.copy()
+            x[wrist:T * n:n] = np.clip(x[wrist:T * n:n] + turn, lo[wrist], hi[wrist])
+            yield x
+        m = np.minimum(self.LIMIT_CLEARANCE, (hi - lo) / 2)
+        q = x0[:T * n].reshape(T, n)
+        inside = np.clip(q, lo + m, hi - m)
+        if np.any(inside != q):
+            x = x0.copy()
+            x[:T * n] = inside.reshape(-1)
+            yield x
 
     def _wrist_dof(self) -> int | None:
         """Index of the joint that turns the (first) grasp's gripper, if it has one."""
