@@ -63,7 +63,7 @@ class ManipulationModelling:
     # tutorial's obstacle cell loses a placement at 1000 that 100 finds).
     # A last retry starts with every joint at least LIMIT_CLEARANCE [rad] inside its limits: from a
     # start near a limit (the last grasp of the tutorial's top-box cell) the solver runs into the
-    # bounds and stays there (that cell: 2/6 -> 6/6; rai's soft limits pass through).
+    # bounds and stays there (that cell: 2/6 -> 6/6, as rai).
     WRIST_TURNS = (np.pi / 2, -np.pi / 2)
     RETRY_EVALS = 60
     RETRY_LAMBDA_MAX = 100.0
