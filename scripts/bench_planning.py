@@ -33,7 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from manip_env import ObjectSpec, scene_path
-from manip_env.scene import penetrations
+from manip_env.scene import ContactCheck
 from planners import ST, Config, ManipulationModelling
 from planners.optim.nlp import SolverOptions
 
@@ -183,14 +183,15 @@ def objects_of(C: Config) -> tuple[ObjectSpec, ...]:
     return out
 
 
-def check(C: Config, q: np.ndarray, grasp: bool) -> str | None:
-    """Independent check of one configuration in MuJoCo; None when it passes, else the reason."""
+def check(C: Config, q: np.ndarray, grasp: bool, contacts: ContactCheck | None = None) -> str | None:
+    """Independent check of one configuration in MuJoCo; None when it passes, else the reason.
+    ``contacts``: the MuJoCo model of C's objects, when several configurations are checked in it."""
     lo, hi = C.get_joint_limits()
     if np.any(q < lo - 1e-6) or np.any(q > hi + 1e-6):
         return f"joint limits violated: {q.round(3).tolist()}"
     C = C.copy()
     C.set_joint_state(q)
-    bad = penetrations(q, objects_of(C))
+    bad = (contacts or ContactCheck(objects=objects_of(C))).contacts(q)
     if bad:
         return f"penetration {bad[0]}"
     if grasp:  # TCP between the box faces along the squeeze axis (the gripper's x)
@@ -210,8 +211,9 @@ def check_solution(p: Problem, q: np.ndarray, traj: np.ndarray | None = None) ->
     C = our_config(p)
     if traj is None:
         return check(C, q, grasp="cylinder" not in p.category)
+    contacts = ContactCheck(objects=objects_of(C))  # one MuJoCo model for all the motion's slices
     for qt in np.asarray(traj)[::5]:
-        reason = check(C, qt, grasp=False)
+        reason = check(C, qt, grasp=False, contacts=contacts)
         if reason:
             return reason
     return None
