@@ -187,7 +187,11 @@ def main() -> None:
     rai_rows: dict[str, dict[str, list]] = {}
     rows: dict[str, dict[str, list]] = {}
     checkers: dict[str, DenseCheck] = {}
-    for kind, C, q0, q1 in queries(args.queries, args.seed, args.families):
+    todo = queries(args.queries, args.seed, args.families)
+    warm = PathFinder(*todo[0][1:])  # compile or load the check kernels before timing (no OMPL: its seed stays)
+    warm.valid(warm.q0[None])
+    warm.edge_valid(warm.q0, warm.q1)
+    for kind, C, q0, q1 in todo:
         if ry is not None:
             rr = rai_rows.setdefault(kind, {"ok": [], "time": []})
             if kind not in rai_scenes:
@@ -235,7 +239,7 @@ def main() -> None:
     def p95(v, scale=1.0):
         return f"{np.percentile(v, 95) * scale:8.1f}" if v else f"{'-':>8s}"
 
-    head = (f"{'family':10s} {'solved':>8s} {'plan ms':>8s} {'p95':>8s} {'simp ms':>8s} {'p95':>8s} {'checks/s':>9s} "
+    head = (f"{'family':10s} {'solved':>8s} {'plan ms':>8s} {'p95':>8s} {'simp ms':>8s} {'p95':>8s} {'both ms':>8s} {'checks/s':>9s} "
             f"{'len raw':>8s} {'len':>6s} {'/line':>6s} {'TOPPRA s':>9s} {'stop-go s':>9s} {'topp ms':>8s} {'dense hits':>10s}")
     print(head)
     print("-" * len(head))
@@ -245,7 +249,8 @@ def main() -> None:
         total += len(r["ok"])
         ratio = f"{np.max(r['ratio']):6.2f}" if r["ratio"] else f"{'-':>6s}"
         print(f"{kind:10s} {sum(r['ok']):3d}/{len(r['ok']):<4d} {med(r['plan'], 1e3)} {p95(r['plan'], 1e3)} "
-              f"{med(r['simp'], 1e3)} {p95(r['simp'], 1e3)} {np.median(r['cps']):9.0f} {np.median(r['raw']):8.2f} "
+              f"{med(r['simp'], 1e3)} {p95(r['simp'], 1e3)} {med([p + s for p, s in zip(r['plan'], r['simp'])], 1e3)} "
+              f"{np.median(r['cps']):9.0f} {np.median(r['raw']):8.2f} "
               f"{np.median(r['smooth']):6.2f} {ratio} {np.median(r['topp']):9.2f} {np.median(r['stopgo']):9.2f} "
               f"{med(r['topp_ms'])} {sum(r['dense_bad']):10d}")
     if rai_rows:

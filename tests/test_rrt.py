@@ -233,3 +233,75 @@ def test_path_valid_is_every_edge_valid():
         assert pf.path_valid(path) == want
         seen.add(want)
     assert seen == {True, False}
+
+
+def test_compiled_checks_agree_with_the_numpy_reference():
+    """The compiled clearances and edge certificate (planners.motion.kernels) give the numpy
+    loop's verdicts: on random configurations and edges around the wall with a held sharp box
+    (many touching and penetrating box pairs, which the compiled path answers without coal)."""
+    from planners import backend
+
+    pf = PathFinder(wall_config(held=True), Q0, Q0)
+    rng = np.random.default_rng(3)
+    Q = rng.uniform(pf.lo, pf.hi, (300, 7))
+    valid = pf.valid(Q)
+    with backend.numpy_reference():
+        assert np.array_equal(pf.valid(Q), valid)
+    assert 0 < valid.sum() < len(Q)
+    verdicts = []
+    for qa in Q[valid][:40]:
+        qb = np.clip(qa + rng.normal(0, 0.4, 7), pf.lo, pf.hi)
+        got = pf.edge_valid(qa, qb)
+        with backend.numpy_reference():
+            assert pf.edge_valid(qa, qb) == got
+        verdicts.append(got)
+    assert set(verdicts) == {True, False}
+
+
+def test_box_depth_by_separating_axes_is_coals():
+    """Two boxes: the separating-axis depth equals coal's penetration depth where they overlap,
+    and is minus a lower bound of their distance where they do not."""
+    from planners.geom.distance import coal_distances
+    from planners.geom.rotations import quat_to_mat
+    from planners.geom.shapes import collision_shape
+    from planners.motion.kernels import box_core_depth
+
+    rng = np.random.default_rng(0)
+    overlapping = 0
+    for _ in range(200):
+        ha, hb = rng.uniform(0.02, 0.2, 3), rng.uniform(0.02, 0.2, 3)
+        Ra, Rb = (quat_to_mat(q / np.linalg.norm(q)) for q in rng.normal(size=(2, 4)))
+        cb = rng.uniform(-0.25, 0.25, 3)
+        depth = box_core_depth(Ra, np.zeros(3), ha, Rb, cb, hb)
+        d = coal_distances([collision_shape(ST.box, 2 * ha)], Ra[None], np.zeros((1, 3)),
+                           [collision_shape(ST.box, 2 * hb)], Rb[None], cb[None])[0]
+        if d < 0:
+            overlapping += 1
+            assert depth == pytest.approx(-d, abs=1e-9)
+        else:
+            assert -depth <= d + 1e-9
+    assert overlapping > 50
+
+
+def test_uncovered_shapes_fall_back_to_coal():
+    """A cylinder has no closed form: the compiled checks leave its pairs open and the verdicts
+    still match the numpy reference (coal) along edges past a cylinder post."""
+    from planners import backend
+
+    C = Config()
+    C.add_file(scene_path("panda_single"))
+    C.add_frame("post").set_position([0.0, 0.4, 0.85]).set_shape(ST.cylinder, [0.4, 0.05]).set_contact(1)
+    pf = PathFinder(C, Q0, Q0)
+    rng = np.random.default_rng(4)
+    verdicts = []
+    for _ in range(25):
+        qa = Q0 + rng.normal(0, 0.2, 7)
+        qa = np.clip(qa, pf.lo, pf.hi)
+        if not pf.valid(qa[None])[0]:
+            continue
+        qb = np.clip(Q1 + rng.normal(0, 0.2, 7), pf.lo, pf.hi)
+        got = pf.edge_valid(qa, qb)
+        with backend.numpy_reference():
+            assert pf.edge_valid(qa, qb) == got
+        verdicts.append(got)
+    assert False in verdicts

@@ -17,11 +17,13 @@ from typing import Sequence
 
 import numpy as np
 
+from planners import backend
 from planners.errors import InvalidArgumentError, PlanningFailed, UnknownNameError
-from planners.kin.collision import lower_bound_gaps, pair_distances
+from planners.kin.collision import box_columns, lower_bound_gaps, pair_distances
 from planners.kin.config import Config
 from planners.kin.joints import JT
 from planners.kin.model import KinematicModel
+from planners.motion import kernels
 
 REACH = 1.2  # [m]: fallback bound on the distance of any robot point from a joint axis
 CERTIFY_TRAVEL = 1e-5  # [m]: relative travel below which an edge interval is not bisected further
@@ -79,6 +81,10 @@ class PathFinder:
         self.checks = 0
         self.plan_time = self.simplify_time = 0.0
         self.raw_path: np.ndarray | None = None
+        self._scene = None if M.m else kernels.Scene(  # the compiled checks' model (no stable DOFs here)
+            self.lo.astype(float), self.hi.astype(float), *M._kernel_arrays(),
+            np.ascontiguousarray(self.pairs[:, 0], dtype=np.int64), np.ascontiguousarray(self.pairs[:, 1], dtype=np.int64),
+            M.shape_radius, *box_columns(M, self.pairs), *M.narrow_phase_arrays())
 
     def _check_q(self, q: Sequence[float], what: str) -> np.ndarray:
         q = np.asarray(q, dtype=float).reshape(-1)
@@ -97,7 +103,7 @@ class PathFinder:
     def collisions(self, Q: np.ndarray) -> list[list[tuple[str, str, float]]]:
         """Per configuration, the colliding pairs (names and penetration [m])."""
         Q = np.atleast_2d(Q)
-        L = self._clearances(Q)
+        L = self._clearances(Q, exact=True)
         r, p = np.nonzero(L < self.margin)
         out = [[] for _ in range(len(Q))]
         for ri, pi in zip(r, p):
@@ -105,9 +111,15 @@ class PathFinder:
             out[ri].append((self.model.names[a], self.model.names[b], float(-L[ri, pi])))
         return out
 
-    def _clearances(self, Q: np.ndarray) -> np.ndarray:
-        """Lower bounds [B, P] of every pair's distance: bounding-volume gaps, exact (coal) where
-        a gap is below the collision margin."""
+    def _clearances(self, Q: np.ndarray, exact: bool = False) -> np.ndarray:
+        """Lower bounds [B, P] of every pair's distance: bounding-volume gaps, exact (closed forms,
+        coal) where a gap is below the collision margin; unless ``exact``, a colliding pair may
+        get any value below the margin instead of its depth (``kernels.clearances``)."""
+        if self._scene is not None and backend.compiled() and not exact:
+            _, L, opened = kernels.clearances(np.ascontiguousarray(Q, dtype=float), self.margin, self._scene)
+            if opened.any():
+                L[opened] = self._clearances(Q, exact=True)[opened]
+            return L
         ks = self.model.forward(Q, poses_only=True)
         s = np.arange(len(Q))
         L = lower_bound_gaps(ks, s, self.pairs)
@@ -150,7 +162,16 @@ class PathFinder:
         then no configuration inside it comes closer than ``margin - tolerance``. Other intervals
         are bisected (the midpoints of all edges checked in one batch per round) until certified or
         found in collision; below ``CERTIFY_TRAVEL`` of travel (where the ends themselves sit at the
-        threshold) an interval is accepted, which bounds any penetration by ``tolerance`` plus half of it."""
+        threshold) an interval is accepted, which bounds any penetration by ``tolerance`` plus half of it.
+        Compiled: one call (``kernels.certify_edges``), the same steps; this numpy loop where a check
+        needs coal."""
+        if self._scene is not None and backend.compiled():
+            verdict, checks = kernels.certify_edges(np.ascontiguousarray(QA, dtype=float), np.ascontiguousarray(QB, dtype=float),
+                                                    self.reach, self.pair_reach, self.step, coarse, CERTIFY_TRAVEL,
+                                                    self.margin, self._scene)
+            if verdict >= 0:
+                self.checks += checks
+                return bool(verdict)
         D = QB - QA
         k = np.maximum(1, np.ceil(np.abs(D) @ self.reach / self.step)).astype(int)
         m = np.maximum(1, np.ceil(k / coarse)).astype(int)

@@ -1,0 +1,241 @@
+"""numba kernels of ``rrt.PathFinder``'s validity checks: the clearances of a batch of
+configurations and the whole edge certificate of ``PathFinder.edges_valid`` in one call.
+
+Clearances are the bounding-volume gaps of every pair, exact (closed forms) where a gap is below
+the collision threshold. Two boxes that GJK leaves open get the separating-axis test of their
+cores: the depth where they overlap (exact, as coal's), else the separation (a lower bound; GJK
+degenerates on a large box, the table, a few mm from a small one). A colliding pair needs no
+exact depth, only a value below the threshold: two capsules, or a capsule and a box, whose cores
+intersect get minus their radii (an upper bound of the signed distance) where that is below it.
+Pairs with none of these (cylinders, meshes, thin capsules) are reported open: the caller
+answers them with coal (``PathFinder._clearances``) or runs its numpy path (``edges_valid``).
+Kernels are compiled on first use and cached on disk (``planners.kernel_cache``).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit
+
+from planners.geom.narrowphase import narrow_phase, sphere_box_gaps
+from planners.kin.kernels import forward
+
+
+class Scene(NamedTuple):
+    """What the checks need of the model: joint limits, kinematics (``kernels.forward``'s model
+    after the slice modes), pairs, their bounding volumes (``sphere_box_gaps``) and narrow phase
+    shapes (``KinematicModel.narrow_phase_arrays``)."""
+    lo: np.ndarray
+    hi: np.ndarray
+    dof_kind: np.ndarray
+    dof_axis: np.ndarray
+    dof_joint: np.ndarray
+    joint_dof0: np.ndarray
+    joint_ndof: np.ndarray
+    joint_order: np.ndarray
+    joint_link: np.ndarray
+    pre: np.ndarray
+    frame_link: np.ndarray
+    fix: np.ndarray
+    a: np.ndarray
+    b: np.ndarray
+    radius: np.ndarray
+    box_col: np.ndarray
+    box_frame: np.ndarray
+    box_sign: np.ndarray
+    box_half: np.ndarray
+    box_rad: np.ndarray
+    is_capsule: np.ndarray
+    is_box: np.ndarray
+    capsule: np.ndarray
+    half: np.ndarray
+    inflate: np.ndarray
+
+
+@njit(cache=True)
+def box_core_depth(Ra, ca, ha, Rb, cb, hb):
+    """Penetration depth of two boxes (rotations, centres, half extents) by the separating-axis
+    test: the smallest overlap over the 15 axes (faces of each, cross products of their edges),
+    which is exact for boxes; a negative value when an axis separates them."""
+    d = cb - ca
+    best = np.inf
+    axis = np.empty(3)
+    for k in range(15):
+        for i in range(3):
+            if k < 3:
+                axis[i] = Ra[i, k]
+            elif k < 6:
+                axis[i] = Rb[i, k - 3]
+            else:
+                u, v = (k - 6) // 3, (k - 6) % 3
+                i1, i2 = (i + 1) % 3, (i + 2) % 3
+                axis[i] = Ra[i1, u] * Rb[i2, v] - Ra[i2, u] * Rb[i1, v]
+        norm = np.sqrt(axis[0] ** 2 + axis[1] ** 2 + axis[2] ** 2)
+        if norm < 1e-9:  # parallel edges: their faces' axes cover this direction
+            continue
+        reach, gap = 0.0, 0.0
+        for i in range(3):
+            ua, ub = 0.0, 0.0
+            for j in range(3):
+                ua += Ra[j, i] * axis[j]
+                ub += Rb[j, i] * axis[j]
+            reach += abs(ua) * ha[i] + abs(ub) * hb[i]
+            gap += d[i] * axis[i]
+        best = min(best, (reach - abs(gap)) / norm)
+    return best
+
+
+@njit(cache=True)
+def clearances(Q, margin, sc):
+    """(ok [B], L [B, P], open [B, P]) for configurations Q [B, n]: inside the limits and every
+    clearance at least ``margin``; L as the module says; ``open`` marks the pairs left to coal
+    (their L is the gap, a lower bound)."""
+    B, n = Q.shape
+    P = sc.a.shape[0]
+    R, p, _, _ = forward(Q, np.zeros(B, np.int64), sc.dof_kind, sc.dof_axis, sc.dof_joint, sc.joint_dof0,
+                         sc.joint_ndof, sc.joint_order, sc.joint_link, sc.pre, sc.frame_link, sc.fix, False)
+    s = np.arange(B)
+    L = sphere_box_gaps(p, R, s, sc.a, sc.b, sc.radius, sc.box_col, sc.box_frame, sc.box_sign, sc.box_half, sc.box_rad)
+    opened = np.zeros((B, P), dtype=np.bool_)
+    close = 0
+    for r in range(B):
+        for k in range(P):
+            if L[r, k] < margin:
+                close += 1
+    if close:
+        qs, qk = np.empty(close, np.int64), np.empty(close, np.int64)
+        c = 0
+        for r in range(B):
+            for k in range(P):
+                if L[r, k] < margin:
+                    qs[c], qk[c] = r, k
+                    c += 1
+        fa, fb = sc.a[qk], sc.b[qk]
+        dist, _, _, _, done = narrow_phase(p, R, qs, fa, fb, sc.is_capsule, sc.is_box, sc.capsule, sc.half,
+                                           sc.inflate, np.full(close, -np.inf))
+        for i in range(close):
+            r, k, ia, ib = qs[i], qk[i], fa[i], fb[i]
+            if done[i]:
+                L[r, k] = dist[i]
+                continue
+            # not answered in closed form: the cores touch or intersect, or no closed form
+            bound = np.inf
+            cap_a, cap_b = sc.is_capsule[ia], sc.is_capsule[ib]
+            if cap_a and cap_b:
+                bound = -(sc.capsule[ia, 1] + sc.capsule[ib, 1])
+            elif cap_a and sc.is_box[ib]:
+                bound = -(sc.capsule[ia, 1] + sc.inflate[ib])
+            elif sc.is_box[ia] and cap_b:
+                bound = -(sc.inflate[ia] + sc.capsule[ib, 1])
+            elif sc.is_box[ia] and sc.is_box[ib]:  # GJK gave up (overlap, or a degenerate simplex)
+                ra, rb = sc.inflate[ia], sc.inflate[ib]
+                depth = box_core_depth(R[r, ia], p[r, ia], sc.half[ia] - ra, R[r, ib], p[r, ib], sc.half[ib] - rb)
+                L[r, k] = -(depth + ra + rb)  # overlap: exact; else the separation: a lower bound
+                continue
+            if bound < margin:
+                L[r, k] = bound
+            else:
+                opened[r, k] = True
+    ok = np.ones(B, dtype=np.bool_)
+    for r in range(B):
+        for j in range(n):
+            if Q[r, j] < sc.lo[j] or Q[r, j] > sc.hi[j]:
+                ok[r] = False
+        for k in range(P):
+            if L[r, k] < margin:
+                ok[r] = False
+    return ok, L, opened
+
+
+@njit(cache=True)
+def certify_edges(QA, QB, reach, pair_reach, step, coarse, certify_travel, margin, sc):
+    """``PathFinder.edges_valid`` compiled: 1 when every edge QA[i] -> QB[i] is certified free,
+    0 when one is found in collision, -1 when a check met an open pair (the caller decides with
+    coal); (the result, configurations checked)."""
+    E, n = QA.shape
+    P = pair_reach.shape[0]
+    D = QB - QA
+    m = np.empty(E, np.int64)
+    total = 0
+    for e in range(E):
+        travel = 0.0
+        for j in range(n):
+            travel += abs(D[e, j]) * reach[j]
+        k = max(1, int(np.ceil(travel / step)))
+        m[e] = max(1, int(np.ceil(k / coarse)))
+        total += m[e] + 1
+    ce, ct = np.empty(total, np.int64), np.empty(total)
+    c = 0
+    for e in range(E):  # as np.linspace(0, 1, m + 1)
+        for i in range(m[e] + 1):
+            ce[c], ct[c] = e, 1.0 if i == m[e] else i * (1.0 / m[e])
+            c += 1
+    Q = np.empty((total, n))
+    for i in range(total):
+        Q[i] = QA[ce[i]] + ct[i] * D[ce[i]]
+    ok, L, opened = clearances(Q, margin, sc)
+    checks = total
+    if opened.any():
+        return -1, checks
+    for i in range(total):
+        if ct[i] > 0 and not ok[i]:
+            return 0, checks
+    rel = np.zeros((E, P))  # relative travel of each pair over each whole edge
+    floor = np.empty(E)
+    for e in range(E):
+        big = 0.0
+        for k in range(P):
+            for j in range(n):
+                rel[e, k] += abs(D[e, j]) * pair_reach[k, j]
+            big = max(big, rel[e, k])
+        floor[e] = certify_travel / max(big, 1e-12)
+    K = total - E  # intervals between consecutive checks of one edge
+    ie, lo_t, hi_t = np.empty(K, np.int64), np.empty(K), np.empty(K)
+    lo_L, hi_L = np.empty((K, P)), np.empty((K, P))
+    c = 0
+    for i in range(total - 1):
+        if ce[i] == ce[i + 1]:
+            ie[c], lo_t[c], hi_t[c], lo_L[c], hi_L[c] = ce[i], ct[i], ct[i + 1], L[i], L[i + 1]
+            c += 1
+    while K:
+        keep = np.zeros(K, dtype=np.bool_)
+        n_keep = 0
+        for i in range(K):
+            w = hi_t[i] - lo_t[i]
+            free = True
+            for k in range(P):
+                if 0.5 * (lo_L[i, k] + hi_L[i, k]) - 0.5 * w * rel[ie[i], k] < margin:
+                    free = False
+                    break
+            if not free and w > floor[ie[i]]:
+                keep[i] = True
+                n_keep += 1
+        if n_keep == 0:
+            return 1, checks
+        Q = np.empty((n_keep, n))
+        ke, kl, kh = np.empty(n_keep, np.int64), np.empty(n_keep), np.empty(n_keep)
+        kL, kH = np.empty((n_keep, P)), np.empty((n_keep, P))
+        c = 0
+        for i in range(K):
+            if keep[i]:
+                ke[c], kl[c], kh[c], kL[c], kH[c] = ie[i], lo_t[i], hi_t[i], lo_L[i], hi_L[i]
+                Q[c] = QA[ie[i]] + 0.5 * (lo_t[i] + hi_t[i]) * D[ie[i]]
+                c += 1
+        ok, Lm, opened = clearances(Q, margin, sc)
+        checks += n_keep
+        if opened.any():
+            return -1, checks
+        for i in range(n_keep):
+            if not ok[i]:
+                return 0, checks
+        K = 2 * n_keep  # each kept interval split at its midpoint: the lower halves, then the upper
+        ie, lo_t, hi_t = np.empty(K, np.int64), np.empty(K), np.empty(K)
+        lo_L, hi_L = np.empty((K, P)), np.empty((K, P))
+        for i in range(n_keep):
+            mid = 0.5 * (kl[i] + kh[i])
+            ie[i], lo_t[i], hi_t[i], lo_L[i], hi_L[i] = ke[i], kl[i], mid, kL[i], Lm[i]
+            j = n_keep + i
+            ie[j], lo_t[j], hi_t[j], lo_L[j], hi_L[j] = ke[i], mid, kh[i], Lm[i], kH[i]
+    return 1, checks
