@@ -145,7 +145,8 @@ def test_closed_form_distances_match_coal():
 def test_box_box_gjk_matches_coal():
     """GJK on two boxes (narrowphase.box_box_distance) against coal on random poses and sizes:
     the same distance where they are apart, closest points that far apart, and a fallback (not a
-    wrong answer) where they touch or overlap."""
+    wrong answer) where they touch or overlap; a large box (a table) a few mm from a small one,
+    where the simplex goes flat, answered too."""
     import coal
 
     from planners.geom import narrowphase
@@ -174,6 +175,45 @@ def test_box_box_gjk_matches_coal():
         assert abs(np.linalg.norm(pb - pa) - d) < 1e-9
         assert np.all(np.abs(Ra.T @ (pa - ca)) <= ha + 1e-9) and np.all(np.abs(Rb.T @ (pb - cb)) <= hb + 1e-9)
     assert apart > 300 and fallbacks <= apart // 50
+    table = np.eye(3), np.array([0.0, 0.0, 0.6]), np.array([1.25, 1.25, 0.05])
+    for _ in range(300):
+        Rb, hb = quat_to_mat(rng.normal(size=4)), rng.uniform(0.005, 0.05, 3)
+        gap = rng.uniform(1e-4, 0.02)
+        cb = np.array([*rng.uniform(-1, 1, 2), 0.65 + np.abs(Rb[2]) @ hb + gap])
+        d, pa, pb, ok = narrowphase.box_box_distance(*table, Rb, cb, hb)
+        assert ok and abs(d - gap) < 1e-12
+
+
+def test_box_penetration_matches_coal():
+    """Overlapping boxes (narrowphase.box_penetration, separating axes): coal's penetration depth,
+    witness points on the boxes' surfaces that far apart along the normal from a to b, and a
+    normal that separates them when b moves along it by the depth."""
+    from planners.geom import narrowphase
+    from planners.geom.distance import coal_distances
+    from planners.geom.rotations import quat_to_mat
+    from planners.geom.shapes import collision_shape
+
+    rng = np.random.default_rng(0)
+    overlapping = 0
+    for _ in range(300):
+        ha, hb = rng.uniform(0.02, 0.2, 3), rng.uniform(0.02, 0.2, 3)
+        Ra, Rb = (quat_to_mat(q / np.linalg.norm(q)) for q in rng.normal(size=(2, 4)))
+        cb = rng.uniform(-0.25, 0.25, 3)
+        depth, pa, pb, n = narrowphase.box_penetration(Ra, np.zeros(3), ha, Rb, cb, hb)
+        box_a, box_b = collision_shape(ST.box, 2 * ha), collision_shape(ST.box, 2 * hb)
+        d = coal_distances([box_a], Ra[None], np.zeros((1, 3)), [box_b], Rb[None], cb[None])[0]
+        if d >= 0:
+            assert depth <= 1e-9 and -depth <= d + 1e-9  # a separating axis: a lower bound of the distance
+            continue
+        overlapping += 1
+        assert depth == pytest.approx(-d, abs=1e-9)
+        assert abs(np.linalg.norm(n) - 1) < 1e-12 and (pa - pb) @ n == pytest.approx(depth, abs=1e-9)
+        for R, h, c, point in ((Ra, ha, np.zeros(3), pa), (Rb, hb, cb, pb)):
+            local = np.abs(R.T @ (point - c))
+            assert np.all(local <= h + 1e-9) and np.any(np.abs(local - h) < 1e-9)  # on the surface
+        moved = coal_distances([box_a], Ra[None], np.zeros((1, 3)), [box_b], Rb[None], (cb + (depth + 1e-6) * n)[None])[0]
+        assert moved > 0
+    assert overlapping > 100
 
 
 @pytest.mark.parametrize("feature, frames", [(FS.positionDiff, PAIR), (FS.scalarProductXZ, PAIR)])

@@ -258,31 +258,6 @@ def test_compiled_checks_agree_with_the_numpy_reference():
     assert set(verdicts) == {True, False}
 
 
-def test_box_depth_by_separating_axes_is_coals():
-    """Two boxes: the separating-axis depth equals coal's penetration depth where they overlap,
-    and is minus a lower bound of their distance where they do not."""
-    from planners.geom.distance import coal_distances
-    from planners.geom.rotations import quat_to_mat
-    from planners.geom.shapes import collision_shape
-    from planners.motion.kernels import box_core_depth
-
-    rng = np.random.default_rng(0)
-    overlapping = 0
-    for _ in range(200):
-        ha, hb = rng.uniform(0.02, 0.2, 3), rng.uniform(0.02, 0.2, 3)
-        Ra, Rb = (quat_to_mat(q / np.linalg.norm(q)) for q in rng.normal(size=(2, 4)))
-        cb = rng.uniform(-0.25, 0.25, 3)
-        depth = box_core_depth(Ra, np.zeros(3), ha, Rb, cb, hb)
-        d = coal_distances([collision_shape(ST.box, 2 * ha)], Ra[None], np.zeros((1, 3)),
-                           [collision_shape(ST.box, 2 * hb)], Rb[None], cb[None])[0]
-        if d < 0:
-            overlapping += 1
-            assert depth == pytest.approx(-d, abs=1e-9)
-        else:
-            assert -depth <= d + 1e-9
-    assert overlapping > 50
-
-
 def test_uncovered_shapes_fall_back_to_coal():
     """A cylinder has no closed form: the compiled checks leave its pairs open and the verdicts
     still match the numpy reference (coal) along edges past a cylinder post."""

@@ -184,13 +184,18 @@ def _face_side(A, B, C, P):
 @njit(cache=True, error_model="numpy")
 def _closest_on_tetrahedron(W, lam, keep, v, F, lf, kf, vf):
     """Closest point to the origin of the tetrahedron W [4, 3]: -1 when it contains the origin,
-    else as ``_closest_on_simplex`` (scratch F [3, 3], lf, kf, vf)."""
+    else as ``_closest_on_simplex`` (scratch F [3, 3], lf, kf, vf). A flat tetrahedron (a large
+    box, the table, beside a small one: the side tests lose their sign) is its four faces."""
     zero = np.zeros(3)
     inside = True
     best, k_best = np.inf, 0
+    scale = 0.0
+    for m in range(1, 4):
+        scale = max(scale, (W[m, 0] - W[0, 0]) ** 2 + (W[m, 1] - W[0, 1]) ** 2 + (W[m, 2] - W[0, 2]) ** 2)
+    flat = abs(_face_side(W[1], W[2], W[3], W[0])) <= 1e-9 * scale ** 1.5
     for m in range(4):  # the face opposite vertex m
         i, j, h = (m + 1) % 4, (m + 2) % 4, (m + 3) % 4
-        if _face_side(W[i], W[j], W[h], zero) * _face_side(W[i], W[j], W[h], W[m]) >= 0:
+        if not flat and _face_side(W[i], W[j], W[h], zero) * _face_side(W[i], W[j], W[h], W[m]) >= 0:
             continue  # the origin is on the tetrahedron's side of this face
         inside = False
         F[0], F[1], F[2] = W[i], W[j], W[h]
@@ -253,6 +258,93 @@ def box_box_distance(Ra, ca, ha, Rb, cb, hb):
             pb[i] += lam[t] * Pb[t, i]
     d = np.sqrt(v[0] ** 2 + v[1] ** 2 + v[2] ** 2)
     return d, pa, pb, bool(np.isfinite(d) and np.all(np.isfinite(pa)) and np.all(np.isfinite(pb)))
+
+
+@njit(cache=True)
+def box_penetration(Ra, ca, ha, Rb, cb, hb):
+    """Overlapping boxes by the separating-axis test: (depth, point on a, point on b, unit normal
+    from a to b) with b's point = a's - depth * normal. The depth is the smallest overlap over the
+    15 axes (the faces of each, cross products of their edges), exact for boxes (the Minkowski
+    difference's faces lie on these axes). Along a face of a: b's deepest feature (its centre
+    where a face or edge of b is parallel) and its projection onto that face; along a face of b the
+    same the other way; along two edges: their closest points. A negative depth: the axis of
+    least overlap separates the boxes (points undefined)."""
+    d = cb - ca
+    best, best_k = np.inf, -1
+    axis, n = np.empty(3), np.zeros(3)
+    for k in range(15):
+        for i in range(3):
+            if k < 3:
+                axis[i] = Ra[i, k]
+            elif k < 6:
+                axis[i] = Rb[i, k - 3]
+            else:
+                u, v = (k - 6) // 3, (k - 6) % 3
+                i1, i2 = (i + 1) % 3, (i + 2) % 3
+                axis[i] = Ra[i1, u] * Rb[i2, v] - Ra[i2, u] * Rb[i1, v]
+        norm = np.sqrt(axis[0] ** 2 + axis[1] ** 2 + axis[2] ** 2)
+        if norm < 1e-9:  # parallel edges: their faces' axes cover this direction
+            continue
+        reach, gap = 0.0, 0.0
+        for i in range(3):
+            ua, ub = 0.0, 0.0
+            for j in range(3):
+                ua += Ra[j, i] * axis[j]
+                ub += Rb[j, i] * axis[j]
+            reach += abs(ua) * ha[i] + abs(ub) * hb[i]
+            gap += d[i] * axis[i]
+        overlap = (reach - abs(gap)) / norm
+        if overlap < best:
+            sign = 1.0 if gap >= 0 else -1.0
+            best, best_k = overlap, k
+            for i in range(3):
+                n[i] = sign * axis[i] / norm
+    pa, pb = np.zeros(3), np.zeros(3)
+    if best < 0 or best_k < 0:
+        return best, pa, pb, n
+    if best_k < 3:  # b's deepest feature into a's face
+        _feature_centre(Rb, cb, hb, -n[0], -n[1], -n[2], pb)
+        pa[:] = pb + best * n
+    elif best_k < 6:
+        _feature_centre(Ra, ca, ha, n[0], n[1], n[2], pa)
+        pb[:] = pa - best * n
+    else:  # the edge of a furthest along n against the edge of b furthest against it
+        i, j = (best_k - 6) // 3, (best_k - 6) % 3
+        ea, eb = np.empty(3), np.empty(3)
+        _edge_centre(Ra, ca, ha, i, n[0], n[1], n[2], ea)
+        _edge_centre(Rb, cb, hb, j, -n[0], -n[1], -n[2], eb)
+        da, db = 2 * ha[i] * Ra[:, i], 2 * hb[j] * Rb[:, j]
+        u, v = _closest_on_segments(ea - 0.5 * da, da, eb - 0.5 * db, db)
+        pa[:] = ea + (u - 0.5) * da
+        pb[:] = eb + (v - 0.5) * db
+    return best, pa, pb, n
+
+
+@njit(cache=True, inline="always")
+def _feature_centre(R, c, half, d0, d1, d2, out):
+    """The centre of the box's face, edge or vertex furthest along d (axes within 1e-9 of
+    perpendicular to d count as parallel: their extent is kept)."""
+    for i in range(3):
+        out[i] = c[i]
+    for j in range(3):
+        dj = R[0, j] * d0 + R[1, j] * d1 + R[2, j] * d2
+        if abs(dj) > 1e-9:
+            sj = half[j] if dj > 0 else -half[j]
+            for i in range(3):
+                out[i] += sj * R[i, j]
+
+
+@njit(cache=True, inline="always")
+def _edge_centre(R, c, half, e, d0, d1, d2, out):
+    """The centre of the box's edge along axis e furthest along d."""
+    for i in range(3):
+        out[i] = c[i]
+    for j in range(3):
+        if j != e:
+            dj = R[0, j] * d0 + R[1, j] * d1 + R[2, j] * d2
+            sj = half[j] if dj >= 0 else -half[j]
+            for i in range(3):
+                out[i] += sj * R[i, j]
 
 
 # --- narrow phase: capsules (spheres) and boxes in closed form ------------------------------
@@ -332,8 +424,9 @@ def narrow_phase(p, R, s, a, b, is_capsule, is_box, capsule, half, inflate, belo
     """Signed distances and (where closer than ``below``) witness points and normals from a to b,
     as ``config.pair_witnesses`` returns them, for the pairs that have a closed form: capsule or
     sphere against capsule (segments), against a box or rounded box while they are apart (the
-    segment stays outside the inner box), and box against box while apart (GJK). ``done[i]`` is
-    False for the pairs left to coal (other shapes, intersecting cores: penetration depths)."""
+    segment stays outside the inner box), and box against box (GJK while apart, else the
+    separating-axis depth). ``done[i]`` is False for the pairs left to coal (other shapes,
+    intersecting capsule cores: penetration depths)."""
     N = s.shape[0]
     dist = np.zeros(N)
     pa, pb, nrm = np.zeros((N, 3)), np.zeros((N, 3)), np.zeros((N, 3))
@@ -378,9 +471,13 @@ def narrow_phase(p, R, s, a, b, is_capsule, is_box, capsule, half, inflate, belo
         elif is_box[fa] and is_box[fb]:
             ra, rb = inflate[fa], inflate[fb]
             L, ca, cb, ok = box_box_distance(R[si, fa], p[si, fa], half[fa] - ra, R[si, fb], p[si, fb], half[fb] - rb)
-            if not ok or L < 1e-9:
-                continue
-            n = (cb - ca) / L
+            if ok and L >= 1e-9:
+                n = (cb - ca) / L
+            else:  # touching or overlapping cores: the separating-axis depth
+                depth, ca, cb, n = box_penetration(R[si, fa], p[si, fa], half[fa] - ra, R[si, fb], p[si, fb], half[fb] - rb)
+                if depth < 0:  # apart after all (GJK degenerate): coal
+                    continue
+                L = -depth
             dist[i] = L - ra - rb
             pa[i], pb[i], nrm[i] = ca + ra * n, cb - rb * n, n
             done[i] = True

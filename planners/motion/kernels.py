@@ -1,14 +1,12 @@
 """numba kernels of ``rrt.PathFinder``'s validity checks: the clearances of a batch of
 configurations and the whole edge certificate of ``PathFinder.edges_valid`` in one call.
 
-Clearances are the bounding-volume gaps of every pair, exact (closed forms) where a gap is below
-the collision threshold. Two boxes that GJK leaves open get the separating-axis test of their
-cores: the depth where they overlap (exact, as coal's), else the separation (a lower bound; GJK
-degenerates on a large box, the table, a few mm from a small one). A colliding pair needs no
-exact depth, only a value below the threshold: two capsules, or a capsule and a box, whose cores
-intersect get minus their radii (an upper bound of the signed distance) where that is below it.
-Pairs with none of these (cylinders, meshes, thin capsules) are reported open: the caller
-answers them with coal (``PathFinder._clearances``) or runs its numpy path (``edges_valid``).
+Clearances are the bounding-volume gaps of every pair, exact (``narrow_phase``'s closed forms)
+where a gap is below the collision threshold. A colliding pair needs no exact depth, only a value
+below the threshold: two capsules, or a capsule and a box, whose cores intersect get minus their
+radii (an upper bound of the signed distance) where that is below it. Pairs with none of these
+(cylinders, meshes, thin capsules) are reported open: the caller answers them with coal
+(``PathFinder._clearances``) or runs its numpy path (``PathFinder.edges_valid``).
 Kernels are compiled on first use and cached on disk (``planners.kernel_cache``).
 """
 
@@ -55,39 +53,6 @@ class Scene(NamedTuple):
 
 
 @njit(cache=True)
-def box_core_depth(Ra, ca, ha, Rb, cb, hb):
-    """Penetration depth of two boxes (rotations, centres, half extents) by the separating-axis
-    test: the smallest overlap over the 15 axes (faces of each, cross products of their edges),
-    which is exact for boxes; a negative value when an axis separates them."""
-    d = cb - ca
-    best = np.inf
-    axis = np.empty(3)
-    for k in range(15):
-        for i in range(3):
-            if k < 3:
-                axis[i] = Ra[i, k]
-            elif k < 6:
-                axis[i] = Rb[i, k - 3]
-            else:
-                u, v = (k - 6) // 3, (k - 6) % 3
-                i1, i2 = (i + 1) % 3, (i + 2) % 3
-                axis[i] = Ra[i1, u] * Rb[i2, v] - Ra[i2, u] * Rb[i1, v]
-        norm = np.sqrt(axis[0] ** 2 + axis[1] ** 2 + axis[2] ** 2)
-        if norm < 1e-9:  # parallel edges: their faces' axes cover this direction
-            continue
-        reach, gap = 0.0, 0.0
-        for i in range(3):
-            ua, ub = 0.0, 0.0
-            for j in range(3):
-                ua += Ra[j, i] * axis[j]
-                ub += Rb[j, i] * axis[j]
-            reach += abs(ua) * ha[i] + abs(ub) * hb[i]
-            gap += d[i] * axis[i]
-        best = min(best, (reach - abs(gap)) / norm)
-    return best
-
-
-@njit(cache=True)
 def clearances(Q, margin, sc):
     """(ok [B], L [B, P], open [B, P]) for configurations Q [B, n]: inside the limits and every
     clearance at least ``margin``; L as the module says; ``open`` marks the pairs left to coal
@@ -129,11 +94,6 @@ def clearances(Q, margin, sc):
                 bound = -(sc.capsule[ia, 1] + sc.inflate[ib])
             elif sc.is_box[ia] and cap_b:
                 bound = -(sc.inflate[ia] + sc.capsule[ib, 1])
-            elif sc.is_box[ia] and sc.is_box[ib]:  # GJK gave up (overlap, or a degenerate simplex)
-                ra, rb = sc.inflate[ia], sc.inflate[ib]
-                depth = box_core_depth(R[r, ia], p[r, ia], sc.half[ia] - ra, R[r, ib], p[r, ib], sc.half[ib] - rb)
-                L[r, k] = -(depth + ra + rb)  # overlap: exact; else the separation: a lower bound
-                continue
             if bound < margin:
                 L[r, k] = bound
             else:
