@@ -216,6 +216,33 @@ def test_box_penetration_matches_coal():
     assert overlapping > 100
 
 
+def test_segment_box_penetration_matches_coal():
+    """A capsule's segment inside a box (narrowphase.segment_box_penetration): coal's penetration
+    depth of the capsule less its radius, and witness points that far apart along the normal."""
+    from planners.geom import narrowphase
+    from planners.geom.distance import coal_distances
+    from planners.geom.rotations import quat_to_mat
+    from planners.geom.shapes import collision_shape
+
+    rng = np.random.default_rng(0)
+    inside = 0
+    for _ in range(300):
+        half, length, r = rng.uniform(0.02, 0.2, 3), rng.uniform(0.0, 0.3), 0.01
+        Rc = quat_to_mat(rng.normal(size=4))
+        c = rng.uniform(-0.2, 0.2, 3)
+        A, B = c - 0.5 * length * Rc[:, 2], c + 0.5 * length * Rc[:, 2]
+        depth, x, q, n = narrowphase.segment_box_penetration(A, B, half)
+        d = coal_distances([collision_shape(ST.box, 2 * half)], np.eye(3)[None], np.zeros((1, 3)),
+                           [collision_shape(ST.capsule, [length, r])], Rc[None], c[None])[0]
+        if d > -r + 1e-6:  # the segment is outside the box
+            assert depth <= 1e-9
+            continue
+        inside += 1
+        assert -depth - r == pytest.approx(d, abs=1e-9)
+        assert (q - x) @ n == pytest.approx(depth, abs=1e-9) and np.all(np.abs(q) <= half + 1e-9)
+    assert inside > 50
+
+
 @pytest.mark.parametrize("feature, frames", [(FS.positionDiff, PAIR), (FS.scalarProductXZ, PAIR)])
 def test_a_feature_without_compiled_form_is_evaluated_by_numpy(feature, frames, monkeypatch):
     """A new feature needs only its FeatureSpec: with ``kernel=None`` the compiled backend hands it

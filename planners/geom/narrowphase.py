@@ -420,13 +420,62 @@ def _segment_box(A, B, half):
 
 
 @njit(cache=True)
+def segment_box_penetration(A, B, half):
+    """A segment A-B inside the box [-half, half] (box coordinates) by the separating-axis test:
+    (depth, the segment's deepest point, its projection onto the box surface, unit normal from
+    the box towards the segment); the depth is exact over the 6 axes (the box's faces, its edges
+    crossed with the segment). A negative depth: that axis separates them (points undefined)."""
+    u = B - A
+    best, best_k = np.inf, -1
+    axis, n = np.empty(3), np.zeros(3)
+    for k in range(6):
+        if k < 3:
+            axis[:] = 0.0
+            axis[k] = 1.0
+        else:  # e_j x u
+            j = k - 3
+            axis[j] = 0.0
+            axis[(j + 1) % 3] = -u[(j + 2) % 3]
+            axis[(j + 2) % 3] = u[(j + 1) % 3]
+        norm = np.sqrt(axis[0] ** 2 + axis[1] ** 2 + axis[2] ** 2)
+        if norm < 1e-9:
+            continue
+        reach = abs(axis[0]) * half[0] + abs(axis[1]) * half[1] + abs(axis[2]) * half[2]
+        a, b = axis @ A, axis @ B
+        up, down = reach - min(a, b), max(a, b) + reach  # push the segment along +axis or -axis
+        overlap, sign = (up, 1.0) if up <= down else (down, -1.0)
+        if overlap / norm < best:
+            best, best_k = overlap / norm, k
+            n[:] = sign * axis / norm
+    x, q = np.zeros(3), np.zeros(3)
+    if best < 0 or best_k < 0:
+        return best, x, q, n
+    if best_k < 3:  # the segment's deepest point into that face (its middle where it lies parallel)
+        da, db = n @ A, n @ B
+        x[:] = A if da < db - 1e-12 else (B if db < da - 1e-12 else 0.5 * (A + B))
+        q[:] = x + best * n
+    else:  # the box edge along e_j furthest along n against the segment
+        j = best_k - 3
+        e = np.empty(3)
+        for i in range(3):
+            e[i] = 0.0 if i == j else (half[i] if n[i] >= 0 else -half[i])
+        e[j] = -half[j]
+        d = np.zeros(3)
+        d[j] = 2 * half[j]
+        s, t = _closest_on_segments(A, u, e, d)
+        x[:] = A + s * u
+        q[:] = e + t * d
+    return best, x, q, n
+
+
+@njit(cache=True)
 def narrow_phase(p, R, s, a, b, is_capsule, is_box, capsule, half, inflate, below):
     """Signed distances and (where closer than ``below``) witness points and normals from a to b,
     as ``config.pair_witnesses`` returns them, for the pairs that have a closed form: capsule or
-    sphere against capsule (segments), against a box or rounded box while they are apart (the
-    segment stays outside the inner box), and box against box (GJK while apart, else the
-    separating-axis depth). ``done[i]`` is False for the pairs left to coal (other shapes,
-    intersecting capsule cores: penetration depths)."""
+    sphere against capsule (segments), against a box or rounded box (apart: the segment's closest
+    point; inside the core: the separating-axis depth), and box against box (GJK while apart,
+    else the separating-axis depth). ``done[i]`` is False for the pairs left to coal (other
+    shapes, capsules whose segments cross: penetration depths)."""
     N = s.shape[0]
     dist = np.zeros(N)
     pa, pb, nrm = np.zeros((N, 3)), np.zeros((N, 3)), np.zeros((N, 3))
@@ -455,11 +504,16 @@ def narrow_phase(p, R, s, a, b, is_capsule, is_box, capsule, half, inflate, belo
             B = RbT @ (p[si, c] + 0.5 * dc - pbx)
             inner = half[bx] - inflate[bx]
             t, L = _segment_box(A, B, inner)
-            if L < 1e-9:
-                continue
-            x = A + t * (B - A)
-            q = _point_box(x, inner)[0]
-            n_box = Rb @ ((x - q) / L)  # world normal from the box towards the capsule
+            if L >= 1e-9:
+                x = A + t * (B - A)
+                q = _point_box(x, inner)[0]
+                n_local = (x - q) / L
+            else:  # the segment enters the core: the separating-axis depth
+                depth, x, q, n_local = segment_box_penetration(A, B, inner)
+                if depth < 0:  # touching only
+                    continue
+                L = -depth
+            n_box = Rb @ n_local  # world normal from the box towards the capsule
             xw, qw = Rb @ x + pbx, Rb @ q + pbx
             dist[i] = L - capsule[c, 1] - inflate[bx]
             on_c, on_b = xw - capsule[c, 1] * n_box, qw + inflate[bx] * n_box
