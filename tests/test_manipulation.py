@@ -216,22 +216,22 @@ def test_restarts_recover_a_grasp_next_to_an_obstacle():
 
 def test_wrist_turn_retries_of_an_impossible_grasp_stay_short(monkeypatch):
     """Squeezing a box lying on the table across its height is impossible (a finger would be in
-    the table): both wrist-turned retries run, each within RETRY_EVALS evaluations, and the first
-    solve's answer is kept."""
-    from planners.komo import komo
+    the table): both wrist-turned retries run (in parallel threads), each within RETRY_EVALS
+    evaluations, and the first solve's answer is kept."""
+    from planners.optim import nlp
 
     C = Config()
     C.add_file(scene_path("panda_single"))
     C.add_frame(BOX).set_position([0.0, 0.3, 0.68]).set_shape(ST.ssBox, size=[0.15, 0.06, 0.06, 0.005]).set_contact(1)
     evals = []
-    solve = komo.KOMO.solve
+    solve_once = nlp._solve_once
 
-    def counted(self, *args, **kwargs):
-        out = solve(self, *args, **kwargs)
-        evals.append(self.ret.evals)
-        return out
+    def counted(*args):
+        ret = solve_once(*args)
+        evals.append(ret.evals)  # the first solve, then the retries in the order they finish
+        return ret
 
-    monkeypatch.setattr(komo.KOMO, "solve", counted)
+    monkeypatch.setattr(nlp, "_solve_once", counted)
     man = ManipulationModelling()
     man.setup_inverse_kinematics(C)
     man.grasp_box(1.0, GRIPPER, BOX, PALM, "z")

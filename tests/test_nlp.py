@@ -52,7 +52,7 @@ def test_infeasible_returns_not_feasible():
 def test_compiled_dense_solver_takes_the_python_solvers_steps(monkeypatch):
     """dense_solver.solve (the whole solve in one kernel call, coal answering from object mode)
     takes exactly the steps of nlp's Python loop: the same evaluations and the same solution,
-    on a box grasp, whose fingers' penetrations need coal, and on pick-and-place waypoints."""
+    on a box grasp beside a cylinder post (cylinders need coal) and on pick-and-place waypoints."""
     from manip_env import scene_path
     from planners import ST, Config, ManipulationModelling
     from planners.komo import komo
@@ -60,6 +60,7 @@ def test_compiled_dense_solver_takes_the_python_solvers_steps(monkeypatch):
     C = Config()
     C.add_file(scene_path("panda_single"))
     C.add_frame("box").set_position([-0.25, 0.1, 1.0]).set_shape(ST.ssBox, size=[0.06, 0.06, 0.06, 0.005]).set_contact(1)
+    C.add_frame("post").set_position([-0.25, 0.1, 0.8]).set_shape(ST.cylinder, [0.3, 0.03]).set_contact(1)  # no closed form
     qb = np.array([1.0, 0.5, -1.0, -2.0, 0.5, 1.5, 0.3])
     problems = [lambda m: (m.setup_inverse_kinematics(C), m.bias(1.0, qb, 1.0), m.grasp_box(1.0, "l_gripper", "box", "l_palm", "x")),
                 lambda m: (m.setup_pick_and_place_waypoints(C, "l_gripper", "box"), m.grasp_box(1.0, "l_gripper", "box", "l_palm", "y"),
@@ -112,3 +113,37 @@ def test_a_stalled_solve_ends_early_with_the_same_verdict(monkeypatch):
     assert stalled.evals < full.evals
     assert stalled.max_eq + stalled.max_ineq <= 1.05 * (full.max_eq + full.max_ineq)
     assert python.evals == stalled.evals and np.allclose(python.x, stalled.x, atol=1e-9)
+
+
+def test_starts_solved_in_parallel_give_the_sequential_answer(monkeypatch):
+    """nlp.solve_starts runs the starts in threads (one per core) and returns what solving them
+    one after the other returns: the same solutions, evaluations and verdicts, up to the first
+    feasible start."""
+    import threading
+
+    from manip_env import scene_path
+    from planners import ST, Config, ManipulationModelling
+    from planners.komo import komo
+    from planners.optim import nlp
+
+    C = Config()
+    C.add_file(scene_path("panda_single"))
+    C.add_frame("box").set_position([0.0, 0.3, 0.68]).set_shape(ST.ssBox, size=[0.15, 0.06, 0.06, 0.005]).set_contact(1)
+    man = ManipulationModelling()
+    man.setup_inverse_kinematics(C)
+    man.grasp_box(1.0, "l_gripper", "box", "l_palm", "y")
+    x0 = man.komo._x.copy() if man.komo.n_vars else None
+    rng = np.random.default_rng(0)
+    starts = [x0 + rng.normal(0, s, len(x0)) for s in (2.0, 2.0, 0.0, 0.1)]  # two far off, then the plain start
+    problem = komo._Problem(man.komo)
+    threads = set()
+    solve_once = nlp._solve_once
+    monkeypatch.setattr(nlp, "_solve_once", lambda *a: threads.add(threading.current_thread().name) or solve_once(*a))
+    parallel = nlp.solve_starts(problem, starts, nlp.SolverOptions())
+    assert len(threads) == 2 and all(t.startswith("nlp-starts") for t in threads)
+    monkeypatch.setattr(nlp.os, "cpu_count", lambda: 1)
+    sequential = nlp.solve_starts(problem, starts, nlp.SolverOptions())
+    assert [r.feasible for r in parallel] == [r.feasible for r in sequential] and parallel[-1].feasible
+    assert len(parallel) < len(starts)  # none after the first feasible one
+    for p, s in zip(parallel, sequential):
+        assert p.evals == s.evals and np.array_equal(p.x, s.x)

@@ -39,7 +39,7 @@ def _evaluate(x, T, n, m, n_groups, o, q, rows, nv):
     return out.r, out.Jd
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def solve(x, lo, hi, kinds, opt, T, n, model, n_groups, objectives, queries):
     """Run the solver from x (within its bounds); model, objectives, queries: ``kernels.Model``,
     ``kernels.Objectives``, ``narrowphase.PairQueries``. opt: damping, stop_tolerance, lambda_max,

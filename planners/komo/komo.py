@@ -28,7 +28,7 @@ from planners.kin.model import KinematicModel, KinState
 from planners.komo import dense_solver, kernels
 from planners.komo.features import FEATURES, FS, Ctx
 from planners.optim.kernels import triplets_to_csr
-from planners.optim.nlp import EQ, FEASIBILITY_TOLERANCE, INEQ, SOS, SolverOptions, SolverReturn, solve
+from planners.optim.nlp import EQ, FEASIBILITY_TOLERANCE, INEQ, SOS, SolverOptions, SolverReturn, solve, solve_starts
 
 DENSE_MAX_VARS = 160  # above this many variables the Jacobian is assembled sparse
 
@@ -599,6 +599,20 @@ class KOMO:
         self.ret = solve(problem, self._x, options)
         self._x = self.ret.x.copy()
         return self.get_path()
+
+    def solve_from(self, starts: Sequence[np.ndarray], options: SolverOptions = SolverOptions()) -> bool:
+        """Solve from each start (decision vectors; each as ``solve``, restarts included), in
+        parallel threads where compiled (``nlp.solve_starts``); the first feasible solution in their order becomes this problem's
+        (``ret``, the path) and True is returned; if none is feasible nothing changes."""
+        M = self._compile()
+        if self.T * M.n + M.m == 0:
+            raise NoDecisionVariablesError("the problem has no decision variables")
+        rets = solve_starts(_Problem(self), [np.asarray(x, dtype=float) for x in starts], options, with_restarts=True)
+        if not rets or not rets[-1].feasible:
+            return False
+        self.ret = rets[-1]
+        self._x = self.ret.x.copy()
+        return True
 
     def report(self) -> list[dict]:
         """Each objective with its violation (eq: sum |h|, ineq: sum max(0, g), sos: sum of squares),

@@ -324,24 +324,18 @@ class ManipulationModelling:
     # --- solving and using solutions --------------------------------------------------------
     def solve(self, verbose: int = 0) -> np.ndarray:
         """Solve; returns the path [slices x DOFs] (also on failure: check ``feasible``). An
-        infeasible grasp problem is solved again from wrist-turned starts (``WRIST_TURNS``), then
-        from one inside the joint limits (``LIMIT_CLEARANCE``); ``wrist_turns=()`` turns both off."""
+        infeasible grasp problem is solved again from wrist-turned starts (``WRIST_TURNS``) and
+        from one inside the joint limits (``LIMIT_CLEARANCE``), in parallel threads (the first
+        feasible in that order is kept: as if one after the other); ``wrist_turns=()`` turns both off."""
         x0 = self.komo._x.copy() if self.komo.n_vars else None  # n_vars builds the model and its start
         path = self.komo.solve(self.options)
         wrist = self._wrist_dof() if not self.komo.ret.feasible and x0 is not None else None
-        if wrist is not None:
-            first, (lo, hi) = (self.komo._x.copy(), self.komo.ret), self.komo.C.get_joint_limits()
-            n, T = len(lo), self.komo.T
+        if wrist is not None:  # the retries in parallel; the first feasible in their order wins
+            lo, hi = self.komo.C.get_joint_limits()
             retry = dataclasses.replace(self.options, stop_evals=min(self.options.stop_evals, self.RETRY_EVALS),
                                         lambda_max=min(self.options.lambda_max, self.RETRY_LAMBDA_MAX))
-            for x in self._retry_starts(x0, wrist, lo, hi, n, T):
-                self.komo._x = x
-                path = self.komo.solve(retry)
-                if self.komo.ret.feasible:
-                    break
-            else:  # none helped: keep the first solve's answer
-                self.komo._x, self.komo.ret = first
-                path = self.komo.get_path()
+            if self.komo.solve_from(list(self._retry_starts(x0, wrist, lo, hi, len(lo), self.komo.T)), retry):
+                path = self.komo.get_path()  # else the first solve's answer stays
         self.ret = self.komo.ret
         self.path = path
         if verbose > 0:

@@ -11,7 +11,10 @@ for trajectories (solved with ``scipy.linalg.solveh_banded``), or sparse with st
 
 from __future__ import annotations
 
+import os
+import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -181,21 +184,51 @@ def _normal_solve(J, w: np.ndarray, grad: np.ndarray, damping: float | np.ndarra
 
 
 def solve(problem: Problem, x0: np.ndarray, options: SolverOptions = SolverOptions()) -> SolverReturn:
-    """Minimize the problem from x0 (and restarts, see ``SolverOptions``); never raises on
-    infeasibility (``feasible`` says it)."""
+    """Minimize the problem from x0 (and restarts, see ``SolverOptions``, in parallel threads as
+    ``solve_starts`` runs them); never raises on infeasibility (``feasible`` says it)."""
     t0 = time.perf_counter()
     best = _solve_once(problem, x0, options)
     evals = best.evals
-    rng = np.random.default_rng(0) if options.restarts and not best.feasible else None
-    for _ in range(options.restarts):
-        if best.feasible:
-            break
-        ret = _solve_once(problem, x0 + rng.normal(0.0, options.restart_noise, len(x0)), options)
-        evals += ret.evals
-        if ret.feasible or ret.max_eq + ret.max_ineq < best.max_eq + best.max_ineq:
-            best = ret
+    if options.restarts and not best.feasible:
+        rng = np.random.default_rng(0)
+        starts = [x0 + rng.normal(0.0, options.restart_noise, len(x0)) for _ in range(options.restarts)]
+        for ret in solve_starts(problem, starts, options):
+            evals += ret.evals
+            if ret.feasible or ret.max_eq + ret.max_ineq < best.max_eq + best.max_ineq:
+                best = ret
     best.evals, best.time = evals, time.perf_counter() - t0
     return best
+
+
+_POOL: list = []  # the threads of solve_starts, made on first use
+
+
+def solve_starts(problem: Problem, starts: list[np.ndarray], options: SolverOptions,
+                 with_restarts: bool = False) -> list[SolverReturn]:
+    """Solves from each start (``solve``'s, restarts included, with ``with_restarts``), in order,
+    up to and including the first feasible one: the same returns as solving them one after the
+    other. Where the whole solve is compiled (it releases the GIL) they run in parallel threads,
+    one per core (sequentially inside those threads); the ones after the first feasible are not
+    waited for."""
+    fn = solve if with_restarts else _solve_once
+    out: list[SolverReturn] = []
+    if (len(starts) < 2 or not backend.compiled() or not hasattr(problem, "solve_dense") or (os.cpu_count() or 1) < 2
+            or threading.current_thread().name.startswith("nlp-starts")):
+        for x in starts:
+            out.append(fn(problem, x, options))
+            if out[-1].feasible:
+                break
+        return out
+    if not _POOL:
+        _POOL.append(ThreadPoolExecutor(os.cpu_count(), thread_name_prefix="nlp-starts"))
+    futures = [_POOL[0].submit(fn, problem, x, options) for x in starts]
+    for i, f in enumerate(futures):
+        out.append(f.result())
+        if out[-1].feasible:
+            for later in futures[i + 1:]:
+                later.cancel()
+            break
+    return out
 
 
 def _solve_once(problem: Problem, x0: np.ndarray, options: SolverOptions) -> SolverReturn:
