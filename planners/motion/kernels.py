@@ -22,34 +22,17 @@ from planners.kin.kernels import forward
 
 
 class Scene(NamedTuple):
-    """What the checks need of the model: joint limits, kinematics (``kernels.forward``'s model
-    after the slice modes), pairs, their bounding volumes (``sphere_box_gaps``) and narrow phase
-    shapes (``KinematicModel.narrow_phase_arrays``)."""
+    """What the checks need of the model: joint limits, the kinematics (``kernels.forward``'s
+    model after the slice modes, ``KinematicModel._kernel_arrays``), the pairs and their bounding
+    volumes (``sphere_box_gaps``' inputs), and the shapes (``KinematicModel.narrow_phase_arrays``)."""
     lo: np.ndarray
     hi: np.ndarray
-    dof_kind: np.ndarray
-    dof_axis: np.ndarray
-    dof_joint: np.ndarray
-    joint_dof0: np.ndarray
-    joint_ndof: np.ndarray
-    joint_order: np.ndarray
-    joint_link: np.ndarray
-    pre: np.ndarray
-    frame_link: np.ndarray
-    fix: np.ndarray
+    kinematics: tuple
     a: np.ndarray
     b: np.ndarray
     radius: np.ndarray
-    box_col: np.ndarray
-    box_frame: np.ndarray
-    box_sign: np.ndarray
-    box_half: np.ndarray
-    box_rad: np.ndarray
-    is_capsule: np.ndarray
-    is_box: np.ndarray
-    capsule: np.ndarray
-    half: np.ndarray
-    inflate: np.ndarray
+    boxes: tuple  # box_col, box_frame, box_sign, box_half, box_rad
+    shapes: tuple  # is_capsule, is_box, capsule, half, inflate
 
 
 @njit(cache=True)
@@ -59,10 +42,9 @@ def clearances(Q, margin, sc):
     (their L is the gap, a lower bound)."""
     B, n = Q.shape
     P = sc.a.shape[0]
-    R, p, _, _ = forward(Q, np.zeros(B, np.int64), sc.dof_kind, sc.dof_axis, sc.dof_joint, sc.joint_dof0,
-                         sc.joint_ndof, sc.joint_order, sc.joint_link, sc.pre, sc.frame_link, sc.fix, False)
-    s = np.arange(B)
-    L = sphere_box_gaps(p, R, s, sc.a, sc.b, sc.radius, sc.box_col, sc.box_frame, sc.box_sign, sc.box_half, sc.box_rad)
+    R, p, _, _ = forward(Q, np.zeros(B, np.int64), *sc.kinematics, False)
+    L = sphere_box_gaps(p, R, np.arange(B), sc.a, sc.b, sc.radius, *sc.boxes)
+    is_capsule, is_box, capsule, _, inflate = sc.shapes
     opened = np.zeros((B, P), dtype=np.bool_)
     close = 0
     for r in range(B):
@@ -78,8 +60,7 @@ def clearances(Q, margin, sc):
                     qs[c], qk[c] = r, k
                     c += 1
         fa, fb = sc.a[qk], sc.b[qk]
-        dist, _, _, _, done = narrow_phase(p, R, qs, fa, fb, sc.is_capsule, sc.is_box, sc.capsule, sc.half,
-                                           sc.inflate, np.full(close, -np.inf))
+        dist, _, _, _, done = narrow_phase(p, R, qs, fa, fb, *sc.shapes, np.full(close, -np.inf))
         for i in range(close):
             r, k, ia, ib = qs[i], qk[i], fa[i], fb[i]
             if done[i]:
@@ -87,13 +68,13 @@ def clearances(Q, margin, sc):
                 continue
             # not answered in closed form: the cores touch or intersect, or no closed form
             bound = np.inf
-            cap_a, cap_b = sc.is_capsule[ia], sc.is_capsule[ib]
+            cap_a, cap_b = is_capsule[ia], is_capsule[ib]
             if cap_a and cap_b:
-                bound = -(sc.capsule[ia, 1] + sc.capsule[ib, 1])
-            elif cap_a and sc.is_box[ib]:
-                bound = -(sc.capsule[ia, 1] + sc.inflate[ib])
-            elif sc.is_box[ia] and cap_b:
-                bound = -(sc.inflate[ia] + sc.capsule[ib, 1])
+                bound = -(capsule[ia, 1] + capsule[ib, 1])
+            elif cap_a and is_box[ib]:
+                bound = -(capsule[ia, 1] + inflate[ib])
+            elif is_box[ia] and cap_b:
+                bound = -(inflate[ia] + capsule[ib, 1])
             if bound < margin:
                 L[r, k] = bound
             else:

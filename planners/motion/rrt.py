@@ -82,9 +82,9 @@ class PathFinder:
         self.plan_time = self.simplify_time = 0.0
         self.raw_path: np.ndarray | None = None
         self._scene = None if M.m else kernels.Scene(  # the compiled checks' model (no stable DOFs here)
-            self.lo.astype(float), self.hi.astype(float), *M._kernel_arrays(),
+            self.lo.astype(float), self.hi.astype(float), M._kernel_arrays(),
             np.ascontiguousarray(self.pairs[:, 0], dtype=np.int64), np.ascontiguousarray(self.pairs[:, 1], dtype=np.int64),
-            M.shape_radius, *box_columns(M, self.pairs), *M.narrow_phase_arrays())
+            M.shape_radius, box_columns(M, self.pairs), M.narrow_phase_arrays())
 
     def _check_q(self, q: Sequence[float], what: str) -> np.ndarray:
         q = np.asarray(q, dtype=float).reshape(-1)
