@@ -1,3 +1,5 @@
+import os
+
 import numpy as np
 
 from planners.optim.nlp import EQ, INEQ, SOS, SolverOptions, solve
@@ -147,3 +149,40 @@ def test_starts_solved_in_parallel_give_the_sequential_answer(monkeypatch):
     assert len(parallel) < len(starts)  # none after the first feasible one
     for p, s in zip(parallel, sequential):
         assert p.evals == s.evals and np.array_equal(p.x, s.x)
+
+
+def test_parallel_starts_work_in_a_forked_process():
+    """A process forked after the thread pool was made (a rollout worker) makes its own: the
+    parent's threads do not exist there, and waiting on them would hang."""
+    import multiprocessing
+
+    from planners.optim import nlp
+
+    _ = _parallel_starts_feasible()  # the parent's pool exists now
+    ctx = multiprocessing.get_context("fork")
+    with ctx.Pool(1) as pool:
+        assert pool.apply_async(_parallel_starts_feasible).get(timeout=120)
+    assert os.getpid() in nlp._POOL
+
+
+def _parallel_starts_feasible() -> bool:
+    from planners.komo import komo
+    from planners.optim import nlp
+
+    man = _lying_box_grasp()
+    x0 = man.komo._x.copy() if man.komo.n_vars else None
+    rets = nlp.solve_starts(komo._Problem(man.komo), [x0 + 2.0, x0], nlp.SolverOptions())
+    return bool(rets[-1].feasible)
+
+
+def _lying_box_grasp():
+    from manip_env import scene_path
+    from planners import ST, Config, ManipulationModelling
+
+    C = Config()
+    C.add_file(scene_path("panda_single"))
+    C.add_frame("box").set_position([0.0, 0.3, 0.68]).set_shape(ST.ssBox, size=[0.15, 0.06, 0.06, 0.005]).set_contact(1)
+    man = ManipulationModelling()
+    man.setup_inverse_kinematics(C)
+    man.grasp_box(1.0, "l_gripper", "box", "l_palm", "y")
+    return man

@@ -200,7 +200,7 @@ def solve(problem: Problem, x0: np.ndarray, options: SolverOptions = SolverOptio
     return best
 
 
-_POOL: list = []  # the threads of solve_starts, made on first use
+_POOL: dict = {}  # the threads of solve_starts by process id (a forked child makes its own), made on first use
 
 
 def solve_starts(problem: Problem, starts: list[np.ndarray], options: SolverOptions,
@@ -219,9 +219,11 @@ def solve_starts(problem: Problem, starts: list[np.ndarray], options: SolverOpti
             if out[-1].feasible:
                 break
         return out
-    if not _POOL:
-        _POOL.append(ThreadPoolExecutor(os.cpu_count(), thread_name_prefix="nlp-starts"))
-    futures = [_POOL[0].submit(fn, problem, x, options) for x in starts]
+    pool = _POOL.get(os.getpid())
+    if pool is None:  # a forked process inherits the parent's pool object but none of its threads
+        _POOL.clear()
+        pool = _POOL[os.getpid()] = ThreadPoolExecutor(os.cpu_count(), thread_name_prefix="nlp-starts")
+    futures = [pool.submit(fn, problem, x, options) for x in starts]
     for i, f in enumerate(futures):
         out.append(f.result())
         if out[-1].feasible:
