@@ -280,3 +280,16 @@ def test_uncovered_shapes_fall_back_to_coal():
             assert pf.edge_valid(qa, qb) == got
         verdicts.append(got)
     assert False in verdicts
+
+
+def test_certified_edges_are_not_certified_twice():
+    """An edge certified free is remembered: asking again (OMPL's simplifier, the final check of
+    the smoothed path) costs no checks; an edge in collision is checked again each time."""
+    pf = PathFinder(wall_config(), Q0, Q1)
+    free = Q0 + np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.2])
+    assert pf.edge_valid(Q0, free)
+    checks = pf.checks
+    assert pf.edge_valid(Q0, free) and pf.path_valid(np.stack([Q0, free])) and pf.checks == checks
+    assert not pf.edge_valid(Q0, Q1)
+    checks = pf.checks
+    assert not pf.edge_valid(Q0, Q1) and pf.checks > checks

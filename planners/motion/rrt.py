@@ -79,6 +79,7 @@ class PathFinder:
         self.pair_reach = (np.where(moves[a] & ~moves[b], shape_reach[a], 0.0)
                            + np.where(moves[b] & ~moves[a], shape_reach[b], 0.0))  # [P, n]
         self.checks = 0
+        self._certified: set[tuple] = set()  # (coarse, compiled, qa bytes, qb bytes) of edges certified free
         self.plan_time = self.simplify_time = 0.0
         self.raw_path: np.ndarray | None = None
         self._scene = None if M.m else kernels.Scene(  # the compiled checks' model (no stable DOFs here)
@@ -154,6 +155,20 @@ class PathFinder:
         return len(path) < 2 or self.edges_valid(path[:-1], path[1:])
 
     def edges_valid(self, QA: np.ndarray, QB: np.ndarray, coarse: int = 32) -> bool:
+        """Whether every straight motion QA[i] -> QB[i] is free in continuum (each QA[i] assumed
+        valid; see ``_certify``). Certified edges are remembered (the same edge, the same verdict):
+        the final check of a smoothed path re-certifies only the edges OMPL's simplifier did not ask about."""
+        QA, QB = np.atleast_2d(np.asarray(QA, dtype=float)), np.atleast_2d(np.asarray(QB, dtype=float))
+        keys = [(coarse, backend.compiled(), a.tobytes(), b.tobytes()) for a, b in zip(QA, QB)]
+        todo = [i for i, k in enumerate(keys) if k not in self._certified]
+        if not todo:
+            return True
+        if self._certify(QA[todo], QB[todo], coarse):
+            self._certified.update(keys)
+            return True
+        return False
+
+    def _certify(self, QA: np.ndarray, QB: np.ndarray, coarse: int) -> bool:
         """Whether every straight motion QA[i] -> QB[i] is free in continuum (each QA[i] assumed valid).
 
         Starts from checks about ``coarse`` x ``step`` of travel apart along each edge (its start's
