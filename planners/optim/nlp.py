@@ -53,8 +53,9 @@ class SolverOptions:
             infeasible local minimum stays one (0: never). Slow progress (many evaluations an
             outer iteration, violation wavering) is not a stall: such motions still converge.
         restarts: after an infeasible solve, this many more from the start perturbed by Gaussian
-            noise of std ``restart_noise`` (seeded: the same problem gives the same result); the
-            first feasible one, else the least violating, is returned.
+            noise of std ``restart_noise`` (seeded: the same problem gives the same result), in
+            parallel threads (``solve_starts``); the first feasible one in their order, else the
+            least violating, is returned.
     """
 
     damping: float = 1e-1
