@@ -602,8 +602,9 @@ class KOMO:
 
     def solve_from(self, starts: Sequence[np.ndarray], options: SolverOptions = SolverOptions()) -> bool:
         """Solve from each start (decision vectors; each as ``solve``, restarts included), in
-        parallel threads where compiled (``nlp.solve_starts``); the first feasible solution in their order becomes this problem's
-        (``ret``, the path) and True is returned; if none is feasible nothing changes."""
+        parallel threads where the whole solve is compiled (``nlp.solve_starts``); the first
+        feasible solution in their order becomes this problem's (``ret``, the path) and True is
+        returned; if none is feasible nothing changes."""
         M = self._compile()
         if self.T * M.n + M.m == 0:
             raise NoDecisionVariablesError("the problem has no decision variables")
@@ -715,13 +716,19 @@ class _Problem:
     def evaluate(self, x: np.ndarray):
         return self.komo.evaluate(x)
 
+    def runs_compiled(self) -> bool:
+        """Whether ``solve_dense`` applies: the whole solve is one compiled call (without the GIL)."""
+        k = self.komo
+        M, prog = k._compile(), k._program()
+        return backend.compiled() and k.T * M.n + M.m <= DENSE_MAX_VARS and not prog.numpy
+
     def solve_dense(self, x: np.ndarray, lo: np.ndarray, hi: np.ndarray, kinds: np.ndarray, opt: np.ndarray):
         """``dense_solver.solve`` on this problem where it applies (a dense Jacobian, every
         objective evaluated by the kernels): (x, r, lam, mu, evals), else None."""
+        if not self.runs_compiled():
+            return None
         k = self.komo
         M, prog = k._compile(), k._program()
-        if k.T * M.n + M.m > DENSE_MAX_VARS or prog.numpy:
-            return None
         model, queries = k._kernel_inputs(M, prog)
         dense_solver.SOLVING.model = M
         try:

@@ -208,13 +208,14 @@ def solve_starts(problem: Problem, starts: list[np.ndarray], options: SolverOpti
                  with_restarts: bool = False) -> list[SolverReturn]:
     """Solves from each start (``solve``'s, restarts included, with ``with_restarts``), in order,
     up to and including the first feasible one: the same returns as solving them one after the
-    other. Where the whole solve is compiled (it releases the GIL) they run in parallel threads,
-    one per core (sequentially inside those threads); the ones after the first feasible are not
-    waited for."""
+    other. Where the whole solve is compiled (``problem.runs_compiled()``: it releases the GIL)
+    they run in parallel threads, one per core (sequentially inside those threads); the ones after
+    the first feasible are not waited for."""
     fn = solve if with_restarts else _solve_once
     out: list[SolverReturn] = []
-    if (len(starts) < 2 or not backend.compiled() or not hasattr(problem, "solve_dense") or (os.cpu_count() or 1) < 2
-            or threading.current_thread().name.startswith("nlp-starts")):
+    parallel = (len(starts) > 1 and (os.cpu_count() or 1) > 1 and getattr(problem, "runs_compiled", lambda: False)()
+                and not threading.current_thread().name.startswith("nlp-starts"))
+    if not parallel:
         for x in starts:
             out.append(fn(problem, x, options))
             if out[-1].feasible:
