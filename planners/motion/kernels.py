@@ -6,7 +6,7 @@ where a gap is below the collision threshold. A colliding pair needs no exact de
 below the threshold: two capsules, or a capsule and a box, whose cores intersect get minus their
 radii (an upper bound of the signed distance) where that is below it. Pairs with none of these
 (cylinders, meshes, thin capsules) are reported open: the caller answers them with coal
-(``PathFinder._clearances``) or runs its numpy path (``PathFinder.edges_valid``).
+(``PathFinder._clearances``) or runs its numpy path (``PathFinder._certify``).
 Kernels are compiled on first use and cached on disk (``planners.kernel_cache``).
 """
 
@@ -92,7 +92,7 @@ def clearances(Q, margin, sc):
 
 @njit(cache=True)
 def certify_edges(QA, QB, reach, pair_reach, step, coarse, certify_travel, margin, sc):
-    """``PathFinder.edges_valid`` compiled: 1 when every edge QA[i] -> QB[i] is certified free,
+    """``PathFinder._certify`` compiled: 1 when every edge QA[i] -> QB[i] is certified free,
     0 when one is found in collision, -1 when a check met an open pair (the caller decides with
     coal); (the result, configurations checked)."""
     E, n = QA.shape

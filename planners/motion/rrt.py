@@ -7,7 +7,8 @@ far a point of the shape moves per radian (``joint_reach``) bounds how much a pa
 shrink between two checked configurations; an interval whose two ends are far enough from every
 collision is certified free in continuum, the others are bisected until certified (or found in
 collision): no accepted edge comes closer than ``margin - tolerance`` anywhere along it (to within
-CERTIFY_TRAVEL / 2, 5 um, where an edge grazes the threshold). Each round of an edge is one numpy pass.
+CERTIFY_TRAVEL / 2, 5 um, where an edge grazes the threshold). The whole certificate is one compiled call
+(``motion.kernels``); a numpy loop mirrors it (and takes over where a pair needs coal).
 """
 
 from __future__ import annotations
