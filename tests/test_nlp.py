@@ -92,13 +92,10 @@ def test_a_stalled_solve_ends_early_with_the_same_verdict(monkeypatch):
     lies on the table across its height puts a finger into the table) in fewer evaluations, with
     the same verdict and nearly the same violation; the compiled solver and nlp's Python loop
     stop at the same evaluation."""
-    from manip_env import scene_path
-    from planners import ST, Config, ManipulationModelling
+    from planners import ManipulationModelling
     from planners.komo import komo
 
-    C = Config()
-    C.add_file(scene_path("panda_single"))
-    C.add_frame("box").set_position([0.0, 0.3, 0.68]).set_shape(ST.ssBox, size=[0.15, 0.06, 0.06, 0.005]).set_contact(1)
+    C = _lying_box_scene()
 
     def solve(stall: int, compiled: bool = True):
         man = ManipulationModelling(options=SolverOptions(stop_stall=stall), wrist_turns=())
@@ -123,17 +120,10 @@ def test_starts_solved_in_parallel_give_the_sequential_answer(monkeypatch):
     feasible start."""
     import threading
 
-    from manip_env import scene_path
-    from planners import ST, Config, ManipulationModelling
     from planners.komo import komo
     from planners.optim import nlp
 
-    C = Config()
-    C.add_file(scene_path("panda_single"))
-    C.add_frame("box").set_position([0.0, 0.3, 0.68]).set_shape(ST.ssBox, size=[0.15, 0.06, 0.06, 0.005]).set_contact(1)
-    man = ManipulationModelling()
-    man.setup_inverse_kinematics(C)
-    man.grasp_box(1.0, "l_gripper", "box", "l_palm", "y")
+    man = _lying_box_grasp()
     x0 = man.komo._x.copy() if man.komo.n_vars else None
     rng = np.random.default_rng(0)
     starts = [x0 + rng.normal(0, s, len(x0)) for s in (2.0, 2.0, 0.0, 0.1)]  # two far off, then the plain start
@@ -175,14 +165,22 @@ def _parallel_starts_feasible() -> bool:
     return bool(rets[-1].feasible)
 
 
-def _lying_box_grasp():
+def _lying_box_scene():
+    """A long box lying on the table: squeezing it across its height ('z') is impossible."""
     from manip_env import scene_path
-    from planners import ST, Config, ManipulationModelling
+    from planners import ST, Config
 
     C = Config()
     C.add_file(scene_path("panda_single"))
     C.add_frame("box").set_position([0.0, 0.3, 0.68]).set_shape(ST.ssBox, size=[0.15, 0.06, 0.06, 0.005]).set_contact(1)
+    return C
+
+
+def _lying_box_grasp():
+    """The feasible 'y' grasp of that box, set up, not solved."""
+    from planners import ManipulationModelling
+
     man = ManipulationModelling()
-    man.setup_inverse_kinematics(C)
+    man.setup_inverse_kinematics(_lying_box_scene())
     man.grasp_box(1.0, "l_gripper", "box", "l_palm", "y")
     return man

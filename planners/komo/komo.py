@@ -591,24 +591,24 @@ class KOMO:
     # --- solving -----------------------------------------------------------------------
     def solve(self, options: SolverOptions = SolverOptions()) -> np.ndarray:
         """Optimize; returns the path [slices x DOFs] and sets ``ret`` (never raises on infeasibility)."""
+        self.ret = solve(self._problem(), self._x, options)
+        self._x = self.ret.x.copy()
+        return self.get_path()
+
+    def _problem(self) -> "_Problem":
+        """The problem the solver takes; raises where it has no decision variables."""
         M = self._compile()
         if self.T * M.n + M.m == 0:
             raise NoDecisionVariablesError("the problem has no decision variables: the Config has no active "
                                            "joints and no stable frame DOFs were added")
-        problem = _Problem(self)
-        self.ret = solve(problem, self._x, options)
-        self._x = self.ret.x.copy()
-        return self.get_path()
+        return _Problem(self)
 
     def solve_from(self, starts: Sequence[np.ndarray], options: SolverOptions = SolverOptions()) -> bool:
         """Solve from each start (decision vectors; each as ``solve``, restarts included), in
         parallel threads where the whole solve is compiled (``nlp.solve_starts``); the first
         feasible solution in their order becomes this problem's (``ret``, the path) and True is
         returned; if none is feasible nothing changes."""
-        M = self._compile()
-        if self.T * M.n + M.m == 0:
-            raise NoDecisionVariablesError("the problem has no decision variables")
-        rets = solve_starts(_Problem(self), [np.asarray(x, dtype=float) for x in starts], options, with_restarts=True)
+        rets = solve_starts(self._problem(), [np.asarray(x, dtype=float) for x in starts], options, with_restarts=True)
         if not rets or not rets[-1].feasible:
             return False
         self.ret = rets[-1]

@@ -83,7 +83,7 @@ class PathFinder:
         self._certified: set[tuple] = set()  # (coarse, compiled, qa bytes, qb bytes) of edges certified free
         self.plan_time = self.simplify_time = 0.0
         self.raw_path: np.ndarray | None = None
-        self._scene = None if M.m else kernels.Scene(  # the compiled checks' model (no stable DOFs here)
+        self._scene = kernels.Scene(  # the compiled checks' model (its values are the active joints': no stable DOFs)
             self.lo.astype(float), self.hi.astype(float), M._kernel_arrays(),
             np.ascontiguousarray(self.pairs[:, 0], dtype=np.int64), np.ascontiguousarray(self.pairs[:, 1], dtype=np.int64),
             M.shape_radius, box_columns(M, self.pairs), M.narrow_phase_arrays())
@@ -117,15 +117,16 @@ class PathFinder:
         """Lower bounds [B, P] of every pair's distance: bounding-volume gaps, exact (closed forms,
         coal) where a gap is below the collision margin; unless ``exact``, a colliding pair may
         get any value below the margin instead of its depth (``kernels.clearances``)."""
-        if self._scene is not None and backend.compiled() and not exact:
+        if backend.compiled() and not exact:
             _, L, opened = kernels.clearances(np.ascontiguousarray(Q, dtype=float), self.margin, self._scene)
-            if opened.any():
-                L[opened] = self._clearances(Q, exact=True)[opened]
-            return L
-        ks = self.model.forward(Q, poses_only=True)
-        s = np.arange(len(Q))
-        L = lower_bound_gaps(ks, s, self.pairs)
-        r, p = np.nonzero(L < self.margin)
+            if not opened.any():
+                return L
+            r, p = np.nonzero(opened)  # the pairs it left to coal
+            ks = self.model.forward(Q, poses_only=True)
+        else:
+            ks = self.model.forward(Q, poses_only=True)
+            L = lower_bound_gaps(ks, np.arange(len(Q)), self.pairs)
+            r, p = np.nonzero(L < self.margin)
         if len(r):
             L[r, p], _ = pair_distances(ks, r, self.pairs[p, 0], self.pairs[p, 1], with_jacobian=False)
         return L
@@ -181,7 +182,7 @@ class PathFinder:
         threshold) an interval is accepted, which bounds any penetration by ``tolerance`` plus half of it.
         Compiled: one call (``kernels.certify_edges``), the same steps; this numpy loop where a check
         needs coal."""
-        if self._scene is not None and backend.compiled():
+        if backend.compiled():
             verdict, checks = kernels.certify_edges(np.ascontiguousarray(QA, dtype=float), np.ascontiguousarray(QB, dtype=float),
                                                     self.reach, self.pair_reach, self.step, coarse, CERTIFY_TRAVEL,
                                                     self.margin, self._scene)
