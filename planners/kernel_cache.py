@@ -15,7 +15,7 @@ import warnings
 from pathlib import Path
 
 ROOT = Path(__file__).parent
-KERNEL_FILES = ("kin/kernels.py", "geom/narrowphase.py", "komo/kernels.py", "komo/dense_solver.py", "optim/kernels.py",
+KERNEL_FILES = ("kin/kernels.py", "geom/narrowphase.py", "komo/kernels.py", "komo/compiled_solver.py", "optim/kernels.py",
                 "motion/kernels.py")
 
 

@@ -51,10 +51,12 @@ def test_infeasible_returns_not_feasible():
     assert not ret.feasible and ret.eq > 1.9 and ret.evals <= 50
 
 
-def test_compiled_dense_solver_takes_the_python_solvers_steps(monkeypatch):
-    """dense_solver.solve (the whole solve in one kernel call, coal answering from object mode)
-    takes exactly the steps of nlp's Python loop: the same evaluations and the same solution,
-    on a box grasp beside a cylinder post (cylinders need coal) and on pick-and-place waypoints."""
+def test_compiled_solver_takes_the_python_solvers_steps(monkeypatch):
+    """compiled_solver.solve (the whole solve in one kernel call, coal answering from object mode)
+    takes the steps of nlp's Python loop: the same evaluations and the same solution, on a box
+    grasp beside a cylinder post (cylinders need coal), on pick-and-place waypoints (dense
+    Jacobians) and on a 50-slice motion past the post (a banded one: our banded Cholesky against
+    LAPACK's, equal to rounding)."""
     from manip_env import scene_path
     from planners import ST, Config, ManipulationModelling
     from planners.komo import komo
@@ -66,25 +68,56 @@ def test_compiled_dense_solver_takes_the_python_solvers_steps(monkeypatch):
     qb = np.array([1.0, 0.5, -1.0, -2.0, 0.5, 1.5, 0.3])
     problems = [lambda m: (m.setup_inverse_kinematics(C), m.bias(1.0, qb, 1.0), m.grasp_box(1.0, "l_gripper", "box", "l_palm", "x")),
                 lambda m: (m.setup_pick_and_place_waypoints(C, "l_gripper", "box"), m.grasp_box(1.0, "l_gripper", "box", "l_palm", "y"),
-                           m.place_box(2.0, "box", "table", "l_palm", "z"))]
+                           m.place_box(2.0, "box", "table", "l_palm", "z")),
+                lambda m: (m.setup_point_to_point_motion(C, qb), m.retract([0.0, 0.2], "l_gripper"))]
     coal_calls = []
-    answer = komo.dense_solver.answer_open_pairs
+    answer = komo.compiled_solver.answer_open_pairs
+    compiled_solves = []
+    solve_compiled = komo._Problem.solve_compiled
 
     def solve(build, compiled: bool):
         man = ManipulationModelling()
         build(man)
         with monkeypatch.context() as mp:
-            if not compiled:  # nlp's Python loop
-                mp.setattr(komo._Problem, "solve_dense", lambda self, *a: None)
-            mp.setattr(komo.dense_solver, "answer_open_pairs", lambda *a: coal_calls.append(compiled) or answer(*a))
+            if compiled:  # counts the solves the kernel finished
+                mp.setattr(komo._Problem, "solve_compiled",
+                           lambda self, *a: compiled_solves.append(out := solve_compiled(self, *a)) or out)
+            else:  # nlp's Python loop
+                mp.setattr(komo._Problem, "solve_compiled", lambda self, *a: None)
+            mp.setattr(komo.compiled_solver, "answer_open_pairs", lambda *a: coal_calls.append(compiled) or answer(*a))
             man.solve()
         return man.ret.evals, man.komo._x.copy(), man.feasible
 
     for build in problems:
         (ev_c, x_c, f_c), (ev_p, x_p, f_p) = solve(build, True), solve(build, False)
         assert ev_c == ev_p and f_c == f_p
-        np.testing.assert_allclose(x_c, x_p, atol=1e-9)
+        np.testing.assert_allclose(x_c, x_p, atol=1e-8)
+    assert len(x_c) == 350 and compiled_solves and all(out is not None for out in compiled_solves)
     assert any(coal_calls)  # the object-mode path ran
+
+
+def test_banded_cholesky_solves_as_lapack():
+    """optim.kernels.banded_cholesky_solve: scipy's solveh_banded's answers on random banded
+    positive definite systems, and LinAlgError on an indefinite one."""
+    import pytest
+    import scipy.linalg
+
+    from planners.optim.kernels import banded_cholesky_solve
+
+    rng = np.random.default_rng(3)
+    for n, u in ((1, 0), (7, 0), (30, 3), (60, 20)):
+        A = np.triu(np.tril(rng.normal(size=(n, n)), u), -u)
+        H = A @ A.T + 0.1 * np.eye(n)  # bandwidth 2u: keep u of it
+        H = np.triu(np.tril(H, u), -u) + 2 * u * np.eye(n)
+        ab = np.zeros((u + 1, n))
+        for i in range(n):
+            for j in range(i, min(n, i + u + 1)):
+                ab[u + i - j, j] = H[i, j]
+        b = rng.normal(size=n)
+        np.testing.assert_allclose(banded_cholesky_solve(ab, b), scipy.linalg.solveh_banded(ab, b), rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(H @ banded_cholesky_solve(ab, b), b, atol=1e-9)
+    with pytest.raises(np.linalg.LinAlgError):
+        banded_cholesky_solve(np.array([[0.0, 1.0, 1.0], [1.0, -1.0, 1.0]]), np.ones(3))
 
 
 def test_a_stalled_solve_ends_early_with_the_same_verdict(monkeypatch):
@@ -103,7 +136,7 @@ def test_a_stalled_solve_ends_early_with_the_same_verdict(monkeypatch):
         man.grasp_box(1.0, "l_gripper", "box", "l_palm", "z")
         with monkeypatch.context() as mp:
             if not compiled:
-                mp.setattr(komo._Problem, "solve_dense", lambda self, *a: None)
+                mp.setattr(komo._Problem, "solve_compiled", lambda self, *a: None)
             man.solve()
         return man.ret
 

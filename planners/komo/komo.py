@@ -25,7 +25,7 @@ from planners.kin.collision import answer_open_pairs
 from planners.kin.config import Config
 from planners.kin.joints import JOINT_DOFS, JT, joint_transform
 from planners.kin.model import KinematicModel, KinState
-from planners.komo import dense_solver, kernels
+from planners.komo import compiled_solver, kernels
 from planners.komo.features import FEATURES, FS, Ctx
 from planners.optim.kernels import triplets_to_csr
 from planners.optim.nlp import EQ, FEASIBILITY_TOLERANCE, INEQ, SOS, SolverOptions, SolverReturn, solve, solve_starts
@@ -513,7 +513,7 @@ class KOMO:
     @staticmethod
     def _kernel_inputs(M: KinematicModel, prog: "_Program") -> tuple[tuple, tuple]:
         """The model (prefix state, slice modes, kinematics, DOF masks) and the pair-query inputs
-        as ``kernels.evaluate_at`` and ``dense_solver.solve`` take them."""
+        as ``kernels.evaluate_at`` and ``compiled_solver.solve`` take them."""
         model = kernels.Model(M.q0, M.slice_mode, *M._kernel_arrays(), M.anc_stack, M.dof_rot)
         queries = PairQueries(*prog.distance_queries, *prog.collisions, M.shape_radius, *prog.pair_arrays,
                                            *M.narrow_phase_arrays())
@@ -717,23 +717,28 @@ class _Problem:
         return self.komo.evaluate(x)
 
     def runs_compiled(self) -> bool:
-        """Whether ``solve_dense`` applies: the whole solve is one compiled call (without the GIL)."""
+        """Whether ``solve_compiled`` applies: the whole solve is one compiled call (without the
+        GIL). It does where the kernels evaluate every objective and the Jacobian is dense or
+        banded (no stable DOFs, whose columns every slice shares)."""
         k = self.komo
         M, prog = k._compile(), k._program()
-        return backend.compiled() and k.T * M.n + M.m <= DENSE_MAX_VARS and not prog.numpy
+        return backend.compiled() and not prog.numpy and (k.T * M.n + M.m <= DENSE_MAX_VARS or M.m == 0)
 
-    def solve_dense(self, x: np.ndarray, lo: np.ndarray, hi: np.ndarray, kinds: np.ndarray, opt: np.ndarray):
-        """``dense_solver.solve`` on this problem where it applies (a dense Jacobian, every
-        objective evaluated by the kernels): (x, r, lam, mu, evals), else None."""
+    def solve_compiled(self, x: np.ndarray, lo: np.ndarray, hi: np.ndarray, kinds: np.ndarray, opt: np.ndarray):
+        """``compiled_solver.solve`` on this problem where it applies (``runs_compiled``):
+        (x, r, lam, mu, evals), else None (also where a step cannot be factored: nlp's loop then
+        solves, with its fallbacks)."""
         if not self.runs_compiled():
             return None
         k = self.komo
         M, prog = k._compile(), k._program()
         model, queries = k._kernel_inputs(M, prog)
-        dense_solver.SOLVING.model = M
+        n_triplets = -1 if k.T * M.n + M.m <= DENSE_MAX_VARS else prog.n_triplets
+        compiled_solver.SOLVING.model = M
         try:
-            return dense_solver.solve(x, lo, hi, kinds, opt, k.T, M.n, model, prog.n_groups, prog.arrays, queries)
-        except np.linalg.LinAlgError:  # a singular step (NaNs): nlp's loop, which falls back to least squares
+            return compiled_solver.solve(x, lo, hi, kinds, opt, k.T, M.n, model, prog.n_groups, prog.arrays, queries,
+                                         n_triplets)
+        except np.linalg.LinAlgError:  # a singular step (NaNs) or one the banded Cholesky cannot factor
             return None
         finally:
-            dense_solver.SOLVING.model = None
+            compiled_solver.SOLVING.model = None

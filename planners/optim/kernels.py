@@ -1,4 +1,4 @@
-"""Compiled (numba) kernels of the solver's inner step: the augmented-Lagrangian merit, the dense Gauss-Newton step, the banded normal matrix, sparse assembly and residual summaries.
+"""Compiled (numba) kernels of the solver's inner step: the augmented-Lagrangian merit, the Gauss-Newton step (dense, or banded with a banded Cholesky), the banded normal matrix, sparse assembly and residual summaries.
 
 They compute exactly what the numpy code in ``optim.nlp`` computes (the tests compare them to
 rounding), one slice at a time in loops instead of batched numpy calls: for the small problems
@@ -34,30 +34,104 @@ def merit(r, kinds, lam, mu):
 
 
 @njit(cache=True)
-def gauss_newton_step(J, r, kinds, lam, mu, x, lo, hi, damping, max_step):
-    """The damped Gauss-Newton step on the augmented Lagrangian, as ``nlp._solve_once`` takes it
-    for dense Jacobians: variables at a bound that the gradient pushes outward stay fixed, the step
-    is capped at max_step and projected onto the bounds. Returns (step, gradient)."""
-    R, n = J.shape
+def _row_terms(r, kinds, lam, mu):
+    """Per row the gradient factor 2 w r + b and the normal-matrix weight 2 w."""
+    R = r.shape[0]
     g, w2 = np.empty(R), np.empty(R)
     for i in range(R):
         w, b = _row_weight(kinds[i], r[i], lam[i], mu)
         g[i] = 2 * w * r[i] + b
         w2[i] = 2 * w
-    grad = J.T @ g
-    H = (J.T * w2) @ J
-    rhs = np.empty(n)
+    return g, w2
+
+
+@njit(cache=True)
+def _projected_rhs(grad, x, lo, hi, damping):
+    """Projected Newton: variables at a bound that the gradient pushes outward stay fixed (no
+    right-hand side, a huge diagonal). Returns (rhs, diagonal added to the normal matrix)."""
+    n = grad.shape[0]
+    rhs, diag = np.empty(n), np.empty(n)
     for j in range(n):
         fixed = (x[j] <= lo[j] + 1e-9 and grad[j] > 0) or (x[j] >= hi[j] - 1e-9 and grad[j] < 0)
         rhs[j] = 0.0 if fixed else -grad[j]
-        H[j, j] += damping + (1e12 if fixed else 0.0)
-    step = np.linalg.solve(H, rhs)
-    big = np.max(np.abs(step)) if n else 0.0
+        diag[j] = damping + (1e12 if fixed else 0.0)
+    return rhs, diag
+
+
+@njit(cache=True)
+def _capped_and_projected(step, x, lo, hi, max_step):
+    big = np.max(np.abs(step)) if step.shape[0] else 0.0
     if big > max_step:
         step *= max_step / big
-    for j in range(n):
+    for j in range(step.shape[0]):
         step[j] = min(max(x[j] + step[j], lo[j]), hi[j]) - x[j]
-    return step, grad
+    return step
+
+
+@njit(cache=True)
+def gauss_newton_step(J, r, kinds, lam, mu, x, lo, hi, damping, max_step):
+    """The damped Gauss-Newton step on the augmented Lagrangian, as ``nlp._solve_once`` takes it
+    for dense Jacobians: variables at a bound that the gradient pushes outward stay fixed, the step
+    is capped at max_step and projected onto the bounds. Returns (step, gradient)."""
+    g, w2 = _row_terms(r, kinds, lam, mu)
+    grad = J.T @ g
+    H = (J.T * w2) @ J
+    rhs, diag = _projected_rhs(grad, x, lo, hi, damping)
+    for j in range(grad.shape[0]):
+        H[j, j] += diag[j]
+    return _capped_and_projected(np.linalg.solve(H, rhs), x, lo, hi, max_step), grad
+
+
+@njit(cache=True)
+def banded_gauss_newton_step(indptr, indices, data, r, kinds, lam, mu, x, lo, hi, damping, max_step):
+    """``gauss_newton_step`` for a CSR Jacobian whose normal matrix is banded (trajectories), as
+    ``nlp._normal_solve`` takes it: the band (``banded_normal_matrix``) factored by a banded
+    Cholesky. Raises LinAlgError where the band is too wide or the matrix not positive definite
+    (the caller falls back to nlp's loop)."""
+    n = x.shape[0]
+    g, w2 = _row_terms(r, kinds, lam, mu)
+    grad = np.zeros(n)
+    for i in range(indptr.shape[0] - 1):
+        for k in range(indptr[i], indptr[i + 1]):
+            grad[indices[k]] += data[k] * g[i]
+    rhs, diag = _projected_rhs(grad, x, lo, hi, damping)
+    ab = banded_normal_matrix(indptr, indices, data, w2, n, diag)
+    if ab.shape[0] == 0:
+        raise np.linalg.LinAlgError("the normal matrix is not banded")
+    return _capped_and_projected(banded_cholesky_solve(ab, rhs), x, lo, hi, max_step), grad
+
+
+@njit(cache=True)
+def banded_cholesky_solve(ab, b):
+    """Solve H x = b for a symmetric positive definite H in LAPACK's upper banded form ab
+    [u + 1, n] (ab[u + i - j, j] = H[i, j], i <= j), as ``scipy.linalg.solveh_banded``: H = U^T U
+    with U upper banded (stored in place of a copy of ab), then two triangular solves. Raises
+    LinAlgError where H is not positive definite."""
+    u, n = ab.shape[0] - 1, ab.shape[1]
+    U = ab.copy()
+    for j in range(n):
+        for i in range(max(0, j - u), j + 1):
+            s = U[u + i - j, j]
+            for k in range(max(0, j - u), i):
+                s -= U[u + k - i, i] * U[u + k - j, j]
+            if i < j:
+                U[u + i - j, j] = s / U[u, i]
+            elif s > 0.0:
+                U[u, j] = np.sqrt(s)
+            else:
+                raise np.linalg.LinAlgError("the normal matrix is not positive definite")
+    y = np.empty(n)
+    for j in range(n):  # U^T y = b
+        s = b[j]
+        for k in range(max(0, j - u), j):
+            s -= U[u + k - j, j] * y[k]
+        y[j] = s / U[u, j]
+    for j in range(n - 1, -1, -1):  # U x = y
+        s = y[j]
+        for k in range(j + 1, min(n, j + u + 1)):
+            s -= U[u + j - k, k] * y[k]
+        y[j] = s / U[u, j]
+    return y
 
 
 @njit(cache=True)

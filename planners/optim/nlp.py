@@ -243,11 +243,11 @@ def _solve_once(problem: Problem, x0: np.ndarray, options: SolverOptions) -> Sol
     merit = _Merit(problem.kinds, options)
     kinds = merit.kinds
     compiled = backend.compiled()
-    if compiled and hasattr(problem, "solve_dense"):  # the whole solve compiled, where the problem allows
+    if compiled and hasattr(problem, "solve_compiled"):  # the whole solve compiled, where the problem allows
         opt = np.array([options.damping, options.stop_tolerance, options.lambda_max, options.stop_inners,
                         options.stop_evals, options.mu_init, options.mu_inc, options.mu_max, options.max_step,
                         options.inner_rel_decrease, options.stop_outers, options.stop_stall], dtype=float)
-        out = problem.solve_dense(x, lo, hi, kinds, opt)
+        out = problem.solve_compiled(x, lo, hi, kinds, opt)
         if out is not None:
             x, r, merit.lam, merit.mu, evals = out
             return _result(merit, r, x, evals, t0)

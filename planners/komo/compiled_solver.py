@@ -1,7 +1,8 @@
-"""``nlp``'s augmented-Lagrangian solver compiled whole for small dense KOMO problems: the same
-outer and inner iterations, line search and multiplier updates as ``nlp._solve_once``, with the
-evaluation (``kernels.evaluate_at``) inside the loop, so a single-configuration problem is one
-call. Pairs without a closed-form distance (cylinders, penetrating boxes) are answered by coal
+"""``nlp``'s augmented-Lagrangian solver compiled whole for KOMO problems: the same outer and
+inner iterations, line search and multiplier updates as ``nlp._solve_once``, with the evaluation
+(``kernels.evaluate_at``) inside the loop, so a solve is one call: small problems with a dense
+Jacobian (single configurations, waypoints), and trajectories whose normal matrix is banded
+(a CSR Jacobian, a banded Cholesky). Pairs without a closed-form distance (cylinders, penetrating boxes) are answered by coal
 from inside the loop (numba's object mode, for the model in ``SOLVING.model``).
 """
 
@@ -15,7 +16,7 @@ from numba import njit, objmode
 from planners.kin.collision import answer_open_pairs
 from planners.kin.model import KinState
 from planners.komo.kernels import Out, State, evaluate, evaluate_at
-from planners.optim.kernels import gauss_newton_step, merit
+from planners.optim.kernels import banded_gauss_newton_step, gauss_newton_step, merit, triplets_to_csr
 from planners.optim.nlp import FEASIBILITY_TOLERANCE, STALL_DECREASE, STALL_EVALS
 
 SOLVING = threading.local()  # .model: the KinematicModel this thread solves (coal answers its open pairs)
@@ -27,22 +28,31 @@ def _answer_with_coal(st: State, w, done) -> None:
 
 
 @njit(cache=True)
-def _evaluate(x, T, n, m, n_groups, o, q, rows, nv):
-    e = np.empty(0, np.int64)
-    out = Out(np.empty(rows), np.zeros((rows, nv)), e, e, np.empty(0))
+def _evaluate(x, T, n, m, n_groups, o, q, rows, nv, n_triplets):
+    """Residuals and Jacobian at x: dense (n_triplets < 0; empty CSR arrays), or CSR (indptr,
+    indices, data; Jd without rows)."""
+    dense = n_triplets < 0
+    nt = max(n_triplets, 0)
+    out = Out(np.empty(rows), np.zeros((rows if dense else 0, nv)), np.empty(nt, np.int64), np.empty(nt, np.int64),
+              np.empty(nt))
     nt, st, w = evaluate_at(x, T, n, m, o, n_groups, q, out)
     if nt < 0:  # some pairs need coal
         done = w.done
         with objmode():
             _answer_with_coal(st, w, done)
-        evaluate(st, m, o, n, T, n_groups, w, out)
-    return out.r, out.Jd
+        nt = evaluate(st, m, o, n, T, n_groups, w, out)
+    if dense:
+        return out.r, out.Jd, np.zeros(1, np.int64), np.zeros(0, np.int64), np.zeros(0)
+    indptr, indices, data = triplets_to_csr(rows, out.t_rows[:nt], out.t_cols[:nt], out.t_vals[:nt])
+    return out.r, out.Jd, indptr, indices, data
 
 
 @njit(cache=True, nogil=True)
-def solve(x, lo, hi, kinds, opt, T, n, model, n_groups, objectives, queries):
+def solve(x, lo, hi, kinds, opt, T, n, model, n_groups, objectives, queries, n_triplets):
     """Run the solver from x (within its bounds); model, objectives, queries: ``kernels.Model``,
-    ``kernels.Objectives``, ``narrowphase.PairQueries``. opt: damping, stop_tolerance, lambda_max,
+    ``kernels.Objectives``, ``narrowphase.PairQueries``; n_triplets: the most Jacobian entries of
+    a banded problem, or -1 for a dense Jacobian. A banded step that cannot be factored raises
+    LinAlgError, as a singular dense one does. opt: damping, stop_tolerance, lambda_max,
     stop_inners, stop_evals, mu_init, mu_inc, mu_max, max_step, inner_rel_decrease, stop_outers, stop_stall.
     Returns (x, r, lam, mu, evals)."""
     damping0, stop_tol, lam_max, stop_inners, stop_evals = opt[0], opt[1], opt[2], int(opt[3]), int(opt[4])
@@ -50,23 +60,29 @@ def solve(x, lo, hi, kinds, opt, T, n, model, n_groups, objectives, queries):
     stop_stall = int(opt[11])
     rows, nv = kinds.shape[0], x.shape[0]
     lam = np.zeros(rows)
-    r, J = _evaluate(x, T, n, model, n_groups, objectives, queries, rows, nv)
+    r, J, indptr, indices, data = _evaluate(x, T, n, model, n_groups, objectives, queries, rows, nv, n_triplets)
     evals, damping, prev_violation, stall_ref, stall = 1, damping0, np.inf, np.inf, 0
     for _ in range(stop_outers):
         evals_before = evals
         F = merit(r, kinds, lam, mu)
         for _ in range(stop_inners):
             F_prev = F
-            step, grad = gauss_newton_step(J, r, kinds, lam, mu, x, lo, hi, damping, max_step)
+            if n_triplets < 0:
+                step, grad = gauss_newton_step(J, r, kinds, lam, mu, x, lo, hi, damping, max_step)
+            else:
+                step, grad = banded_gauss_newton_step(indptr, indices, data, r, kinds, lam, mu, x, lo, hi, damping,
+                                                      max_step)
             big = np.max(np.abs(step)) if nv else 0.0
             accepted = False
             alpha = 1.0
             while evals < stop_evals and big > 0:
-                r_new, J_new = _evaluate(x + alpha * step, T, n, model, n_groups, objectives, queries, rows, nv)
+                r_new, J_new, ip_new, ix_new, d_new = _evaluate(x + alpha * step, T, n, model, n_groups, objectives,
+                                                                queries, rows, nv, n_triplets)
                 evals += 1
                 F_new = merit(r_new, kinds, lam, mu)
                 if F_new <= F - 1e-4 * alpha * abs(grad @ step) or F_new < F - 1e-12:
                     x, r, J, F = x + alpha * step, r_new, J_new, F_new
+                    indptr, indices, data = ip_new, ix_new, d_new
                     accepted = True
                     damping = max(damping * 0.5, 1e-4)
                     break
