@@ -246,6 +246,43 @@ def feature(fid, s, f0, f1, ia, ib, cols, lo, hi, R, p, vals, mode, anc, dof_a, 
                 J[i, d] = Jv[i, d] / depth + v[i] / depth**2 * Jv[2, d]
 
 
+@njit(cache=True)
+def _joint_rows(fid, order, has_tg, ns, slices, cols, lo, hi, sc, tg, inv, row0, vals, n, T, coef, r, Jd, dense,
+                t_rows, t_cols, t_vals, nt):
+    """``evaluate`` of a qItself or jointLimits objective with a diagonal scale: each row reads
+    one joint, so its Jacobian has one entry per slice difference term (the generic path builds
+    dense [rows, D] blocks of zeros). Returns the triplet count."""
+    k = cols.shape[0]
+    rows = k if fid == Q_ITSELF else 2 * k
+    for i in range(ns):
+        s = slices[i]
+        rbase = row0 + i * rows
+        for a in range(rows):
+            col = cols[a % k]
+            sign = 1.0 if a < k else -1.0  # jointLimits: q - hi, then lo - q
+            v = 0.0
+            for j in range(order + 1):
+                sj = max(s - j, 0)
+                v += coef[order, j] * vals[sj, col]
+                f = coef[order, j] * inv * sc[a] * sign
+                if sj < 1 or f == 0.0:  # the prefix is a constant
+                    continue
+                c = (sj - 1) * n + col if col < n else T * n + col - n
+                if dense:
+                    Jd[rbase + a, c] += f
+                else:
+                    t_rows[nt], t_cols[nt], t_vals[nt] = rbase + a, c, f
+                    nt += 1
+            if fid == JOINT_LIMITS:  # (order 0)
+                v = v - hi[a] if a < k else lo[a - k] - v
+            elif order:
+                v *= inv
+            if has_tg:
+                v -= tg[a]
+            r[rbase + a] = sc[a] * v
+    return nt
+
+
 # --- the objectives of a problem ------------------------------------------------------------
 @njit(cache=True)
 def evaluate(st, m, o, n, T, n_groups, w, out):
@@ -293,6 +330,10 @@ def evaluate(st, m, o, n, T, n_groups, w, out):
         tg = o.tg_flat[tg0:tg0 + dim]
         cols, lo, hi = o.cols_flat[c0:c0 + nc], o.lo_flat[c0:c0 + nc], o.hi_flat[c0:c0 + nc]
         ph, Jfd, Jpd = phi[:dim], Jf[:dim], Jp[:dim]
+        if diag and (fid == Q_ITSELF or (fid == JOINT_LIMITS and order == 0)):  # one Jacobian entry a row
+            nt = _joint_rows(fid, order, has_tg, ns, o.sl_flat[sl0:sl0 + ns], cols, lo, hi, sc, tg, inv, row0, vals, n,
+                             T, coef, r, Jd, dense, t_rows, t_cols, t_vals, nt)
+            continue
         for i in range(ns):
             s = o.sl_flat[sl0 + i]
             acc[:dim] = 0.0
@@ -340,16 +381,16 @@ def evaluate(st, m, o, n, T, n_groups, w, out):
                                 t_cols[nt] = (at - 1) * n + d if d < n else T * n + d - n
                                 t_vals[nt] = B[a, d]
                                 nt += 1
-            val = acc[:dim] * inv if order else acc[:dim].copy()
-            if has_tg and order:
-                val -= tg
+            for q in range(dim):  # the value: differences over tau^order, less the target
+                if order:
+                    acc[q] = acc[q] * inv - (tg[q] if has_tg else 0.0)
             for a in range(rows):
                 if diag:
-                    r[rbase + a] = sc[a] * val[a]
+                    r[rbase + a] = sc[a] * acc[a]
                     continue
                 v = 0.0
                 for q in range(dim):
-                    v += sc[a * dim + q] * val[q]
+                    v += sc[a * dim + q] * acc[q]
                 r[rbase + a] = v
     return nt
 
