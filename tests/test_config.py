@@ -183,3 +183,24 @@ def test_models_of_one_structure_share_it_and_nothing_else(C, monkeypatch):
     off = KinematicModel(build([0.1, 0.3, 0.8], C1.get_joint_state(), contact=0), 3)
     box = off.index["box"]
     assert not np.any(off.modes[0].pairs == box) and np.any(M1.modes[0].pairs == box)
+
+
+def test_copy_is_deep_and_equal(C):
+    """Config.copy (field by field) equals copy.deepcopy's result, and changing the copy's
+    frames, joints, excludes or arrays in place leaves the original as it was."""
+    import copy
+
+    D, E = C.copy(), copy.deepcopy(C, {id(m): m for m in C.mjcf_models})
+    assert D.__dict__.keys() == E.__dict__.keys() and D.mjcf_models[0] is C.mjcf_models[0]
+    for name, d in C._frames.items():
+        for field, v in d.__dict__.items():
+            w, e = getattr(D._frames[name], field), getattr(E._frames[name], field)
+            assert np.array_equal(w, e) if isinstance(v, np.ndarray) else w == e
+    q0, p0 = C.get_joint_state(), C.get_frame("l_gripper").get_position()
+    D.set_joint_state(q0 + 0.3)
+    D._frames["l_gripper"].pos += 1.0  # in place: the arrays are not shared
+    D.add_frame("extra").set_shape(ST.sphere, [0.1]).set_contact(1)
+    D.collision_excludes.add(frozenset(("extra", "table")))
+    assert "extra" not in C._frames and frozenset(("extra", "table")) not in C.collision_excludes
+    np.testing.assert_array_equal(C.get_joint_state(), q0)
+    np.testing.assert_array_equal(C.get_frame("l_gripper").get_position(), p0)

@@ -39,6 +39,12 @@ class FrameData:
     mass: float = 0.0
 
 
+def _copy_frame(d: FrameData) -> FrameData:
+    c = FrameData.__new__(FrameData)
+    c.__dict__ = {k: v.copy() if isinstance(v, np.ndarray) else v for k, v in d.__dict__.items()}
+    return c
+
+
 class Frame:
     """A handle to one frame of a Config; setters return the frame for chaining (as rai)."""
 
@@ -225,8 +231,16 @@ class Config:
         return self.add_mjcf(Path(path))
 
     def copy(self) -> "Config":
-        """A deep copy; the MuJoCo models it was built from are shared (nothing changes them)."""
-        return _copy.deepcopy(self, {id(m): m for m in self.mjcf_models})
+        """A deep copy; the MuJoCo models it was built from are shared (nothing changes them).
+        Frames are copied field by field (``copy.deepcopy`` took ~2 ms for the Panda scene, which
+        every KOMO problem copies); any other attribute goes through ``copy.deepcopy``."""
+        C = Config.__new__(Config)
+        memo = {id(m): m for m in self.mjcf_models}
+        known = {"_frames": lambda fs: {k: _copy_frame(d) for k, d in fs.items()},
+                 "collision_excludes": set, "_joint_aliases": dict,
+                 "_coupled": lambda c: {k: list(v) for k, v in c.items()}, "mjcf_models": list}
+        C.__dict__ = {k: known[k](v) if k in known else _copy.deepcopy(v, memo) for k, v in self.__dict__.items()}
+        return C
 
     # --- access ------------------------------------------------------------------------
     def _frame_data(self, name: str) -> FrameData:
