@@ -3,8 +3,10 @@
 
     python scripts/bench_planning.py [--seed 0] [--variants 50] [--repeats 3] [--endless-seeds 3] [--no-rai]
 
-Per category: feasible count, median and 95th-percentile solve time, and the ratio to rai; a
-problem's time is the quickest of --repeats solves from scratch (the same for rai).
+Per category: feasible count, median and 95th-percentile solve time, the median set-up time
+(building the problem: the helper, its Config copy and objectives; not in the solve time), and the
+ratio of the solve times to rai's; a problem's times are the quickest of --repeats builds and solves
+from scratch (the same for rai).
 Every solution called feasible, ours and rai's, is checked independently in MuJoCo (the scene's own
 MJCF): no robot penetration beyond 1 mm, joint limits held, and the grasp geometry right ("checked":
 how many pass; rai plans with its own collision model of the Panda, so some of its solutions touch here).
@@ -63,12 +65,14 @@ class Stats:
     total: int = 0
     times: list = field(default_factory=list)
     check_failures: list = field(default_factory=list)
+    setup_times: list = field(default_factory=list)  # building the problem (Config copy, objectives), not timed above
 
     def row(self) -> str:
         t = np.array(self.times) * 1e3
         med = np.median(t) if len(t) else float("nan")
         p95 = np.percentile(t, 95) if len(t) else float("nan")
-        return f"{self.feasible:3d}/{self.total:<3d} {med:8.1f} {p95:8.1f}"
+        setup = np.median(self.setup_times) * 1e3 if self.setup_times else float("nan")
+        return f"{self.feasible:3d}/{self.total:<3d} {med:8.1f} {p95:8.1f} {setup:6.1f}"
 
 
 def seed_problems(rng: np.random.Generator, variants: int) -> list[Problem]:
@@ -219,50 +223,56 @@ def check_solution(p: Problem, q: np.ndarray, traj: np.ndarray | None = None) ->
     return None
 
 
-def solve_ours(p: Problem) -> tuple[bool, float, str | None]:
+def solve_ours(p: Problem) -> tuple[bool, float, str | None, float]:
+    """(feasible, solve time, the MuJoCo check's complaint, set-up time) of the problem's last stage."""
     C = our_config(p)
+    t = time.perf_counter()
     man = ManipulationModelling(options=SolverOptions(restarts=p.restarts))
     p.build(man, C)
-    t = time.perf_counter()
+    t, setup = time.perf_counter(), time.perf_counter() - t
     path = man.solve()
     dt = time.perf_counter() - t
     if not man.feasible:
-        return False, dt, None
+        return False, dt, None, setup
     if p.kind != "motion":
-        return True, dt, check_solution(p, path[0])
+        return True, dt, check_solution(p, path[0]), setup
+    t = time.perf_counter()
     motion = ManipulationModelling()
     motion.setup_point_to_point_motion(C, path[0])
     motion.retract([0.0, 0.2], GRIPPER)
-    t = time.perf_counter()
+    t, setup = time.perf_counter(), time.perf_counter() - t
     traj = motion.solve()
     dt = time.perf_counter() - t
     if not motion.feasible:
-        return False, dt, None
-    return True, dt, check_solution(p, path[0], traj)
+        return False, dt, None, setup
+    return True, dt, check_solution(p, path[0], traj), setup
 
 
-def solve_rai(ry, helper, p: Problem) -> tuple[bool, float, str | None]:
-    """rai's solve; its solutions go through the same MuJoCo check as ours (rai plans with its own
-    collision model of the Panda, pandaSingle.g, so a solution feasible for rai may touch here)."""
+def solve_rai(ry, helper, p: Problem) -> tuple[bool, float, str | None, float]:
+    """rai's solve, as ``solve_ours``; its solutions go through the same MuJoCo check as ours (rai
+    plans with its own collision model of the Panda, pandaSingle.g, so a solution feasible for rai
+    may touch here)."""
     C = rai_config(ry, p)
+    t = time.perf_counter()
     man = helper()
     p.build(man, C)
-    t = time.perf_counter()
+    t, setup = time.perf_counter(), time.perf_counter() - t
     man.solve(verbose=0)
     dt = time.perf_counter() - t
     if not man.ret.feasible:
-        return False, dt, None
+        return False, dt, None, setup
     if p.kind != "motion":
-        return True, dt, check_solution(p, np.asarray(man.path[0]))
+        return True, dt, check_solution(p, np.asarray(man.path[0])), setup
+    t = time.perf_counter()
     motion = helper()
     motion.setup_point_to_point_motion(C, man.path[0])
     motion.retract([0.0, 0.2], GRIPPER)
-    t = time.perf_counter()
+    t, setup = time.perf_counter(), time.perf_counter() - t
     motion.solve(verbose=0)
     dt = time.perf_counter() - t
     if not motion.ret.feasible:
-        return False, dt, None
-    return True, dt, check_solution(p, np.asarray(man.path[0]), motion.path)
+        return False, dt, None, setup
+    return True, dt, check_solution(p, np.asarray(man.path[0]), motion.path), setup
 
 
 def top_box_cell(ry=None, helper=None) -> Stats:
@@ -272,9 +282,11 @@ def top_box_cell(ry=None, helper=None) -> Stats:
     C = our_config(p) if ry is None else rai_config(ry, p)
     stats = Stats()
     for orientation in ("xy", "xz", "yx", "yz", "zx", "zy"):
+        t = time.perf_counter()
         man = ManipulationModelling() if ry is None else helper()
         man.setup_inverse_kinematics(C)
         man.grasp_top_box(1.0, GRIPPER, BOX, orientation)
+        stats.setup_times.append(time.perf_counter() - t)
         t = time.perf_counter()
         if ry is None:
             q = man.solve()[0]
@@ -321,8 +333,10 @@ def endless_cell(draws: list[tuple[str, str]], ry=None, helper=None) -> Stats:
             .setRelativePosition([0.0, 0.3 - 0.055, 0.095]).setContact(1).setMass(0.1)
         C.delFrame(C.getFrame("panda_collCameraWrist"))
     for grasp, place in draws:
+        t = time.perf_counter()
         man = ManipulationModelling() if ry is None else helper()
         endless_problem(man, C, BOX, grasp, place)
+        stats.setup_times.append(time.perf_counter() - t)
         t = time.perf_counter()
         if ry is None:
             path = man.solve()
@@ -394,23 +408,18 @@ def main() -> None:
     ours: dict[str, Stats] = {}
     rai: dict[str, Stats] = {}
     for p in problems:
-        s = ours.setdefault(p.category, Stats())
-        ok, dt, reason = solve_ours(p)
-        dt = min([dt] + [solve_ours(p)[1] for _ in range(args.repeats - 1)])
-        s.total += 1
-        s.feasible += ok
-        s.times.append(dt)
-        if reason:
-            s.check_failures.append(reason)
-        if ry is not None:
-            r = rai.setdefault(p.category, Stats())
-            ok, dt, reason = solve_rai(ry, helper, p)
-            dt = min([dt] + [solve_rai(ry, helper, p)[1] for _ in range(args.repeats - 1)])
-            r.total += 1
-            r.feasible += ok
-            r.times.append(dt)
+        for who, stats, run in (("ours", ours, solve_ours), ("rai", rai, lambda p: solve_rai(ry, helper, p))):
+            if who == "rai" and ry is None:
+                continue
+            s = stats.setdefault(p.category, Stats())
+            ok, dt, reason, setup = run(p)
+            again = [run(p) for _ in range(args.repeats - 1)]
+            s.total += 1
+            s.feasible += ok
+            s.times.append(min([dt] + [a[1] for a in again]))
+            s.setup_times.append(min([setup] + [a[3] for a in again]))
             if reason:
-                r.check_failures.append(reason)
+                s.check_failures.append(reason)
     ours["top-box grasps, each from the last"] = top_box_cell()  # sequences: each solved once
     if ry is not None:
         rai["top-box grasps, each from the last"] = top_box_cell(ry, helper)
@@ -424,10 +433,11 @@ def main() -> None:
             total.feasible += s.feasible
             total.total += s.total
             total.times += s.times
+            total.setup_times += s.setup_times
             total.check_failures += s.check_failures
-    head = f"{'category':30s} {'ours: feas':>10s} {'median':>8s} {'p95 ms':>8s} {'checked':>8s}"
+    head = f"{'category':30s} {'ours: feas':>10s} {'median':>8s} {'p95 ms':>8s} {'setup':>6s} {'checked':>8s}"
     if rai:
-        head += f" | {'rai: feas':>9s} {'median':>8s} {'p95 ms':>8s} {'checked':>8s} | {'speed-up':>8s}"
+        head += f" | {'rai: feas':>9s} {'median':>8s} {'p95 ms':>8s} {'setup':>6s} {'checked':>8s} | {'speed-up':>8s}"
     print(head)
     print("-" * len(head))
     for cat, s in ours.items():

@@ -6,7 +6,9 @@ object returns all rows stacked with their kinds (``SOS``, ``EQ``, ``INEQ``) and
 (dense, or scipy sparse for long trajectories). Inner steps solve
 ``(J^T W J + damping I) dx = -grad`` of the augmented Lagrangian; the normal matrix is banded
 for trajectories (solved with ``scipy.linalg.solveh_banded``), or sparse with stable DOFs
-(``scipy.sparse.linalg.spsolve``), dense only for small problems.
+(``scipy.sparse.linalg.spsolve``), dense only for small problems. A problem with a
+``solve_compiled`` method (KOMO's) may run this whole loop in one compiled call instead
+(``komo/compiled_solver.py``: the same steps, to rounding); this loop is its reference and fallback.
 """
 
 from __future__ import annotations
