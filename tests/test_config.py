@@ -204,3 +204,21 @@ def test_copy_is_deep_and_equal(C):
     assert "extra" not in C._frames and frozenset(("extra", "table")) not in C.collision_excludes
     np.testing.assert_array_equal(C.get_joint_state(), q0)
     np.testing.assert_array_equal(C.get_frame("l_gripper").get_position(), p0)
+
+
+def test_single_pose_fast_paths_equal_the_batched_code():
+    """quat_to_mat of one quaternion and joint_transform of a coordinate hinge (Config's frame
+    poses take these scalar paths) equal the batched numpy code."""
+    from planners.geom.rotations import quat_to_mat
+    from planners.kin.joints import joint_transform, joint_transform_batch
+
+    rng = np.random.default_rng(0)
+    for _ in range(100):
+        q = rng.normal(size=4)
+        np.testing.assert_allclose(quat_to_mat(q), quat_to_mat(q[None])[0], atol=1e-15)
+        for jt in (JT.hingeX, JT.hingeY, JT.hingeZ):
+            a = np.array([rng.uniform(-4, 4)])
+            R, p = joint_transform(jt, a)
+            Rb, pb = joint_transform_batch(jt, a[None])
+            np.testing.assert_allclose(R, Rb[0], atol=1e-15)
+            np.testing.assert_array_equal(p, pb[0])

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from enum import Enum
 
 import numpy as np
@@ -43,11 +44,21 @@ JOINT_DOFS: dict[JT, list[tuple[str, np.ndarray]]] = {
 }
 
 
+_HINGE_AXIS = {JT.hingeX: (1, 2), JT.hingeY: (2, 0), JT.hingeZ: (0, 1)}  # the rotated plane (i, j)
+
+
 def joint_transform(joint: JT, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Local (R, p) of a joint at values q (unbatched)."""
     dofs = JOINT_DOFS[joint]
     if len(dofs) == 1 and dofs[0][0] == "t":  # a slider (gripper fingers): no rotation
         return np.eye(3), float(np.asarray(q).reshape(-1)[0]) * dofs[0][1]
+    if joint in _HINGE_AXIS:  # a hinge about a coordinate axis: its rotation in closed form
+        a = float(np.asarray(q).reshape(-1)[0])
+        c, s = math.cos(a), math.sin(a)
+        i, j = _HINGE_AXIS[joint]
+        R = np.eye(3)
+        R[i, i], R[i, j], R[j, i], R[j, j] = c, -s, s, c
+        return R, np.zeros(3)
     R, p = joint_transform_batch(joint, np.asarray(q, dtype=float)[None])
     return R[0], p[0]
 
