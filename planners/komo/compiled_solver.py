@@ -2,8 +2,9 @@
 inner iterations, line search and multiplier updates as ``nlp._solve_once``, with the evaluation
 (``kernels.evaluate_at``) inside the loop, so a solve is one call: small problems with a dense
 Jacobian (single configurations, waypoints), and trajectories whose normal matrix is banded
-(a CSR Jacobian, a banded Cholesky). Pairs without a closed-form distance (cylinders, penetrating boxes) are answered by coal
-from inside the loop (numba's object mode, for the model in ``SOLVING.model``).
+(a CSR Jacobian, a banded Cholesky). Pairs without a closed-form distance (cylinders, crossing
+capsules) are answered by coal from inside the loop (numba's object mode, for the model in
+``SOLVING.model``).
 """
 
 from __future__ import annotations
