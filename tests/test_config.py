@@ -205,6 +205,14 @@ def test_copy_is_deep_and_equal(C):
     np.testing.assert_array_equal(C.get_joint_state(), q0)
     np.testing.assert_array_equal(C.get_frame("l_gripper").get_position(), p0)
 
+    class MyConfig(Config):
+        pass
+
+    S = MyConfig()
+    S.add_frame("a").set_position([1.0, 2.0, 3.0])
+    T = S.copy()
+    assert type(T) is MyConfig and np.array_equal(T.get_frame("a").get_position(), [1.0, 2.0, 3.0])
+
 
 def test_single_pose_fast_paths_equal_the_batched_code():
     """quat_to_mat of one quaternion and joint_transform of a coordinate hinge (Config's frame

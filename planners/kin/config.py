@@ -234,7 +234,7 @@ class Config:
         """A deep copy; the MuJoCo models it was built from are shared (nothing changes them).
         Frames are copied field by field (``copy.deepcopy`` took ~2 ms for the Panda scene, which
         every KOMO problem copies); any other attribute goes through ``copy.deepcopy``."""
-        C = Config.__new__(Config)
+        C = type(self).__new__(type(self))  # a subclass stays one, as with deepcopy
         memo = {id(m): m for m in self.mjcf_models}
         known = {"_frames": lambda fs: {k: _copy_frame(d) for k, d in fs.items()},
                  "collision_excludes": set, "_joint_aliases": dict,
