@@ -229,7 +229,8 @@ def solve_ours(p: Problem) -> tuple[bool, float, str | None, float]:
     t = time.perf_counter()
     man = ManipulationModelling(options=SolverOptions(restarts=p.restarts))
     p.build(man, C)
-    t, setup = time.perf_counter(), time.perf_counter() - t
+    setup = time.perf_counter() - t
+    t = time.perf_counter()
     path = man.solve()
     dt = time.perf_counter() - t
     if not man.feasible:
@@ -240,7 +241,8 @@ def solve_ours(p: Problem) -> tuple[bool, float, str | None, float]:
     motion = ManipulationModelling()
     motion.setup_point_to_point_motion(C, path[0])
     motion.retract([0.0, 0.2], GRIPPER)
-    t, setup = time.perf_counter(), time.perf_counter() - t
+    setup = time.perf_counter() - t
+    t = time.perf_counter()
     traj = motion.solve()
     dt = time.perf_counter() - t
     if not motion.feasible:
@@ -256,7 +258,8 @@ def solve_rai(ry, helper, p: Problem) -> tuple[bool, float, str | None, float]:
     t = time.perf_counter()
     man = helper()
     p.build(man, C)
-    t, setup = time.perf_counter(), time.perf_counter() - t
+    setup = time.perf_counter() - t
+    t = time.perf_counter()
     man.solve(verbose=0)
     dt = time.perf_counter() - t
     if not man.ret.feasible:
@@ -267,7 +270,8 @@ def solve_rai(ry, helper, p: Problem) -> tuple[bool, float, str | None, float]:
     motion = helper()
     motion.setup_point_to_point_motion(C, man.path[0])
     motion.retract([0.0, 0.2], GRIPPER)
-    t, setup = time.perf_counter(), time.perf_counter() - t
+    setup = time.perf_counter() - t
+    t = time.perf_counter()
     motion.solve(verbose=0)
     dt = time.perf_counter() - t
     if not motion.ret.feasible:
