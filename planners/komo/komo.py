@@ -31,6 +31,8 @@ from planners.optim.kernels import triplets_to_csr
 from planners.optim.nlp import EQ, FEASIBILITY_TOLERANCE, INEQ, SOS, SolverOptions, SolverReturn, solve, solve_starts
 
 DENSE_MAX_VARS = 160  # above this many variables the Jacobian is assembled sparse
+_NO_COLS, _NO_VALUES = np.zeros(0, dtype=np.int64), np.zeros(0)  # read-only defaults of the compiled objectives
+_NO_COLS.flags.writeable = _NO_VALUES.flags.writeable = False
 
 
 class OT(Enum):
@@ -445,7 +447,7 @@ class KOMO:
             d = self.C._frame_data(name)
             lims.append(d.limits if d.limits is not None else np.tile([-np.inf, np.inf], (len(d.q), 1)))
         lim = np.concatenate(lims)
-        lo, hi = np.tile(lim[:, 0], self.T), np.tile(lim[:, 1], self.T)
+        lo, hi = np.repeat(lim[None, :, 0], self.T, axis=0).ravel(), np.repeat(lim[None, :, 1], self.T, axis=0).ravel()
         if self.fixed_end is not None:
             lo[-M.n:] = hi[-M.n:] = self.fixed_end
         return (np.concatenate([lo, np.full(M.m, -np.inf)]), np.concatenate([hi, np.full(M.m, np.inf)]))
@@ -529,48 +531,53 @@ class KOMO:
         ints, floats, sl, sc, tg, cols, lo, hi = [], [], [], [], [], [], [], []
         numpy, numpy_row0, collisions, queries = [], [], [], []
         row0 = n_triplets = n_groups = 0
-        off = dict(sl=0, sc=0, tg=0, cols=0)
+        off_sl = off_sc = off_tg = off_cols = 0
         kind_counts = []
+        tau = self.tau
+        K = kernels
         for i, obj in enumerate(self.objectives):
             fr, scale = self._frame_indices(obj, M), obj.scale
             s = self._eval_slices(obj) + 1
-            kind_counts.append((obj.type.value, len(s) * obj.rows))
-            on_shapes = FEATURES[obj.feature].needs_shapes or obj.feature == FS.accumulatedCollisions
-            if FEATURES[obj.feature].kernel is None and not (on_shapes and obj.order == 0):
+            ns = len(s)
+            kind_counts.append((obj.type.value, ns * obj.rows))
+            spec = FEATURES[obj.feature]
+            on_shapes = spec.needs_shapes or obj.feature == FS.accumulatedCollisions
+            if spec.kernel is None and not (on_shapes and obj.order == 0):
                 numpy.append(i)
                 numpy_row0.append(row0)
-                row0 += len(s) * obj.rows
+                row0 += ns * obj.rows
                 continue
-            fid, ia, ib = FEATURES[obj.feature].kernel if not on_shapes else (kernels.SHAPES, 0, 0)
+            fid, ia, ib = spec.kernel if not on_shapes else (kernels.SHAPES, 0, 0)
             if on_shapes and obj.feature == FS.accumulatedCollisions:
                 collisions.append((s, n_groups, obj.data.get("margin", 0.0)))
             elif on_shapes:
-                queries.append((s, np.full(len(s), fr[0]), np.full(len(s), fr[1]), n_groups + np.arange(len(s)),
-                                np.zeros(len(s)), np.full(len(s), np.inf)))
+                queries.append((s, np.full(ns, fr[0]), np.full(ns, fr[1]), n_groups + np.arange(ns),
+                                np.zeros(ns), np.full(ns, np.inf)))
             scm = scale if scale.ndim == 2 or scale.size == obj.dim else np.full(obj.dim, scale[0])  # or the diagonal
-            c = obj.data.get("cols", np.zeros(0, dtype=int))
+            c = obj.data.get("cols", _NO_COLS)
+            target = obj.target if obj.target is not None else _NO_VALUES
             fr = tuple(fr) + (0, 0)
-            K = kernels
-            row = {K.O_FEATURE: fid, K.O_FRAME0: fr[0], K.O_FRAME1: fr[1], K.O_AXIS_A: ia, K.O_AXIS_B: ib,
-                   K.O_ORDER: obj.order, K.O_DIM: obj.dim, K.O_ROWS: obj.rows, K.O_ROW0: row0,
-                   K.O_HAS_TARGET: obj.target is not None, K.O_SLICE0: off["sl"], K.O_SLICES: len(s),
-                   K.O_SCALE0: off["sc"], K.O_TARGET0: off["tg"], K.O_COLS0: off["cols"], K.O_COLS: len(c),
-                   K.O_GROUP0: n_groups, K.O_DIAGONAL: scale.ndim < 2}
-            ints.append([row[k] for k in range(K.O_COLUMNS)])
-            n_groups += len(s) if on_shapes else 0
-            floats.append(1.0 / self.tau**obj.order)
+            row = [0] * K.O_COLUMNS
+            row[K.O_FEATURE], row[K.O_FRAME0], row[K.O_FRAME1], row[K.O_AXIS_A], row[K.O_AXIS_B] = fid, fr[0], fr[1], ia, ib
+            row[K.O_ORDER], row[K.O_DIM], row[K.O_ROWS], row[K.O_ROW0] = obj.order, obj.dim, obj.rows, row0
+            row[K.O_HAS_TARGET], row[K.O_SLICE0], row[K.O_SLICES] = obj.target is not None, off_sl, ns
+            row[K.O_SCALE0], row[K.O_TARGET0], row[K.O_COLS0], row[K.O_COLS] = off_sc, off_tg, off_cols, len(c)
+            row[K.O_GROUP0], row[K.O_DIAGONAL] = n_groups, scale.ndim < 2
+            ints.append(row)
+            n_groups += ns if on_shapes else 0
+            floats.append(1.0 / tau**obj.order)
             sl.append(s)
             sc.append(scm.ravel())
-            tg.append(obj.target if obj.target is not None else np.zeros(0))
+            tg.append(target)
             cols.append(c)
-            lo.append(obj.data.get("lo", np.zeros(len(c))))
-            hi.append(obj.data.get("hi", np.zeros(len(c))))
-            off["sl"] += len(s)
-            off["sc"] += scm.size
-            off["tg"] += len(tg[-1])
-            off["cols"] += len(c)
-            row0 += len(s) * obj.rows
-            n_triplets += len(s) * obj.rows * M.D * (obj.order + 1) * (2 if obj.feature == FS.AlignYWithDiff else 1)
+            for limits, name in ((lo, "lo"), (hi, "hi")):  # aligned with cols (zeros where a feature has none)
+                limits.append(obj.data[name] if name in obj.data else np.zeros(len(c)) if len(c) else _NO_VALUES)
+            off_sl += ns
+            off_sc += scm.size
+            off_tg += len(target)
+            off_cols += len(c)
+            row0 += ns * obj.rows
+            n_triplets += ns * obj.rows * M.D * (obj.order + 1) * (2 if obj.feature == FS.AlignYWithDiff else 1)
 
         def cat(parts, dtype):
             return np.ascontiguousarray(np.concatenate(parts) if parts else np.zeros(0), dtype=dtype)
