@@ -121,6 +121,8 @@ class KinematicModel:
             self.mode_parents.append(p2)
             self.slice_mode[t0 + 1:] = len(self.mode_parents) - 1
         self.switched = [self.index[child] for _, _, child in switches]  # re-parented with zero transform
+        joint_of = {k for k, _, _ in self.joint_frames}
+        self.passive_joints = [i for i, d in enumerate(frames) if d.joint not in (JT.none, JT.rigid) and i not in joint_of]
         jp = np.full(F, -1, dtype=np.int64)  # each frame's position among the joints, -1: none
         for ji, (k, _, _) in enumerate(self.joint_frames):
             jp[k] = ji
@@ -153,15 +155,13 @@ class KinematicModel:
         self.q0 = np.concatenate([d.q for d in active]) if active else np.zeros(0)
         self.z0 = np.concatenate([C._frame_data(s).q for s in self.stable_names]) if self.stable_names else np.zeros(0)
         F = self.F
-        # passive joints are folded into the relative pose
-        joint_of = {k for k, _, _ in self.joint_frames}
         rel_R = kernels.quats_to_mats(np.array([d.quat for d in frames], dtype=float).reshape(F, 4))
         rel_p = np.array([d.pos for d in frames], dtype=float).reshape(F, 3)
-        for i, d in enumerate(frames):
-            if d.joint not in (JT.none, JT.rigid) and i not in joint_of:
-                Rj, pj = joint_transform(d.joint, d.q)
-                rel_p[i] = rel_p[i] + rel_R[i] @ pj
-                rel_R[i] = rel_R[i] @ Rj
+        for i in self.passive_joints:  # folded into the relative pose
+            d = frames[i]
+            Rj, pj = joint_transform(d.joint, d.q)
+            rel_p[i] = rel_p[i] + rel_R[i] @ pj
+            rel_R[i] = rel_R[i] @ Rj
         modes = []
         for mi in range(len(self.mode_parents)):
             if mi:
