@@ -570,8 +570,8 @@ class KOMO:
             sc.append(scm.ravel())
             tg.append(target)
             cols.append(c)
-            for limits, name in ((lo, "lo"), (hi, "hi")):  # aligned with cols (zeros where a feature has none)
-                limits.append(obj.data[name] if name in obj.data else np.zeros(len(c)) if len(c) else _NO_VALUES)
+            lo.append(obj.data.get("lo", np.zeros(len(c))))  # aligned with cols (zeros where a feature has none)
+            hi.append(obj.data.get("hi", np.zeros(len(c))))
             off_sl += ns
             off_sc += scm.size
             off_tg += len(target)
