@@ -243,6 +243,35 @@ def test_segment_box_penetration_matches_coal():
     assert inside > 50
 
 
+def test_segment_box_distance_is_exact():
+    """narrowphase._segment_box (a segment's distance to a box, piecewise quadratic in closed
+    form): its point's distance is the minimum over 20,001 samples along the segment (to the
+    sampling's resolution), on random segments, ones parallel to a face, inside the box, and
+    degenerate ones (a point)."""
+    from planners.geom import narrowphase
+
+    rng = np.random.default_rng(1)
+    t_grid = np.linspace(0.0, 1.0, 20001)
+    cases = []
+    for _ in range(300):
+        half = rng.uniform(0.02, 0.2, 3)
+        A, B = rng.uniform(-0.4, 0.4, 3), rng.uniform(-0.4, 0.4, 3)
+        cases.append((A, B, half))
+        cases.append((A, A.copy(), half))  # a point
+        P = A.copy()
+        P[2] = B[2] = half[2] + 0.05  # parallel to the top face: a flat stretch
+        cases.append((P, B, half))
+        cases.append((0.5 * A * half / 0.4, 0.5 * B * half / 0.4, half))  # inside
+    for A, B, half in cases:
+        t, d = narrowphase._segment_box(A, B, half)
+        X = A + t_grid[:, None] * (B - A)
+        brute = np.linalg.norm(np.maximum(np.abs(X) - half, 0.0), axis=1)
+        x = A + t * (B - A)
+        assert 0.0 <= t <= 1.0
+        assert d == pytest.approx(np.linalg.norm(np.maximum(np.abs(x) - half, 0.0)), abs=1e-12)
+        assert brute.min() - 1e-6 * np.linalg.norm(B - A) - 1e-12 <= d <= brute.min() + 1e-12
+
+
 @pytest.mark.parametrize("feature, frames", [(FS.positionDiff, PAIR), (FS.scalarProductXZ, PAIR)])
 def test_a_feature_without_compiled_form_is_evaluated_by_numpy(feature, frames, monkeypatch):
     """A new feature needs only its FeatureSpec: with ``kernel=None`` the compiled backend hands it

@@ -348,20 +348,33 @@ def _edge_centre(R, c, half, e, d0, d1, d2, out):
 
 
 # --- narrow phase: capsules (spheres) and boxes in closed form ------------------------------
+@njit(cache=True, inline="always")
+def _dot3(u, v):
+    return u[0] * v[0] + u[1] * v[1] + u[2] * v[2]
+
+
+@njit(cache=True, inline="always")
+def _rotate(R, v, out, transpose):
+    """out = R v (R^T v where ``transpose``) for a 3x3 R."""
+    for i in range(3):
+        out[i] = R[0, i] * v[0] + R[1, i] * v[1] + R[2, i] * v[2] if transpose else \
+            R[i, 0] * v[0] + R[i, 1] * v[1] + R[i, 2] * v[2]
+
+
 @njit(cache=True)
 def _closest_on_segments(p1, d1, p2, d2):
     """Parameters (s, t) in [0, 1] of the closest points of segments p1 + s d1 and p2 + t d2
     (Ericson, Real-Time Collision Detection 5.1.9)."""
     r = p1 - p2
-    a, e, f = d1 @ d1, d2 @ d2, d2 @ r
+    a, e, f = _dot3(d1, d1), _dot3(d2, d2), _dot3(d2, r)
     if a <= 1e-18 and e <= 1e-18:
         return 0.0, 0.0
     if a <= 1e-18:
         return 0.0, min(max(f / e, 0.0), 1.0)
-    c = d1 @ r
+    c = _dot3(d1, r)
     if e <= 1e-18:
         return min(max(-c / a, 0.0), 1.0), 0.0
-    b = d1 @ d2
+    b = _dot3(d1, d2)
     den = a * e - b * b
     s = min(max((b * f - c * e) / den, 0.0), 1.0) if den > 1e-12 * a * e else 0.0
     t = (b * s + f) / e
@@ -396,23 +409,48 @@ def _box_gap(A, B, t, half):
 
 @njit(cache=True)
 def _segment_box(A, B, half):
-    """min over the segment A-B (box coordinates) of the distance to the box [-half, half]: the
-    distance is convex along the segment, so a golden-section search finds it. Returns (t, d)."""
-    lo, hi = 0.0, 1.0
-    g = 0.6180339887498949
-    t1, t2 = hi - g * (hi - lo), lo + g * (hi - lo)
-    f1, f2 = _box_gap(A, B, t1, half), _box_gap(A, B, t2, half)
-    for _ in range(80):
-        if f1 <= f2:
-            hi, t2, f2 = t2, t1, f1
-            t1 = hi - g * (hi - lo)
-            f1 = _box_gap(A, B, t1, half)
-        else:
-            lo, t1, f1 = t1, t2, f2
-            t2 = lo + g * (hi - lo)
-            f2 = _box_gap(A, B, t2, half)
-    best_t, best = (t1, f1) if f1 <= f2 else (t2, f2)
-    for t in (0.0, 1.0):  # the ends (the search only approaches them)
+    """min over the segment A-B (box coordinates) of the distance to the box [-half, half],
+    exactly: the squared distance is a convex piecewise quadratic in the segment's parameter,
+    with breaks where a coordinate crosses a face plane; each piece's minimum in closed form (a
+    flat stretch: its lowest parameter). Returns (t, d)."""
+    ts = np.empty(8)
+    ts[0], ts[1] = 0.0, 1.0
+    k = 2
+    for j in range(3):
+        u = B[j] - A[j]
+        if u != 0.0:
+            for h in (-half[j], half[j]):
+                t = (h - A[j]) / u
+                if 0.0 < t < 1.0:
+                    ts[k] = t
+                    k += 1
+    for i in range(1, k):  # insertion sort of the breaks
+        t, j = ts[i], i - 1
+        while j >= 0 and ts[j] > t:
+            ts[j + 1] = ts[j]
+            j -= 1
+        ts[j + 1] = t
+    best_t, best = 0.0, np.inf
+    for i in range(k - 1):
+        t0, t1 = ts[i], ts[i + 1]
+        if t1 <= t0:  # a repeated break
+            continue
+        tm = 0.5 * (t0 + t1)
+        qa = qb = 0.0  # the piece's squared distance: qa t^2 + qb t + const
+        for j in range(3):
+            u = B[j] - A[j]
+            x = A[j] + tm * u
+            if x > half[j]:
+                off = A[j] - half[j]
+            elif x < -half[j]:
+                off = A[j] + half[j]
+            else:
+                continue
+            qa += u * u
+            qb += 2.0 * off * u
+        t = t0 if qb >= 0.0 else t1
+        if qa > 0.0:
+            t = min(max(-qb / (2.0 * qa), t0), t1)
         d = _box_gap(A, B, t, half)
         if d < best:
             best_t, best = t, d
@@ -441,7 +479,7 @@ def segment_box_penetration(A, B, half):
         if norm < 1e-9:
             continue
         reach = abs(axis[0]) * half[0] + abs(axis[1]) * half[1] + abs(axis[2]) * half[2]
-        a, b = axis @ A, axis @ B
+        a, b = _dot3(axis, A), _dot3(axis, B)
         up, down = reach - min(a, b), max(a, b) + reach  # push the segment along +axis or -axis
         overlap, sign = (up, 1.0) if up <= down else (down, -1.0)
         if overlap / norm < best:
@@ -451,7 +489,7 @@ def segment_box_penetration(A, B, half):
     if best < 0 or best_k < 0:
         return best, x, q, n
     if best_k < 3:  # the segment's deepest point into that face (its middle where it lies parallel)
-        da, db = n @ A, n @ B
+        da, db = _dot3(n, A), _dot3(n, B)
         x[:] = A if da < db - 1e-12 else (B if db < da - 1e-12 else 0.5 * (A + B))
         q[:] = x + best * n
     else:  # the box edge along e_j furthest along n against the segment
@@ -469,6 +507,70 @@ def segment_box_penetration(A, B, half):
 
 
 @njit(cache=True)
+def pair_distance(p, R, si, fa, fb, is_capsule, is_box, capsule, half, inflate, pa, pb, nrm):
+    """One pair of ``narrow_phase``: (signed distance, done); the witness points and the normal
+    from a to b into pa, pb, nrm [3] where done."""
+    if is_capsule[fa] and is_capsule[fb]:
+        da, db = 2 * capsule[fa, 0] * R[si, fa, :, 2], 2 * capsule[fb, 0] * R[si, fb, :, 2]
+        p1, p2 = p[si, fa] - 0.5 * da, p[si, fb] - 0.5 * db
+        u, v = _closest_on_segments(p1, da, p2, db)
+        ca, cb = p1 + u * da, p2 + v * db
+        gap = cb - ca
+        L = np.sqrt(_dot3(gap, gap))
+        if L < 1e-9:
+            return 0.0, False
+        n = gap / L
+        pa[:], pb[:], nrm[:] = ca + capsule[fa, 1] * n, cb - capsule[fb, 1] * n, n
+        return L - capsule[fa, 1] - capsule[fb, 1], True
+    if (is_capsule[fa] and is_box[fb]) or (is_box[fa] and is_capsule[fb]):
+        c, bx = (fa, fb) if is_capsule[fa] else (fb, fa)
+        Rb, pbx = R[si, bx], p[si, bx]
+        A, B, rel = np.empty(3), np.empty(3), np.empty(3)  # the segment in box coordinates
+        for k in range(3):
+            rel[k] = p[si, c, k] - capsule[c, 0] * R[si, c, k, 2] - pbx[k]
+        _rotate(Rb, rel, A, True)
+        for k in range(3):
+            rel[k] += 2 * capsule[c, 0] * R[si, c, k, 2]
+        _rotate(Rb, rel, B, True)
+        inner = half[bx] - inflate[bx]
+        t, L = _segment_box(A, B, inner)
+        if L >= 1e-9:
+            x = A + t * (B - A)
+            q = _point_box(x, inner)[0]
+            n_local = (x - q) / L
+        else:  # the segment enters the core: the separating-axis depth
+            depth, x, q, n_local = segment_box_penetration(A, B, inner)
+            if depth < 0:  # touching only
+                return 0.0, False
+            L = -depth
+        n_box, xw, qw = np.empty(3), np.empty(3), np.empty(3)
+        _rotate(Rb, n_local, n_box, False)  # world normal from the box towards the capsule
+        _rotate(Rb, x, xw, False)
+        _rotate(Rb, q, qw, False)
+        xw += pbx
+        qw += pbx
+        on_c, on_b = xw - capsule[c, 1] * n_box, qw + inflate[bx] * n_box
+        if c == fa:
+            pa[:], pb[:], nrm[:] = on_c, on_b, -n_box
+        else:
+            pa[:], pb[:], nrm[:] = on_b, on_c, n_box
+        return L - capsule[c, 1] - inflate[bx], True
+    if is_box[fa] and is_box[fb]:
+        ra, rb = inflate[fa], inflate[fb]
+        L, ca, cb, ok = box_box_distance(R[si, fa], p[si, fa], half[fa] - ra, R[si, fb], p[si, fb], half[fb] - rb)
+        if ok and L >= 1e-9:
+            n = (cb - ca) / L
+        else:  # touching or overlapping cores: the separating-axis depth
+            depth, ca, cb, n = box_penetration(R[si, fa], p[si, fa], half[fa] - ra, R[si, fb], p[si, fb], half[fb] - rb)
+            if depth < 0:  # apart after all (GJK degenerate): coal
+                return 0.0, False
+            L = -depth
+        pa[:], pb[:], nrm[:] = ca + ra * n, cb - rb * n, n
+        return L - ra - rb, True
+    return 0.0, False
+
+
+@njit(cache=True)
 def narrow_phase(p, R, s, a, b, is_capsule, is_box, capsule, half, inflate, below):
     """Signed distances and (where closer than ``below``) witness points and normals from a to b,
     as ``config.pair_witnesses`` returns them, for the pairs that have a closed form: capsule or
@@ -481,62 +583,12 @@ def narrow_phase(p, R, s, a, b, is_capsule, is_box, capsule, half, inflate, belo
     pa, pb, nrm = np.zeros((N, 3)), np.zeros((N, 3)), np.zeros((N, 3))
     done = np.zeros(N, dtype=np.bool_)
     for i in range(N):
-        si, fa, fb = s[i], a[i], b[i]
-        if is_capsule[fa] and is_capsule[fb]:
-            da, db = 2 * capsule[fa, 0] * R[si, fa, :, 2], 2 * capsule[fb, 0] * R[si, fb, :, 2]
-            p1, p2 = p[si, fa] - 0.5 * da, p[si, fb] - 0.5 * db
-            u, v = _closest_on_segments(p1, da, p2, db)
-            ca, cb = p1 + u * da, p2 + v * db
-            gap = cb - ca
-            L = np.sqrt(gap @ gap)
-            if L < 1e-9:
-                continue
-            n = gap / L
-            dist[i] = L - capsule[fa, 1] - capsule[fb, 1]
-            pa[i], pb[i], nrm[i] = ca + capsule[fa, 1] * n, cb - capsule[fb, 1] * n, n
-            done[i] = True
-        elif (is_capsule[fa] and is_box[fb]) or (is_box[fa] and is_capsule[fb]):
-            c, bx = (fa, fb) if is_capsule[fa] else (fb, fa)
-            Rb, pbx = R[si, bx], p[si, bx]
-            RbT = np.ascontiguousarray(Rb.T)
-            dc = 2 * capsule[c, 0] * R[si, c, :, 2]
-            A = RbT @ (p[si, c] - 0.5 * dc - pbx)  # the segment in box coordinates
-            B = RbT @ (p[si, c] + 0.5 * dc - pbx)
-            inner = half[bx] - inflate[bx]
-            t, L = _segment_box(A, B, inner)
-            if L >= 1e-9:
-                x = A + t * (B - A)
-                q = _point_box(x, inner)[0]
-                n_local = (x - q) / L
-            else:  # the segment enters the core: the separating-axis depth
-                depth, x, q, n_local = segment_box_penetration(A, B, inner)
-                if depth < 0:  # touching only
-                    continue
-                L = -depth
-            n_box = Rb @ n_local  # world normal from the box towards the capsule
-            xw, qw = Rb @ x + pbx, Rb @ q + pbx
-            dist[i] = L - capsule[c, 1] - inflate[bx]
-            on_c, on_b = xw - capsule[c, 1] * n_box, qw + inflate[bx] * n_box
-            if c == fa:
-                pa[i], pb[i], nrm[i] = on_c, on_b, -n_box
-            else:
-                pa[i], pb[i], nrm[i] = on_b, on_c, n_box
-            done[i] = True
-        elif is_box[fa] and is_box[fb]:
-            ra, rb = inflate[fa], inflate[fb]
-            L, ca, cb, ok = box_box_distance(R[si, fa], p[si, fa], half[fa] - ra, R[si, fb], p[si, fb], half[fb] - rb)
-            if ok and L >= 1e-9:
-                n = (cb - ca) / L
-            else:  # touching or overlapping cores: the separating-axis depth
-                depth, ca, cb, n = box_penetration(R[si, fa], p[si, fa], half[fa] - ra, R[si, fb], p[si, fb], half[fb] - rb)
-                if depth < 0:  # apart after all (GJK degenerate): coal
-                    continue
-                L = -depth
-            dist[i] = L - ra - rb
-            pa[i], pb[i], nrm[i] = ca + ra * n, cb - rb * n, n
-            done[i] = True
-    for i in range(N):  # as pair_witnesses: no witness for pairs not closer than below
-        if done[i] and not dist[i] < below[i]:
+        dist[i], done[i] = pair_distance(p, R, s[i], a[i], b[i], is_capsule, is_box, capsule, half, inflate,
+                                         pa[i], pb[i], nrm[i])
+        if not done[i]:
+            dist[i] = 0.0
+            pa[i], pb[i], nrm[i] = 0.0, 0.0, 0.0
+        elif not dist[i] < below[i]:  # as pair_witnesses: no witness for pairs not closer than below
             pa[i], pb[i], nrm[i] = 0.0, 0.0, 0.0
     return dist, pa, pb, nrm, done
 

@@ -17,7 +17,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from planners.geom.narrowphase import narrow_phase, sphere_box_gaps
+from planners.geom.narrowphase import pair_distance
 from planners.kin.kernels import forward
 
 
@@ -36,93 +36,147 @@ class Scene(NamedTuple):
 
 
 @njit(cache=True)
+def _box_column_of(P, box_col):
+    """Each pair's box column (the sphere-against-box refinement of its gap), -1 where none."""
+    out = np.full(P, -1, np.int64)
+    for u in range(box_col.shape[0]):
+        out[box_col[u]] = u
+    return out
+
+
+@njit(cache=True)
+def _pair_clearances(R, p, r, pairs, n_pairs, margin, sc, box_of, L, opened, scratch):
+    """L[k] (and opened[k]) for the pair indices pairs[:n_pairs] at configuration r's poses, as
+    the module says (a pair's gap as ``narrowphase.sphere_box_gaps`` bounds it); the other
+    entries are left as they are. Returns whether all of them are at least ``margin``."""
+    is_capsule, is_box, capsule, _, inflate = sc.shapes
+    _, box_frame, box_sign, box_half, box_rad = sc.boxes
+    ok = True
+    for i in range(n_pairs):
+        k = pairs[i]
+        ia, ib = sc.a[k], sc.b[k]
+        d0, d1, d2 = p[r, ib, 0] - p[r, ia, 0], p[r, ib, 1] - p[r, ia, 1], p[r, ib, 2] - p[r, ia, 2]
+        gap = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2) - sc.radius[ia] - sc.radius[ib]
+        u = box_of[k]
+        if u >= 0:  # a sphere against an oriented box
+            f, sg = box_frame[u], box_sign[u]
+            out2 = 0.0
+            for j in range(3):
+                e = max(abs(sg * (d0 * R[r, f, 0, j] + d1 * R[r, f, 1, j] + d2 * R[r, f, 2, j])) - box_half[u, j], 0.0)
+                out2 += e * e
+            gap = max(gap, np.sqrt(out2) - box_rad[u])
+        L[k] = gap
+        if gap >= margin:
+            continue
+        dist, done = pair_distance(p, R, r, ia, ib, *sc.shapes, scratch[0], scratch[1], scratch[2])
+        if done:
+            L[k] = dist
+        else:  # not answered in closed form: the cores touch or intersect, or no closed form
+            bound = np.inf
+            if is_capsule[ia] and is_capsule[ib]:
+                bound = -(capsule[ia, 1] + capsule[ib, 1])
+            elif is_capsule[ia] and is_box[ib]:
+                bound = -(capsule[ia, 1] + inflate[ib])
+            elif is_box[ia] and is_capsule[ib]:
+                bound = -(inflate[ia] + capsule[ib, 1])
+            if bound < margin:
+                L[k] = bound
+            else:
+                opened[k] = True
+        if L[k] < margin:
+            ok = False
+    return ok
+
+
+@njit(cache=True)
+def _within_limits(q, lo, hi):
+    for j in range(q.shape[0]):
+        if q[j] < lo[j] or q[j] > hi[j]:
+            return False
+    return True
+
+
+@njit(cache=True)
 def clearances(Q, margin, sc):
     """(ok [B], L [B, P], open [B, P]) for configurations Q [B, n]: inside the limits and every
     clearance at least ``margin``; L as the module says; ``open`` marks the pairs left to coal
     (their L is the gap, a lower bound)."""
-    B, n = Q.shape
+    B = Q.shape[0]
     P = sc.a.shape[0]
     R, p, _, _ = forward(Q, np.zeros(B, np.int64), *sc.kinematics, False)
-    L = sphere_box_gaps(p, R, np.arange(B), sc.a, sc.b, sc.radius, *sc.boxes)
-    is_capsule, is_box, capsule, _, inflate = sc.shapes
-    opened = np.zeros((B, P), dtype=np.bool_)
-    close = 0
+    box_of, every, scratch = _box_column_of(P, sc.boxes[0]), np.arange(P), np.empty((3, 3))
+    L, opened, ok = np.empty((B, P)), np.zeros((B, P), dtype=np.bool_), np.empty(B, dtype=np.bool_)
     for r in range(B):
-        for k in range(P):
-            if L[r, k] < margin:
-                close += 1
-    if close:
-        qs, qk = np.empty(close, np.int64), np.empty(close, np.int64)
-        c = 0
-        for r in range(B):
-            for k in range(P):
-                if L[r, k] < margin:
-                    qs[c], qk[c] = r, k
-                    c += 1
-        fa, fb = sc.a[qk], sc.b[qk]
-        dist, _, _, _, done = narrow_phase(p, R, qs, fa, fb, *sc.shapes, np.full(close, -np.inf))
-        for i in range(close):
-            r, k, ia, ib = qs[i], qk[i], fa[i], fb[i]
-            if done[i]:
-                L[r, k] = dist[i]
-                continue
-            # not answered in closed form: the cores touch or intersect, or no closed form
-            bound = np.inf
-            cap_a, cap_b = is_capsule[ia], is_capsule[ib]
-            if cap_a and cap_b:
-                bound = -(capsule[ia, 1] + capsule[ib, 1])
-            elif cap_a and is_box[ib]:
-                bound = -(capsule[ia, 1] + inflate[ib])
-            elif is_box[ia] and cap_b:
-                bound = -(inflate[ia] + capsule[ib, 1])
-            if bound < margin:
-                L[r, k] = bound
-            else:
-                opened[r, k] = True
-    ok = np.ones(B, dtype=np.bool_)
-    for r in range(B):
-        for j in range(n):
-            if Q[r, j] < sc.lo[j] or Q[r, j] > sc.hi[j]:
-                ok[r] = False
-        for k in range(P):
-            if L[r, k] < margin:
-                ok[r] = False
+        free = _pair_clearances(R, p, r, every, P, margin, sc, box_of, L[r], opened[r], scratch)
+        ok[r] = free and _within_limits(Q[r], sc.lo, sc.hi)
     return ok, L, opened
+
+
+@njit(cache=True)
+def _check_order(m):
+    """The order of an edge's first checks at i / m, i = 0..m: its end, then the grid's midpoints
+    breadth first (a collision anywhere along the edge is met early), its start (assumed valid:
+    only its clearances are needed) last."""
+    order = np.empty(m + 1, np.int64)
+    order[0], c = m, 1
+    lo, hi = np.empty(2 * m + 1, np.int64), np.empty(2 * m + 1, np.int64)  # every interval ever queued
+    lo[0], hi[0], head, tail = 0, m, 0, 1
+    while head < tail:
+        a, b = lo[head], hi[head]
+        head += 1
+        if b - a < 2:
+            continue
+        mid = (a + b) // 2
+        order[c] = mid
+        c += 1
+        lo[tail], hi[tail] = a, mid
+        tail += 1
+        lo[tail], hi[tail] = mid, b
+        tail += 1
+    order[c] = 0
+    return order
 
 
 @njit(cache=True)
 def certify_edges(QA, QB, reach, pair_reach, step, coarse, certify_travel, margin, sc):
     """``PathFinder._certify`` compiled: 1 when every edge QA[i] -> QB[i] is certified free,
     0 when one is found in collision, -1 when a check met an open pair (the caller decides with
-    coal); (the result, configurations checked)."""
+    coal); (the result, configurations checked). The same certificate as the numpy loop, checked
+    one configuration at a time: an edge's first checks in ``_check_order`` (the first one in
+    collision ends the call), and at a bisection midpoint only the pairs its interval has not
+    yet certified (a pair certified over an interval is certified over its halves)."""
     E, n = QA.shape
     P = pair_reach.shape[0]
     D = QB - QA
+    box_of, every, scratch = _box_column_of(P, sc.boxes[0]), np.arange(P), np.empty((3, 3))
+    opened = np.zeros(P, dtype=np.bool_)
+    q = np.empty((1, n))
+    zero = np.zeros(1, np.int64)
     m = np.empty(E, np.int64)
     total = 0
     for e in range(E):
         travel = 0.0
         for j in range(n):
             travel += abs(D[e, j]) * reach[j]
-        k = max(1, int(np.ceil(travel / step)))
-        m[e] = max(1, int(np.ceil(k / coarse)))
+        m[e] = max(1, int(np.ceil(max(1, int(np.ceil(travel / step))) / coarse)))
         total += m[e] + 1
     ce, ct = np.empty(total, np.int64), np.empty(total)
-    c = 0
-    for e in range(E):  # as np.linspace(0, 1, m + 1)
+    L = np.empty((total, P))
+    checks, c = 0, 0
+    for e in range(E):  # the first checks at np.linspace(0, 1, m + 1), edge by edge
         for i in range(m[e] + 1):
-            ce[c], ct[c] = e, 1.0 if i == m[e] else i * (1.0 / m[e])
-            c += 1
-    Q = np.empty((total, n))
-    for i in range(total):
-        Q[i] = QA[ce[i]] + ct[i] * D[ce[i]]
-    ok, L, opened = clearances(Q, margin, sc)
-    checks = total
-    if opened.any():
-        return -1, checks
-    for i in range(total):
-        if ct[i] > 0 and not ok[i]:
-            return 0, checks
+            ce[c + i], ct[c + i] = e, 1.0 if i == m[e] else i * (1.0 / m[e])
+        for i in _check_order(m[e]):
+            for j in range(n):
+                q[0, j] = QA[e, j] + ct[c + i] * D[e, j]
+            R, p, _, _ = forward(q, zero, *sc.kinematics, False)
+            free = _pair_clearances(R, p, 0, every, P, margin, sc, box_of, L[c + i], opened, scratch)
+            checks += 1
+            if opened.any():
+                return -1, checks
+            if i > 0 and not (free and _within_limits(q[0], sc.lo, sc.hi)):
+                return 0, checks
+        c += m[e] + 1
     rel = np.zeros((E, P))  # relative travel of each pair over each whole edge
     floor = np.empty(E)
     for e in range(E):
@@ -140,6 +194,7 @@ def certify_edges(QA, QB, reach, pair_reach, step, coarse, certify_travel, margi
         if ce[i] == ce[i + 1]:
             ie[c], lo_t[c], hi_t[c], lo_L[c], hi_L[c] = ce[i], ct[i], ct[i + 1], L[i], L[i + 1]
             c += 1
+    todo = np.empty(P, np.int64)
     while K:
         keep = np.zeros(K, dtype=np.bool_)
         n_keep = 0
@@ -155,22 +210,31 @@ def certify_edges(QA, QB, reach, pair_reach, step, coarse, certify_travel, margi
                 n_keep += 1
         if n_keep == 0:
             return 1, checks
-        Q = np.empty((n_keep, n))
         ke, kl, kh = np.empty(n_keep, np.int64), np.empty(n_keep), np.empty(n_keep)
-        kL, kH = np.empty((n_keep, P)), np.empty((n_keep, P))
+        kL, kH, Lm = np.empty((n_keep, P)), np.empty((n_keep, P)), np.empty((n_keep, P))
         c = 0
         for i in range(K):
-            if keep[i]:
-                ke[c], kl[c], kh[c], kL[c], kH[c] = ie[i], lo_t[i], hi_t[i], lo_L[i], hi_L[i]
-                Q[c] = QA[ie[i]] + 0.5 * (lo_t[i] + hi_t[i]) * D[ie[i]]
-                c += 1
-        ok, Lm, opened = clearances(Q, margin, sc)
-        checks += n_keep
-        if opened.any():
-            return -1, checks
-        for i in range(n_keep):
-            if not ok[i]:
+            if not keep[i]:
+                continue
+            ke[c], kl[c], kh[c] = ie[i], lo_t[i], hi_t[i]
+            w, nt = hi_t[i] - lo_t[i], 0
+            for k in range(P):  # the pairs not yet certified over this interval; the others: certified over its halves
+                if 0.5 * (lo_L[i, k] + hi_L[i, k]) - 0.5 * w * rel[ie[i], k] < margin:
+                    kL[c, k], kH[c, k], Lm[c, k] = lo_L[i, k], hi_L[i, k], 0.0
+                    todo[nt] = k
+                    nt += 1
+                else:
+                    kL[c, k] = kH[c, k] = Lm[c, k] = np.inf
+            for j in range(n):
+                q[0, j] = QA[ie[i], j] + 0.5 * (lo_t[i] + hi_t[i]) * D[ie[i], j]
+            R, p, _, _ = forward(q, zero, *sc.kinematics, False)
+            free = _pair_clearances(R, p, 0, todo, nt, margin, sc, box_of, Lm[c], opened, scratch)
+            checks += 1
+            if opened.any():
+                return -1, checks
+            if not (free and _within_limits(q[0], sc.lo, sc.hi)):
                 return 0, checks
+            c += 1
         K = 2 * n_keep  # each kept interval split at its midpoint: the lower halves, then the upper
         ie, lo_t, hi_t = np.empty(K, np.int64), np.empty(K), np.empty(K)
         lo_L, hi_L = np.empty((K, P)), np.empty((K, P))

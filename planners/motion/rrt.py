@@ -180,8 +180,9 @@ class PathFinder:
         are bisected (the midpoints of all edges checked in one batch per round) until certified or
         found in collision; below ``CERTIFY_TRAVEL`` of travel (where the ends themselves sit at the
         threshold) an interval is accepted, which bounds any penetration by ``tolerance`` plus half of it.
-        Compiled: one call (``kernels.certify_edges``), the same steps; this numpy loop where a check
-        needs coal."""
+        Compiled: one call (``kernels.certify_edges``), the same certificate and verdict with fewer
+        pair queries (an edge's first checks end at the first collision; a midpoint queries only the
+        pairs its interval has not certified); this numpy loop where a check needs coal."""
         if backend.compiled():
             verdict, checks = kernels.certify_edges(np.ascontiguousarray(QA, dtype=float), np.ascontiguousarray(QB, dtype=float),
                                                     self.reach, self.pair_reach, self.step, coarse, CERTIFY_TRAVEL,
