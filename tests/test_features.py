@@ -184,6 +184,41 @@ def test_box_box_gjk_matches_coal():
         assert ok and abs(d - gap) < 1e-12
 
 
+def test_box_separation_bounds_the_distance():
+    """narrowphase.box_separation (separating axes): never above coal's distance of two boxes,
+    at most 0 where they overlap, and exact for a box above a table inside its extent."""
+    import coal
+
+    from planners.geom import narrowphase
+    from planners.geom.rotations import quat_to_mat
+
+    rng = np.random.default_rng(2)
+    req = coal.DistanceRequest()
+    req.enable_signed_distance, req.gjk_tolerance = True, 1e-9
+    overlapping = 0
+    for _ in range(500):
+        ha, hb = rng.uniform(0.005, 0.1, 3), rng.uniform(0.005, 0.1, 3)
+        Ra, Rb = quat_to_mat(rng.normal(size=4)), quat_to_mat(rng.normal(size=4))
+        ca, cb = rng.uniform(-0.15, 0.15, 3), rng.uniform(-0.15, 0.15, 3)
+        sep = narrowphase.box_separation(Ra, ca, ha, Rb, cb, hb)
+        T1, T2 = coal.Transform3s(), coal.Transform3s()
+        T1.setRotation(Ra), T1.setTranslation(ca), T2.setRotation(Rb), T2.setTranslation(cb)
+        d = coal.distance(coal.Box(*(2 * ha)), T1, coal.Box(*(2 * hb)), T2, req, coal.DistanceResult())
+        assert sep <= max(d, 0.0) + 1e-9
+        overlapping += d < 0
+        if d < 0:
+            assert sep <= 1e-9
+        else:
+            assert sep > -1e-9 or d < 1e-3  # apart: some axis separates them (or they nearly touch)
+    assert overlapping > 50
+    table = np.eye(3), np.array([0.0, 0.0, 0.6]), np.array([1.25, 1.25, 0.05])
+    for _ in range(100):
+        Rb, hb = quat_to_mat(rng.normal(size=4)), rng.uniform(0.005, 0.05, 3)
+        gap = rng.uniform(1e-4, 0.02)
+        cb = np.array([*rng.uniform(-1, 1, 2), 0.65 + np.abs(Rb[2]) @ hb + gap])
+        assert narrowphase.box_separation(*table, Rb, cb, hb) == pytest.approx(gap, abs=1e-12)
+
+
 def test_box_penetration_matches_coal():
     """Overlapping boxes (narrowphase.box_penetration, separating axes): coal's penetration depth,
     witness points on the boxes' surfaces that far apart along the normal from a to b, and a

@@ -95,6 +95,36 @@ def sphere_box_gaps(p, R, s, a, b, radius, box_col, box_frame, box_sign, box_hal
     return gap
 
 
+@njit(cache=True)
+def box_separation(Ra, ca, ha, Rb, cb, hb):
+    """The largest gap between the two boxes' projections onto the 15 separating axes (each
+    box's faces, their edges' cross products): a lower bound of their distance, exact where a
+    face separates them; <= 0 where they overlap on every axis."""
+    C, t = np.empty((3, 3)), np.empty(3)  # b's axes and the centres' offset in a's frame
+    for i in range(3):
+        t[i] = Ra[0, i] * (cb[0] - ca[0]) + Ra[1, i] * (cb[1] - ca[1]) + Ra[2, i] * (cb[2] - ca[2])
+        for j in range(3):
+            C[i, j] = Ra[0, i] * Rb[0, j] + Ra[1, i] * Rb[1, j] + Ra[2, i] * Rb[2, j]
+    best = -np.inf
+    for i in range(3):  # a's faces
+        rb = hb[0] * abs(C[i, 0]) + hb[1] * abs(C[i, 1]) + hb[2] * abs(C[i, 2])
+        best = max(best, abs(t[i]) - ha[i] - rb)
+    for j in range(3):  # b's faces
+        ra = ha[0] * abs(C[0, j]) + ha[1] * abs(C[1, j]) + ha[2] * abs(C[2, j])
+        best = max(best, abs(t[0] * C[0, j] + t[1] * C[1, j] + t[2] * C[2, j]) - ra - hb[j])
+    for i in range(3):  # a's edge i crossed with b's edge j
+        i1, i2 = (i + 1) % 3, (i + 2) % 3
+        for j in range(3):
+            norm = np.sqrt(max(1.0 - C[i, j] * C[i, j], 0.0))
+            if norm < 1e-6:  # parallel edges: the face axes cover them
+                continue
+            j1, j2 = (j + 1) % 3, (j + 2) % 3
+            ra = ha[i1] * abs(C[i2, j]) + ha[i2] * abs(C[i1, j])
+            rb = hb[j1] * abs(C[i, j2]) + hb[j2] * abs(C[i, j1])
+            best = max(best, (abs(t[i2] * C[i1, j] - t[i1] * C[i2, j]) - ra - rb) / norm)
+    return best
+
+
 # --- GJK on box cores (box against box) -----------------------------------------------------
 @njit(cache=True, inline="always")
 def _box_support(R, c, half, d, out):

@@ -1,8 +1,9 @@
 """numba kernels of ``rrt.PathFinder``'s validity checks: the clearances of a batch of
 configurations and the whole edge certificate of ``PathFinder.edges_valid`` in one call.
 
-Clearances are the bounding-volume gaps of every pair, exact (``narrow_phase``'s closed forms)
-where a gap is below the collision threshold. A colliding pair needs no exact depth, only a value
+Clearances are the bounding-volume gaps of every pair, exact (``narrow_phase``'s closed forms;
+for two boxes the separating axes' bound first) where a gap is below the collision threshold,
+and at an edge's bisection midpoints for every pair queried there. A colliding pair needs no exact depth, only a value
 below the threshold: two capsules, or a capsule and a box, whose cores intersect get minus their
 radii (an upper bound of the signed distance) where that is below it. Pairs with none of these
 (cylinders, meshes, thin capsules) are reported open: the caller answers them with coal
@@ -17,7 +18,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from planners.geom.narrowphase import pair_distance
+from planners.geom.narrowphase import box_separation, pair_distance
 from planners.kin.kernels import forward
 
 
@@ -45,11 +46,13 @@ def _box_column_of(P, box_col):
 
 
 @njit(cache=True)
-def _pair_clearances(R, p, r, pairs, n_pairs, margin, sc, box_of, L, opened, scratch):
+def _pair_clearances(R, p, r, pairs, n_pairs, margin, sc, box_of, L, opened, scratch, exact_below):
     """L[k] (and opened[k]) for the pair indices pairs[:n_pairs] at configuration r's poses, as
-    the module says (a pair's gap as ``narrowphase.sphere_box_gaps`` bounds it); the other
-    entries are left as they are. Returns whether all of them are at least ``margin``."""
-    is_capsule, is_box, capsule, _, inflate = sc.shapes
+    the module says: a pair's gap (as ``narrowphase.sphere_box_gaps`` bounds it) where that is at
+    least ``exact_below``, else its distance (two boxes: their separating axes' bound, GJK where
+    that is below ``margin``); the other entries are left as they are. Returns whether all of
+    them are at least ``margin``."""
+    is_capsule, is_box, capsule, half, inflate = sc.shapes
     _, box_frame, box_sign, box_half, box_rad = sc.boxes
     ok = True
     for i in range(n_pairs):
@@ -66,8 +69,12 @@ def _pair_clearances(R, p, r, pairs, n_pairs, margin, sc, box_of, L, opened, scr
                 out2 += e * e
             gap = max(gap, np.sqrt(out2) - box_rad[u])
         L[k] = gap
-        if gap >= margin:
+        if gap >= exact_below:
             continue
+        if is_box[ia] and is_box[ib]:  # two boxes (rounded ones lie inside theirs): separating axes, GJK near contact
+            gap = L[k] = max(gap, box_separation(R[r, ia], p[r, ia], half[ia], R[r, ib], p[r, ib], half[ib]))
+            if gap >= margin:
+                continue
         dist, done = pair_distance(p, R, r, ia, ib, *sc.shapes, scratch[0], scratch[1], scratch[2])
         if done:
             L[k] = dist
@@ -81,7 +88,7 @@ def _pair_clearances(R, p, r, pairs, n_pairs, margin, sc, box_of, L, opened, scr
                 bound = -(inflate[ia] + capsule[ib, 1])
             if bound < margin:
                 L[k] = bound
-            else:
+            elif gap < margin:  # (a gap at least the margin stands as the pair's clearance)
                 opened[k] = True
         if L[k] < margin:
             ok = False
@@ -107,7 +114,7 @@ def clearances(Q, margin, sc):
     box_of, every, scratch = _box_column_of(P, sc.boxes[0]), np.arange(P), np.empty((3, 3))
     L, opened, ok = np.empty((B, P)), np.zeros((B, P), dtype=np.bool_), np.empty(B, dtype=np.bool_)
     for r in range(B):
-        free = _pair_clearances(R, p, r, every, P, margin, sc, box_of, L[r], opened[r], scratch)
+        free = _pair_clearances(R, p, r, every, P, margin, sc, box_of, L[r], opened[r], scratch, margin)
         ok[r] = free and _within_limits(Q[r], sc.lo, sc.hi)
     return ok, L, opened
 
@@ -170,7 +177,7 @@ def certify_edges(QA, QB, reach, pair_reach, step, coarse, certify_travel, margi
             for j in range(n):
                 q[0, j] = QA[e, j] + ct[c + i] * D[e, j]
             R, p, _, _ = forward(q, zero, *sc.kinematics, False)
-            free = _pair_clearances(R, p, 0, every, P, margin, sc, box_of, L[c + i], opened, scratch)
+            free = _pair_clearances(R, p, 0, every, P, margin, sc, box_of, L[c + i], opened, scratch, margin)
             checks += 1
             if opened.any():
                 return -1, checks
@@ -186,61 +193,59 @@ def certify_edges(QA, QB, reach, pair_reach, step, coarse, certify_travel, margi
                 rel[e, k] += abs(D[e, j]) * pair_reach[k, j]
             big = max(big, rel[e, k])
         floor[e] = certify_travel / max(big, 1e-12)
-    K = total - E  # intervals between consecutive checks of one edge
-    ie, lo_t, hi_t = np.empty(K, np.int64), np.empty(K), np.empty(K)
-    lo_L, hi_L = np.empty((K, P)), np.empty((K, P))
-    c = 0
+    # the intervals between consecutive checks of one edge, each with the pairs it does not certify
+    # (their clearances at its ends): pair lists [first, first + count) of the flat arrays below
+    cap = (total - E) * P
+    it_e, it_lo, it_hi = np.empty(total, np.int64), np.empty(total), np.empty(total)
+    it_first, it_count = np.empty(total, np.int64), np.empty(total, np.int64)
+    pk, pl, ph = np.empty(cap, np.int64), np.empty(cap), np.empty(cap)
+    K = N = 0
     for i in range(total - 1):
-        if ce[i] == ce[i + 1]:
-            ie[c], lo_t[c], hi_t[c], lo_L[c], hi_L[c] = ce[i], ct[i], ct[i + 1], L[i], L[i + 1]
-            c += 1
-    todo = np.empty(P, np.int64)
-    while K:
-        keep = np.zeros(K, dtype=np.bool_)
-        n_keep = 0
+        if ce[i] != ce[i + 1]:
+            continue
+        e, w, cnt = ce[i], ct[i + 1] - ct[i], 0
+        for k in range(P):
+            if 0.5 * (L[i, k] + L[i + 1, k]) - 0.5 * w * rel[e, k] < margin:
+                pk[N + cnt], pl[N + cnt], ph[N + cnt] = k, L[i, k], L[i + 1, k]
+                cnt += 1
+        if cnt and w > floor[e]:  # below the floor an interval is accepted (see the docstring)
+            it_e[K], it_lo[K], it_hi[K], it_first[K], it_count[K] = e, ct[i], ct[i + 1], N, cnt
+            K += 1
+            N += cnt
+    todo, Lrow = np.empty(P, np.int64), np.empty(P)
+    while K:  # one round: every interval's midpoint, then its halves with the pairs they do not certify
+        n_e, n_lo, n_hi = np.empty(2 * K, np.int64), np.empty(2 * K), np.empty(2 * K)
+        n_first, n_count = np.empty(2 * K, np.int64), np.empty(2 * K, np.int64)
+        n_pk, n_pl, n_ph = np.empty(2 * N, np.int64), np.empty(2 * N), np.empty(2 * N)
+        K2 = N2 = 0
         for i in range(K):
-            w = hi_t[i] - lo_t[i]
-            free = True
-            for k in range(P):
-                if 0.5 * (lo_L[i, k] + hi_L[i, k]) - 0.5 * w * rel[ie[i], k] < margin:
-                    free = False
-                    break
-            if not free and w > floor[ie[i]]:
-                keep[i] = True
-                n_keep += 1
-        if n_keep == 0:
-            return 1, checks
-        ke, kl, kh = np.empty(n_keep, np.int64), np.empty(n_keep), np.empty(n_keep)
-        kL, kH, Lm = np.empty((n_keep, P)), np.empty((n_keep, P)), np.empty((n_keep, P))
-        c = 0
-        for i in range(K):
-            if not keep[i]:
-                continue
-            ke[c], kl[c], kh[c] = ie[i], lo_t[i], hi_t[i]
-            w, nt = hi_t[i] - lo_t[i], 0
-            for k in range(P):  # the pairs not yet certified over this interval; the others: certified over its halves
-                if 0.5 * (lo_L[i, k] + hi_L[i, k]) - 0.5 * w * rel[ie[i], k] < margin:
-                    kL[c, k], kH[c, k], Lm[c, k] = lo_L[i, k], hi_L[i, k], 0.0
-                    todo[nt] = k
-                    nt += 1
-                else:
-                    kL[c, k] = kH[c, k] = Lm[c, k] = np.inf
+            e, a, b, f, cnt = it_e[i], it_lo[i], it_hi[i], it_first[i], it_count[i]
+            mid = 0.5 * (a + b)
+            for u in range(cnt):
+                todo[u] = pk[f + u]
             for j in range(n):
-                q[0, j] = QA[ie[i], j] + 0.5 * (lo_t[i] + hi_t[i]) * D[ie[i], j]
+                q[0, j] = QA[e, j] + mid * D[e, j]
             R, p, _, _ = forward(q, zero, *sc.kinematics, False)
-            free = _pair_clearances(R, p, 0, todo, nt, margin, sc, box_of, Lm[c], opened, scratch)
+            free = _pair_clearances(R, p, 0, todo, cnt, margin, sc, box_of, Lrow, opened, scratch, np.inf)
             checks += 1
             if opened.any():
                 return -1, checks
             if not (free and _within_limits(q[0], sc.lo, sc.hi)):
                 return 0, checks
-            c += 1
-        K = 2 * n_keep  # each kept interval split at its midpoint: the lower halves, then the upper
-        ie, lo_t, hi_t = np.empty(K, np.int64), np.empty(K), np.empty(K)
-        lo_L, hi_L = np.empty((K, P)), np.empty((K, P))
-        for i in range(n_keep):
-            mid = 0.5 * (kl[i] + kh[i])
-            ie[i], lo_t[i], hi_t[i], lo_L[i], hi_L[i] = ke[i], kl[i], mid, kL[i], Lm[i]
-            j = n_keep + i
-            ie[j], lo_t[j], hi_t[j], lo_L[j], hi_L[j] = ke[i], mid, kh[i], Lm[i], kH[i]
+            w = 0.5 * (b - a)
+            for half in range(2):  # the lower half, then the upper
+                c2 = 0
+                for u in range(cnt):
+                    k = pk[f + u]
+                    l0, l1 = (pl[f + u], Lrow[k]) if half == 0 else (Lrow[k], ph[f + u])
+                    if 0.5 * (l0 + l1) - 0.5 * w * rel[e, k] < margin:
+                        n_pk[N2 + c2], n_pl[N2 + c2], n_ph[N2 + c2] = k, l0, l1
+                        c2 += 1
+                if c2 and w > floor[e]:
+                    n_e[K2], n_first[K2], n_count[K2] = e, N2, c2
+                    n_lo[K2], n_hi[K2] = (a, mid) if half == 0 else (mid, b)
+                    K2 += 1
+                    N2 += c2
+        it_e, it_lo, it_hi, it_first, it_count, pk, pl, ph = n_e, n_lo, n_hi, n_first, n_count, n_pk, n_pl, n_ph
+        K, N = K2, N2
     return 1, checks

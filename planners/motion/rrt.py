@@ -134,6 +134,10 @@ class PathFinder:
     def _check(self, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(validity [B], clearances [B, P]) of configurations Q [B, n]."""
         self.checks += len(Q)
+        if backend.compiled():
+            ok, L, opened = kernels.clearances(np.ascontiguousarray(Q, dtype=float), self.margin, self._scene)
+            if not opened.any():  # the kernel's verdict stands (limits included)
+                return ok, L
         L = self._clearances(Q)
         ok = np.all((Q >= self.lo) & (Q <= self.hi), axis=1) & np.all(L >= self.margin, axis=1)
         return ok, L
@@ -147,8 +151,16 @@ class PathFinder:
         return max(1, int(np.ceil(self.reach @ np.abs(qb - qa) / self.step)))
 
     def edge_valid(self, qa: np.ndarray, qb: np.ndarray, coarse: int = 32) -> bool:
-        """Whether the straight joint-space motion qa -> qb is free in continuum (qa is assumed valid)."""
-        return self.edges_valid(np.asarray(qa, dtype=float)[None], np.asarray(qb, dtype=float)[None], coarse)
+        """Whether the straight joint-space motion qa -> qb is free in continuum (qa is assumed
+        valid); ``edges_valid`` for one edge (OMPL asks about one at a time: the short way)."""
+        qa, qb = np.asarray(qa, dtype=float).reshape(-1), np.asarray(qb, dtype=float).reshape(-1)
+        key = (coarse, backend.compiled(), qa.tobytes(), qb.tobytes())
+        if key in self._certified:
+            return True
+        if self._certify(qa[None], qb[None], coarse):
+            self._certified.add(key)
+            return True
+        return False
 
     def path_valid(self, path: np.ndarray) -> bool:
         """Whether every edge of a piecewise-linear path is free in continuum (its first waypoint is
@@ -231,7 +243,7 @@ class PathFinder:
 
         query = {"q0": self.q0.tolist(), "q1": self.q1.tolist(), "max_time": self.max_time}
         for what, q in (("start", self.q0), ("goal", self.q1)):
-            hits = self.collisions(q[None])[0]
+            hits = [] if self.valid(q[None])[0] else self.collisions(q[None])[0]  # names and depths: only on failure
             if hits:
                 a, b, depth = max(hits, key=lambda h: h[2])
                 raise PlanningFailed(f"{what} configuration in collision: {a!r} and {b!r} at distance {-depth * 1e3:.1f} mm",
