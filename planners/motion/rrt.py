@@ -154,10 +154,11 @@ class PathFinder:
         """Whether the straight joint-space motion qa -> qb is free in continuum (qa is assumed
         valid); ``edges_valid`` for one edge (OMPL asks about one at a time: the short way)."""
         qa, qb = np.asarray(qa, dtype=float).reshape(-1), np.asarray(qb, dtype=float).reshape(-1)
-        key = (coarse, backend.compiled(), qa.tobytes(), qb.tobytes())
+        compiled = backend.compiled()
+        key = (coarse, compiled, qa.tobytes(), qb.tobytes())
         if key in self._certified:
             return True
-        if self._certify(qa[None], qb[None], coarse):
+        if self._certify(qa[None], qb[None], coarse, compiled):
             self._certified.add(key)
             return True
         return False
@@ -177,12 +178,12 @@ class PathFinder:
         todo = [i for i, k in enumerate(keys) if k not in self._certified]
         if not todo:
             return True
-        if self._certify(QA[todo], QB[todo], coarse):
+        if self._certify(np.ascontiguousarray(QA[todo]), np.ascontiguousarray(QB[todo]), coarse):
             self._certified.update(keys)
             return True
         return False
 
-    def _certify(self, QA: np.ndarray, QB: np.ndarray, coarse: int) -> bool:
+    def _certify(self, QA: np.ndarray, QB: np.ndarray, coarse: int, compiled: bool | None = None) -> bool:
         """Whether every straight motion QA[i] -> QB[i] is free in continuum (each QA[i] assumed valid).
 
         Starts from checks about ``coarse`` x ``step`` of travel apart along each edge (its start's
@@ -193,10 +194,11 @@ class PathFinder:
         found in collision; below ``CERTIFY_TRAVEL`` of travel (where the ends themselves sit at the
         threshold) an interval is accepted, which bounds any penetration by ``tolerance`` plus half of it.
         Compiled: one call (``kernels.certify_edges``), the same certificate and verdict with fewer
-        pair queries (an edge's first checks end at the first collision; a midpoint queries only the
-        pairs its interval has not certified); this numpy loop where a check needs coal."""
-        if backend.compiled():
-            verdict, checks = kernels.certify_edges(np.ascontiguousarray(QA, dtype=float), np.ascontiguousarray(QB, dtype=float),
+        configurations (an edge's first checks end at the first collision; a midpoint queries only
+        the pairs its interval has not certified, by their distances); this numpy loop where a check
+        needs coal. ``compiled``: the backend, where the caller knows it."""
+        if backend.compiled() if compiled is None else compiled:
+            verdict, checks = kernels.certify_edges(QA, QB,
                                                     self.reach, self.pair_reach, self.step, coarse, CERTIFY_TRAVEL,
                                                     self.margin, self._scene)
             if verdict >= 0:
