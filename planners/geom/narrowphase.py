@@ -211,12 +211,19 @@ def _face_side(A, B, C, P):
     return n0 * (P[0] - A[0]) + n1 * (P[1] - A[1]) + n2 * (P[2] - A[2])
 
 
+@njit(cache=True, inline="always")
+def _face_side_origin(A, B, C):
+    """``_face_side`` of the origin."""
+    u0, u1, u2 = B[0] - A[0], B[1] - A[1], B[2] - A[2]
+    w0, w1, w2 = C[0] - A[0], C[1] - A[1], C[2] - A[2]
+    return -((u1 * w2 - u2 * w1) * A[0] + (u2 * w0 - u0 * w2) * A[1] + (u0 * w1 - u1 * w0) * A[2])
+
+
 @njit(cache=True, error_model="numpy")
 def _closest_on_tetrahedron(W, lam, keep, v, F, lf, kf, vf):
     """Closest point to the origin of the tetrahedron W [4, 3]: -1 when it contains the origin,
     else as ``_closest_on_simplex`` (scratch F [3, 3], lf, kf, vf). A flat tetrahedron (a large
     box, the table, beside a small one: the side tests lose their sign) is its four faces."""
-    zero = np.zeros(3)
     inside = True
     best, k_best = np.inf, 0
     scale = 0.0
@@ -225,7 +232,7 @@ def _closest_on_tetrahedron(W, lam, keep, v, F, lf, kf, vf):
     flat = abs(_face_side(W[1], W[2], W[3], W[0])) <= 1e-9 * scale ** 1.5
     for m in range(4):  # the face opposite vertex m
         i, j, h = (m + 1) % 4, (m + 2) % 4, (m + 3) % 4
-        if not flat and _face_side(W[i], W[j], W[h], zero) * _face_side(W[i], W[j], W[h], W[m]) >= 0:
+        if not flat and _face_side_origin(W[i], W[j], W[h]) * _face_side(W[i], W[j], W[h], W[m]) >= 0:
             continue  # the origin is on the tetrahedron's side of this face
         inside = False
         F[0], F[1], F[2] = W[i], W[j], W[h]
@@ -254,11 +261,13 @@ def box_box_distance(Ra, ca, ha, Rb, cb, hb):
     then needs a penetration depth (coal)."""
     W, Pa, Pb = np.empty((4, 3)), np.empty((4, 3)), np.empty((4, 3))
     lam, keep, v, sa, sb, w = np.zeros(4), np.zeros(4, np.int64), ca - cb, np.empty(3), np.empty(3), np.empty(3)
-    F, lf, kf, vf = np.empty((3, 3)), np.zeros(3), np.zeros(3, np.int64), np.empty(3)
+    F, lf, kf, vf, minus_v = np.empty((3, 3)), np.zeros(3), np.zeros(3, np.int64), np.empty(3), np.empty(3)
     k = 0
     best = np.inf
     for _ in range(64):
-        _box_support(Ra, ca, ha, -v, sa)
+        for i in range(3):
+            minus_v[i] = -v[i]
+        _box_support(Ra, ca, ha, minus_v, sa)
         _box_support(Rb, cb, hb, v, sb)
         vv, vw = 0.0, 0.0
         for i in range(3):
@@ -598,6 +607,38 @@ def pair_distance(p, R, si, fa, fb, is_capsule, is_box, capsule, half, inflate, 
         pa[:], pb[:], nrm[:] = ca + ra * n, cb - rb * n, n
         return L - ra - rb, True
     return 0.0, False
+
+
+@njit(cache=True)
+def pair_gap(p, R, si, fa, fb, is_capsule, is_box, capsule, half, inflate, scratch):
+    """``pair_distance``'s signed distance alone, without witness points (validity checks):
+    (distance, done); scratch [6, 3]. Capsules and spheres apart from a capsule or a box in closed
+    form here; the rest as ``pair_distance`` answers it."""
+    if is_capsule[fa] and is_capsule[fb]:
+        p1, d1, p2, d2 = scratch[0], scratch[1], scratch[2], scratch[3]
+        for k in range(3):
+            d1[k], d2[k] = 2 * capsule[fa, 0] * R[si, fa, k, 2], 2 * capsule[fb, 0] * R[si, fb, k, 2]
+            p1[k], p2[k] = p[si, fa, k] - 0.5 * d1[k], p[si, fb, k] - 0.5 * d2[k]
+        u, v = _closest_on_segments(p1, d1, p2, d2)
+        L2 = 0.0
+        for k in range(3):
+            L2 += (p2[k] + v * d2[k] - p1[k] - u * d1[k]) ** 2
+        if L2 >= 1e-18:
+            return np.sqrt(L2) - capsule[fa, 1] - capsule[fb, 1], True
+    elif (is_capsule[fa] and is_box[fb]) or (is_box[fa] and is_capsule[fb]):
+        c, bx = (fa, fb) if is_capsule[fa] else (fb, fa)
+        A, B, rel, inner = scratch[0], scratch[1], scratch[2], scratch[3]
+        for k in range(3):
+            rel[k] = p[si, c, k] - capsule[c, 0] * R[si, c, k, 2] - p[si, bx, k]
+            inner[k] = half[bx, k] - inflate[bx]
+        _rotate(R[si, bx], rel, A, True)
+        for k in range(3):
+            rel[k] += 2 * capsule[c, 0] * R[si, c, k, 2]
+        _rotate(R[si, bx], rel, B, True)
+        L = _segment_box(A, B, inner)[1]
+        if L >= 1e-9:
+            return L - capsule[c, 1] - inflate[bx], True
+    return pair_distance(p, R, si, fa, fb, is_capsule, is_box, capsule, half, inflate, scratch[3], scratch[4], scratch[5])
 
 
 @njit(cache=True)
