@@ -8,7 +8,7 @@ from manip_env import ObjectSpec, scene_path
 from manip_env.scene import ContactCheck
 from planners import ST, Config, ManipulationModelling
 from planners.errors import InvalidArgumentError, PlanningFailed, UnknownNameError
-from planners.motion.rrt import PathFinder, path_length
+from planners.motion.rrt import PathFinder, joint_reach, path_length
 from planners.motion.trajectory import DDQ_MAX, DQ_MAX, time_parameterize
 
 WALL_POS, WALL_SIZE = [0.0, 0.4, 0.85], [0.04, 0.35, 0.4]
@@ -164,6 +164,19 @@ def test_reach_bounds_hold_along_random_motions():
     db, _ = pair_distances(kb, s, a, b, with_jacobian=False)
     bound = (np.abs(qb - qa) @ pf.pair_reach.T).reshape(-1)
     assert np.all(np.abs(db - da) <= bound + 1e-9)
+    reach = joint_reach(M)  # per shape and joint: any point of the shape's bounding sphere, one joint turning
+    u = rng.normal(size=(20, 3))
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    for j in range(7):
+        qj = qa.copy()
+        qj[:, j] = np.clip(qj[:, j] + 0.3, lo[j], hi[j])
+        kj = M.forward(qj)
+        for f in shapes:
+            off = M.shape_radius[f] * u  # points on the sphere, fixed on the frame
+            xa = ka.p[:, f, None] + np.einsum("bij,kj->bki", ka.R[:, f], off)
+            xb = kj.p[:, f, None] + np.einsum("bij,kj->bki", kj.R[:, f], off)
+            moved = np.linalg.norm(xb - xa, axis=-1).max(axis=1)
+            assert np.all(moved <= reach[f, j] * np.abs(qj[:, j] - qa[:, j]) + 1e-12)
 
 
 def test_excluded_links_give_no_pairs():

@@ -318,8 +318,9 @@ class PathFinder:
 def joint_reach(M: KinematicModel) -> np.ndarray:
     """Per frame and active DOF, a configuration-independent bound [m per rad, or m per m] on how
     far any point of the frame's collision shape travels per unit of that DOF [F, n]: for a hinge,
-    the longest chain of fixed offsets from its axis origin to the shape's centre plus the shape's
-    radius (triangle inequality); 0 for DOFs that do not move the frame. Models with other joint
+    the distance from its axis of the first offset below it (fixed in the joint's frame), plus the
+    lengths of the offsets from there to the shape's centre, plus the shape's radius (triangle
+    inequality); 0 for DOFs that do not move the frame. Models with other joint
     types get the global bound REACH for every DOF that moves the frame.
     A pair's distance then changes by at most the weights of the DOFs that move exactly one of its
     shapes (DOFs moving both move them rigidly together) times |dq|."""
@@ -329,13 +330,14 @@ def joint_reach(M: KinematicModel) -> np.ndarray:
         return np.where(mode.anc[:, :M.n], REACH, 0.0)  # multi-DOF joints have no axis: the global bound
     reach = np.zeros((M.F, M.n))
     for f in M.shapes:
-        link, chain = mode.frame_link[f], np.linalg.norm(mode.frame_fix_p[f]) + M.shape_radius[f]
-        while link != len(M.joint_frames):  # up the joints above the shape, accumulating offsets
-            cols = M.joint_frames[link][2]
-            c = int(cols[0])
-            if c < M.n:
-                reach[f, c] = chain
-            chain += np.linalg.norm(mode.joint_pre_p[link])
+        link, first, rest = mode.frame_link[f], mode.frame_fix_p[f], M.shape_radius[f]
+        while link != len(M.joint_frames):  # up the joints above the shape
+            c = int(M.joint_frames[link][2][0])
+            if c < M.n:  # the first offset below the joint is fixed in its frame: only its part off the axis counts
+                axis = M._dof_axis[c]
+                reach[f, c] = np.linalg.norm(first - (first @ axis) * axis) + rest
+            rest += np.linalg.norm(first)
+            first = mode.joint_pre_p[link]
             link = mode.joint_link[link]
     return reach
 
