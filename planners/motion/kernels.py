@@ -3,9 +3,9 @@ configurations and the whole edge certificate of ``PathFinder.edges_valid`` in o
 
 Clearances are the bounding-volume gaps of every pair, exact (``narrow_phase``'s closed forms;
 for two boxes the separating axes' bound first) where a gap is below the collision threshold,
-and at an edge's bisection midpoints for every pair queried there. A colliding pair needs no exact depth, only a value
-below the threshold: two capsules, or a capsule and a box, whose cores intersect get minus their
-radii (an upper bound of the signed distance) where that is below it. Pairs with none of these
+and at an edge's bisection midpoints for every pair queried there. A colliding pair needs no
+exact depth, only a value below the threshold: two capsules, or a capsule and a box, whose cores
+intersect get minus their radii (an upper bound of the signed distance) where that is below it. Pairs with none of these
 (cylinders, meshes, thin capsules) are reported open: the caller answers them with coal
 (``PathFinder._clearances``) or runs its numpy path (``PathFinder._certify``).
 Kernels are compiled on first use and cached on disk (``planners.kernel_cache``).

@@ -153,7 +153,7 @@ class PathFinder:
     def edge_valid(self, qa: np.ndarray, qb: np.ndarray, coarse: int = 32) -> bool:
         """Whether the straight joint-space motion qa -> qb is free in continuum (qa is assumed
         valid); ``edges_valid`` for one edge (OMPL asks about one at a time: the short way)."""
-        qa, qb = np.asarray(qa, dtype=float).reshape(-1), np.asarray(qb, dtype=float).reshape(-1)
+        qa, qb = np.ascontiguousarray(qa, dtype=float).reshape(-1), np.ascontiguousarray(qb, dtype=float).reshape(-1)
         compiled = backend.compiled()
         key = (coarse, compiled, qa.tobytes(), qb.tobytes())
         if key in self._certified:
