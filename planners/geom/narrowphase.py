@@ -64,25 +64,35 @@ class PairAnswers(NamedTuple):
 
 
 # --- lower bounds -------------------------------------------------------------------------
+@njit(cache=True, inline="always")
+def sphere_gap(p, si, ia, ib, radius):
+    """The gap between the bounding spheres of shapes ia and ib at slice si."""
+    d0, d1, d2 = p[si, ib, 0] - p[si, ia, 0], p[si, ib, 1] - p[si, ia, 1], p[si, ib, 2] - p[si, ia, 2]
+    return np.sqrt(d0 * d0 + d1 * d1 + d2 * d2) - radius[ia] - radius[ib]
+
+
+@njit(cache=True, inline="always")
+def sphere_box_gap(p, R, si, ia, ib, f, sign, half, rad):
+    """The gap between box f (half extents ``half``; f is ia or ib, ``sign`` +1 for ia) and the
+    other shape's bounding sphere (radius ``rad``) at slice si."""
+    d0 = sign * (p[si, ib, 0] - p[si, ia, 0])
+    d1 = sign * (p[si, ib, 1] - p[si, ia, 1])
+    d2 = sign * (p[si, ib, 2] - p[si, ia, 2])
+    out2 = 0.0
+    for j in range(3):
+        e = max(abs(d0 * R[si, f, 0, j] + d1 * R[si, f, 1, j] + d2 * R[si, f, 2, j]) - half[j], 0.0)
+        out2 += e * e
+    return np.sqrt(out2) - rad
+
+
 @njit(cache=True)
 def _slice_gaps(p, R, si, a, b, radius, box_col, box_frame, box_sign, box_half, box_rad, gap):
     """gap [P]: lower bounds of the pair distances at slice si (see ``sphere_box_gaps``)."""
     for k in range(a.shape[0]):
-        d0 = p[si, b[k], 0] - p[si, a[k], 0]
-        d1 = p[si, b[k], 1] - p[si, a[k], 1]
-        d2 = p[si, b[k], 2] - p[si, a[k], 2]
-        gap[k] = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2) - radius[a[k]] - radius[b[k]]
+        gap[k] = sphere_gap(p, si, a[k], b[k], radius)
     for u in range(box_col.shape[0]):
-        k, f, sg = box_col[u], box_frame[u], box_sign[u]
-        d0 = sg * (p[si, b[k], 0] - p[si, a[k], 0])
-        d1 = sg * (p[si, b[k], 1] - p[si, a[k], 1])
-        d2 = sg * (p[si, b[k], 2] - p[si, a[k], 2])
-        out2 = 0.0
-        for j in range(3):
-            loc = d0 * R[si, f, 0, j] + d1 * R[si, f, 1, j] + d2 * R[si, f, 2, j]
-            e = max(abs(loc) - box_half[u, j], 0.0)
-            out2 += e * e
-        gap[k] = max(gap[k], np.sqrt(out2) - box_rad[u])
+        k = box_col[u]
+        gap[k] = max(gap[k], sphere_box_gap(p, R, si, a[k], b[k], box_frame[u], box_sign[u], box_half[u], box_rad[u]))
 
 
 @njit(cache=True)
@@ -545,13 +555,33 @@ def segment_box_penetration(A, B, half):
     return best, x, q, n
 
 
+@njit(cache=True, inline="always")
+def _capsule_segment(p, R, si, f, capsule, start, d):
+    """Capsule f's core segment at slice si: its start and its direction (full length along z)."""
+    for k in range(3):
+        d[k] = 2 * capsule[f, 0] * R[si, f, k, 2]
+        start[k] = p[si, f, k] - 0.5 * d[k]
+
+
+@njit(cache=True, inline="always")
+def _segment_in_box(p, R, si, c, bx, capsule, A, B, rel):
+    """Capsule c's core segment A-B in box bx's coordinates (rel: scratch [3])."""
+    for k in range(3):
+        rel[k] = p[si, c, k] - capsule[c, 0] * R[si, c, k, 2] - p[si, bx, k]
+    _rotate(R[si, bx], rel, A, True)
+    for k in range(3):
+        rel[k] += 2 * capsule[c, 0] * R[si, c, k, 2]
+    _rotate(R[si, bx], rel, B, True)
+
+
 @njit(cache=True)
 def pair_distance(p, R, si, fa, fb, is_capsule, is_box, capsule, half, inflate, pa, pb, nrm):
     """One pair of ``narrow_phase``: (signed distance, done); the witness points and the normal
     from a to b into pa, pb, nrm [3] where done."""
     if is_capsule[fa] and is_capsule[fb]:
-        da, db = 2 * capsule[fa, 0] * R[si, fa, :, 2], 2 * capsule[fb, 0] * R[si, fb, :, 2]
-        p1, p2 = p[si, fa] - 0.5 * da, p[si, fb] - 0.5 * db
+        p1, da, p2, db = np.empty(3), np.empty(3), np.empty(3), np.empty(3)
+        _capsule_segment(p, R, si, fa, capsule, p1, da)
+        _capsule_segment(p, R, si, fb, capsule, p2, db)
         u, v = _closest_on_segments(p1, da, p2, db)
         ca, cb = p1 + u * da, p2 + v * db
         gap = cb - ca
@@ -564,13 +594,8 @@ def pair_distance(p, R, si, fa, fb, is_capsule, is_box, capsule, half, inflate, 
     if (is_capsule[fa] and is_box[fb]) or (is_box[fa] and is_capsule[fb]):
         c, bx = (fa, fb) if is_capsule[fa] else (fb, fa)
         Rb, pbx = R[si, bx], p[si, bx]
-        A, B, rel = np.empty(3), np.empty(3), np.empty(3)  # the segment in box coordinates
-        for k in range(3):
-            rel[k] = p[si, c, k] - capsule[c, 0] * R[si, c, k, 2] - pbx[k]
-        _rotate(Rb, rel, A, True)
-        for k in range(3):
-            rel[k] += 2 * capsule[c, 0] * R[si, c, k, 2]
-        _rotate(Rb, rel, B, True)
+        A, B, rel = np.empty(3), np.empty(3), np.empty(3)
+        _segment_in_box(p, R, si, c, bx, capsule, A, B, rel)
         inner = half[bx] - inflate[bx]
         t, L = _segment_box(A, B, inner)
         if L >= 1e-9:
@@ -616,9 +641,8 @@ def pair_gap(p, R, si, fa, fb, is_capsule, is_box, capsule, half, inflate, scrat
     form here; the rest as ``pair_distance`` answers it."""
     if is_capsule[fa] and is_capsule[fb]:
         p1, d1, p2, d2 = scratch[0], scratch[1], scratch[2], scratch[3]
-        for k in range(3):
-            d1[k], d2[k] = 2 * capsule[fa, 0] * R[si, fa, k, 2], 2 * capsule[fb, 0] * R[si, fb, k, 2]
-            p1[k], p2[k] = p[si, fa, k] - 0.5 * d1[k], p[si, fb, k] - 0.5 * d2[k]
+        _capsule_segment(p, R, si, fa, capsule, p1, d1)
+        _capsule_segment(p, R, si, fb, capsule, p2, d2)
         u, v = _closest_on_segments(p1, d1, p2, d2)
         L2 = 0.0
         for k in range(3):
@@ -628,13 +652,9 @@ def pair_gap(p, R, si, fa, fb, is_capsule, is_box, capsule, half, inflate, scrat
     elif (is_capsule[fa] and is_box[fb]) or (is_box[fa] and is_capsule[fb]):
         c, bx = (fa, fb) if is_capsule[fa] else (fb, fa)
         A, B, rel, inner = scratch[0], scratch[1], scratch[2], scratch[3]
+        _segment_in_box(p, R, si, c, bx, capsule, A, B, rel)
         for k in range(3):
-            rel[k] = p[si, c, k] - capsule[c, 0] * R[si, c, k, 2] - p[si, bx, k]
             inner[k] = half[bx, k] - inflate[bx]
-        _rotate(R[si, bx], rel, A, True)
-        for k in range(3):
-            rel[k] += 2 * capsule[c, 0] * R[si, c, k, 2]
-        _rotate(R[si, bx], rel, B, True)
         L = _segment_box(A, B, inner)[1]
         if L >= 1e-9:
             return L - capsule[c, 1] - inflate[bx], True

@@ -18,7 +18,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from planners.geom.narrowphase import box_separation, pair_gap
+from planners.geom.narrowphase import box_separation, pair_gap, sphere_box_gap, sphere_gap
 from planners.kin.kernels import forward
 
 
@@ -58,16 +58,10 @@ def _pair_clearances(R, p, r, pairs, n_pairs, margin, sc, box_of, L, opened, scr
     for i in range(n_pairs):
         k = pairs[i]
         ia, ib = sc.a[k], sc.b[k]
-        d0, d1, d2 = p[r, ib, 0] - p[r, ia, 0], p[r, ib, 1] - p[r, ia, 1], p[r, ib, 2] - p[r, ia, 2]
-        gap = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2) - sc.radius[ia] - sc.radius[ib]
+        gap = sphere_gap(p, r, ia, ib, sc.radius)
         u = box_of[k]
         if u >= 0:  # a sphere against an oriented box
-            f, sg = box_frame[u], box_sign[u]
-            out2 = 0.0
-            for j in range(3):
-                e = max(abs(sg * (d0 * R[r, f, 0, j] + d1 * R[r, f, 1, j] + d2 * R[r, f, 2, j])) - box_half[u, j], 0.0)
-                out2 += e * e
-            gap = max(gap, np.sqrt(out2) - box_rad[u])
+            gap = max(gap, sphere_box_gap(p, R, r, ia, ib, box_frame[u], box_sign[u], box_half[u], box_rad[u]))
         L[k] = gap
         if gap >= exact_below:
             continue

@@ -119,26 +119,30 @@ class PathFinder:
         get any value below the margin instead of its depth (``kernels.clearances``)."""
         if backend.compiled() and not exact:
             _, L, opened = kernels.clearances(np.ascontiguousarray(Q, dtype=float), self.margin, self._scene)
-            if not opened.any():
-                return L
-            r, p = np.nonzero(opened)  # the pairs it left to coal
-            ks = self.model.forward(Q, poses_only=True)
-        else:
-            ks = self.model.forward(Q, poses_only=True)
-            L = lower_bound_gaps(ks, np.arange(len(Q)), self.pairs)
-            r, p = np.nonzero(L < self.margin)
+            return self._with_coal(Q, L, opened)  # the pairs it left to coal
+        ks = self.model.forward(Q, poses_only=True)
+        L = lower_bound_gaps(ks, np.arange(len(Q)), self.pairs)
+        return self._with_coal(Q, L, L < self.margin, ks)
+
+    def _with_coal(self, Q: np.ndarray, L: np.ndarray, mask: np.ndarray, ks=None) -> np.ndarray:
+        """L with the pairs in ``mask`` [B, P] answered by their exact distances (coal); ks: Q's
+        poses where the caller has them."""
+        r, p = np.nonzero(mask)
         if len(r):
+            ks = ks if ks is not None else self.model.forward(Q, poses_only=True)
             L[r, p], _ = pair_distances(ks, r, self.pairs[p, 0], self.pairs[p, 1], with_jacobian=False)
         return L
 
     def _check(self, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(validity [B], clearances [B, P]) of configurations Q [B, n]."""
         self.checks += len(Q)
-        if backend.compiled():
+        if not backend.compiled():
+            L = self._clearances(Q)
+        else:
             ok, L, opened = kernels.clearances(np.ascontiguousarray(Q, dtype=float), self.margin, self._scene)
             if not opened.any():  # the kernel's verdict stands (limits included)
                 return ok, L
-        L = self._clearances(Q)
+            L = self._with_coal(Q, L, opened)
         ok = np.all((Q >= self.lo) & (Q <= self.hi), axis=1) & np.all(L >= self.margin, axis=1)
         return ok, L
 
