@@ -217,3 +217,30 @@ def _lying_box_grasp():
     man.setup_inverse_kinematics(_lying_box_scene())
     man.grasp_box(1.0, "l_gripper", "box", "l_palm", "y")
     return man
+
+
+class Arctan:
+    """min atan(x)^2 from x = 3: the Gauss-Newton step (to -9.5) overshoots into a worse point."""
+
+    kinds = np.array([SOS])
+    bounds = None
+
+    def evaluate(self, x):
+        return np.arctan(x), np.array([[1.0 / (1.0 + x[0] ** 2)]])
+
+
+def test_a_rejected_step_is_solved_again_with_more_damping():
+    """Levenberg-Marquardt: a step that raises the merit is not taken; the step is solved again
+    with the damping raised, which shortens it, until one is accepted (here the fourth)."""
+    trials = []
+
+    class Traced(Arctan):
+        def evaluate(self, x):
+            trials.append(float(x[0]))
+            return super().evaluate(x)
+
+    ret = solve(Traced(), np.array([3.0]), SolverOptions(max_step=100.0, damping=1e-4))
+    assert abs(ret.x[0]) < 1e-3 and ret.evals < 20
+    steps = np.array(trials[1:4]) - 3.0  # from x = 3: the undamped step overshoots, then shorter ones
+    assert steps[0] < -12 and np.all(np.diff(np.abs(steps)) < 0) and np.all(steps < 0)
+    assert abs(np.arctan(trials[4])) < abs(np.arctan(3.0))  # the accepted one lowers the merit

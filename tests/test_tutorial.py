@@ -25,9 +25,10 @@ def test_integrated_cell_runs_in_physics(cell, iterations):
 
 
 def test_a_slowly_converging_push_motion_is_not_taken_for_a_stall():
-    """The push cell's motion to the push start for this target converges only after ~190
-    evaluations, its violation wavering at the penalty cap for many outer iterations: the stall
-    rule (SolverOptions.stop_stall) leaves it alone, the same solve as without the rule."""
+    """The push cell's motion to the push start for this target converges only after ~80
+    evaluations, six outer iterations at the penalty cap, two of them of one evaluation that
+    lower the violation by under 2 %: the stall rule (SolverOptions.stop_stall) leaves it alone,
+    the same solve as without the rule."""
     from planners.optim.nlp import SolverOptions
 
     C = tutorial.integrated_config()
@@ -42,4 +43,4 @@ def test_a_slowly_converging_push_motion_is_not_taken_for_a_stall():
         M1.options = SolverOptions(stop_stall=stall)
         M1.solve()
         runs.append((M1.feasible, M1.ret.evals))
-    assert runs[0] == runs[1] and runs[0][0] and runs[0][1] > 150
+    assert runs[0] == runs[1] and runs[0][0] and runs[0][1] > 60

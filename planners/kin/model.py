@@ -139,6 +139,7 @@ class KinematicModel:
             np.stack([mo.joint_order for mo in modes]).astype(np.int64), np.stack([mo.joint_link for mo in modes]).astype(np.int64),
             np.stack([mo.frame_link for mo in modes]).astype(np.int64))
         self._box_column_cache: dict = {}  # collision.box_columns, per pair list (structure: shared)
+        self._layouts: dict = {}  # KOMO._program's layouts, by their objectives (structure: shared)
 
         boxes = [box_columns(self, pairs) for pairs in self.mode_pairs]
         self.pair_arrays = (  # every mode's collision pairs and box columns, as narrowphase.shape_queries takes them

@@ -1,5 +1,5 @@
 """``nlp``'s augmented-Lagrangian solver compiled whole for KOMO problems: the same outer and
-inner iterations, line search and multiplier updates as ``nlp._solve_once``, with the evaluation
+inner iterations, damping and multiplier updates as ``nlp._solve_once``, with the evaluation
 (``kernels.evaluate_at``) inside the loop, so a solve is one call: small problems with a dense
 Jacobian (single configurations, waypoints), and trajectories whose normal matrix is banded
 (a CSR Jacobian, a banded Cholesky). Pairs without a closed-form distance (cylinders, crossing
@@ -18,7 +18,7 @@ from planners.kin.collision import answer_open_pairs
 from planners.kin.model import KinState
 from planners.komo.kernels import Out, State, evaluate, evaluate_at
 from planners.optim.kernels import banded_gauss_newton_step, gauss_newton_step, merit, triplets_to_csr
-from planners.optim.nlp import FEASIBILITY_TOLERANCE, STALL_DECREASE, STALL_EVALS
+from planners.optim.nlp import DAMPING_DOWN, DAMPING_UP, FEASIBILITY_TOLERANCE, STALL_DECREASE, STALL_EVALS, STEP_TRIES
 
 SOLVING = threading.local()  # .model: the KinematicModel this thread solves (coal answers its open pairs)
 
@@ -48,6 +48,14 @@ def _evaluate(x, T, n, m, n_groups, o, q, rows, nv, n_triplets):
     return out.r, out.Jd, indptr, indices, data
 
 
+@njit(cache=True)
+def _step(J, indptr, indices, data, r, kinds, lam, mu, x, lo, hi, damping, max_step, n_triplets):
+    """The damped Gauss-Newton step and gradient: dense (n_triplets < 0) or banded (CSR)."""
+    if n_triplets < 0:
+        return gauss_newton_step(J, r, kinds, lam, mu, x, lo, hi, damping, max_step)
+    return banded_gauss_newton_step(indptr, indices, data, r, kinds, lam, mu, x, lo, hi, damping, max_step)
+
+
 @njit(cache=True, nogil=True)
 def solve(x, lo, hi, kinds, opt, T, n, model, n_groups, objectives, queries, n_triplets):
     """Run the solver from x (within its bounds); model, objectives, queries: ``kernels.Model``,
@@ -68,30 +76,27 @@ def solve(x, lo, hi, kinds, opt, T, n, model, n_groups, objectives, queries, n_t
         F = merit(r, kinds, lam, mu)
         for _ in range(stop_inners):
             F_prev = F
-            if n_triplets < 0:
-                step, grad = gauss_newton_step(J, r, kinds, lam, mu, x, lo, hi, damping, max_step)
-            else:
-                step, grad = banded_gauss_newton_step(indptr, indices, data, r, kinds, lam, mu, x, lo, hi, damping,
-                                                      max_step)
+            step, grad = _step(J, indptr, indices, data, r, kinds, lam, mu, x, lo, hi, damping, max_step, n_triplets)
             big = np.max(np.abs(step)) if nv else 0.0
             accepted = False
-            alpha = 1.0
-            while evals < stop_evals and big > 0:
-                r_new, J_new, ip_new, ix_new, d_new = _evaluate(x + alpha * step, T, n, model, n_groups, objectives,
-                                                                queries, rows, nv, n_triplets)
+            for _try in range(STEP_TRIES):
+                if evals >= stop_evals or big == 0:
+                    break
+                r_new, J_new, ip_new, ix_new, d_new = _evaluate(x + step, T, n, model, n_groups, objectives, queries,
+                                                                rows, nv, n_triplets)
                 evals += 1
                 F_new = merit(r_new, kinds, lam, mu)
-                if F_new <= F - 1e-4 * alpha * abs(grad @ step) or F_new < F - 1e-12:
-                    x, r, J, F = x + alpha * step, r_new, J_new, F_new
+                if F_new <= F - 1e-4 * abs(grad @ step) or F_new < F - 1e-12:
+                    x, r, J, F = x + step, r_new, J_new, F_new
                     indptr, indices, data = ip_new, ix_new, d_new
                     accepted = True
-                    damping = max(damping * 0.5, 1e-4)
+                    damping = max(damping * DAMPING_DOWN, 1e-4)
                     break
-                damping *= 4.0
-                alpha *= 0.5
-                if alpha < 1e-3:
-                    break
-            if not accepted or alpha * big < stop_tol or evals >= stop_evals:
+                damping *= DAMPING_UP
+                step, grad = _step(J, indptr, indices, data, r, kinds, lam, mu, x, lo, hi, damping, max_step,
+                                   n_triplets)
+                big = np.max(np.abs(step)) if nv else 0.0
+            if not accepted or big < stop_tol or evals >= stop_evals:
                 break
             if F_prev - F < rel_dec * abs(F_prev):
                 break

@@ -9,6 +9,7 @@ the DOFs of stable frames (``add_frame_dof``), shared by all slices.
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass, field
 from enum import Enum
 from typing import Sequence
@@ -447,10 +448,12 @@ class KOMO:
             d = self.C._frame_data(name)
             lims.append(d.limits if d.limits is not None else np.tile([-np.inf, np.inf], (len(d.q), 1)))
         lim = np.concatenate(lims)
-        lo, hi = np.repeat(lim[None, :, 0], self.T, axis=0).ravel(), np.repeat(lim[None, :, 1], self.T, axis=0).ravel()
+        lo, hi = np.tile(lim[:, 0], self.T), np.tile(lim[:, 1], self.T)
         if self.fixed_end is not None:
             lo[-M.n:] = hi[-M.n:] = self.fixed_end
-        return (np.concatenate([lo, np.full(M.m, -np.inf)]), np.concatenate([hi, np.full(M.m, np.inf)]))
+        if M.m:
+            lo, hi = np.concatenate([lo, np.full(M.m, -np.inf)]), np.concatenate([hi, np.full(M.m, np.inf)])
+        return lo, hi
 
     def fix_end(self, q: Sequence[float]) -> None:
         """Hold the last slice at q: a boundary condition like the prefix. Order-0 objectives are
@@ -522,18 +525,37 @@ class KOMO:
         return model, queries
 
     def _program(self) -> "_Program":
-        """The objectives as ``kernels.evaluate`` takes them, cached like ``_objective_plan``."""
+        """The objectives as ``kernels.evaluate`` takes them, cached like ``_objective_plan``. Its
+        layout (everything but scales, targets, limits, margins and bounds) is shared by models of
+        the same structure whose objectives have the same features, frames, slices and shapes."""
         M = self._compile()
         key = self._objectives_key()
         cached = M.__dict__.get("_program")
         if cached is not None and self._same_key(cached[0], key):
             return cached[1]
-        ints, floats, sl, sc, tg, cols, lo, hi = [], [], [], [], [], [], [], []
+        layout_key = (self.fixed_end is None, tuple(self._layout_key(obj, M) for obj in self.objectives))
+        layout = M._layouts.get(layout_key)
+        if layout is None:
+            layout = M._layouts[layout_key] = self._layout(M)
+            if len(M._layouts) > 64:
+                del M._layouts[next(iter(M._layouts))]
+        prog = self._with_values(layout)
+        M._program = (key, prog)
+        return prog
+
+    def _layout_key(self, obj: Objective, M: KinematicModel) -> tuple:
+        """What an objective's part of the program layout depends on, besides the model's structure."""
+        c = obj.data.get("cols")
+        return (obj.feature, FEATURES[obj.feature].kernel, self._frame_indices(obj, M), obj.type, obj.order, obj.dim, obj.rows,
+                obj.slices.tobytes(), obj.scale.shape, obj.target is None, None if c is None else c.tobytes())
+
+    def _layout(self, M: KinematicModel) -> "_Program":
+        """The program without values (scales, targets, limits, margins and bounds are empty)."""
+        ints, sl, cols = [], [], []
         numpy, numpy_row0, collisions, queries = [], [], [], []
         row0 = n_triplets = n_groups = 0
         off_sl = off_sc = off_tg = off_cols = 0
         kind_counts = []
-        tau = self.tau
         K = kernels
         for i, obj in enumerate(self.objectives):
             fr, scale = self._frame_indices(obj, M), obj.scale
@@ -549,13 +571,11 @@ class KOMO:
                 continue
             fid, ia, ib = spec.kernel if not on_shapes else (kernels.SHAPES, 0, 0)
             if on_shapes and obj.feature == FS.accumulatedCollisions:
-                collisions.append((s, n_groups, obj.data.get("margin", 0.0)))
+                collisions.append((s, n_groups, i))
             elif on_shapes:
                 queries.append((s, np.full(ns, fr[0]), np.full(ns, fr[1]), n_groups + np.arange(ns),
                                 np.zeros(ns), np.full(ns, np.inf)))
-            scm = scale if scale.ndim == 2 or scale.size == obj.dim else np.full(obj.dim, scale[0])  # or the diagonal
             c = obj.data.get("cols", _NO_COLS)
-            target = obj.target if obj.target is not None else _NO_VALUES
             fr = tuple(fr) + (0, 0)
             row = [0] * K.O_COLUMNS
             row[K.O_FEATURE], row[K.O_FRAME0], row[K.O_FRAME1], row[K.O_AXIS_A], row[K.O_AXIS_B] = fid, fr[0], fr[1], ia, ib
@@ -565,34 +585,47 @@ class KOMO:
             row[K.O_GROUP0], row[K.O_DIAGONAL] = n_groups, scale.ndim < 2
             ints.append(row)
             n_groups += ns if on_shapes else 0
-            floats.append(1.0 / tau**obj.order)
             sl.append(s)
-            sc.append(scm.ravel())
-            tg.append(target)
             cols.append(c)
-            lo.append(obj.data.get("lo", np.zeros(len(c))))  # aligned with cols (zeros where a feature has none)
-            hi.append(obj.data.get("hi", np.zeros(len(c))))
             off_sl += ns
-            off_sc += scm.size
-            off_tg += len(target)
+            off_sc += scale.size if scale.ndim == 2 else obj.dim
+            off_tg += 0 if obj.target is None else obj.target.size
             off_cols += len(c)
             row0 += ns * obj.rows
             n_triplets += ns * obj.rows * M.D * (obj.order + 1) * (2 if obj.feature == FS.AlignYWithDiff else 1)
 
-        def cat(parts, dtype):
-            return np.ascontiguousarray(np.concatenate(parts) if parts else np.zeros(0), dtype=dtype)
-
+        compiled = [i for i in range(len(self.objectives)) if i not in set(numpy)]
         arrays = kernels.Objectives(np.array(ints, dtype=np.int64).reshape(-1, kernels.O_COLUMNS),
-                                    np.array(floats, dtype=float), cat(sl, np.int64), cat(sc, float), cat(tg, float),
-                                    cat(cols, np.int64), cat(lo, float), cat(hi, float))
-        collisions = (cat([c[0] for c in collisions], np.int64), np.cumsum([0] + [len(c[0]) for c in collisions]),
-                      np.array([c[1] for c in collisions], dtype=np.int64), np.array([c[2] for c in collisions], dtype=float))
+                                    np.zeros(0), _cat(sl, np.int64), np.zeros(0), np.zeros(0), _cat(cols, np.int64),
+                                    np.zeros(0), np.zeros(0))
+        collisions = (_cat([c[0] for c in collisions], np.int64), np.cumsum([0] + [len(c[0]) for c in collisions]),
+                      np.array([c[1] for c in collisions], dtype=np.int64), [c[2] for c in collisions])
         queries = [(np.zeros(0, dtype=np.int64),) * 4 + (np.zeros(0),) * 2] + queries
         distance_queries = tuple(np.concatenate(x).astype(t) for x, t in zip(zip(*queries), [np.int64] * 4 + [float] * 2))
         kinds = np.repeat(*np.array(kind_counts, dtype=np.int64).reshape(-1, 2).T)  # as KOMO.kinds
-        prog = _Program(arrays, n_triplets, numpy, numpy_row0, row0, collisions, distance_queries, n_groups,
-                        M.pair_arrays, (kinds, self.bounds()))
-        M._program = (key, prog)
+        return _Program(arrays, n_triplets, numpy, numpy_row0, row0, collisions, distance_queries, n_groups,
+                        M.pair_arrays, (kinds, None), compiled)
+
+    def _with_values(self, layout: "_Program") -> "_Program":
+        """The layout with these objectives' scales, targets, joint limits and margins, and the bounds."""
+        tau = self.tau
+        o_float, sc, tg, lo, hi = [], [], [], [], []
+        for i in layout.compiled:
+            obj = self.objectives[i]
+            scale, data = obj.scale, obj.data
+            o_float.append(1.0 / tau**obj.order)
+            sc.append(scale.ravel() if scale.ndim == 2 or scale.size == obj.dim else np.full(obj.dim, scale[0]))
+            if obj.target is not None:
+                tg.append(obj.target)
+            if "cols" in data:  # limits aligned with the joint columns (zeros where a feature has none)
+                lo.append(data.get("lo", np.zeros(len(data["cols"]))))
+                hi.append(data.get("hi", np.zeros(len(data["cols"]))))
+        prog = copy.copy(layout)
+        prog.arrays = layout.arrays._replace(o_float=np.array(o_float), sc_flat=_cat(sc, float), tg_flat=_cat(tg, float),
+                                             lo_flat=_cat(lo, float), hi_flat=_cat(hi, float))
+        c = layout.collisions
+        prog.collisions = c[:3] + (np.array([self.objectives[i].data.get("margin", 0.0) for i in c[3]], dtype=float),)
+        prog.kinds_bounds = (layout.kinds_bounds[0], self.bounds())
         return prog
 
     # --- solving -----------------------------------------------------------------------
@@ -683,6 +716,11 @@ class _Program:
     n_groups: int  # their (objective, slice) rows
     pair_arrays: tuple  # collision pairs and their box columns per mode, as narrowphase.shape_queries takes them
     kinds_bounds: tuple  # the solver's row kinds and variable bounds
+    compiled: list[int]  # the objectives the kernels evaluate, in their order
+
+
+def _cat(parts: list, dtype) -> np.ndarray:
+    return np.ascontiguousarray(np.concatenate(parts) if parts else np.zeros(0), dtype=dtype)
 
 
 def _add_blocks(Jd: np.ndarray | None, trip: tuple[list, list, list], row0: int, shape: tuple[int, int],
