@@ -241,16 +241,23 @@ def test_wrist_turn_retries_of_an_impossible_grasp_stay_short(monkeypatch):
     assert man.ret.evals == evals[0]
 
 
-def test_a_start_near_the_joint_limits_is_retried_inside_them():
+def test_a_start_near_the_joint_limits_starts_inside_them(monkeypatch):
     """The tutorial's top-box cell: each of the six orientations from the last grasp. From some of
-    those starts the solver runs into the joint bounds and stays (2 of 6 without the retry inside
-    the limits); with it, all six, deterministically."""
+    those starts the solver runs into the joint bounds and stays (2 of 6 without the start moved
+    inside the limits); with it, all six, deterministically, and at most one needs the retries."""
+    from planners.komo.komo import KOMO
+
+    retried = []
+    solve_from = KOMO.solve_from
+    monkeypatch.setattr(KOMO, "solve_from", lambda self, *a, **kw: (retried.append(1), solve_from(self, *a, **kw))[1])
+
     def cell(clearance: float) -> list[bool]:
         C = Config()
         C.add_file(scene_path("panda_single"))
         C.add_frame(BOX).set_position([-0.25, 0.1, 1.0]).set_shape(ST.ssBox, size=[0.06, 0.06, 0.06, 0.005]).set_contact(1)
         C.add_frame("capsule").set_shape(ST.capsule, [0.2, 0.02]).set_position([0.25, 0.1, 1.0]).set_contact(1)
         out = []
+        retried.clear()
         for orientation in ["xy", "xz", "yx", "yz", "zx", "zy"]:
             man = ManipulationModelling()
             man.LIMIT_CLEARANCE = clearance
@@ -262,5 +269,5 @@ def test_a_start_near_the_joint_limits_is_retried_inside_them():
                 C.set_joint_state(q[0])
         return out
 
-    assert sum(cell(0.0)) <= 3  # no retry inside the limits (0 clearance moves nothing)
-    assert cell(ManipulationModelling.LIMIT_CLEARANCE) == [True] * 6
+    assert sum(cell(0.0)) <= 3  # 0 clearance moves no start
+    assert cell(ManipulationModelling.LIMIT_CLEARANCE) == [True] * 6 and len(retried) <= 1

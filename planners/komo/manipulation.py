@@ -61,9 +61,11 @@ class ManipulationModelling:
     # about twice one solve instead of three times. Retries cap the multipliers at
     # RETRY_LAMBDA_MAX: from a turned start, larger ones overshoot the grasp's alignment (the
     # tutorial's obstacle cell loses a placement at 1000 that 100 finds).
-    # A last retry starts with every joint at least LIMIT_CLEARANCE [rad] inside its limits: from a
-    # start near a limit (the last grasp of the tutorial's top-box cell) the solver runs into the
-    # bounds and stays there (that cell: 2/6 -> 6/6, as rai).
+    # A start near a joint limit is moved LIMIT_CLEARANCE [rad] inside the limits first: from there
+    # (the last grasp of the tutorial's top-box cell) the solver ran into the bounds and stayed
+    # there (that cell: 2/6, rai 6/6); as a retry after such a failure this start found all six,
+    # as the first start it saves the failed solve (the cell's median 1.75 -> 0.87 ms). The start
+    # as given is the last retry.
     WRIST_TURNS = (np.pi / 2, -np.pi / 2)
     RETRY_EVALS = 60
     RETRY_LAMBDA_MAX = 100.0
@@ -323,20 +325,27 @@ class ManipulationModelling:
 
     # --- solving and using solutions --------------------------------------------------------
     def solve(self, verbose: int = 0) -> np.ndarray:
-        """Solve; returns the path [slices x DOFs] (also on failure: check ``feasible``). An
-        infeasible grasp problem is solved again from wrist-turned starts (``WRIST_TURNS``) and
-        from one inside the joint limits (``LIMIT_CLEARANCE``), in parallel threads (the first
-        feasible in that order is kept: as if one after the other); ``wrist_turns=()`` turns both off."""
-        x0 = self.komo._x.copy() if self.komo.n_vars else None  # n_vars builds the model and its start
-        path = self.komo.solve(self.options)
-        wrist = self._wrist_dof() if not self.komo.ret.feasible and x0 is not None else None
-        if wrist is not None:  # the retries in parallel; the first feasible in their order wins
-            lo, hi = self.komo.C.get_joint_limits()
+        """Solve; returns the path [slices x DOFs] (also on failure: check ``feasible``). A grasp
+        problem whose start has a joint within ``LIMIT_CLEARANCE`` of a limit starts with every
+        joint that far inside; an infeasible one is solved again from wrist-turned starts
+        (``WRIST_TURNS``) and from the start as given, in parallel threads (the first feasible in
+        that order is kept: as if one after the other); ``wrist_turns=()`` turns both off."""
+        k = self.komo
+        x0 = k._x.copy() if k.n_vars else None  # n_vars builds the model and its start
+        wrist = self._wrist_dof() if x0 is not None else None
+        inside = self._inside_limits(x0) if wrist is not None else None
+        if inside is not None:
+            k._x = inside.copy()
+        path = k.solve(self.options)
+        if wrist is not None and not k.ret.feasible:  # the retries in parallel; the first feasible in their order wins
+            lo, hi = k.C.get_joint_limits()
             retry = dataclasses.replace(self.options, stop_evals=min(self.options.stop_evals, self.RETRY_EVALS),
                                         lambda_max=min(self.options.lambda_max, self.RETRY_LAMBDA_MAX))
-            if self.komo.solve_from(list(self._retry_starts(x0, wrist, lo, hi, len(lo), self.komo.T)), retry):
-                path = self.komo.get_path()  # else the first solve's answer stays
-        self.ret = self.komo.ret
+            base = x0 if inside is None else inside
+            starts = [self._wrist_turned(base, wrist, turn, lo, hi) for turn in self.wrist_turns]
+            if k.solve_from(starts + ([] if inside is None else [x0]), retry):
+                path = k.get_path()  # else the first solve's answer stays
+        self.ret = k.ret
         self.path = path
         if verbose > 0:
             print(f"  -- {'feasible' if self.ret.feasible else 'infeasible'}: {self.info}\n     {self.ret}")
@@ -344,20 +353,25 @@ class ManipulationModelling:
                 self.report(print_out=True)
         return path
 
-    def _retry_starts(self, x0: np.ndarray, wrist: int, lo: np.ndarray, hi: np.ndarray, n: int, T: int):
-        """The starts of the retries: x0 with the wrist turned by each of ``wrist_turns``, then x0
-        with every joint at least LIMIT_CLEARANCE inside its limits (where that moves one)."""
-        for turn in self.wrist_turns:
-            x = x0.copy()
-            x[wrist:T * n:n] = np.clip(x[wrist:T * n:n] + turn, lo[wrist], hi[wrist])
-            yield x
+    def _wrist_turned(self, x0: np.ndarray, wrist: int, turn: float, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+        """x0 with the wrist joint turned by ``turn`` in every slice (within its limits)."""
+        n, T = len(lo), self.komo.T
+        x = x0.copy()
+        x[wrist:T * n:n] = np.clip(x[wrist:T * n:n] + turn, lo[wrist], hi[wrist])
+        return x
+
+    def _inside_limits(self, x0: np.ndarray) -> np.ndarray | None:
+        """x0 with every joint at least LIMIT_CLEARANCE inside its limits, or None where it is already."""
+        lo, hi = self.komo.C.get_joint_limits()
+        n, T = len(lo), self.komo.T
         m = np.minimum(self.LIMIT_CLEARANCE, (hi - lo) / 2)
         q = x0[:T * n].reshape(T, n)
         inside = np.clip(q, lo + m, hi - m)
-        if np.any(inside != q):
-            x = x0.copy()
-            x[:T * n] = inside.reshape(-1)
-            yield x
+        if np.all(inside == q):
+            return None
+        x = x0.copy()
+        x[:T * n] = inside.reshape(-1)
+        return x
 
     def _wrist_dof(self) -> int | None:
         """Index of the joint that turns the (first) grasp's gripper, if it has one."""
