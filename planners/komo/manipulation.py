@@ -332,17 +332,18 @@ class ManipulationModelling:
         that order is kept: as if one after the other); ``wrist_turns=()`` turns both off."""
         k = self.komo
         x0 = k._x.copy() if k.n_vars else None  # n_vars builds the model and its start
-        wrist = self._wrist_dof() if x0 is not None else None
-        inside = self._inside_limits(x0) if wrist is not None else None
+        grasp = x0 is not None and bool(self.wrist_turns) and bool(self._grippers)
+        inside = self._inside_limits(x0) if grasp else None
         if inside is not None:
             k._x = inside.copy()
         path = k.solve(self.options)
-        if wrist is not None and not k.ret.feasible:  # the retries in parallel; the first feasible in their order wins
+        if grasp and not k.ret.feasible:  # the retries in parallel; the first feasible in their order wins
+            wrist = self._wrist_dof()
             lo, hi = k.C.get_joint_limits()
             retry = dataclasses.replace(self.options, stop_evals=min(self.options.stop_evals, self.RETRY_EVALS),
                                         lambda_max=min(self.options.lambda_max, self.RETRY_LAMBDA_MAX))
             base = x0 if inside is None else inside
-            starts = [self._wrist_turned(base, wrist, turn, lo, hi) for turn in self.wrist_turns]
+            starts = [] if wrist is None else [self._wrist_turned(base, wrist, t, lo, hi) for t in self.wrist_turns]
             if k.solve_from(starts + ([] if inside is None else [x0]), retry):
                 path = k.get_path()  # else the first solve's answer stays
         self.ret = k.ret
@@ -361,17 +362,12 @@ class ManipulationModelling:
         return x
 
     def _inside_limits(self, x0: np.ndarray) -> np.ndarray | None:
-        """x0 with every joint at least LIMIT_CLEARANCE inside its limits, or None where it is already."""
-        lo, hi = self.komo.C.get_joint_limits()
-        n, T = len(lo), self.komo.T
+        """x0 with every joint at least LIMIT_CLEARANCE inside its limits (a fixed end stays), or
+        None where it is already."""
+        lo, hi = self.komo._program().kinds_bounds[1]  # the variables' bounds, as the solver takes them
         m = np.minimum(self.LIMIT_CLEARANCE, (hi - lo) / 2)
-        q = x0[:T * n].reshape(T, n)
-        inside = np.clip(q, lo + m, hi - m)
-        if np.all(inside == q):
-            return None
-        x = x0.copy()
-        x[:T * n] = inside.reshape(-1)
-        return x
+        inside = np.minimum(np.maximum(x0, lo + m), hi - m)
+        return None if (inside == x0).all() else inside
 
     def _wrist_dof(self) -> int | None:
         """Index of the joint that turns the (first) grasp's gripper, if it has one."""
