@@ -594,7 +594,8 @@ class KOMO:
             row0 += ns * obj.rows
             n_triplets += ns * obj.rows * M.D * (obj.order + 1) * (2 if obj.feature == FS.AlignYWithDiff else 1)
 
-        compiled = [i for i in range(len(self.objectives)) if i not in set(numpy)]
+        skipped = set(numpy)
+        compiled = [i for i in range(len(self.objectives)) if i not in skipped]
         arrays = kernels.Objectives(np.array(ints, dtype=np.int64).reshape(-1, kernels.O_COLUMNS),
                                     np.zeros(0), _cat(sl, np.int64), np.zeros(0), np.zeros(0), _cat(cols, np.int64),
                                     np.zeros(0), np.zeros(0))
