@@ -130,3 +130,28 @@ def test_the_cached_problem_follows_the_objectives(C):
     k.solve()
     assert k.ret.feasible
     np.testing.assert_allclose(k.get_frame("l_gripper", 1.0).position, [0.1, 0.4, 0.9], atol=2e-3)
+
+
+def test_problems_sharing_a_program_layout_keep_their_own_values(C):
+    """Problems with the same objective shapes share the compiled program's layout (cached per
+    model structure); each still gets its own targets, scales, joint limits and tau: the compiled
+    residuals and Jacobian equal the numpy reference's for each."""
+    from planners import backend
+
+    programs = []
+    for target, scale, duration in (([0.3, 0.3, 0.9], 1.0, 1.0), ([-0.1, 0.2, 1.1], 3.0, 2.0)):
+        k = KOMO()
+        k.set_config(C)
+        k.set_timing(2, 1, duration, 1)
+        k.add_objective([1.0], FS.position, ["l_gripper"], OT.eq, [scale], target)
+        k.add_objective([], FS.jointLimits, [], OT.ineq, [scale])
+        k.add_control_objective([], 1, 0.5 * scale)
+        x = np.tile(C.get_joint_state(), 2) + np.linspace(-0.2, 0.2, 2 * len(C.get_joint_state()))
+        r, J = k.evaluate(x)
+        with backend.numpy_reference():
+            r_np, J_np = k.evaluate(x)
+        np.testing.assert_allclose(r, r_np, atol=1e-10)
+        np.testing.assert_allclose(J, J_np, atol=1e-10)
+        programs.append(k._program())
+    assert programs[0].arrays.o_int is programs[1].arrays.o_int  # one layout
+    assert not np.array_equal(programs[0].arrays.tg_flat, programs[1].arrays.tg_flat)
