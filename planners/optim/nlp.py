@@ -329,12 +329,13 @@ def _step(J, r, merit: _Merit, x, lo, hi, damping: float, options: SolverOptions
     if step is None:
         w, b = merit.weights(r)
         grad = J.T @ (2 * w * r + b)
+        # projected Newton: variables at a bound that the gradient pushes outward stay fixed
         fixed = ((x <= lo + 1e-9) & (grad > 0)) | ((x >= hi - 1e-9) & (grad < 0))
         step = _normal_solve(J, 2 * w, np.where(fixed, 0.0, grad), damping + 1e12 * fixed)
         big = np.max(np.abs(step)) if step.size else 0.0
         if big > options.max_step:
             step *= options.max_step / big
-        step = np.clip(x + step, lo, hi) - x
+        step = np.clip(x + step, lo, hi) - x  # projected onto the bounds
     return step, grad
 
 
