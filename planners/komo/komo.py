@@ -32,8 +32,8 @@ from planners.optim.kernels import triplets_to_csr
 from planners.optim.nlp import EQ, FEASIBILITY_TOLERANCE, INEQ, SOS, SolverOptions, SolverReturn, solve, solve_starts
 
 DENSE_MAX_VARS = 160  # above this many variables the Jacobian is assembled sparse
-_NO_COLS, _NO_VALUES = np.zeros(0, dtype=np.int64), np.zeros(0)  # read-only defaults of the compiled objectives
-_NO_COLS.flags.writeable = _NO_VALUES.flags.writeable = False
+_NO_COLS = np.zeros(0, dtype=np.int64)  # read-only default: an objective without joint columns
+_NO_COLS.flags.writeable = False
 
 
 class OT(Enum):
