@@ -1,14 +1,15 @@
 #!/usr/bin/env python
-"""PathFinder (RRTConnect on OMPL) on a fixed, seeded set of tabletop queries.
+"""PathFinder (OMPL's LBKPIECE1 and RRTConnect) on a fixed, seeded set of tabletop queries.
 
-    python scripts/bench_rrt.py [--queries 15] [--families ...] [--seed 0] [--no-rai]
+    python scripts/bench_rrt.py [--queries 15] [--families ...] [--planners ...] [--seed 0] [--no-rai]
 
 Query families (``--queries`` each): home to pre-grasp (free space), over a tall wall, over the wall
 holding a box, through a narrow gap between two walls; and from grasp to grasp: top grasps (IK, random
 yaw) of boxes on the table left and right of the wall (``wall-grasp``), the same holding a sharp
 box (``wall-grasp+box``), from under a shelf to the open table (``shelf``). Every path is re-checked
 in MuJoCo every 1 mm of travel against the same (sharp) boxes ("dense hits": paths with a contact
-deeper than the 1 mm tolerance). Prints per family: success, median / 95th-percentile
+deeper than the 1 mm tolerance). Each query is planned by each of ``--planners`` (PathFinder's
+``planner``: LBKPIECE1, the default, and RRTConnect, rai's algorithm). Prints per family and planner: success, median / 95th-percentile
 planning and simplification times, configuration checks per second during planning (edges are
 certified by conservative advancement, so few and small batches; the batch throughput of the
 validity check is printed separately), path length before and after
@@ -30,7 +31,7 @@ from manip_env.scene import ContactCheck
 from planners import ST, Config
 from planners.errors import PlanningFailed
 from planners.motion.ik import solve_ik
-from planners.motion.rrt import PathFinder, path_length
+from planners.motion.rrt import PLANNERS, PathFinder, path_length
 from planners.motion.trajectory import stop_and_go_duration, time_parameterize
 
 HOME = np.array([0.0, -0.5, 0.0, -2.0, 0.0, 2.0, -0.5])
@@ -175,10 +176,42 @@ def queries(n: int, seed: int, kinds: list[str]) -> list[tuple[str, Config, np.n
     return out
 
 
+ROW_KEYS = ("ok", "plan", "simp", "cps", "raw", "smooth", "ratio", "topp", "stopgo", "topp_ms", "dense_bad")
+
+
+def plan_one(r: dict, kind: str, planner: str, C: Config, q0: np.ndarray, q1: np.ndarray, seed: int,
+             checker: "DenseCheck") -> None:
+    """One query by one planner, its measurements appended to the row r."""
+    pf = PathFinder(C, q0, q1, max_time=1.0, seed=seed, planner=planner)
+    t = time.perf_counter()
+    try:
+        path = pf.solve()
+    except PlanningFailed as e:
+        r["ok"].append(False)
+        print(f"  failed ({kind}, {planner}): {e}")
+        return
+    wall = time.perf_counter() - t
+    r["ok"].append(wall <= 1.0 + 1e-3)
+    r["plan"].append(pf.plan_time)
+    r["simp"].append(pf.simplify_time)
+    r["cps"].append(pf.checks / max(wall, 1e-9))
+    r["raw"].append(path_length(pf.raw_path))
+    r["smooth"].append(path_length(path))
+    if pf.edge_valid(q0, q1):
+        r["ratio"].append(path_length(path) / path_length(np.stack([q0, q1])))
+    t = time.perf_counter()
+    traj = time_parameterize(path)
+    r["topp_ms"].append((time.perf_counter() - t) * 1e3)
+    r["topp"].append(traj.duration)
+    r["stopgo"].append(stop_and_go_duration(path))
+    r["dense_bad"].append(checker.path_collides(pf, path))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--queries", type=int, default=15, help="queries per family")
     ap.add_argument("--families", nargs="+", default=list(FAMILIES), choices=list(FAMILIES))
+    ap.add_argument("--planners", nargs="+", default=list(PLANNERS), choices=list(PLANNERS))
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--no-rai", action="store_true")
     args = ap.parse_args()
@@ -204,34 +237,11 @@ def main() -> None:
             ret = finder.solve()
             rr["time"].append(time.perf_counter() - t)
             rr["ok"].append(bool(ret.feasible) and rr["time"][-1] <= 1.0)
-        r = rows.setdefault(kind, {k: [] for k in ("ok", "plan", "simp", "cps", "raw", "smooth", "ratio", "topp",
-                                                   "stopgo", "topp_ms", "dense_bad")})
         if kind not in checkers:
             checkers[kind] = DenseCheck(kind, C)
-        pf = PathFinder(C, q0, q1, max_time=1.0, seed=args.seed)
-        t = time.perf_counter()
-        try:
-            path = pf.solve()
-        except PlanningFailed as e:
-            r["ok"].append(False)
-            print(f"  failed ({kind}): {e}")
-            continue
-        wall = time.perf_counter() - t
-        r["ok"].append(wall <= 1.0 + 1e-3)
-        r["plan"].append(pf.plan_time)
-        r["simp"].append(pf.simplify_time)
-        r["cps"].append(pf.checks / max(wall, 1e-9))
-        r["raw"].append(path_length(pf.raw_path))
-        r["smooth"].append(path_length(path))
-        straight = np.stack([q0, q1])
-        if PathFinder(C, q0, q1).edge_valid(q0, q1):
-            r["ratio"].append(path_length(path) / path_length(straight))
-        t = time.perf_counter()
-        traj = time_parameterize(path)
-        r["topp_ms"].append((time.perf_counter() - t) * 1e3)
-        r["topp"].append(traj.duration)
-        r["stopgo"].append(stop_and_go_duration(path))
-        r["dense_bad"].append(checkers[kind].path_collides(pf, path))
+        for planner in args.planners:
+            plan_one(rows.setdefault((kind, planner), {k: [] for k in ROW_KEYS}), kind, planner, C, q0, q1,
+                     args.seed, checkers[kind])
 
     def med(v, scale=1.0):
         return f"{np.median(v) * scale:8.1f}" if v else f"{'-':>8s}"
@@ -239,29 +249,33 @@ def main() -> None:
     def p95(v, scale=1.0):
         return f"{np.percentile(v, 95) * scale:8.1f}" if v else f"{'-':>8s}"
 
-    head = (f"{'family':10s} {'solved':>8s} {'plan ms':>8s} {'p95':>8s} {'simp ms':>8s} {'p95':>8s} {'both ms':>8s} {'checks/s':>9s} "
-            f"{'len raw':>8s} {'len':>6s} {'/line':>6s} {'TOPPRA s':>9s} {'stop-go s':>9s} {'topp ms':>8s} {'dense hits':>10s}")
+    head = (f"{'family':14s} {'planner':10s} {'solved':>7s} {'plan ms':>8s} {'p95':>8s} {'simp ms':>8s} {'p95':>8s} "
+            f"{'both ms':>8s} {'checks/s':>9s} {'len raw':>8s} {'len':>6s} {'/line':>6s} {'TOPPRA s':>9s} {'stop-go s':>9s} "
+            f"{'topp ms':>8s} {'dense hits':>10s}")
     print(head)
     print("-" * len(head))
-    total_ok = total = 0
-    for kind, r in rows.items():
-        total_ok += sum(r["ok"])
-        total += len(r["ok"])
+
+    def both(r):
+        return [p + s for p, s in zip(r["plan"], r["simp"])]
+
+    for (kind, planner), r in rows.items():
         ratio = f"{np.max(r['ratio']):6.2f}" if r["ratio"] else f"{'-':>6s}"
-        print(f"{kind:10s} {sum(r['ok']):3d}/{len(r['ok']):<4d} {med(r['plan'], 1e3)} {p95(r['plan'], 1e3)} "
-              f"{med(r['simp'], 1e3)} {p95(r['simp'], 1e3)} {med([p + s for p, s in zip(r['plan'], r['simp'])], 1e3)} "
+        print(f"{kind:14s} {planner:10s} {sum(r['ok']):3d}/{len(r['ok']):<3d} {med(r['plan'], 1e3)} {p95(r['plan'], 1e3)} "
+              f"{med(r['simp'], 1e3)} {p95(r['simp'], 1e3)} {med(both(r), 1e3)} "
               f"{np.median(r['cps']):9.0f} {np.median(r['raw']):8.2f} "
               f"{np.median(r['smooth']):6.2f} {ratio} {np.median(r['topp']):9.2f} {np.median(r['stopgo']):9.2f} "
               f"{med(r['topp_ms'])} {sum(r['dense_bad']):10d}")
     if rai_rows:
-        print(f"\n{'family':10s} {'rai solved <=1 s':>16s} {'rai median ms':>14s} {'ours median ms':>15s} {'speed-up':>9s}")
+        print(f"\n{'family':14s} {'rai solved <=1 s':>16s} {'rai median ms':>14s} "
+              + " ".join(f"{p + ' ms':>14s} {'speed-up':>9s}" for p in args.planners))
         for kind, rr in rai_rows.items():
-            ours = [p + s for p, s in zip(rows[kind]["plan"], rows[kind]["simp"])]
-            print(f"{kind:10s} {sum(rr['ok']):9d}/{len(rr['ok']):<6d} {np.median(rr['time']) * 1e3:14.1f} "
-                  f"{np.median(ours) * 1e3:15.1f} {np.median(rr['time']) / np.median(ours):8.2f}x")
+            rai = np.median(rr["time"])
+            cells = [np.median(both(rows[kind, p])) for p in args.planners]
+            print(f"{kind:14s} {sum(rr['ok']):9d}/{len(rr['ok']):<6d} {rai * 1e3:14.1f} "
+                  + " ".join(f"{c * 1e3:14.1f} {rai / c:8.2f}x" for c in cells))
     print("\nbatch validation throughput (1,000 random configurations per call, one core):")
     rng = np.random.default_rng(args.seed)
-    for kind in rows:
+    for kind in dict.fromkeys(k for k, _ in rows):
         C = scene(kind)
         pf = PathFinder(C, HOME, HOME)
         lo, hi = C.get_joint_limits()
@@ -270,10 +284,13 @@ def main() -> None:
         t = time.perf_counter()
         for _ in range(5):
             pf.valid(Q)
-        print(f"  {kind:10s} {5000 / (time.perf_counter() - t):9.0f} checks/s")
-    allplan = [p + s for r in rows.values() for p, s in zip(r["plan"], r["simp"])]
-    print(f"\nall: {total_ok}/{total} solved within 1 s; median planning + simplification "
-          f"{np.median(allplan) * 1e3:.1f} ms ('/line': worst smoothed length over the straight line where it is free)")
+        print(f"  {kind:14s} {5000 / (time.perf_counter() - t):9.0f} checks/s")
+    print()
+    for planner in args.planners:
+        mine = [r for (_, p), r in rows.items() if p == planner]
+        print(f"all, {planner}: {sum(sum(r['ok']) for r in mine)}/{sum(len(r['ok']) for r in mine)} solved within 1 s; "
+              f"median planning + simplification {np.median([t for r in mine for t in both(r)]) * 1e3:.1f} ms")
+    print("('/line': worst smoothed length over the straight line where it is free)")
 
 
 if __name__ == "__main__":

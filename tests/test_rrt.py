@@ -38,13 +38,13 @@ def check_pose_of_held(check: ContactCheck, q: np.ndarray) -> np.ndarray:
     return check.d.geom("held").xpos.copy()
 
 
-def _plan_around_the_wall(held: bool) -> tuple[np.ndarray, np.ndarray]:
-    pf = PathFinder(wall_config(held), Q0, Q1, max_time=2.0)
+def _plan_around_the_wall(held: bool, planner: str) -> tuple[np.ndarray, np.ndarray]:
+    pf = PathFinder(wall_config(held), Q0, Q1, max_time=2.0, planner=planner)
     return pf.solve(), pf.raw_path
 
 
-@pytest.mark.parametrize("held", [False, True])
-def test_path_is_collision_free_in_mujoco(held):
+@pytest.mark.parametrize("held,planner", [(False, "LBKPIECE1"), (True, "LBKPIECE1"), (True, "RRTConnect")])
+def test_path_is_collision_free_in_mujoco(held, planner):
     """Planned in a fresh process: OMPL seeds its generator once per process, so in this one the
     path would depend on the RRT queries of whichever tests ran before (xdist's order varies; one
     such order gave a path whose held box clips the wall between the planner's discrete checks:
@@ -56,7 +56,7 @@ def test_path_is_collision_free_in_mujoco(held):
     pf = PathFinder(C, Q0, Q1, max_time=2.0)
     assert not pf.edge_valid(Q0, Q1)  # the straight line hits the wall
     with ProcessPoolExecutor(1, mp_context=mp.get_context("spawn")) as ex:
-        path, raw_path = ex.submit(_plan_around_the_wall, held).result(timeout=300)
+        path, raw_path = ex.submit(_plan_around_the_wall, held, planner).result(timeout=300)
     np.testing.assert_allclose(path[0], Q0)
     np.testing.assert_allclose(path[-1], Q1)
     check = MujocoChecker(held)
@@ -89,6 +89,10 @@ def test_bad_queries_name_the_joint():
         PathFinder(C, Q0, bad)
     with pytest.raises(UnknownNameError, match="l_palm"):
         PathFinder(C, Q0, Q1, explicit_collision_pairs=["l_palm", "nowall"])
+    with pytest.raises(InvalidArgumentError, match="'RRT'.*LBKPIECE1.*RRTConnect"):
+        PathFinder(C, Q0, Q1, planner="RRT")
+    with pytest.raises(InvalidArgumentError, match="extension -1"):
+        PathFinder(C, Q0, Q1, extension=-1.0)
 
 
 DETERMINISM = """

@@ -1,4 +1,5 @@
-"""PathFinder: RRTConnect on OMPL in the space of the Config's active joints, plus smoothing.
+"""PathFinder: a sampling-based planner on OMPL (lazy bi-directional KPIECE by default, or
+RRTConnect) in the space of the Config's active joints, plus smoothing.
 
 Validity: joint limits and no collision in the planning model (held objects included: a frame
 attached to the gripper moves with it). Edges (a custom OMPL motion validator) are checked by
@@ -28,10 +29,16 @@ from planners.motion import kernels
 
 REACH = 1.2  # [m]: fallback bound on the distance of any robot point from a joint axis
 CERTIFY_TRAVEL = 1e-5  # [m]: relative travel below which an edge interval is not bisected further
+# OMPL planners PathFinder runs, with the longest motion [rad] each tries in one step (OMPL's
+# range; None: OMPL's default, a fifth of the joint space's extent). LBKPIECE1 grows two trees
+# without checking their motions and certifies only those on a path that connects them: out of
+# narrow regions (under a shelf) it needs far fewer edge checks than RRTConnect (bench_rrt.py).
+PLANNERS = {"LBKPIECE1": 0.75, "RRTConnect": None}
 
 
 class PathFinder:
-    """Bi-directional RRT (OMPL's RRTConnect) from q0 to q1 for a Config (rai's RRT_PathFinder).
+    """A path from q0 to q1 for a Config by a bi-directional sampling-based planner on OMPL
+    (rai's RRT_PathFinder), simplified and smoothed.
 
     Args:
         C: the planning model (its attachments are respected).
@@ -43,11 +50,16 @@ class PathFinder:
         margin: required clearance [m]; tolerance: penetration [m] still accepted (the contact of a
             placed object with the table at a waypoint, solved to DESIGN.md's feasibility tolerance).
         seed: OMPL's random seed (set once per process: OMPL seeds its generator only before first use).
+        planner: "LBKPIECE1" (lazy bi-directional KPIECE) or "RRTConnect" (rai's algorithm); either
+            accepts only certified edges.
+        extension: the longest motion [rad] the planner tries in one step; None: the planner's
+            default in ``PLANNERS``.
     """
 
     def __init__(self, C: Config, q0: Sequence[float], q1: Sequence[float], *,
                  explicit_collision_pairs: Sequence[str] | None = None, max_time: float = 1.0,
-                 step: float = 0.01, margin: float = 0.0, tolerance: float = 1e-3, seed: int = 0) -> None:
+                 step: float = 0.01, margin: float = 0.0, tolerance: float = 1e-3, seed: int = 0,
+                 planner: str = "LBKPIECE1", extension: float | None = None) -> None:
         self.C = C.copy()
         self.names = self.C.get_joint_names()
         self.lo, self.hi = self.C.get_joint_limits()
@@ -58,6 +70,12 @@ class PathFinder:
                 raise InvalidArgumentError(f"PathFinder {name} {value!r}: expected a finite number > {low:g}")
         if not (np.isfinite(margin) and margin >= 0):
             raise InvalidArgumentError(f"PathFinder margin {margin!r}: expected a finite distance >= 0 [m]")
+        if planner not in PLANNERS:
+            raise InvalidArgumentError(f"PathFinder planner {planner!r}: expected one of {sorted(PLANNERS)}")
+        extension = PLANNERS[planner] if extension is None else extension
+        if extension is not None and not (np.isfinite(extension) and extension > 0):
+            raise InvalidArgumentError(f"PathFinder extension {extension!r}: expected a finite step > 0 [rad] or None")
+        self.planner, self.extension = planner, extension
         self.max_time, self.step, self.seed = float(max_time), float(step), seed
         self.margin = float(margin) - float(tolerance)  # the distance below which a pair collides
         self.model = KinematicModel(self.C, 1024)
@@ -286,11 +304,14 @@ class PathFinder:
         for i in range(n):
             start[i], goal[i] = float(self.q0[i]), float(self.q1[i])
         ss.setStartAndGoalStates(start, goal)
-        ss.setPlanner(og.RRTConnect(si))
+        planner = getattr(og, self.planner)(si)
+        if self.extension is not None:
+            planner.setRange(self.extension)
+        ss.setPlanner(planner)
         solved = ss.solve(self.max_time)
         self.plan_time = time.perf_counter() - t0
         if not solved or not ss.haveExactSolutionPath():
-            raise PlanningFailed(f"RRTConnect found no path in {self.max_time} s", query)
+            raise PlanningFailed(f"{self.planner} found no path in {self.max_time} s", query)
         path = ss.getSolutionPath()
         self.raw_path = np.array([[path.getState(k)[i] for i in range(n)] for k in range(path.getStateCount())])
         t1 = time.perf_counter()
