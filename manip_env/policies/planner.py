@@ -375,14 +375,14 @@ class PlannerPolicy:
         self.diag.phase = "executing"
 
     def _point_to_point(self, C: Config, q0: np.ndarray, q1: np.ndarray, where: str) -> np.ndarray | None:
-        """A KOMO motion from q0 (C's state) to q1, RRTConnect where it is infeasible; None (the
+        """A KOMO motion from q0 (C's state) to q1, the RRT (PathFinder) where it is infeasible; None (the
         failure recorded, the episode done) where both fail."""
         motion = ManipulationModelling(f"to {where}")
         motion.setup_point_to_point_motion(C, q1)
         path = motion.solve()
         if motion.feasible:
             return path
-        try:  # the toolkit's fallback: RRTConnect
+        try:  # the toolkit's fallback: PathFinder
             return PathFinder(C, q0, q1).solve()
         except (PlanningFailed, InvalidArgumentError) as exc:
             self.diag.failure = f"motion to {where} infeasible, RRT too: {exc}"

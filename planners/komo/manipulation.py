@@ -415,7 +415,7 @@ class ManipulationModelling:
         return sub
 
     def sub_rrt(self, phase: int, explicit_collision_pairs: Sequence[str] = ()):
-        """A PathFinder (RRTConnect) for one phase's sub-problem."""
+        """A PathFinder (OMPL, certified edges) for one phase's sub-problem."""
         from planners.motion.rrt import PathFinder
 
         C, q0, q1 = self.komo.get_sub_problem(phase)

@@ -1,1 +1,1 @@
-"""Motion: IK (mink), path planning (OMPL RRTConnect) and time parameterization."""
+"""Motion: IK (mink), path planning on OMPL (LBKPIECE1 or RRTConnect) and time parameterization."""
