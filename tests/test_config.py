@@ -153,9 +153,10 @@ def test_capsule_distances_match_coal(C):
 
 
 def test_models_of_one_structure_share_it_and_nothing_else(C, monkeypatch):
-    """KinematicModel reuses the structure (DOFs, shapes, collision pairs) of an earlier Config of
-    the same structure; poses and joint values are always this Config's, and a structural change
-    (a shape's size, a contact flag) builds anew."""
+    """KinematicModel reuses the structure (DOFs, shape types, collision pairs) of an earlier Config
+    of the same structure; poses, joint values and shape sizes are always this Config's (a model
+    whose box differs only in size equals a fresh build), and a structural change (a contact flag)
+    builds anew."""
     from planners.kin import model
 
     def build(pos, q, size=(0.06, 0.06, 0.06, 0.005), contact=1):
@@ -177,9 +178,18 @@ def test_models_of_one_structure_share_it_and_nothing_else(C, monkeypatch):
         np.testing.assert_allclose(a.p, b.p, atol=1e-12)
         np.testing.assert_allclose(a.dof_a, b.dof_a, atol=1e-12)
     np.testing.assert_allclose(M2.q0, C2.get_joint_state())
-    big = KinematicModel(build([0.1, 0.3, 0.8], C1.get_joint_state(), size=(0.2, 0.06, 0.06, 0.005)), 3)
+    C3 = build([0.1, 0.3, 0.8], C1.get_joint_state(), size=(0.2, 0.06, 0.06, 0.005))
+    big = KinematicModel(C3, 3)
     assert big.shape_half[big.index["box"]][0] == pytest.approx(0.1)
-    assert big.mode_pairs is not fresh.mode_pairs
+    assert big.mode_pairs is fresh.mode_pairs  # sizes are not structure
+    monkeypatch.setattr(model, "_STRUCTURES", {})
+    big_fresh = KinematicModel(C3, 3)
+    for name in ("shape_radius", "shape_half", "capsule"):
+        np.testing.assert_array_equal(getattr(big, name), getattr(big_fresh, name))
+    for a, b in zip(big.pair_arrays + big.narrow_phase_arrays(), big_fresh.pair_arrays + big_fresh.narrow_phase_arrays()):
+        np.testing.assert_array_equal(a, b)
+    assert big.shapes[big.index["box"]] is big_fresh.shapes[big.index["box"]]
+    assert big.shape_radius[big.index["box"]] > fresh.shape_radius[fresh.index["box"]]
     off = KinematicModel(build([0.1, 0.3, 0.8], C1.get_joint_state(), contact=0), 3)
     box = off.index["box"]
     assert not np.any(off.modes[0].pairs == box) and np.any(M1.modes[0].pairs == box)

@@ -155,3 +155,31 @@ def test_problems_sharing_a_program_layout_keep_their_own_values(C):
         programs.append(k._program())
     assert programs[0].arrays.o_int is programs[1].arrays.o_int  # one layout
     assert not np.array_equal(programs[0].arrays.tg_flat, programs[1].arrays.tg_flat)
+
+
+def test_problems_whose_shapes_differ_in_size_share_the_layout_not_the_sizes(C):
+    """A box of another size is the same model structure and program layout; its collision terms
+    use its own size (the bounds that skip far pairs included): the compiled residuals and Jacobian
+    equal the numpy reference's for each."""
+    from planners import backend
+
+    programs, dists = [], []
+    near = C.get_frame("l_gripper").get_position() + [0.0, 0.0, 0.2]  # the big box reaches the hand
+    for size, pos in (([0.06, 0.06, 0.06, 0.005], [-0.25, 0.1, 1.0]), ([0.3, 0.3, 0.3, 0.01], near)):
+        D = C.copy()
+        D.get_frame("box").set_shape(ST.ssBox, size=size).set_position(pos)
+        k = KOMO()
+        k.set_config(D)
+        k.set_timing(1, 1, 1.0, 1)
+        k.add_objective([], FS.accumulatedCollisions, [], OT.eq, [1e1])
+        k.add_objective([1.0], FS.negDistance, ["l_palm", "box"], OT.ineq, [1e0], [-0.05])
+        x = D.get_joint_state() + 0.1
+        r, J = k.evaluate(x)
+        with backend.numpy_reference():
+            r_np, J_np = k.evaluate(x)
+        np.testing.assert_allclose(r, r_np, atol=1e-10)
+        np.testing.assert_allclose(J, J_np, atol=1e-10)
+        programs.append(k._program())
+        dists.append(r)
+    assert programs[0].arrays.o_int is programs[1].arrays.o_int  # one layout
+    assert dists[0][0] == 0 and dists[1][0] > 0  # the big box collides with the hand, the small one not

@@ -54,9 +54,10 @@ class KinematicModel:
                  switches: Sequence[tuple[int, str, str]] = ()) -> None:
         frames = C.frames()
         switches = sorted(switches, key=lambda s: s[0])
-        # what does not depend on poses and joint values is shared by models of the same structure
+        # what does not depend on poses, joint values and shape sizes is shared by models of the
+        # same structure; what depends on the sizes too, by models of the same structure and sizes
         key = (n_slices, tuple(stable), tuple(switches), frozenset(C.collision_excludes),
-               tuple((d.name, d.parent, d.joint, d.active, d.shape, d.size.tobytes(), d.contact) for d in frames))
+               tuple((d.name, d.parent, d.joint, d.active, d.shape, d.contact) for d in frames))
         structure = _STRUCTURES.get(key)
         if structure is None:
             self._build_structure(C, frames, n_slices, stable, switches)
@@ -65,6 +66,7 @@ class KinematicModel:
                 del _STRUCTURES[next(iter(_STRUCTURES))]
         else:
             self.__dict__.update(structure)
+        self._set_sizes(frames)
         self._set_values(C, frames, switches)
 
     def _build_structure(self, C: Config, frames: list[FrameData], n_slices: int, stable: Sequence[str],
@@ -95,21 +97,13 @@ class KinematicModel:
         self.dof_rot = np.array([k != "t" for _, k, _, _ in dofs], dtype=bool)
         self.n_slices = n_slices
         self._compile_groups()
-        self.shapes = {i: sh for i, d in enumerate(frames)  # coal geometry of the shaped frames
-                       if d.shape is not None and (sh := collision_shape(d.shape, d.size)) is not None}
-        self.shape_radius = np.zeros(F)
-        self.shape_half = np.zeros((F, 3))
+        # the shaped frames (every shape type but meshes has a coal geometry, whatever its size)
+        self.shaped = [i for i, d in enumerate(frames) if d.shape is not None and collision_shape(d.shape, d.size) is not None]
         self.shape_is_box = np.zeros(F, dtype=bool)
         self.shape_is_capsule = np.zeros(F, dtype=bool)  # capsules along z: half length, radius
-        self.capsule = np.zeros((F, 2))
-        for i, sh in self.shapes.items():
-            self.shape_radius[i] = sh.radius
-            if frames[i].shape in (ST.box, ST.ssBox):
-                self.shape_is_box[i] = True
-                self.shape_half[i] = frames[i].size[:3] / 2
-            elif frames[i].shape == ST.capsule:
-                self.shape_is_capsule[i] = True
-                self.capsule[i] = frames[i].size[0] / 2, frames[i].size[1]
+        for i in self.shaped:
+            self.shape_is_box[i] = frames[i].shape in (ST.box, ST.ssBox)
+            self.shape_is_capsule[i] = frames[i].shape == ST.capsule
         # (joint, shape, contact) of every frame: a snapshot, the Config may change later
         self._link_info = ([(d.joint, d.shape, d.contact) for d in frames], frozenset(C.collision_excludes))
         parent = np.array([self.index[d.parent] if d.parent is not None else F for d in frames], dtype=int)
@@ -138,17 +132,43 @@ class KinematicModel:
             self._dof_joint.astype(np.int64), *self.joint_layout[1:],
             np.stack([mo.joint_order for mo in modes]).astype(np.int64), np.stack([mo.joint_link for mo in modes]).astype(np.int64),
             np.stack([mo.frame_link for mo in modes]).astype(np.int64))
-        self._box_column_cache: dict = {}  # collision.box_columns, per pair list (structure: shared)
         self._layouts: dict = {}  # KOMO._program's layouts, by their objectives (structure: shared)
+        self._sized: dict = {}  # _set_sizes' arrays by the shapes' sizes (structure: shared)
+        self.anc_stack = np.stack([mo.anc for mo in modes])  # [modes, F, D] which DOFs move each frame
 
+    def _set_sizes(self, frames: list[FrameData]) -> None:
+        """What depends on the shapes' sizes: their coal geometry, bounding radii, box half extents,
+        capsules, the narrow phase's arrays and the box columns of the collision pairs (built once
+        per structure and sizes)."""
+        key = b"".join(frames[i].size.tobytes() for i in self.shaped)
+        sized = self._sized.get(key)
+        if sized is None:
+            sized = self._sized[key] = self._build_sizes(frames)
+            if len(self._sized) > 64:
+                del self._sized[next(iter(self._sized))]
+        self.__dict__.update(sized)
+
+    def _build_sizes(self, frames: list[FrameData]) -> dict:
+        F = self.F
+        shapes = {i: collision_shape(frames[i].shape, frames[i].size) for i in self.shaped}  # coal geometry
+        radius, half, capsule = np.zeros(F), np.zeros((F, 3)), np.zeros((F, 2))
+        for i, sh in shapes.items():
+            radius[i] = sh.radius
+            if self.shape_is_box[i]:
+                half[i] = frames[i].size[:3] / 2
+            elif self.shape_is_capsule[i]:
+                capsule[i] = frames[i].size[0] / 2, frames[i].size[1]
+        out = dict(shapes=shapes, shape_radius=radius, shape_half=half, capsule=capsule,
+                   _box_column_cache={})  # collision.box_columns, per pair list
+        self.__dict__.update(out)
         boxes = [box_columns(self, pairs) for pairs in self.mode_pairs]
-        self.pair_arrays = (  # every mode's collision pairs and box columns, as narrowphase.shape_queries takes them
+        out["pair_arrays"] = (  # every mode's collision pairs and box columns, as narrowphase.shape_queries takes them
             np.cumsum([0] + [len(pairs) for pairs in self.mode_pairs]).astype(np.int64),
             np.ascontiguousarray(np.concatenate(self.mode_pairs), dtype=np.int64),
             np.cumsum([0] + [len(bx[0]) for bx in boxes]).astype(np.int64),
             *(np.ascontiguousarray(np.concatenate([bx[i] for bx in boxes])) for i in range(5)))
-        self.anc_stack = np.stack([mo.anc for mo in modes])  # [modes, F, D] which DOFs move each frame
-        self._narrow = self._narrow_phase_arrays(frames)
+        out["_narrow"] = self._narrow_phase_arrays(frames)
+        return out
 
     def _set_values(self, C: Config, frames: list[FrameData], switches: list[tuple[int, str, str]]) -> None:
         """Joint values and relative poses: the prefix state, and each mode's fixed transforms."""
@@ -218,7 +238,7 @@ class KinematicModel:
 
     def _collision_pairs(self, mode: _Mode) -> np.ndarray:
         kinds, excludes = self._link_info
-        cand = np.array([i for i in range(self.F) if kinds[i][2] != 0 and i in self.shapes], dtype=int)
+        cand = np.array([i for i in self.shaped if kinds[i][2] != 0], dtype=int)
         link = np.array([self.link_of(mode, i) for i in cand], dtype=int)
         moving = mode.anc[cand].any(1)
         holders: dict[str, list[int]] = {}  # body name -> shapes (positions in cand) at or below it up to their link

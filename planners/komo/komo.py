@@ -608,7 +608,8 @@ class KOMO:
                         M.pair_arrays, (kinds, None), compiled)
 
     def _with_values(self, layout: "_Program") -> "_Program":
-        """The layout with these objectives' scales, targets, joint limits and margins, and the bounds."""
+        """The layout with these objectives' scales, targets, joint limits and margins, the bounds
+        and the model's collision pairs (the layout is shared by models whose shapes differ in size)."""
         tau = self.tau
         o_float, sc, tg, lo, hi = [], [], [], [], []
         for i in layout.compiled:
@@ -627,6 +628,7 @@ class KOMO:
         c = layout.collisions
         prog.collisions = c[:3] + (np.array([self.objectives[i].data.get("margin", 0.0) for i in c[3]], dtype=float),)
         prog.kinds_bounds = (layout.kinds_bounds[0], self.bounds())
+        prog.pair_arrays = self._compile().pair_arrays  # their box columns depend on the shapes' sizes
         return prog
 
     # --- solving -----------------------------------------------------------------------
