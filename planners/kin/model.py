@@ -180,6 +180,10 @@ class KinematicModel:
         rel_p = np.array([d.pos for d in frames], dtype=float).reshape(F, 3)
         for i in self.passive_joints:  # folded into the relative pose
             d = frames[i]
+            dofs = JOINT_DOFS[d.joint]
+            if len(dofs) == 1 and dofs[0][0] == "t":  # a slider (the fingers): a shift along its axis
+                rel_p[i] = rel_p[i] + d.q[0] * (rel_R[i] @ dofs[0][1])
+                continue
             Rj, pj = joint_transform(d.joint, d.q)
             rel_p[i] = rel_p[i] + rel_R[i] @ pj
             rel_R[i] = rel_R[i] @ Rj
