@@ -132,12 +132,22 @@ def test_the_cached_problem_follows_the_objectives(C):
     np.testing.assert_allclose(k.get_frame("l_gripper", 1.0).position, [0.1, 0.4, 0.9], atol=2e-3)
 
 
+def _evaluate_as_numpy_does(k: KOMO, x: np.ndarray) -> np.ndarray:
+    """The compiled residuals at x, after checking them and the Jacobian against the numpy reference's."""
+    from planners import backend
+
+    r, J = k.evaluate(x)
+    with backend.numpy_reference():
+        r_np, J_np = k.evaluate(x)
+    np.testing.assert_allclose(r, r_np, atol=1e-10)
+    np.testing.assert_allclose(J, J_np, atol=1e-10)
+    return r
+
+
 def test_problems_sharing_a_program_layout_keep_their_own_values(C):
     """Problems with the same objective shapes share the compiled program's layout (cached per
     model structure); each still gets its own targets, scales, joint limits and tau: the compiled
     residuals and Jacobian equal the numpy reference's for each."""
-    from planners import backend
-
     programs = []
     for target, scale, duration in (([0.3, 0.3, 0.9], 1.0, 1.0), ([-0.1, 0.2, 1.1], 3.0, 2.0)):
         k = KOMO()
@@ -147,11 +157,7 @@ def test_problems_sharing_a_program_layout_keep_their_own_values(C):
         k.add_objective([], FS.jointLimits, [], OT.ineq, [scale])
         k.add_control_objective([], 1, 0.5 * scale)
         x = np.tile(C.get_joint_state(), 2) + np.linspace(-0.2, 0.2, 2 * len(C.get_joint_state()))
-        r, J = k.evaluate(x)
-        with backend.numpy_reference():
-            r_np, J_np = k.evaluate(x)
-        np.testing.assert_allclose(r, r_np, atol=1e-10)
-        np.testing.assert_allclose(J, J_np, atol=1e-10)
+        _evaluate_as_numpy_does(k, x)
         programs.append(k._program())
     assert programs[0].arrays.o_int is programs[1].arrays.o_int  # one layout
     assert not np.array_equal(programs[0].arrays.tg_flat, programs[1].arrays.tg_flat)
@@ -161,8 +167,6 @@ def test_problems_whose_shapes_differ_in_size_share_the_layout_not_the_sizes(C):
     """A box of another size is the same model structure and program layout; its collision terms
     use its own size (the bounds that skip far pairs included): the compiled residuals and Jacobian
     equal the numpy reference's for each."""
-    from planners import backend
-
     programs, dists = [], []
     near = C.get_frame("l_gripper").get_position() + [0.0, 0.0, 0.2]  # the big box reaches the hand
     for size, pos in (([0.06, 0.06, 0.06, 0.005], [-0.25, 0.1, 1.0]), ([0.3, 0.3, 0.3, 0.01], near)):
@@ -174,12 +178,7 @@ def test_problems_whose_shapes_differ_in_size_share_the_layout_not_the_sizes(C):
         k.add_objective([], FS.accumulatedCollisions, [], OT.eq, [1e1])
         k.add_objective([1.0], FS.negDistance, ["l_palm", "box"], OT.ineq, [1e0], [-0.05])
         x = D.get_joint_state() + 0.1
-        r, J = k.evaluate(x)
-        with backend.numpy_reference():
-            r_np, J_np = k.evaluate(x)
-        np.testing.assert_allclose(r, r_np, atol=1e-10)
-        np.testing.assert_allclose(J, J_np, atol=1e-10)
+        dists.append(_evaluate_as_numpy_does(k, x))
         programs.append(k._program())
-        dists.append(r)
     assert programs[0].arrays.o_int is programs[1].arrays.o_int  # one layout
     assert dists[0][0] == 0 and dists[1][0] > 0  # the big box collides with the hand, the small one not
