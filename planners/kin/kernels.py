@@ -123,18 +123,31 @@ def link_form(order, parent, rel_R, rel_p, jpos, dof0, ndof, D):
     pre_R, pre_p, joint_link = np.empty((Jn, 3, 3)), np.empty((Jn, 3)), np.full(Jn, Jn)
     anc = np.zeros((F, D), dtype=np.bool_)
     pre4, fix4 = np.zeros((Jn, 4, 4)), np.zeros((F, 4, 4))
+    Rr, pr = np.empty((3, 3)), np.empty(3)  # the frame's pose relative to its link
     for i in order:
         par = parent[i]
-        if par == F:
-            link, R, p = Jn, np.eye(3), np.zeros(3)
-        else:
-            link, R, p = frame_link[par], fix_R[par], fix_p[par]
+        if par == F:  # below the world: the relative pose itself
+            link = Jn
+            Rr[:], pr[:] = rel_R[i], rel_p[i]
+        else:  # the parent's fixed transform, then the relative pose (written out: no temporaries)
+            link = frame_link[par]
             anc[i] = anc[par]
-        Rr, pr = R @ rel_R[i], R @ rel_p[i] + p
+            for a in range(3):
+                pr[a] = fix_p[par, a]
+                for b in range(3):
+                    pr[a] += fix_R[par, a, b] * rel_p[i, b]
+                    acc = 0.0
+                    for c in range(3):
+                        acc += fix_R[par, a, c] * rel_R[i, c, b]
+                    Rr[a, b] = acc
         ji = jpos[i]
         if ji >= 0:  # a joint frame's own pose is post-joint: its fixed transform is identity
             pre_R[ji], pre_p[ji], joint_link[ji] = Rr, pr, link
-            frame_link[i], fix_R[i], fix_p[i] = ji, np.eye(3), np.zeros(3)
+            frame_link[i] = ji
+            for a in range(3):
+                fix_p[i, a] = 0.0
+                for b in range(3):
+                    fix_R[i, a, b] = 1.0 if a == b else 0.0
             anc[i, dof0[ji]:dof0[ji] + ndof[ji]] = True
         else:
             frame_link[i], fix_R[i], fix_p[i] = link, Rr, pr
