@@ -9,7 +9,6 @@ the DOFs of stable frames (``add_frame_dof``), shared by all slices.
 
 from __future__ import annotations
 
-import copy
 from dataclasses import dataclass, field
 from enum import Enum
 from typing import Sequence
@@ -289,7 +288,7 @@ class KOMO:
             if self._x is not None and len(self._x) >= nq:  # keep the path, take new stable DOFs' values
                 self._x = np.concatenate([self._x[:nq], self._x[nq:nq + M.m], M.z0[len(self._x) - nq:]])
             if self._x is None or len(self._x) != nq + M.m:
-                self._x = np.concatenate([np.tile(M.q0, self.T), M.z0])
+                self._x = np.concatenate([M.q0] * self.T + [M.z0])  # (np.tile: ~7 us)
         return self._model
 
     @property
@@ -448,7 +447,9 @@ class KOMO:
             d = self.C._frame_data(name)
             lims.append(d.limits if d.limits is not None else np.tile([-np.inf, np.inf], (len(d.q), 1)))
         lim = np.concatenate(lims)
-        lo, hi = np.tile(lim[:, 0], self.T), np.tile(lim[:, 1], self.T)
+        lo, hi = np.empty((self.T, len(lim))), np.empty((self.T, len(lim)))  # every slice's (np.tile: ~7 us)
+        lo[:], hi[:] = lim[:, 0], lim[:, 1]
+        lo, hi = lo.reshape(-1), hi.reshape(-1)
         if self.fixed_end is not None:
             lo[-M.n:] = hi[-M.n:] = self.fixed_end
         if M.m:
@@ -622,7 +623,8 @@ class KOMO:
             if "cols" in data:  # limits aligned with the joint columns (zeros where a feature has none)
                 lo.append(data.get("lo", np.zeros(len(data["cols"]))))
                 hi.append(data.get("hi", np.zeros(len(data["cols"]))))
-        prog = copy.copy(layout)
+        prog = object.__new__(_Program)  # a shallow copy (copy.copy of a dataclass costs ~10 us)
+        prog.__dict__.update(layout.__dict__)
         prog.arrays = layout.arrays._replace(o_float=np.array(o_float), sc_flat=_cat(sc, float), tg_flat=_cat(tg, float),
                                              lo_flat=_cat(lo, float), hi_flat=_cat(hi, float))
         c = layout.collisions
