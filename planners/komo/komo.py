@@ -551,7 +551,8 @@ class KOMO:
                 obj.slices.tobytes(), obj.scale.shape, obj.target is None, None if c is None else c.tobytes())
 
     def _layout(self, M: KinematicModel) -> "_Program":
-        """The program without values (scales, targets, limits, margins and bounds are empty)."""
+        """The program without values (scales, targets, limits, margins, bounds and the model's pair
+        arrays are empty)."""
         ints, sl, cols = [], [], []
         numpy, numpy_row0, collisions, queries = [], [], [], []
         row0 = n_triplets = n_groups = 0
@@ -606,7 +607,7 @@ class KOMO:
         distance_queries = tuple(np.concatenate(x).astype(t) for x, t in zip(zip(*queries), [np.int64] * 4 + [float] * 2))
         kinds = np.repeat(*np.array(kind_counts, dtype=np.int64).reshape(-1, 2).T)  # as KOMO.kinds
         return _Program(arrays, n_triplets, numpy, numpy_row0, row0, collisions, distance_queries, n_groups,
-                        M.pair_arrays, (kinds, None), compiled)
+                        None, (kinds, None), compiled)
 
     def _with_values(self, layout: "_Program") -> "_Program":
         """The layout with these objectives' scales, targets, joint limits and margins, the bounds
