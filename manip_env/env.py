@@ -17,11 +17,11 @@ from manip_env import observation as L
 from manip_env import robot
 from manip_env.control import CONTROL_MODES, make_controller
 from manip_env.errors import InvalidOptionError, check_choice
-from manip_env.scene import SceneSpec, build_scene
+from manip_env.scene import SceneSpec, build_scene, goal_site_name
+from manip_env.sensors import CAMERAS, OBS_MODES, QUALITIES, CameraRig, check_cameras, check_image_size, image_keys
 from manip_env.tasks import TASKS
 
 RENDER_MODES = ("human", "rgb_array", "depth_array")
-CAMERAS = ("front", "side", "top", "wrist")
 _PHYSICS_WARNINGS = (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL,
                      mujoco.mjtWarning.mjWARN_BADQACC)
 _WARNING_IDS = np.array([int(w) for w in _PHYSICS_WARNINGS])
@@ -30,11 +30,21 @@ OBS_POS_BOUND = 10.0  # [m]: observations are clipped into the observation space
 OBS_VEL_BOUND = 100.0  # [m/s], [rad/s]
 
 
+def _static_observation(obj) -> np.ndarray:
+    """An object's constant entries: its extents along its own axes [m] and its shape one-hot."""
+    if obj.shape == "box":
+        extents = np.asarray(obj.size, float)
+    else:
+        length = obj.size[0] + (2 * obj.size[1] if obj.shape == "capsule" else 0.0)
+        extents = np.array([2 * obj.size[1], 2 * obj.size[1], length])
+    return np.concatenate([extents, np.eye(3)[SHAPE_IDS[obj.shape]]])
+
+
 class PandaEnv(gym.Env):
     """Franka Panda manipulation on a table (MuJoCo), goal-conditioned as Gymnasium-Robotics.
 
     Observation: ``Dict(observation, achieved_goal, desired_goal)``; goals are 3-D positions [m]
-    (the TCP for reach, the object's centre otherwise). ``observation`` (float64) holds:
+    (the TCP for reach, the object's centre otherwise; a task of several goal points concatenates them). ``observation`` (float64) holds:
 
     | slice   | content                                                        | unit  |
     |---------|----------------------------------------------------------------|-------|
@@ -51,6 +61,10 @@ class PandaEnv(gym.Env):
     | 38:41   | object shape one-hot (box, cylinder, capsule)                  |       |
     | 41:44   | obstacle position (PandaPickAndPlaceObstacle only)             | m     |
     | 44:47   | obstacle extents (full lengths, axis-aligned)                  | m     |
+
+    A task with several objects has one 19-entry block (22:41 above) per object, in the task's
+    order, then one 6-entry block per obstacle: ``env.unwrapped.layout`` names each block's slices
+    (``layout.objects["box"].pos``; ``manip_env.observation``).
 
     Reach observes by default only what panda-gym's Reach does (``observation="tcp"``): the TCP
     position (0:3, [m]) and linear velocity (3:6, [m/s], world frame); ``observation="full"`` gives
@@ -76,6 +90,17 @@ class PandaEnv(gym.Env):
             for reach only (as panda-gym's Reach).
         observation: 'full' (the table above) or 'tcp' (TCP position and velocity; reach only);
             None: 'tcp' for reach, 'full' otherwise.
+        obs_mode: 'state' (the Dict above), or camera observations: 'rgb', 'depth', 'rgbd'. Then the
+            Dict holds ``proprio`` (float32: the robot's 22 entries above: joints, joint
+            velocities, finger width, TCP position and orientation), ``desired_goal``,
+            ``achieved_goal`` (HER relabels with it: it is the object's position, which a camera
+            policy must not read) and per camera ``{camera}_rgb`` (uint8 [H, W, 3]) and/or
+            ``{camera}_depth`` (float32 [H, W, 1], metres along the camera's axis). The
+            privileged state stays available to experts: ``env.unwrapped.state_observation()``.
+        cameras: the cameras of the image modes, any of 'front', 'side', 'top', 'wrist'.
+        image_size: their size [px]: an int (square) or (height, width).
+        render_quality: 'high' (shadows, 4x multisampling: videos) or 'fast' (the observations'
+            settings) for ``render()``.
         **task_options: fields of the task's config (randomization ranges, e.g. ``object_low``).
     """
 
@@ -87,12 +112,17 @@ class PandaEnv(gym.Env):
                  height: int = 360, camera: str = "front", control_freq: float = 25.0,
                  physics_dt: float = 0.002, max_joint_delta: float = 0.1, max_ee_delta: float = 0.05,
                  start_pose: str = "ready", block_gripper: bool | None = None, observation: str | None = None,
-                 **task_options: Any) -> None:
+                 obs_mode: str = "state", cameras: tuple[str, ...] = ("front", "wrist"), image_size: int = 84,
+                 render_quality: str = "high", **task_options: Any) -> None:
         check_choice("task", task, tuple(TASKS))
         check_choice("control_mode", control_mode, CONTROL_MODES)
         check_choice("render_mode", render_mode, (None,) + RENDER_MODES)
         check_choice("camera", camera, CAMERAS)
         check_choice("start_pose", start_pose, robot.START_POSES)
+        check_choice("obs_mode", obs_mode, OBS_MODES)
+        check_choice("render_quality", render_quality, tuple(QUALITIES))
+        cameras = check_cameras(cameras)
+        image_hw = check_image_size(image_size)
         for name, value in (("control_freq", control_freq), ("physics_dt", physics_dt),
                             ("max_joint_delta", max_joint_delta), ("max_ee_delta", max_ee_delta)):
             if not (np.isfinite(value) and value > 0):
@@ -113,7 +143,9 @@ class PandaEnv(gym.Env):
                                  width=width, height=height, camera=camera, control_freq=control_freq,
                                  physics_dt=physics_dt, max_joint_delta=max_joint_delta,
                                  max_ee_delta=max_ee_delta, start_pose=start_pose,
-                                 block_gripper=block_gripper, observation=observation, **task_options)
+                                 block_gripper=block_gripper, observation=observation, obs_mode=obs_mode,
+                                 cameras=cameras, image_size=image_size, render_quality=render_quality,
+                                 **task_options)
         task_cls, config_cls = TASKS[task]
         fields = {f.name for f in dataclasses.fields(config_cls)}
         for key in task_options:
@@ -128,9 +160,11 @@ class PandaEnv(gym.Env):
         self.terminate_on_success = terminate_on_success
         self.render_mode = render_mode
         self.width, self.height, self.camera = int(width), int(height), camera
+        self.render_quality = render_quality
+        self.obs_mode, self.cameras, self.image_size = obs_mode, cameras, image_hw
 
         self.scene_spec: SceneSpec = dataclasses.replace(self.task.scene_spec(), timestep=physics_dt,
-                                                         goal_marker=True)
+                                                         goal_markers=self.task.goal_size // 3)
         self.scene_xml = build_scene(self.scene_spec).to_xml_string(precision=8)
         self.model = mujoco.MjModel.from_xml_string(self.scene_xml)
         self.data = mujoco.MjData(self.model)
@@ -155,31 +189,35 @@ class PandaEnv(gym.Env):
         m = self.model
         self._start_key = m.key(start_pose).id
         self._tcp = m.site(robot.TCP_SITE).id
-        self._goal_site = m.site("goal").id
+        self._goal_sites = [m.site(goal_site_name(i)).id for i in range(self.task.goal_size // 3)]
         self._has_object = self.task.has_object
-        self._has_obstacle = bool(self.scene_spec.obstacles)
-        self._obj_qadr = m.joint("object_joint").qposadr[0] if self._has_object else 0
-        self._obj_vadr = m.joint("object_joint").dofadr[0] if self._has_object else 0
-        self._obstacle_body = m.body("obstacle").id if self._has_obstacle else -1
-        self._static_obs = self._static_observation()
+        self.layout = self.task.layout()  # the task's named blocks of the observation vector
+        # each free object: (qpos address, dof address, its slices, extents and shape one-hot)
+        self._object_blocks = [(m.joint(f"{o.name}_joint").qposadr[0], m.joint(f"{o.name}_joint").dofadr[0],
+                                self.layout.objects[o.name], _static_observation(o)) for o in self.scene_spec.objects]
+        self._object_pos = {o.name: self._qpos[a:a + 3] for o, (a, *_) in zip(self.scene_spec.objects,
+                                                                               self._object_blocks)}
+        self._obj_qadr, self._obj_vadr = self._object_blocks[0][:2] if self._object_blocks else (0, 0)  # the first object's
+        self._obstacle_blocks = [(m.body(o.name).id, self.layout.obstacles[o.name], np.asarray(o.size, float))
+                                 for o in self.scene_spec.obstacles]
         if observation is None:
             observation = "full" if self._has_object else "tcp"
         check_choice("observation", observation, ("full", "tcp") if not self._has_object else ("full",))
         self.observation_mode = observation
         self._tcp_vel = np.zeros(6)
-        n_obs = L.ROBOT_SIZE + (L.OBJECT_SIZE if self._has_object else 0) + (L.OBSTACLE_SIZE if self._has_obstacle else 0)
-        if observation == "tcp":
-            n_obs = 6
+        n_obs = 6 if observation == "tcp" else self.layout.size
         self._obs = np.zeros(n_obs)
         self._tcp_quat = np.zeros(4)
         self._obs_high = self._observation_bounds(n_obs)
         self._obs_low = -self._obs_high
-        box = spaces.Box(-OBS_POS_BOUND, OBS_POS_BOUND, shape=(3,), dtype=np.float64)
-        self.observation_space = spaces.Dict({
+        box = spaces.Box(-OBS_POS_BOUND, OBS_POS_BOUND, shape=(self.task.goal_size,), dtype=np.float64)
+        self._state_space = spaces.Dict({
             "observation": spaces.Box(-self._obs_high, self._obs_high, dtype=np.float64),
             "achieved_goal": box, "desired_goal": box})
-        self.goal = np.zeros(3)
-        self._renderer: mujoco.Renderer | None = None
+        self.observation_space = self._state_space if obs_mode == "state" else self._image_space(box)
+        self._rig: CameraRig | None = None  # made on the first image observation (after any fork)
+        self.goal = np.zeros(self.task.goal_size)
+        self._renderer: CameraRig | None = None
         self._viewer: Any = None
         self._state_size = mujoco.mj_stateSize(m, mujoco.mjtState.mjSTATE_INTEGRATION)
         self._last_good_state = np.zeros(self._state_size)
@@ -193,27 +231,45 @@ class PandaEnv(gym.Env):
         high[L.JOINTS] = np.pi + 1.0  # joint positions [rad] (limits are within +-3.1)
         high[L.JOINT_VELOCITIES] = OBS_VEL_BOUND
         high[L.TCP_QUAT] = 1.0
-        if n_obs > L.ROBOT_SIZE:
-            high[L.OBJECT_QUAT] = 1.0
-            high[L.OBJECT_VELOCITIES] = OBS_VEL_BOUND
+        for sl in self.layout.objects.values():
+            high[sl.quat] = 1.0
+            high[sl.velocities] = OBS_VEL_BOUND
         return high
 
-    def _static_observation(self) -> np.ndarray:
-        parts = []
-        if self._has_object:
-            obj = self.scene_spec.objects[0]
-            if obj.shape == "box":
-                extents = np.asarray(obj.size)
-            else:
-                length = obj.size[0] + (2 * obj.size[1] if obj.shape == "capsule" else 0.0)
-                extents = np.array([2 * obj.size[1], 2 * obj.size[1], length])
-            parts += [extents, np.eye(3)[SHAPE_IDS[obj.shape]]]
-        return np.concatenate(parts) if parts else np.zeros(0)
+    def _image_space(self, goal_box: spaces.Box) -> spaces.Dict:
+        h, w = self.image_size
+        far = float(self.model.vis.map.zfar * self.model.stat.extent)
+        entries = {"proprio": spaces.Box(-self._obs_high[:L.ROBOT_SIZE].astype(np.float32),
+                                         self._obs_high[:L.ROBOT_SIZE].astype(np.float32), dtype=np.float32),
+                   "achieved_goal": goal_box, "desired_goal": goal_box}
+        for key in image_keys(self.obs_mode, self.cameras):
+            entries[key] = spaces.Box(0, 255, (h, w, 3), np.uint8) if key.endswith("_rgb") else \
+                spaces.Box(0.0, far, (h, w, 1), np.float32)
+        return spaces.Dict(entries)
 
-    def _object_pos(self) -> np.ndarray | None:
-        return self._qpos[self._obj_qadr:self._obj_qadr + 3] if self._has_object else None
+    def state_observation(self) -> dict[str, np.ndarray]:
+        """The privileged state observation (``obs_mode='state'``'s Dict: the objects' poses
+        included), whatever ``obs_mode`` is: what an expert such as PlannerPolicy reads."""
+        return self._get_state_obs()
 
     def _get_obs(self) -> dict[str, np.ndarray]:
+        state = self._get_state_obs()
+        if self.obs_mode == "state":
+            return state
+        if self._rig is None:
+            self._rig = CameraRig(self.model, self.cameras, *self.image_size, rgb=self.obs_mode != "depth",
+                                  depth=self.obs_mode != "rgb", quality="fast")
+        rgb, depth = self._rig.render(self.data)
+        obs = {"proprio": state["observation"][:L.ROBOT_SIZE].astype(np.float32),
+               "achieved_goal": state["achieved_goal"], "desired_goal": state["desired_goal"]}
+        for i, cam in enumerate(self.cameras):
+            if self.obs_mode != "depth":
+                obs[f"{cam}_rgb"] = rgb[i].copy()
+            if self.obs_mode != "rgb":
+                obs[f"{cam}_depth"] = depth[i].copy()
+        return obs
+
+    def _get_state_obs(self) -> dict[str, np.ndarray]:
         d, o, high, low = self.data, self._obs, self._obs_high, self._obs_low
         qpos, qvel = self._qpos, self._qvel  # views: MjData's attributes build a new array per access
         tcp_pos = self._site_xpos[self._tcp]
@@ -230,16 +286,15 @@ class PandaEnv(gym.Env):
         o[L.TCP] = tcp_pos
         mujoco.mju_mat2Quat(self._tcp_quat, self._site_xmat[self._tcp])
         o[L.TCP_QUAT] = self._tcp_quat
-        if self._has_object:
-            a, v = self._obj_qadr, self._obj_vadr
-            o[L.OBJECT_POSE] = qpos[a:a + 7]
-            o[L.OBJECT_VELOCITIES] = qvel[v:v + 6]
-            o[L.OBJECT_STATIC] = self._static_obs
-        if self._has_obstacle:
-            o[L.OBSTACLE] = self.model.body_pos[self._obstacle_body]
-            o[L.OBSTACLE_EXTENTS] = self.scene_spec.obstacles[0].size
+        for a, v, sl, static in self._object_blocks:
+            o[sl.pose] = qpos[a:a + 7]
+            o[sl.velocities] = qvel[v:v + 6]
+            o[sl.static] = static
+        for body, sl, extents in self._obstacle_blocks:
+            o[sl.pos] = self.model.body_pos[body]
+            o[sl.extents] = extents
         np.minimum(np.maximum(o, low, out=o), high, out=o)
-        achieved = self.task.achieved_goal(tcp_pos, self._object_pos())
+        achieved = self.task.achieved_goal(tcp_pos, self._object_pos)
         achieved = np.minimum(np.maximum(achieved, -OBS_POS_BOUND), OBS_POS_BOUND)
         return {"observation": o.copy(), "achieved_goal": achieved, "desired_goal": self.goal.copy()}
 
@@ -252,14 +307,11 @@ class PandaEnv(gym.Env):
         if self.block_gripper:  # the fingers start closed and stay so
             d.qpos[7:9] = 0.0
             d.ctrl[7] = 0.0
-        if self._has_object:
-            a = self._obj_qadr
-            d.qpos[a:a + 3] = sample["object_pos"]
-            d.qpos[a + 3:a + 7] = sample["object_quat"]
-        if self._has_obstacle:
-            m.body_pos[self._obstacle_body] = sample["obstacle_pos"]
-        self.goal = np.array(sample["goal"], dtype=np.float64)
-        m.site_pos[self._goal_site] = self.goal
+        for (a, *_), spec in zip(self._object_blocks, self.scene_spec.objects):
+            d.qpos[a:a + 3], d.qpos[a + 3:a + 7] = sample.objects[spec.name]
+        for (body, *_), spec in zip(self._obstacle_blocks, self.scene_spec.obstacles):
+            m.body_pos[body] = sample.obstacles[spec.name]
+        self._set_goal(sample.goal)
         self.controller.reset()
         mujoco.mj_forward(m, d)
         mujoco.mj_getState(m, d, self._last_good_state, mujoco.mjtState.mjSTATE_INTEGRATION)
@@ -267,6 +319,11 @@ class PandaEnv(gym.Env):
         if self.render_mode == "human":
             self.render()
         return obs, self._info(obs, None)
+
+    def _set_goal(self, goal: np.ndarray) -> None:
+        self.goal = np.array(goal, dtype=np.float64)
+        for i, site in enumerate(self._goal_sites):
+            self.model.site_pos[site] = self.goal[3 * i:3 * i + 3]
 
     def _check_action(self, action: Any) -> np.ndarray:
         a = np.asarray(action, dtype=np.float64)
@@ -320,8 +377,7 @@ class PandaEnv(gym.Env):
         return obs, reward, terminated, truncated, info
 
     def _info(self, obs: dict[str, np.ndarray], error: str | None) -> dict[str, Any]:
-        diff = obs["achieved_goal"] - obs["desired_goal"]
-        distance = math.sqrt(diff @ diff)
+        distance = self.task.step_distance(obs["achieved_goal"], obs["desired_goal"])
         info: dict[str, Any] = {"is_success": distance < self.task.config.success_threshold,
                                 "goal_distance": distance, **self.task.reward_terms(distance)}
         if error is not None:
@@ -352,16 +408,17 @@ class PandaEnv(gym.Env):
             self._viewer.sync()
             return None
         if self._renderer is None:
-            self._renderer = mujoco.Renderer(self.model, self.height, self.width)
-            if self.render_mode == "depth_array":
-                self._renderer.enable_depth_rendering()
-        self._renderer.update_scene(self.data, camera=self.camera)
-        return self._renderer.render()
+            depth = self.render_mode == "depth_array"
+            self._renderer = CameraRig(self.model, (self.camera,), self.height, self.width, rgb=not depth,
+                                       depth=depth, quality=self.render_quality)
+        rgb, depth = self._renderer.render(self.data)
+        return rgb[0].copy() if self.render_mode == "rgb_array" else depth[0][..., 0].copy()
 
     def close(self) -> None:
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
+        for rig in (self._renderer, self._rig):
+            if rig is not None:
+                rig.close()
+        self._renderer = self._rig = None
         if self._viewer is not None:
             self._viewer.close()
             self._viewer = None
@@ -371,19 +428,18 @@ class PandaEnv(gym.Env):
         state = np.zeros(self._state_size)
         mujoco.mj_getState(self.model, self.data, state, mujoco.mjtState.mjSTATE_INTEGRATION)
         rng = self._np_random.bit_generator.state if self._np_random is not None else None
-        obstacle = self.model.body_pos[self._obstacle_body].copy() if self._has_obstacle else None
+        obstacles = [self.model.body_pos[body].copy() for body, *_ in self._obstacle_blocks]
         return {"kwargs": self._init_kwargs, "physics": state, "goal": self.goal, "rng": rng,
-                "obstacle": obstacle, "last_good": self._last_good_state.copy()}
+                "obstacles": obstacles, "last_good": self._last_good_state.copy()}
 
     def __setstate__(self, s: dict[str, Any]) -> None:
         self.__init__(**s["kwargs"])
         if s["rng"] is not None:
             self._np_random = np.random.Generator(np.random.PCG64())
             self._np_random.bit_generator.state = s["rng"]
-        if s["obstacle"] is not None:
-            self.model.body_pos[self._obstacle_body] = s["obstacle"]
-        self.goal = s["goal"]
-        self.model.site_pos[self._goal_site] = self.goal
+        for (body, *_), pos in zip(self._obstacle_blocks, s["obstacles"]):
+            self.model.body_pos[body] = pos
+        self._set_goal(s["goal"])
         mujoco.mj_setState(self.model, self.data, s["physics"], mujoco.mjtState.mjSTATE_INTEGRATION)
         mujoco.mj_forward(self.model, self.data)
         self._last_good_state[:] = s.get("last_good", s["physics"])  # where a physics error restores to

@@ -101,7 +101,7 @@ class SceneSpec:
     table_size: tuple[float, float, float] = (2.5, 2.5, 0.1)
     timestep: float = 0.002
     cameras: bool = True
-    goal_marker: bool = False
+    goal_markers: int = 0  # visual goal sites: 'goal', then 'goal1', 'goal2', ...
 
     def __post_init__(self) -> None:
         names = [o.name for o in self.objects + self.obstacles]
@@ -158,8 +158,9 @@ def build_scene(spec: SceneSpec) -> mjcf.RootElement:
                                                                                           [0.0, 0.1, 0.82]))
         root.worldbody.add("camera", name="side", pos=[1.4, 0.2, 1.3], xyaxes=[0, 1, 0, -0.5, 0, 0.87])
         root.worldbody.add("camera", name="top", pos=[0, 0.25, 2.2], xyaxes=[1, 0, 0, 0, 1, 0])
-    if spec.goal_marker:  # visual only: moved to the goal at reset
-        root.worldbody.add("site", name="goal", pos=[0, 0.3, 0.8], size=[0.02], rgba=[0.1, 0.8, 0.2, 0.5])
+    for i in range(spec.goal_markers):  # visual only: moved to the goal at reset
+        root.worldbody.add("site", name=goal_site_name(i), pos=[0, 0.3, 0.8], size=[0.02],
+                           rgba=GOAL_COLOURS[i % len(GOAL_COLOURS)])
     for obj in spec.objects:
         _add_body(root, obj, free=True)
     for obs in spec.obstacles:
@@ -173,6 +174,13 @@ def build_scene(spec: SceneSpec) -> mjcf.RootElement:
     root.keyframe.add("key", name="ready", qpos=list(robot.READY_Q) + qpos[7:],
                       ctrl=list(robot.READY_Q) + [robot.GRIPPER_WIDTH_MAX])
     return root
+
+
+GOAL_COLOURS = ((0.1, 0.8, 0.2, 0.5), (0.2, 0.4, 0.9, 0.5), (0.9, 0.2, 0.6, 0.5))
+
+
+def goal_site_name(i: int) -> str:
+    return "goal" if i == 0 else f"goal{i}"
 
 
 def _look_at(pos, target) -> list[float]:

@@ -40,7 +40,7 @@ def test_perception_reads_the_observation():
     moved["observation"][22] += 0.05  # a perturbed observation moves the plan with it
     C2 = policy.perceive(moved)
     np.testing.assert_allclose(C2.get_frame("object").get_position()[0], obs["observation"][22] + 0.05)
-    M1, M2 = policy._waypoints(C, obs["desired_goal"]), policy._waypoints(C2, moved["desired_goal"])
+    M1, M2 = policy.strategy.waypoints(C, obs["desired_goal"]), policy.strategy.waypoints(C2, moved["desired_goal"])
     C.set_joint_state(M1.path[0])
     C2.set_joint_state(M2.path[0])
     dx = C2.get_frame("l_gripper").get_position() - C.get_frame("l_gripper").get_position()
@@ -306,6 +306,8 @@ def test_uncertified_komo_motions_are_planned_with_the_rrt(monkeypatch):
     policy = PlannerPolicy(env)
     info = run_episode(env, policy, 11)
     assert info["is_success"] and policy.diag.uncertified_motions == 0  # the usual case: certified
-    monkeypatch.setattr(PlannerPolicy, "_certified", lambda self, rrt, path: False)
+    from manip_env.policies.planner.pick_and_place import PickAndPlace
+
+    monkeypatch.setattr(PickAndPlace, "certified", staticmethod(lambda rrt, path: False))
     info = run_episode(env, policy, 11)
     assert policy.diag.uncertified_motions >= 2 and info["is_success"], policy.diag

@@ -98,7 +98,8 @@ def _expert_version() -> str:
 
     from manip_env.policies import planner
 
-    src = Path(planner.__file__).read_bytes() + Path(planner.DEFAULT_CONFIG).read_bytes()
+    files = sorted(Path(planner.__file__).parent.glob("*.py")) + [Path(planner.DEFAULT_CONFIG)]
+    src = b"".join(f.read_bytes() for f in files)
     return hashlib.sha256(src).hexdigest()[:8]
 
 

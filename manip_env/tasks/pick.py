@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from manip_env.tasks.base import Task, TaskConfig, check_range
+from manip_env.tasks.base import Task, TaskConfig, TaskSample, check_range, register_task
 
 
 @dataclass(frozen=True)
@@ -28,8 +28,11 @@ class PickConfig(TaskConfig):
 class Pick(Task):
     name = "pick"
 
-    def sample(self, rng: np.random.Generator) -> dict[str, np.ndarray]:
+    def sample(self, rng: np.random.Generator) -> TaskSample:
         c = self.config
         pos, quat = self.sample_object_xy_quat(rng, c.object_low, c.object_high, c.object_yaw_range)
         goal = pos + np.array([0.0, 0.0, rng.uniform(*c.lift_range)])
-        return {"object_pos": pos, "object_quat": quat, "goal": goal}
+        return TaskSample(goal, objects={"object": (pos, quat)})
+
+
+register_task(Pick, PickConfig, env_id="manip_env/PandaPick-v0", max_episode_steps=100)

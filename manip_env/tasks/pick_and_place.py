@@ -7,8 +7,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from manip_env.errors import InvalidOptionError, check_lengths
-from manip_env.scene import SIZE_RANGE, ObjectSpec, SceneSpec
-from manip_env.tasks.base import TABLE_TOP, Task, TaskConfig, check_range
+from manip_env.scene import SIZE_RANGE, ObjectSpec
+from manip_env.tasks.base import TABLE_TOP, Task, TaskConfig, TaskSample, check_range, register_task
 
 TABLE_HALF = 1.25  # [m]: the table spans +-1.25 m in x and y
 
@@ -60,13 +60,13 @@ class PickAndPlace(Task):
                 return xy
         return xy
 
-    def sample(self, rng: np.random.Generator) -> dict[str, np.ndarray]:
+    def sample(self, rng: np.random.Generator) -> TaskSample:
         c = self.config
         pos, quat = self.sample_object_xy_quat(rng, c.object_low, c.object_high, c.object_yaw_range)
         goal = np.append(self.sample_goal_xy(rng, pos[:2]), pos[2])
         if rng.uniform() < c.goal_in_air_prob:
             goal[2] += rng.uniform(*c.goal_air_range)
-        return {"object_pos": pos, "object_quat": quat, "goal": goal}
+        return TaskSample(goal, objects={"object": (pos, quat)})
 
 
 @dataclass(frozen=True)
@@ -92,17 +92,19 @@ class PickAndPlaceObstacleConfig(PickAndPlaceConfig):
 class PickAndPlaceObstacle(PickAndPlace):
     name = "pick_and_place_obstacle"
 
-    def obstacle_spec(self, pos: tuple[float, float, float] = (0.0, 0.25, 0.0)) -> ObjectSpec:
+    def obstacles(self) -> tuple[ObjectSpec, ...]:
         size = self.config.obstacle_size
-        return ObjectSpec("obstacle", "box", size, pos=(pos[0], pos[1], TABLE_TOP + size[2] / 2),
-                          rgba=(0.3, 0.3, 0.35, 1.0))
+        return (ObjectSpec("obstacle", "box", size, pos=(0.0, 0.25, TABLE_TOP + size[2] / 2),
+                           rgba=(0.3, 0.3, 0.35, 1.0)),)
 
-    def scene_spec(self) -> SceneSpec:
-        return SceneSpec(objects=(self.object_spec(),), obstacles=(self.obstacle_spec(),))
-
-    def sample(self, rng: np.random.Generator) -> dict[str, np.ndarray]:
+    def sample(self, rng: np.random.Generator) -> TaskSample:
         out = super().sample(rng)
         c = self.config
-        x, y = c.obstacle_xy if c.obstacle_xy is not None else (0.0, (out["object_pos"][1] + out["goal"][1]) / 2)
-        out["obstacle_pos"] = np.array([x, y, TABLE_TOP + c.obstacle_size[2] / 2])
+        x, y = c.obstacle_xy if c.obstacle_xy is not None else (0.0, (out.objects["object"][0][1] + out.goal[1]) / 2)
+        out.obstacles["obstacle"] = np.array([x, y, TABLE_TOP + c.obstacle_size[2] / 2])
         return out
+
+
+register_task(PickAndPlace, PickAndPlaceConfig, env_id="manip_env/PandaPickAndPlace-v0", max_episode_steps=100)
+register_task(PickAndPlaceObstacle, PickAndPlaceObstacleConfig, env_id="manip_env/PandaPickAndPlaceObstacle-v0",
+              max_episode_steps=150)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from manip_env.tasks.base import register_task
 from manip_env.tasks.pick_and_place import PickAndPlace, PickAndPlaceConfig
 
 
@@ -17,3 +18,6 @@ class PushConfig(PickAndPlaceConfig):
 
 class Push(PickAndPlace):
     name = "push"
+
+
+register_task(Push, PushConfig, env_id="manip_env/PandaPush-v0", max_episode_steps=100)

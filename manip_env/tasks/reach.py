@@ -6,7 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from manip_env.tasks.base import Task, TaskConfig, check_range
+from manip_env.scene import ObjectSpec
+from manip_env.tasks.base import Task, TaskConfig, TaskSample, check_range, register_task
 
 
 @dataclass(frozen=True)
@@ -24,10 +25,15 @@ class ReachConfig(TaskConfig):
 
 class Reach(Task):
     name = "reach"
-    has_object = False
 
-    def sample(self, rng: np.random.Generator) -> dict[str, np.ndarray]:
-        return {"goal": rng.uniform(self.config.goal_low, self.config.goal_high)}
+    def objects(self) -> tuple[ObjectSpec, ...]:
+        return ()
 
-    def achieved_goal(self, tcp_pos: np.ndarray, object_pos: np.ndarray | None) -> np.ndarray:
+    def sample(self, rng: np.random.Generator) -> TaskSample:
+        return TaskSample(rng.uniform(self.config.goal_low, self.config.goal_high))
+
+    def achieved_goal(self, tcp_pos: np.ndarray, object_pos: dict[str, np.ndarray]) -> np.ndarray:
         return tcp_pos.copy()
+
+
+register_task(Reach, ReachConfig, env_id="manip_env/PandaReach-v0", max_episode_steps=50)

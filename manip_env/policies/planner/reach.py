@@ -1,0 +1,44 @@
+"""Reach: a collision-free configuration with the TCP at the goal, and a motion to it."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from manip_env.policies.planner.strategy import GRIPPER, Strategy, hold_orientation, point_to_point, register_strategy
+from planners import FS, OT, ManipulationModelling
+from planners.motion.trajectory import time_parameterize
+
+
+@register_strategy
+class Reach(Strategy):
+    """Inverse kinematics at the goal (the held orientation in ee_delta), then a KOMO motion to it
+    (the RRT where the motion is infeasible)."""
+
+    tasks = ("reach",)
+
+    def plan(self, obs: dict[str, np.ndarray]) -> None:
+        p = self.policy
+        t = time.perf_counter()
+        C = p.perception.perceive(obs)
+        M = ManipulationModelling("reach")
+        M.setup_inverse_kinematics(C)
+        M.komo.add_objective([], FS.position, [GRIPPER], OT.eq, [1e1], np.asarray(obs["desired_goal"], float))
+        if p.control_mode == "ee_delta":
+            hold_orientation(M, [])
+        q1 = M.solve()[-1]
+        p.diag.planning_time["waypoints"] = time.perf_counter() - t
+        if not M.feasible:
+            p.diag.failure = "no feasible configuration at the goal"
+            p.done = True
+            return
+        t = time.perf_counter()
+        q0 = p.perception.joints(obs["observation"])
+        path = point_to_point(p, C, q0, q1, "the goal")
+        if path is None:
+            return
+        p.diag.planning_time["motions"] = time.perf_counter() - t
+        traj = time_parameterize(np.vstack([q0, path]), p.dt, p.config.speed).q
+        p.queue = [np.append(q, 0.0) for q in traj] + [np.append(traj[-1], 0.0)] * p.config.settle_steps
+        p.diag.phase = "executing"
