@@ -3,6 +3,7 @@
 
     python scripts/bench_env.py [--steps 2000] [--fetch-python /path/to/venv/bin/python]
     python scripts/bench_env.py --vector [--vector-mode joint_pos] [--sizes 1 2 4 8 16]
+    python scripts/bench_env.py --images [--steps 300]
 
 Columns: single-process env steps/s (random actions, through gym.make's wrappers), the physics
 limit (raw ``mj_step`` x substeps replaying the same controls from the same state), their ratio, and 2-worker
@@ -15,6 +16,12 @@ same run when importable here, or via ``--fetch-python`` (Fetch needs mujoco < 3
 env in one process, and two physics limits of N x substeps x ``mj_step`` on all cores: Python
 threads each stepping their share of the MjData, and ``mujoco.rollout`` (its C++ thread pool),
 replaying the batched env's own controls from its start states.
+
+``--images``: ee_delta env steps/s with camera observations (rgb, rgbd; 1 and 2 cameras; 84x84 and
+128x128) against the bare cost of the same work in the same run: ``mj_step`` x substeps plus
+``mujoco.Renderer`` calls (update_scene, render; depth a second render) for each camera, made with
+the observations' settings (no shadow map, no multisampling, no reflections) on the same model;
+and one frame of ``mujoco.Renderer`` at MuJoCo's default quality for reference.
 """
 
 from __future__ import annotations
@@ -25,11 +32,14 @@ import subprocess
 import sys
 import time
 
-import gymnasium as gym
-import mujoco
-import numpy as np
+if "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY"):
+    os.environ["MUJOCO_GL"] = "egl"  # before mujoco is imported: headless rendering (--images)
 
-import manip_env
+import gymnasium as gym  # noqa: E402
+import mujoco  # noqa: E402
+import numpy as np  # noqa: E402
+
+import manip_env  # noqa: E402
 
 REFERENCE_SNIPPET = """
 import time, gymnasium as gym
@@ -200,6 +210,89 @@ def vector_table(mode: str, sizes: list[int], steps: int, repeats: int) -> None:
               f"{best['physics'] / best['batched']:15.2f}x", flush=True)
 
 
+def _bare_renderers(model: mujoco.MjModel, size: int, n: int, quality: str) -> list:
+    from manip_env.sensors import QUALITIES
+
+    q, vq = QUALITIES[quality], model.vis.quality
+    saved = vq.shadowsize, vq.offsamples
+    vq.shadowsize, vq.offsamples = q.shadowsize, q.offsamples
+    try:
+        renderers = [mujoco.Renderer(model, size, size) for _ in range(n)]
+    finally:
+        vq.shadowsize, vq.offsamples = saved
+    for r in renderers:
+        r.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = q.shadowsize > 0
+        r.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = q.reflections
+    return renderers
+
+
+def time_images(env_id: str, obs_mode: str, cameras: tuple[str, ...], size: int, steps: int) -> tuple[float, float]:
+    """(env steps/s, bare steps/s): the bare loop replays the env's controls with mj_step and renders
+    each camera with mujoco.Renderer at the same settings (rgbd: an rgb and a depth render)."""
+    env = gym.make(env_id, control_mode="ee_delta", obs_mode=obs_mode, cameras=cameras, image_size=size)
+    u = env.unwrapped
+    env.reset(seed=0)
+    env.action_space.seed(0)
+    actions = [env.action_space.sample() for _ in range(steps)]
+    for a in actions[:20]:
+        env.step(a)
+    start = u.data.qpos.copy(), u.data.qvel.copy()
+    ctrls = np.zeros((steps, u.model.nu))
+    t = time.perf_counter()
+    for i, a in enumerate(actions):
+        env.step(a)
+        ctrls[i] = u.data.ctrl
+    rate = steps / (time.perf_counter() - t)
+    m, d = u.model, u.data
+    kinds = [False] * (obs_mode != "depth") + [True] * (obs_mode != "rgb")  # depth rendering off / on
+    renderers = [(r, cam, depth) for cam in cameras for r, depth in zip(_bare_renderers(m, size, len(kinds), "fast"),
+                                                                         kinds)]
+    for r, _, depth in renderers:
+        if depth:
+            r.enable_depth_rendering()
+    d.qpos[:], d.qvel[:] = start
+    mujoco.mj_forward(m, d)
+    t = time.perf_counter()
+    for c in ctrls:
+        d.ctrl[:] = c
+        mujoco.mj_step(m, d, nstep=u.n_substeps)
+        for r, cam, _ in renderers:
+            r.update_scene(d, camera=cam)
+            r.render()
+    bare = steps / (time.perf_counter() - t)
+    for r, *_ in renderers:
+        r.close()
+    env.close()
+    return rate, bare
+
+
+def image_table(steps: int) -> None:
+    env_id = "manip_env/PandaPickAndPlace-v0"
+    env = gym.make(env_id)
+    env.reset(seed=0)
+    u = env.unwrapped
+    default = _bare_renderers(u.model, 84, 1, "high")[0]
+    default.update_scene(u.data, camera="front")
+    default.render()
+    t = time.perf_counter()
+    for _ in range(10):
+        default.update_scene(u.data, camera="front")
+        default.render()
+    frame_ms = (time.perf_counter() - t) / 10 * 1e3
+    default.close()
+    print(f"{env_id}, ee_delta, {steps} steps per row; one 84x84 frame of mujoco.Renderer at MuJoCo's default "
+          f"quality (4096 shadow map, 4x multisampling): {frame_ms:.1f} ms\n")
+    header = f"{'obs_mode':9s} {'cameras':15s} {'size':>5s} {'steps/s':>8s} {'ms/step':>8s} {'bare/s':>8s} {'env/bare':>9s}"
+    print(header)
+    print("-" * len(header))
+    for obs_mode in ("rgb", "rgbd"):
+        for cameras in (("front",), ("front", "wrist")):
+            for size in (84, 128):
+                rate, bare = time_images(env_id, obs_mode, cameras, size, steps)
+                print(f"{obs_mode:9s} {'+'.join(cameras):15s} {size:5d} {rate:8.0f} {1e3 / rate:8.2f} {bare:8.0f} "
+                      f"{bare / rate:8.2f}x", flush=True)
+
+
 def time_reference(env_id: str, steps: int, python: str) -> float | None:
     code = REFERENCE_SNIPPET.format(env_id=env_id, steps=steps)
     try:
@@ -218,7 +311,11 @@ def main() -> None:
     ap.add_argument("--vector-mode", default="joint_pos", choices=["joint_pos", "joint_delta", "ee_delta"])
     ap.add_argument("--sizes", type=int, nargs="+", default=[1, 2, 4, 8, 16])
     ap.add_argument("--repeats", type=int, default=3, help="--vector: best of this many runs per cell")
+    ap.add_argument("--images", action="store_true", help="only the camera observation table (see above)")
     args = ap.parse_args()
+    if args.images:
+        image_table(args.steps)
+        return
     if args.vector:
         vector_table(args.vector_mode, args.sizes, args.steps, args.repeats)
         return

@@ -1,0 +1,96 @@
+"""Camera observations: spaces hold them in every mode, the vector env batches them bit for bit,
+no entry a policy reads carries the object's pose, depth is metric, bad options fail clearly."""
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+import pytest
+
+import manip_env  # noqa: F401
+from manip_env.errors import InvalidOptionError
+from manip_env.sensors import CameraRig
+
+PNP = "manip_env/PandaPickAndPlace-v0"
+
+
+@pytest.mark.parametrize("obs_mode", ["rgb", "depth", "rgbd"])
+@pytest.mark.parametrize("cameras", [("front",), ("front", "wrist"), ("side", "top", "wrist")])
+def test_image_observations_lie_in_their_space(obs_mode, cameras):
+    env = gym.make(PNP, obs_mode=obs_mode, cameras=cameras, image_size=(48, 64))
+    obs, _ = env.reset(seed=1)
+    assert env.observation_space.contains(obs)
+    obs, *_ = env.step(env.action_space.sample())
+    assert env.observation_space.contains(obs)
+    for cam in cameras:
+        if obs_mode != "depth":
+            assert obs[f"{cam}_rgb"].shape == (48, 64, 3) and obs[f"{cam}_rgb"].std() > 5  # a picture, not a blank
+        if obs_mode != "rgb":
+            assert obs[f"{cam}_depth"].shape == (48, 64, 1) and obs[f"{cam}_depth"].dtype == np.float32
+    env.close()
+
+
+def test_no_object_pose_where_a_camera_policy_reads():
+    env = gym.make(PNP, obs_mode="rgbd")
+    obs, _ = env.reset(seed=2)
+    state = env.unwrapped.state_observation()["observation"]
+    pose = state[22:29]
+    policy_reads = [v for k, v in obs.items() if k != "achieved_goal"]  # HER's relabelling entry aside
+    for v in policy_reads:
+        flat = np.asarray(v, dtype=np.float64).ravel()
+        assert not any(np.any(np.abs(flat - p) < 1e-6) for p in pose[:2])  # no x or y of the object anywhere
+    np.testing.assert_array_equal(obs["proprio"], state[:22].astype(np.float32))
+    np.testing.assert_array_equal(obs["achieved_goal"], state[22:25])
+
+
+def test_the_vector_env_batches_images_as_single_envs_give_them():
+    kwargs = dict(obs_mode="rgbd", cameras=("front", "wrist"), image_size=32)
+    envs = gym.make_vec(PNP, num_envs=2, vectorization_mode="vector_entry_point", **kwargs)
+    singles = [gym.make(PNP, **kwargs) for _ in range(2)]
+    obs, _ = envs.reset(seed=5)
+    actions = np.stack([envs.single_action_space.sample() for _ in range(2)])
+    batch, *_ = envs.step(actions)
+    for i, env in enumerate(singles):
+        env.reset(seed=5 + i)
+        o, *_ = env.step(actions[i])
+        for key in o:
+            np.testing.assert_array_equal(batch[key][i], o[key])
+    envs.close()
+
+
+def test_depth_is_the_distance_along_the_camera_axis():
+    """The top camera looks straight down from 2.2 m: the table top (z = 0.65) lies 1.55 m away."""
+    env = gym.make(PNP, obs_mode="depth", cameras=("top",), image_size=64, object_low=(0.3, 0.3),
+                   object_high=(0.3, 0.3))
+    obs, _ = env.reset(seed=0)
+    depth = obs["top_depth"][..., 0]
+    table = np.median(depth[:6, :6])  # a corner of the view: the table
+    assert table == pytest.approx(2.2 - 0.65, abs=2e-3)
+    assert depth.min() < table - 0.2  # the arm rises towards the camera
+
+
+def test_the_fast_rig_renders_what_mujocos_renderer_renders():
+    env = gym.make(PNP)
+    env.reset(seed=0)
+    u = env.unwrapped
+    rig = CameraRig(u.model, ("wrist",), 48, 48, rgb=True, depth=True)
+    _, depth = rig.render(u.data)
+    ref = mujoco.Renderer(u.model, 48, 48)
+    ref.enable_depth_rendering()
+    ref.update_scene(u.data, camera="wrist")
+    np.testing.assert_allclose(depth[0][..., 0], ref.render(), rtol=1e-4)
+    ref.close()
+    rig.close()
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    (dict(obs_mode="image"), "obs_mode"),
+    (dict(obs_mode="rgb", cameras=("front", "back")), "camera"),
+    (dict(obs_mode="rgb", cameras=()), "cameras"),
+    (dict(obs_mode="rgb", cameras=("front", "front")), "cameras"),
+    (dict(obs_mode="rgb", image_size=4), "image_size"),
+    (dict(obs_mode="rgb", image_size="84"), "image_size"),
+    (dict(render_quality="ultra"), "render_quality"),
+])
+def test_bad_camera_options_name_the_option(kwargs, match):
+    with pytest.raises(InvalidOptionError, match=match):
+        gym.make(PNP, **kwargs)
