@@ -39,7 +39,7 @@ def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, flo
 
 def make_policy(name: str, env: gym.Env, perception: dict | None = None):
     """(policy, reset(seed)) for a policy name or an SB3 model path; ``perception``: PlannerPolicy
-    settings of the planner's perception (pose_noise_position, pose_noise_rotation, pose_bias)."""
+    settings of the planner's perception (perception, pose_noise_position, pose_noise_rotation, pose_bias)."""
     if name == "random":
         return lambda obs: env.action_space.sample(), lambda seed: env.action_space.seed(seed)
     if name == "scripted":
@@ -72,7 +72,7 @@ def _setup(args: argparse.Namespace, render: str | None = None) -> None:
                    render_mode=render, width=480, height=360, max_joint_delta=args.max_joint_delta, **extra)
     env.action_space.seed(args.seed)
     perception = {"pose_noise_position": args.pose_noise, "pose_noise_rotation": args.pose_noise_rotation,
-                  "pose_bias": tuple(args.pose_bias)}
+                  "pose_bias": tuple(args.pose_bias), "perception": args.perception}
     policy, reset_policy, *wrapped = make_policy(args.policy, env, perception)
     _WORKER.update(env=wrapped[0] if wrapped else env, policy=policy, reset=reset_policy,
                    warmup_s=warm_up(policy, env, args.seed))
@@ -172,6 +172,8 @@ def main(argv: list[str] | None = None) -> None:
                     help="planner: std [rad] of the noise on the perceived object orientation")
     ap.add_argument("--pose-bias", type=float, nargs=2, default=(0.0, 0.0), metavar=("X", "Y"),
                     help="planner: constant offset [m] of the perceived object x, y (a miscalibrated camera)")
+    ap.add_argument("--perception", default="state", choices=["state", "depth"],
+                    help="planner: the objects' poses from the state, or fitted to depth images of its own cameras")
     ap.add_argument("--workers", type=int, default=1, help="processes running episodes in parallel")
     ap.add_argument("--backend", default="local", choices=["local", "ray"],
                     help="where workers run: local processes or a Ray cluster (episode i keeps seed S + i)")

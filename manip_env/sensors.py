@@ -74,10 +74,11 @@ class CameraRig:
     """Offscreen rgb and/or depth images of ``cameras`` (names in the model) at ``height`` x
     ``width``: ``render(data)`` fills and returns ``rgb[i]`` (uint8 [H, W, 3]) and ``depth[i]``
     (float32 [H, W, 1], distance along the camera's axis [m]) for each camera i, the arrays
-    reused from call to call (copy what you keep)."""
+    reused from call to call (copy what you keep). With ``segmentation`` the rgb pass renders
+    geom ids instead of colours: ``segment_geoms(i)`` gives each pixel's geom id (-1: none)."""
 
     def __init__(self, model: mujoco.MjModel, cameras: tuple[str, ...], height: int, width: int, *,
-                 rgb: bool = True, depth: bool = False, quality: str = "fast") -> None:
+                 rgb: bool = True, depth: bool = False, quality: str = "fast", segmentation: bool = False) -> None:
         check_choice("render quality", quality, tuple(QUALITIES))
         q = QUALITIES[quality]
         self.model, self.height, self.width = model, height, width
@@ -99,6 +100,10 @@ class CameraRig:
         self._scene = mujoco.MjvScene(model, maxgeom=2000)
         self._scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = q.shadowsize > 0
         self._scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = q.reflections
+        self._scene.flags[mujoco.mjtRndFlag.mjRND_SEGMENT] = segmentation
+        self._scene.flags[mujoco.mjtRndFlag.mjRND_IDCOLOR] = segmentation
+        self.segmentation = segmentation
+        self._segment_maps: list[np.ndarray] = [np.zeros(1, np.int32) for _ in cameras]
         self._opt, self._pert = mujoco.MjvOption(), mujoco.MjvPerturb()
         self._cams = []
         for name in cameras:
@@ -124,12 +129,26 @@ class CameraRig:
                                   self._rect, self._con)
             if self._want_rgb:  # OpenGL's rows run bottom-up
                 self.rgb[i][:] = rgb_buf[::-1]
+            if self.segmentation:  # pixel colour = the scene geom's segid + 1; kept: geom ids (else -1)
+                geoms = self._scene.geoms[:self._scene.ngeom]
+                lut = np.full(self._scene.ngeom + 1, -1, np.int32)
+                for g in geoms:
+                    if g.objtype == mujoco.mjtObj.mjOBJ_GEOM:
+                        lut[g.segid + 1] = g.objid
+                self._segment_maps[i] = lut
             if self._want_depth:  # MuJoCo's reversed-z buffer (1 near, 0 far) to metres along the camera's axis
                 d = self.depth[i][..., 0]
                 np.multiply(depth_buf[::-1], self.far - self.near, out=d)
                 np.add(d, self.near, out=d)
                 np.divide(self.near * self.far, d, out=d)
         return self.rgb, self.depth
+
+    def segment_geoms(self, camera_index: int) -> np.ndarray:
+        """Each pixel's geom id [H, W] (-1: background or not a geom) of the last render."""
+        rgb = self.rgb[camera_index].astype(np.int64)
+        ids = rgb[..., 0] + (rgb[..., 1] << 8) + (rgb[..., 2] << 16)
+        lut = self._segment_maps[camera_index]
+        return np.where(ids < len(lut), lut[np.minimum(ids, len(lut) - 1)], -1)
 
     def intrinsics(self, camera_index: int) -> np.ndarray:
         """The 3x3 pinhole matrix [px] of camera ``camera_index`` (MuJoCo's fovy is vertical)."""

@@ -94,3 +94,53 @@ def test_the_fast_rig_renders_what_mujocos_renderer_renders():
 def test_bad_camera_options_name_the_option(kwargs, match):
     with pytest.raises(InvalidOptionError, match=match):
         gym.make(PNP, **kwargs)
+
+
+@pytest.mark.parametrize("shape, tol_mm", [("box", 10.0), ("cylinder", 10.0), ("capsule", 15.0)])
+def test_depth_perception_fits_the_object_pose(shape, tol_mm):
+    """The planner's depth perception on rendered scenes of held-out seeds: the fitted position
+    within ``tol_mm``, a box's yaw (modulo its quarter-turn symmetry) within 10 degrees."""
+    import dataclasses
+
+    from scipy.spatial.transform import Rotation
+
+    from manip_env.policies import PlannerPolicy, PlannerPolicyConfig
+
+    env = gym.make(PNP, control_mode="joint_pos", object_shape=shape)
+    policy = PlannerPolicy(env, dataclasses.replace(PlannerPolicyConfig(), perception="depth"))
+    for seed in range(900, 905):
+        obs, _ = env.reset(seed=seed)
+        policy.reset(seed=seed)
+        true, seen = obs["observation"], policy.sense(obs)["observation"]
+        assert np.linalg.norm(true[22:25] - seen[22:25]) * 1e3 < tol_mm
+        if shape == "box":
+            turn = np.rad2deg((Rotation.from_quat(true[25:29], scalar_first=True).inv()
+                               * Rotation.from_quat(seen[25:29], scalar_first=True)).magnitude())
+            assert min(turn % 90, 90 - turn % 90) < 10.0
+        np.testing.assert_array_equal(seen[:22], true[:22])  # the robot's entries stay as observed
+
+
+def test_the_planner_picks_and_places_from_depth():
+    import dataclasses
+
+    from manip_env.policies import PlannerPolicy, PlannerPolicyConfig
+
+    env = gym.make(PNP, control_mode="joint_pos")
+    policy = PlannerPolicy(env, dataclasses.replace(PlannerPolicyConfig(), perception="depth"))
+    wins = 0
+    for seed in (21, 22, 23):
+        obs, _ = env.reset(seed=seed)
+        policy.reset(seed=seed)
+        for _ in range(100):
+            obs, _, _, _, info = env.step(policy(obs))
+        wins += info["is_success"]
+    assert wins >= 2, policy.diag  # 100 held-out seeds: the README's perception table
+
+
+def test_a_bad_perception_setting_names_the_valid_ones():
+    from manip_env.policies import PlannerPolicyConfig
+
+    with pytest.raises(InvalidOptionError, match="perception"):
+        PlannerPolicyConfig(perception="lidar")
+    with pytest.raises(InvalidOptionError, match="camera"):
+        PlannerPolicyConfig(perception="depth", depth_cameras=("front", "back"))

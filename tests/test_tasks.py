@@ -49,7 +49,14 @@ class ToyTwoBoxes(Task):
         return np.linalg.norm(diff, axis=-1).max(axis=-1)
 
 
-register_task(ToyTwoBoxes, ToyConfig, env_id=TOY_ID, max_episode_steps=20)
+@pytest.fixture(autouse=True, scope="module")
+def toy_registered():
+    """The toy task registered for this module's tests, then removed (other tests iterate the ids)."""
+    from manip_env.tasks import TASKS
+
+    register_task(ToyTwoBoxes, ToyConfig, env_id=TOY_ID, max_episode_steps=20)
+    yield
+    del manip_env.ENV_IDS[TOY_ID], TASKS[ToyTwoBoxes.name], gym.registry[TOY_ID]
 
 
 def test_a_task_defined_elsewhere_registers_and_passes_check_env():

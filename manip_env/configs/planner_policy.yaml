@@ -19,4 +19,7 @@ max_wait_steps: 4      # joint_delta mode: steps the plan waits for a lagging ar
 pose_noise_position: 0.0  # [m] std of Gaussian noise on the perceived object pose (0: exact)
 pose_noise_rotation: 0.0  # [rad]
 pose_bias: [0.0, 0.0]   # [m] constant offset of the perceived object (and obstacle) x, y
+perception: state     # 'depth': objects fitted to depth images of the policy's own cameras
+depth_cameras: [front, side]
+depth_image_size: 128  # [px]
 tasks: {}             # per-task overrides, e.g. {pick_and_place_obstacle: {speed: 0.6}}

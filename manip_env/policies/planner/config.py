@@ -9,6 +9,8 @@ import numpy as np
 
 from manip_env.errors import InvalidOptionError, ManipEnvError, check_choice
 
+PERCEPTIONS = ("state", "depth")
+
 
 @dataclass(frozen=True)
 class PlannerPolicyConfig:
@@ -42,6 +44,9 @@ class PlannerPolicyConfig:
             (ee_delta pushes, which do not plan: at every step).
         pose_bias: [m] a constant offset of the perceived x, y of the object and the obstacle (a
             miscalibrated camera), added to any noise.
+        perception: 'state' (the objects' poses from the observation, as the simulator has them) or
+            'depth' (fitted to points from depth images of ``depth_cameras`` at ``depth_image_size``
+            px, rendered from the env's scene: ``perception.DepthPerception``).
         certify_motions: check every KOMO motion between its slices with PathFinder's clearance
             certificate (no configuration on the straight joint-space segment between two slices
             closer than the 1 mm tolerance to a collision); an uncertified motion is replanned with
@@ -72,6 +77,9 @@ class PlannerPolicyConfig:
     push_step: float = 0.02
     push_lateral_tolerance: float = 0.015
     certify_motions: bool = True
+    perception: str = "state"
+    depth_cameras: tuple[str, ...] = ("front", "side")
+    depth_image_size: int = 128
 
     @classmethod
     def from_yaml(cls, path: str | Path, task: str | None = None) -> "PlannerPolicyConfig":
@@ -90,12 +98,17 @@ class PlannerPolicyConfig:
         valid = {f.name for f in dataclasses.fields(cls)}
         for key in data:
             check_choice(f"PlannerPolicy setting in {path}", key, tuple(sorted(valid)))
-        for key in ("top_grasps", "pose_bias"):
+        for key in ("top_grasps", "pose_bias", "depth_cameras"):
             if key in data:
                 data[key] = tuple(data[key])
         return cls(**data)
 
     def __post_init__(self) -> None:
+        check_choice("perception", self.perception, PERCEPTIONS)
+        from manip_env.sensors import check_cameras, check_image_size
+
+        check_cameras(self.depth_cameras)
+        check_image_size(self.depth_image_size)
         try:
             bias = np.asarray(self.pose_bias, dtype=float)
         except (TypeError, ValueError):

@@ -24,6 +24,14 @@ class Perception:
         self.C0.add_mjcf(u.scene_xml)  # moves goal and obstacles at each reset)
         self.joint_limits = self.C0.get_joint_limits()
 
+    def reset(self) -> None:
+        """Start an episode (nothing to forget for the privileged state)."""
+
+    def observe(self, obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """The observation with the objects as perception sees them, before any configured noise:
+        the privileged state as it is."""
+        return obs
+
     def sense(self, obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         """The observation as perception reports it: with the configured pose noise on each object
         (x, y and yaw: objects rest on the table, whose height perception knows) and each obstacle's
@@ -61,3 +69,166 @@ class Perception:
         for name, sl in self.layout.obstacles.items():
             C.get_frame(name).set_position(o[sl.pos])
         return C
+
+
+class DepthPerception(Perception):
+    """Objects perceived from depth cameras instead of the privileged pose.
+
+    At each ``sense`` the policy's own cameras (``config.depth_cameras``, rendered from the env's
+    scene at ``config.depth_image_size`` px) give depth images; their pixels become world points
+    through each camera's intrinsics and pose. The robot's own pixels are dropped (a self-filter
+    from the robot's known model: the renderer's segmentation says which pixels are the robot's;
+    occlusion by the arm stays), and so are the table's (points within 3 mm of its plane). The rest
+    is clustered (points closer than 1.5 cm join), and each task object takes the cluster nearest
+    to where it was last seen (at first: whose top lies nearest its resting top). The pose is
+    fitted to the cluster's top face with the object's sizes from the task spec: a box's centre
+    and yaw from the smallest rectangle around its top face, a standing cylinder's centre from its
+    top disc, a lying capsule's axis from the principal direction of its points; the height from
+    the top face. Velocities are differences of successive estimates. Obstacles keep their
+    observed pose. An object no camera sees keeps its last estimate (or the observation's, before
+    any)."""
+
+    def __init__(self, env, config: PlannerPolicyConfig, rng: np.random.Generator) -> None:
+        super().__init__(env, config, rng)
+        import mujoco
+
+        from manip_env.sensors import CameraRig
+
+        u = env.unwrapped
+        self.env = u
+        size = config.depth_image_size
+        self.rig = CameraRig(u.model, tuple(config.depth_cameras), size, size, rgb=True, depth=True,
+                             segmentation=True)
+        m = u.model
+        robot_root = m.body("panda_base").id
+        self._drop_geom = (m.body_rootid[m.geom_bodyid] == robot_root) | (m.geom_bodyid == m.body("table").id)
+        self._table_top = float(u.scene_spec.table_top)
+        self._specs = {o.name: o for o in u.scene_spec.objects}
+        self._cam_ids = [m.camera(c).id for c in config.depth_cameras]
+        self._K = [self.rig.intrinsics(i) for i in range(len(self._cam_ids))]
+        self._pixels = np.stack(np.meshgrid(np.arange(size) + 0.5, np.arange(size) + 0.5), -1).reshape(-1, 2)
+        self._mujoco = mujoco
+        self.reset()
+
+    def reset(self) -> None:
+        self.last: dict[str, tuple[np.ndarray, np.ndarray, float]] = {}  # name -> (pos, quat, sim time)
+        self._seen: tuple[float, np.ndarray] | None = None  # (sim time, estimate): one render per state
+
+    def points(self) -> np.ndarray:
+        """World points [N, 3] of everything but the robot and the table, from every camera."""
+        rgb, depth = self.rig.render(self.env.data)
+        d, out = self.env.data, []
+        for i, cam in enumerate(self._cam_ids):
+            geom = self.rig.segment_geoms(i).ravel()
+            keep = (geom >= 0)
+            keep[keep] = ~self._drop_geom[geom[keep]]
+            z = depth[i][..., 0].ravel()[keep]
+            uv = self._pixels[keep]
+            K = self._K[i]
+            # camera frame: x right, y up, looking along -z; image rows run downwards
+            local = np.stack([(uv[:, 0] - K[0, 2]) / K[0, 0] * z, -(uv[:, 1] - K[1, 2]) / K[1, 1] * z, -z], 1)
+            out.append(d.cam_xpos[cam] + local @ d.cam_xmat[cam].reshape(3, 3).T)
+        pts = np.concatenate(out) if out else np.zeros((0, 3))
+        return pts[pts[:, 2] > self._table_top + 0.003]
+
+    def sense(self, obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        return super().sense(self.observe(obs))  # the configured noise, if any, on top
+
+    def observe(self, obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        now = float(self.env.data.time)
+        if self._seen is not None and self._seen[0] == now:
+            return {**obs, "observation": self._seen[1]}
+        o = obs["observation"].copy()
+        pts = self.points()
+        clusters = _clusters(pts, 0.015) if len(pts) else []
+        for name, sl in self.layout.objects.items():
+            spec = self._specs[name]
+            fit = self._fit(spec, clusters, name)
+            if fit is None:
+                pos, quat = (self.last[name][:2] if name in self.last else (o[sl.pos].copy(), o[sl.quat].copy()))
+            else:
+                pos, quat = fit
+            prev = self.last.get(name)
+            vel = np.zeros(3)
+            if prev is not None and 0 < now - prev[2] <= 0.2:
+                vel = (pos - prev[0]) / (now - prev[2])
+            o[sl.pos], o[sl.quat] = pos, quat
+            o[sl.velocities] = np.concatenate([vel, np.zeros(3)])
+            self.last[name] = (pos, quat, now)
+        self._seen = (now, o)
+        return {**obs, "observation": o}
+
+    def _fit(self, spec, clusters: list[np.ndarray], name: str) -> tuple[np.ndarray, np.ndarray] | None:
+        from manip_env.tasks.base import Task, quat_mul, yaw_quat
+
+        if not clusters:
+            return None
+        rest_top = Task.rest_height(spec) + spec.half_height() if spec.shape != "capsule" else \
+            Task.rest_height(spec) + spec.size[1]
+        if name in self.last:
+            ref = self.last[name][0]
+            cost = [np.linalg.norm(np.median(c, 0) - ref) for c in clusters]
+        else:
+            cost = [abs(np.percentile(c[:, 2], 95) - rest_top) for c in clusters]
+        c = clusters[int(np.argmin(cost))]
+        top = np.percentile(c[:, 2], 95)
+        face = c[c[:, 2] > top - 0.006, :2]
+        if len(face) < 5:
+            return None
+        base = np.asarray(spec.quat)
+        if spec.shape == "box":
+            centre, yaw = _min_rectangle(face, spec.size[0], spec.size[1])
+            z = top - spec.size[2] / 2
+        elif spec.shape == "cylinder":  # the top disc, its rim's band left out (side points lie there)
+            centre, yaw, z = c[c[:, 2] > top - 0.002, :2].mean(0), 0.0, top - spec.size[0] / 2
+        else:  # capsule lying: its axis is the points' principal direction, its ridge the top band
+            xy = c[:, :2]
+            mean = xy.mean(0)
+            _, v = np.linalg.eigh(np.cov((xy - mean).T))
+            axis, across = v[:, -1], np.array([-v[1, -1], v[0, -1]])
+            along = (xy - mean) @ axis
+            ridge = (c[c[:, 2] > top - 0.002, :2] - mean) @ across
+            centre = mean + axis * 0.5 * (along.max() + along.min()) + across * ridge.mean()
+            yaw, z = float(np.arctan2(axis[1], axis[0])), top - spec.size[1]
+            yaw = (yaw + np.pi / 2) % np.pi - np.pi / 2  # the capsule is symmetric end to end
+        return np.array([centre[0], centre[1], z]), quat_mul(yaw_quat(yaw), base)
+
+
+def _clusters(pts: np.ndarray, radius: float) -> list[np.ndarray]:
+    """Connected groups of points (neighbours closer than ``radius`` [m] join), largest first."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+    from scipy.spatial import cKDTree
+
+    pairs = cKDTree(pts).query_pairs(radius, output_type="ndarray")
+    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(len(pts), len(pts)))
+    n, labels = connected_components(graph, directed=False)
+    groups = [pts[labels == k] for k in range(n)]
+    return sorted([g for g in groups if len(g) >= 10], key=len, reverse=True)
+
+
+def _min_rectangle(xy: np.ndarray, sx: float, sy: float) -> tuple[np.ndarray, float]:
+    """The centre [m] and yaw [rad] of the smallest rectangle around points (rotating calipers on
+    their convex hull); the yaw chosen so that the side along it best matches ``sx`` (of sx, sy)."""
+    from scipy.spatial import ConvexHull, QhullError
+
+    try:
+        hull = xy[ConvexHull(xy).vertices]
+    except QhullError:
+        return xy.mean(0), 0.0
+    edges = np.diff(np.vstack([hull, hull[:1]]), axis=0)
+    angles = np.unique(np.arctan2(edges[:, 1], edges[:, 0]) % (np.pi / 2))
+    best = None
+    for a in angles:
+        R = np.array([[np.cos(a), np.sin(a)], [-np.sin(a), np.cos(a)]])  # into the rectangle's frame
+        p = hull @ R.T
+        lo, hi = p.min(0), p.max(0)
+        area = np.prod(hi - lo)
+        if best is None or area < best[0]:
+            best = (area, a, R.T @ ((lo + hi) / 2), hi - lo)
+    _, a, centre, sides = best
+    if abs(sx - sy) < 0.002:  # square: a quarter turn is the same box
+        return centre, float((a + np.pi / 4) % (np.pi / 2) - np.pi / 4)
+    if abs(sides[0] - sy) + abs(sides[1] - sx) < abs(sides[0] - sx) + abs(sides[1] - sy):
+        a += np.pi / 2  # the side along a is the box's y side
+    return centre, float((a + np.pi / 2) % np.pi - np.pi / 2)

@@ -16,7 +16,7 @@ from manip_env import observation as L
 from manip_env import robot
 from manip_env.errors import ManipEnvError, check_choice
 from manip_env.policies.planner.config import DEFAULT_CONFIG, EpisodeDiagnostics, PlannerPolicyConfig
-from manip_env.policies.planner.perception import Perception
+from manip_env.policies.planner.perception import DepthPerception, Perception
 from manip_env.policies.planner.strategy import GRIPPER, strategy_for
 from planners import Config
 
@@ -53,7 +53,7 @@ class PlannerPolicy:
         self.config = config
         self.dt = u.dt
         self.rng = np.random.default_rng(seed)
-        self.perception = Perception(env, config, self.rng)
+        self.perception = (DepthPerception if config.perception == "depth" else Perception)(env, config, self.rng)
         self.C0 = self.perception.C0
         self._fk = self.C0.copy()  # forward kinematics of planned joint targets (ee_delta)
         objects = list(u.layout.objects.values())
@@ -76,6 +76,7 @@ class PlannerPolicy:
         self.pending_tcp: np.ndarray | None = None  # ee_delta: its TCP position [m]
         self.waited = 0
         self.planned_object: np.ndarray | None = None  # where the object was when the plan was made
+        self.perception.reset()
         self.strategy.reset()
 
     def sense(self, obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -97,6 +98,7 @@ class PlannerPolicy:
 
     # --- acting ------------------------------------------------------------------------------
     def __call__(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        obs = self.perception.observe(obs)  # depth perception: the objects as the cameras see them
         if self.strategy.feedback:
             return self.strategy.act(obs)
         if self.control_mode == "joint_pos":
@@ -141,7 +143,7 @@ class PlannerPolicy:
         """The expert's action at an arbitrary observation (DAgger's labels): it follows its plan
         while the state stays on it and replans from ``obs`` when the state has left it (a held
         object is put down and grasped again; the ee_delta feedback laws need no replanning here)."""
-        if not self.strategy.feedback and self.left_plan(obs):
+        if not self.strategy.feedback and self.left_plan(self.perception.observe(obs)):
             replans, expert = self.diag.replans, self.diag.expert_replans
             self.reset()
             self.diag.replans, self.diag.expert_replans = replans, expert + 1
