@@ -64,13 +64,14 @@ print(n / (time.perf_counter() - t))
 REFERENCES = ("FetchPickAndPlace-v4", "PandaPickAndPlace-v3")
 
 
-def time_env(env: gym.Env, steps: int) -> tuple[float, float]:
-    """(env steps/s, physics-limit steps/s): the limit replays the env's own controls with raw mj_step."""
+def _step_and_record(env: gym.Env, steps: int, warmup: int) -> tuple[float, tuple, np.ndarray]:
+    """Step ``env`` with seeded random actions: (steps/s after ``warmup`` steps, the (qpos, qvel) it
+    started the timed steps from, their controls [steps x nu]) for a replay of the same physics."""
     u = env.unwrapped
     env.reset(seed=0)
     env.action_space.seed(0)
     actions = [env.action_space.sample() for _ in range(steps)]
-    for a in actions[:50]:
+    for a in actions[:warmup]:
         env.step(a)
     start = u.data.qpos.copy(), u.data.qvel.copy()
     ctrls = np.zeros((steps, u.model.nu))
@@ -78,7 +79,13 @@ def time_env(env: gym.Env, steps: int) -> tuple[float, float]:
     for i, a in enumerate(actions):
         env.step(a)
         ctrls[i] = u.data.ctrl
-    rate = steps / (time.perf_counter() - t)
+    return steps / (time.perf_counter() - t), start, ctrls
+
+
+def time_env(env: gym.Env, steps: int) -> tuple[float, float]:
+    """(env steps/s, physics-limit steps/s): the limit replays the env's own controls with raw mj_step."""
+    u = env.unwrapped
+    rate, start, ctrls = _step_and_record(env, steps, warmup=50)
     m, d = u.model, u.data
     d.qpos[:], d.qvel[:] = start
     mujoco.mj_forward(m, d)
@@ -231,18 +238,7 @@ def time_images(env_id: str, obs_mode: str, cameras: tuple[str, ...], size: int,
     each camera with mujoco.Renderer at the same settings (rgbd: an rgb and a depth render)."""
     env = gym.make(env_id, control_mode="ee_delta", obs_mode=obs_mode, cameras=cameras, image_size=size)
     u = env.unwrapped
-    env.reset(seed=0)
-    env.action_space.seed(0)
-    actions = [env.action_space.sample() for _ in range(steps)]
-    for a in actions[:20]:
-        env.step(a)
-    start = u.data.qpos.copy(), u.data.qvel.copy()
-    ctrls = np.zeros((steps, u.model.nu))
-    t = time.perf_counter()
-    for i, a in enumerate(actions):
-        env.step(a)
-        ctrls[i] = u.data.ctrl
-    rate = steps / (time.perf_counter() - t)
+    rate, start, ctrls = _step_and_record(env, steps, warmup=20)
     m, d = u.model, u.data
     kinds = [False] * (obs_mode != "depth") + [True] * (obs_mode != "rgb")  # depth rendering off / on
     renderers = [(r, cam, depth) for cam in cameras for r, depth in zip(_bare_renderers(m, size, len(kinds), "fast"),
