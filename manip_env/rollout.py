@@ -68,14 +68,29 @@ def _setup(args: argparse.Namespace, render: str | None = None) -> None:
     """Build this process's env and policy (once per worker)."""
     mode = args.control_mode or ("joint_pos" if args.policy == "planner" else "ee_delta")
     extra = {"observation": "full"} if args.policy == "planner" else {}  # the planner reads the joints
-    env = gym.make(args.env, control_mode=mode, object_shape=args.object_shape,
-                   render_mode=render, width=480, height=360, max_joint_delta=args.max_joint_delta, **extra)
+    env = gym.make(args.env, control_mode=mode, object_shape=args.object_shape, render_mode=render, width=480,
+                   height=360, max_joint_delta=args.max_joint_delta, **extra, **getattr(args, "env_options", {}))
     env.action_space.seed(args.seed)
     perception = {"pose_noise_position": args.pose_noise, "pose_noise_rotation": args.pose_noise_rotation,
                   "pose_bias": tuple(args.pose_bias), "perception": args.perception}
     policy, reset_policy, *wrapped = make_policy(args.policy, env, perception)
     _WORKER.update(env=wrapped[0] if wrapped else env, policy=policy, reset=reset_policy,
                    warmup_s=warm_up(policy, env, args.seed))
+
+
+def parse_options(items: list[str]) -> dict:
+    """``KEY=VALUE`` strings as keyword options, the values read as YAML (3, 0.1, [0.1, 0.2], true)."""
+    import yaml
+
+    out = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise SystemExit(f"--option {item!r}: expected KEY=VALUE, e.g. n_objects=3")
+        out[key] = yaml.safe_load(value)
+        if isinstance(out[key], list):
+            out[key] = tuple(out[key])
+    return out
 
 
 def warm_up(policy, env: gym.Env, seed: int) -> float:
@@ -174,6 +189,9 @@ def main(argv: list[str] | None = None) -> None:
                     help="planner: constant offset [m] of the perceived object x, y (a miscalibrated camera)")
     ap.add_argument("--perception", default="state", choices=["state", "depth"],
                     help="planner: the objects' poses from the state, or fitted to depth images of its own cameras")
+    ap.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
+                    help="an env or task option (repeatable), e.g. n_objects=3 for PandaStack-v0")
+    ap.add_argument("--max-episode-steps", type=int, default=None, help="default: the id's registered limit")
     ap.add_argument("--workers", type=int, default=1, help="processes running episodes in parallel")
     ap.add_argument("--backend", default="local", choices=["local", "ray"],
                     help="where workers run: local processes or a Ray cluster (episode i keeps seed S + i)")
@@ -188,6 +206,9 @@ def main(argv: list[str] | None = None) -> None:
     args = ap.parse_args(argv)
     if args.workers < 1:
         raise SystemExit(f"--workers {args.workers}: expected at least 1")
+    args.env_options = parse_options(args.option)
+    if args.max_episode_steps is not None:
+        args.env_options["max_episode_steps"] = args.max_episode_steps
 
     seeds = [args.seed + ep for ep in range(args.episodes)]
     n_video = min(args.video_episodes, len(seeds)) if args.video else 0

@@ -176,7 +176,8 @@ def build_scene(spec: SceneSpec) -> mjcf.RootElement:
     return root
 
 
-GOAL_COLOURS = ((0.1, 0.8, 0.2, 0.5), (0.2, 0.4, 0.9, 0.5), (0.9, 0.2, 0.6, 0.5))
+GOAL_COLOURS = ((0.1, 0.8, 0.2, 0.5), (0.2, 0.4, 0.9, 0.5), (0.9, 0.2, 0.6, 0.5), (0.95, 0.75, 0.1, 0.5),
+                (0.2, 0.8, 0.9, 0.5))
 
 
 def goal_site_name(i: int) -> str:

@@ -4,6 +4,7 @@
     python scripts/bench_env.py [--steps 2000] [--fetch-python /path/to/venv/bin/python]
     python scripts/bench_env.py --vector [--vector-mode joint_pos] [--sizes 1 2 4 8 16]
     python scripts/bench_env.py --images [--steps 300]
+    python scripts/bench_env.py --objects [--counts 1 2 3 5]
 
 Columns: single-process env steps/s (random actions, through gym.make's wrappers), the physics
 limit (raw ``mj_step`` x substeps replaying the same controls from the same state), their ratio, and 2-worker
@@ -22,6 +23,9 @@ replaying the batched env's own controls from its start states.
 ``mujoco.Renderer`` calls (update_scene, render; depth a second render) for each camera, made with
 the observations' settings (no shadow map, no multisampling, no reflections) on the same model;
 and one frame of ``mujoco.Renderer`` at MuJoCo's default quality for reference.
+
+``--objects``: how the cost grows with the number of objects: PandaStack-v0 with 1, 2, 3 and 5
+boxes, env steps/s in ee_delta and joint_pos against the physics limit of the same scene.
 """
 
 from __future__ import annotations
@@ -289,6 +293,21 @@ def image_table(steps: int) -> None:
                       f"{bare / rate:8.2f}x", flush=True)
 
 
+def objects_table(counts: list[int], steps: int) -> None:
+    """Env steps/s and the physics limit of the same scene for Stack scenes of each box count."""
+    print(f"PandaStack-v0, random actions, {steps} steps per cell\n")
+    header = f"{'boxes':>5s} {'mode':10s} {'steps/s':>9s} {'physics/s':>10s} {'step/physics':>13s} {'obs entries':>12s}"
+    print(header)
+    print("-" * len(header))
+    for n in counts:
+        for mode in ("ee_delta", "joint_pos"):
+            env = gym.make("manip_env/PandaStack-v0", control_mode=mode, n_objects=n)
+            rate, limit = time_env(env, steps)
+            size = env.observation_space["observation"].shape[0]
+            print(f"{n:5d} {mode:10s} {rate:9.0f} {limit:10.0f} {limit / rate:12.2f}x {size:12d}", flush=True)
+            env.close()
+
+
 def time_reference(env_id: str, steps: int, python: str) -> float | None:
     code = REFERENCE_SNIPPET.format(env_id=env_id, steps=steps)
     try:
@@ -308,7 +327,12 @@ def main() -> None:
     ap.add_argument("--sizes", type=int, nargs="+", default=[1, 2, 4, 8, 16])
     ap.add_argument("--repeats", type=int, default=3, help="--vector: best of this many runs per cell")
     ap.add_argument("--images", action="store_true", help="only the camera observation table (see above)")
+    ap.add_argument("--objects", action="store_true", help="only the table of Stack scenes by box count (see above)")
+    ap.add_argument("--counts", type=int, nargs="+", default=[1, 2, 3, 5], help="--objects: box counts")
     args = ap.parse_args()
+    if args.objects:
+        objects_table(args.counts, args.steps)
+        return
     if args.images:
         image_table(args.steps)
         return

@@ -2,6 +2,7 @@
 """The seed's planning problems solved by us and, when `robotic` is installed, by rai in the same run.
 
     python scripts/bench_planning.py [--seed 0] [--variants 50] [--repeats 3] [--endless-seeds 3] [--no-rai]
+    python scripts/bench_planning.py --stack [--counts 1 2 3 5] [--episodes 10]
 
 Per category: feasible count, median and 95th-percentile solve time, the median set-up time
 (building the problem: the helper, its Config copy and objectives; not in the solve time), and the
@@ -20,6 +21,10 @@ and the box grasps once more with two seeded restarts of our solver after an inf
 sequences, each problem solved once: its top-box cell (each orientation from the last grasp) and
 its endless pick-and-place cell: ``--endless-seeds`` seeded sequences of 20 random (grasp, placement) draws,
 each planner going on from the states its own solutions reach (each problem solved once).
+
+``--stack``: how planning grows with the number of objects: the planner policy (joint_pos)
+stacking 1, 2, 3 and 5 boxes in PandaStack-v0, ``--episodes`` seeded episodes each: planning time
+per episode (waypoint problems, motions), per box, and the share of the motions.
 """
 
 from __future__ import annotations
@@ -391,6 +396,42 @@ def load_rai():
     return ry, RaiHelper
 
 
+def stack_table(counts: list[int], episodes: int, seed: int) -> None:
+    """Planning time per episode of the planner policy stacking each number of boxes."""
+    import gymnasium as gym
+
+    import manip_env  # noqa: F401  (registers the ids)
+    from manip_env.policies import PlannerPolicy
+
+    print(f"PlannerPolicy on PandaStack-v0 (joint_pos), {episodes} episodes per row (seeds {seed}+), "
+          "planning time per episode [s], medians\n")
+    head = f"{'boxes':>5s} {'success':>8s} {'waypoints':>10s} {'motions':>8s} {'total':>7s} {'per box':>8s} {'motions %':>10s}"
+    print(head)
+    print("-" * len(head))
+    for n in counts:
+        env = gym.make("manip_env/PandaStack-v0", control_mode="joint_pos", n_objects=n,
+                       max_episode_steps=100 * n + 50)
+        policy = PlannerPolicy(env)
+        obs, _ = env.reset(seed=seed)
+        policy.plan(obs)  # warm-up, untimed: numba's kernels load from their cache (or compile)
+        rows, wins = [], 0
+        for e in range(episodes):
+            obs, _ = env.reset(seed=seed + e)
+            policy.reset(seed=seed + e)
+            done, info = False, {}
+            while not done:
+                obs, _, terminated, truncated, info = env.step(policy(obs))
+                done = terminated or truncated
+            wins += bool(info["is_success"])
+            t = policy.diag.planning_time
+            rows.append((t.get("waypoints", 0.0), t.get("motions", 0.0)))
+        w, m = np.median(np.array(rows), axis=0)
+        total = np.median([a + b for a, b in rows])
+        print(f"{n:5d} {wins:4d}/{episodes:<3d} {w:10.3f} {m:8.3f} {total:7.3f} {total / n:8.3f} "
+              f"{100 * m / max(w + m, 1e-9):9.0f}%", flush=True)
+        env.close()
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seed", type=int, default=0)
@@ -400,7 +441,13 @@ def main() -> None:
                     "pick-and-place cell (seeds 0..N-1)")
     ap.add_argument("--repeats", type=int, default=3, help="solve each problem this often (each anew), keep the "
                     "quickest time (this machine's speed swings); feasibility is the first solve's")
+    ap.add_argument("--stack", action="store_true", help="only the table of planning time by box count (see above)")
+    ap.add_argument("--counts", type=int, nargs="+", default=[1, 2, 3, 5], help="--stack: box counts")
+    ap.add_argument("--episodes", type=int, default=10, help="--stack: episodes per box count")
     args = ap.parse_args()
+    if args.stack:
+        stack_table(args.counts, args.episodes, args.seed)
+        return
     problems = seed_problems(np.random.default_rng(args.seed), args.variants)
     problems += [dataclasses.replace(p, category="  the same, 2 restarts", restarts=2)
                  for p in problems if p.category == "box grasps, random variants"]

@@ -19,7 +19,9 @@ from manip_env.tasks.pick_and_place import (
 )
 from manip_env.tasks.push import Push, PushConfig
 from manip_env.tasks.reach import Reach, ReachConfig
+from manip_env.tasks.stack import Stack, StackConfig
 
 __all__ = ["ENV_IDS", "OBJECT_SHAPES", "REWARD_TYPES", "TASKS", "Task", "TaskConfig", "TaskSample", "register_task",
            "Pick", "PickConfig", "PickAndPlace", "PickAndPlaceConfig", "PickAndPlaceObstacle",
-           "PickAndPlaceObstacleConfig", "Push", "PushConfig", "Reach", "ReachConfig"]
+           "PickAndPlaceObstacleConfig", "Push", "PushConfig", "Reach", "ReachConfig", "Stack",
+           "StackConfig"]

@@ -37,3 +37,7 @@ manip_env/PandaPickAndPlace-v0:
 
 manip_env/PandaPickAndPlaceObstacle-v0:
   <<: *her-manipulation
+
+manip_env/PandaStack-v0:
+  <<: *her-manipulation
+  n_timesteps: !!float 1e6

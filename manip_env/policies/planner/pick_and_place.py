@@ -47,6 +47,7 @@ class PickAndPlace(Strategy):
     In ee_delta the planned TCP paths are followed by :class:`~.feedback.PathTracking` instead."""
 
     tasks = ("pick", "pick_and_place", "pick_and_place_obstacle")
+    lowers_onto_goal = False  # whether the carry ends coming straight down onto the goal (an approach)
 
     def __init__(self, policy) -> None:
         super().__init__(policy)
@@ -74,7 +75,6 @@ class PickAndPlace(Strategy):
     def waypoints(self, C: Config, goal: np.ndarray) -> ManipulationModelling | None:
         """The first feasible pick-and-place waypoint problem over the grasps tried; None if none is."""
         p, OBJ = self.policy, self.obj_name
-        in_air = goal[2] > self.goal_in_air_above
         grasps = p.config.top_grasps if self.shape == "box" else ("cylinder",)
         if p.control_mode == "ee_delta":
             grasps = ("held orientation",)
@@ -92,27 +92,41 @@ class PickAndPlace(Strategy):
                     M.komo.add_objective([1.0], FS.vectorZ, [GRIPPER], OT.eq, [1e0], [0.0, 0.0, 1.0])
             else:
                 M.grasp_top_box(1.0, GRIPPER, OBJ, grasp)
-            M.komo.add_objective([2.0], FS.position, [OBJ], OT.eq, [1e1], goal)
-            up = C.get_frame(OBJ).get_rotation_matrix()[:, 2]
-            M.komo.add_objective([2.0], FS.vectorZ, [OBJ], OT.eq, [1e0], up)  # keep the resting orientation
-            if not in_air:
-                M.no_collisions([2.0], [PALM, TABLE], 0.01)
+            self.place(M, C, goal)
             M.solve()
             if M.feasible:
                 return M
         return None
 
+    def place(self, M: ManipulationModelling, C: Config, goal: np.ndarray) -> None:
+        """The object at phase 2: at ``goal`` in its resting orientation (the palm clear of the table
+        for goals on it)."""
+        OBJ = self.obj_name
+        M.komo.add_objective([2.0], FS.position, [OBJ], OT.eq, [1e1], goal)
+        up = C.get_frame(OBJ).get_rotation_matrix()[:, 2]
+        M.komo.add_objective([2.0], FS.vectorZ, [OBJ], OT.eq, [1e0], up)  # keep the resting orientation
+        if self.releases(goal):
+            M.no_collisions([2.0], [PALM, TABLE], 0.01)
+
+    def goal(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        """[m] where the object's centre goes: the desired goal, raised by a tilted object's ``tilt_lift``."""
+        return np.asarray(obs["desired_goal"], dtype=float) + [0.0, 0.0, tilt_lift(obs["observation"], self.obj)]
+
+    def releases(self, goal: np.ndarray) -> bool:
+        """Whether the fingers open at the end of the carry: goals on the table, not in the air."""
+        return bool(goal[2] <= self.goal_in_air_above)
+
     def motion(self, M: ManipulationModelling, phase: int) -> np.ndarray:
         """The motion into phase ``phase`` of the waypoints: 0 reaches the grasp, 1 carries the object."""
         p = self.policy
         sub = M.sub_motion(phase)
-        if p.control_mode == "ee_delta":
-            hold_orientation(sub, [])
-        if phase == 0:
-            sub.retract([0.0, 0.2], GRIPPER, p.config.lift)
+        retract = [0.0, 0.2] if phase == 0 else [0.0, 0.25]
+        if p.control_mode == "ee_delta":  # from shortly after the retract, which keeps the start's
+            hold_orientation(sub, [retract[1] + 0.1, 1.0])  # orientation (off the held one where a contact turned it)
+        sub.retract(retract, GRIPPER, p.config.lift)
+        if phase == 0 or self.lowers_onto_goal:
             sub.approach([0.7, 1.0], GRIPPER, p.config.lift)
-        else:
-            sub.retract([0.0, 0.25], GRIPPER, p.config.lift)
+        if phase == 1:
             sub.no_collisions([], [TABLE, self.obj_name], 0.0)
         for obstacle in self.obstacles:  # keep a tracking margin around obstacles: servos lag the plan a little
             for part in (self.obj_name,) + HAND_PARTS:
@@ -142,7 +156,7 @@ class PickAndPlace(Strategy):
         C = p.perception.perceive(obs)
         # the plan opens the fingers first: a replan from half-closed fingers plans with them open
         C.get_frame(FINGER_JOINT).set_joint_state([robot.GRIPPER_WIDTH_MAX / 2])
-        goal = np.asarray(obs["desired_goal"], dtype=float) + [0.0, 0.0, tilt_lift(o, self.obj)]
+        goal = self.goal(obs)
         M = self.waypoints(C, goal)
         p.diag.planning_time["waypoints"] = p.diag.planning_time.get("waypoints", 0.0) + time.perf_counter() - t
         if M is None:
@@ -170,10 +184,10 @@ class PickAndPlace(Strategy):
         p.carry_steps = len(traj_carry) + c.settle_steps  # the object must stay in hand this long
         queue += [np.append(q, closed_w) for q in traj_carry]
         queue += [np.append(traj_carry[-1], closed_w)] * c.settle_steps
-        in_air = goal[2] > self.goal_in_air_above
-        queue += [np.append(traj_carry[-1], closed_w if in_air else open_w)] * c.close_steps
+        release = self.releases(goal)
+        queue += [np.append(traj_carry[-1], open_w if release else closed_w)] * c.close_steps
         p.queue = queue
         p.diag.phase = "executing"
         if self.tracking is not None:  # ee_delta: the planned TCP paths, followed from wherever the TCP is
             self.tracking.paths = (np.array([p.tcp_of(q) for q in traj_reach]),
-                                   np.array([p.tcp_of(q) for q in traj_carry]), not in_air)
+                                   np.array([p.tcp_of(q) for q in traj_carry]), release)

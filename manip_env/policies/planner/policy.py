@@ -167,8 +167,7 @@ class PlannerPolicy:
         o = obs["observation"]
         if not self.queue and not self.done:
             if self.diag.phase == "executing" and self.strategy.plan_again(obs):
-                self.diag.replans += 1  # closed loop: plan again from where the object ended up
-                self.plan(obs)
+                self.plan(obs)  # closed loop: plan again from where the objects ended up
             elif self.diag.phase == "executing":  # the plan ran out: hold the last target
                 self.done = True
                 self.diag.phase = "done"

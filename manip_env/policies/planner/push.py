@@ -51,7 +51,9 @@ class Push(Strategy):
     def plan_again(self, obs: dict[str, np.ndarray]) -> bool:
         p = self.policy
         off = np.linalg.norm(obs["observation"][self.obj.xy] - obs["desired_goal"][:2])
-        return bool(off > p.config.push_retry_distance and p.diag.replans < p.config.max_replans)
+        again = bool(off > p.config.push_retry_distance and p.diag.replans < p.config.max_replans)
+        p.diag.replans += again  # every push after the first counts as a replan
+        return again
 
     def plan(self, obs: dict[str, np.ndarray]) -> None:
         """Closed fingers behind the object, then a straight Cartesian push through IK (mink) along

@@ -25,7 +25,8 @@ class Strategy:
     gripper width last), which the policy streams in any control mode; or it records
     ``policy.diag.failure`` and sets ``policy.done``. A strategy whose ``feedback`` is True for the
     env's control mode answers ``act(obs)`` itself (the ee_delta laws of ``feedback``).
-    ``plan_again(obs)`` says whether to plan once more when a plan has run out (closed-loop pushes).
+    ``plan_again(obs)`` says whether to plan once more when a plan has run out (closed-loop pushes,
+    the next box of a stack), counting it in ``policy.diag.replans`` where it is a replan.
     """
 
     tasks: tuple[str, ...] = ()  # the task names it solves
