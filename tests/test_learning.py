@@ -205,3 +205,30 @@ def test_standardizer_adds_the_object_and_goal_offsets():
     rel = x[:, -9:].numpy() * np.array(kw["std"]["relative"]) + np.array(kw["mean"]["relative"])
     np.testing.assert_allclose(rel[:, :3], o[:, 22:25] - o[:, 15:18], atol=1e-5)
     np.testing.assert_allclose(rel[:, 3:6], g - o[:, 22:25], atol=1e-5)
+
+
+def test_q_filtered_bc_loss_pulls_the_actor_towards_the_demonstrations():
+    """DemoSAC: with the behaviour-cloning loss, the actor's actions at demonstration states move
+    towards the demonstrated ones; the Q-filter's share of kept demonstrations is logged."""
+    import torch
+
+    from manip_env.learning.qfilter import DemoSAC
+    from manip_env.learning.rl import sb3_defaults
+
+    env = gym.make("manip_env/PandaReach-v0")
+    obs = {k: np.stack([env.reset(seed=s)[0][k] for s in range(64)]) for k in env.observation_space.spaces}
+    demo = np.clip((obs["desired_goal"] - obs["observation"][:, :3]) / 0.05, -1, 1).astype(np.float32)  # towards the goal
+    hp = dict(sb3_defaults("sac"), learning_starts=50)
+    model = DemoSAC(hp.pop("policy"), env, seed=0, **hp)
+    model.set_demonstrations(obs, demo, bc_weight=10.0, batch_size=64)
+    demo_obs = {k: torch.as_tensor(v, dtype=torch.float32) for k, v in obs.items()}
+
+    def error() -> float:
+        with torch.no_grad():
+            return float(((model.actor(demo_obs, deterministic=True).numpy() - demo) ** 2).mean())
+
+    before = error()
+    model.learn(250)
+    assert error() < 0.5 * before
+    kept = model.logger.name_to_value.get("train/q_filter_kept")
+    assert kept is not None and 0.0 <= kept <= 1.0

@@ -12,8 +12,10 @@ Methods (the learned policy needs no planner at test time except ``residual``):
   offsets, inside the saved policy).
 - ``dagger``: bc, then rounds of: the learner acts, the planner labels every visited state
   (``PlannerPolicy.expert_action``, which replans from states off its plan), retrain on all labels.
-- ``sac_demos``: SAC (or ``--algo tqc``) + HER whose replay buffer starts with the demonstrations
-  and whose actor starts from behaviour cloning (Nair et al. 2018, without the Q-filter).
+- ``sac_demos``: SAC + HER whose replay buffer starts with the demonstrations, whose actor starts
+  from behaviour cloning and keeps a behaviour-cloning loss on them where the critic prefers the
+  demonstrated action (the Q-filter; Nair et al. 2018; ``learning.qfilter.DemoSAC``, weight
+  ``--bc-weight``); with ``--algo tqc`` without the loss and the filter.
 - ``residual``: SAC + HER on ``ResidualPlannerWrapper``: the planner's action plus a learned residual
   that starts at zero (the actor's mean layer zeroed, exploration std 0.05; one warm-up episode)
   and stays there while the critic warms up (``--critic-warmup`` gradient steps).
@@ -132,14 +134,15 @@ def train(method: str, env_id: str, control_mode: str = "ee_delta", seed: int = 
           workers: int = 1, residual_scale: float = 0.1, dagger_episodes: int = 25, env_kwargs: dict | None = None,
           pose_noise: float = 0.0, pose_bias: tuple[float, float] = (0.0, 0.0),
           planner_action_input: bool = False, action_noise: float = 0.15, critic_warmup: int = 2000,
-          verbose: int = 0) -> dict[str, Any]:
+          bc_weight: float = 1.0, verbose: int = 0) -> dict[str, Any]:
     """Train ``method`` within ``minutes`` of wall time (demonstration recording included); writes
     ``out/model.zip`` and ``out/policy.json``; returns what it did (times, steps, losses).
     ``action_noise``: the demonstrations execute the expert's arm actions plus this much Gaussian
     noise (normalized units; DART), so they show how the expert recovers; the learner imitates
     the expert's labels. ``pose_noise`` [m]: the residual method's planner perceives the object
     with this noise and offset by ``pose_bias`` [m] (x, y); with ``planner_action_input`` the residual
-    also observes the planner's action; ``critic_warmup``: its actor stays still for this many gradient steps."""
+    also observes the planner's action; ``critic_warmup``: its actor stays still for this many gradient steps.
+    ``bc_weight``: sac_demos (SAC): the weight of the Q-filtered behaviour-cloning loss in the actor's."""
     import torch
 
     from manip_env.policies import PlannerPolicy
@@ -206,11 +209,20 @@ def train(method: str, env_id: str, control_mode: str = "ee_delta", seed: int = 
             log["env_steps"] = 0
         else:  # sac_demos
             hp = {**sb3_defaults(algo), "learning_starts": 0, "policy_kwargs": standardize}
-            model = make_model(algo, env, hp, seed, verbose)
+            if algo == "sac":  # with the Q-filtered behaviour-cloning loss
+                from manip_env.learning.qfilter import DemoSAC
+
+                hp = dict(hp)
+                model = DemoSAC(hp.pop("policy"), env, seed=seed, verbose=verbose, **hp)
+            else:
+                model = make_model(algo, env, hp, seed, verbose)
             model._setup_learn(1, None)  # the buffer and logger exist before learn()
             _fill_replay(model, data)
             left = deadline - time.perf_counter()
             log["bc_loss"] = behaviour_clone(model, data["obs"], data["labels"], min(60.0, left / 4), seed=seed)
+            log["q_filter_bc_weight"] = bc_weight if algo == "sac" else None
+            if algo == "sac":
+                model.set_demonstrations(data["obs"], data["labels"], bc_weight)
             model.learn(10**9, callback=wall_clock_budget(deadline - time.perf_counter()), reset_num_timesteps=False)
             log["env_steps"] = int(model.num_timesteps)
     log["train_s"] = time.perf_counter() - t0
@@ -336,12 +348,14 @@ def main(argv: list[str] | None = None) -> None:
                     help="residual: constant offset [m] of the object x, y the planner perceives")
     ap.add_argument("--planner-action-input", action="store_true",
                     help="residual: the learner also observes the planner's action")
+    ap.add_argument("--bc-weight", type=float, default=1.0,
+                    help="sac_demos (sac): weight of the Q-filtered behaviour-cloning loss on the demonstrations")
     args = ap.parse_args(argv)
     log = train(args.method, args.env, args.control_mode, args.seed, args.minutes, args.out, demos=args.demos,
                 dataset=args.dataset, algo=args.algo, workers=args.workers, residual_scale=args.residual_scale,
                 pose_noise=args.pose_noise, pose_bias=tuple(args.pose_bias),
                 planner_action_input=args.planner_action_input, action_noise=args.action_noise,
-                critic_warmup=args.critic_warmup, verbose=1)
+                critic_warmup=args.critic_warmup, bc_weight=args.bc_weight, verbose=1)
     print(json.dumps(log, indent=1))
     print(f"model: {args.out / 'model.zip'}; evaluate with: python scripts/rollout.py --policy "
           f"{args.out / 'model.zip'} --env {args.env} --control-mode {args.control_mode}")
