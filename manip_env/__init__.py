@@ -1,8 +1,8 @@
 """MuJoCo Franka Panda manipulation environments (Gymnasium).
 
 ``import manip_env`` registers the ids ``manip_env/PandaReach-v0``, ``PandaPick-v0``,
-``PandaPickAndPlace-v0``, ``PandaPush-v0`` and ``PandaPickAndPlaceObstacle-v0`` (each task's file
-registers its own: ``manip_env.tasks.register_task``).
+``PandaPickAndPlace-v0``, ``PandaPush-v0``, ``PandaPickAndPlaceObstacle-v0`` and ``PandaStack-v0``
+(each task's file registers its own: ``manip_env.tasks.register_task``).
 """
 
 import os

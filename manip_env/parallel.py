@@ -161,10 +161,9 @@ def _run_ray(task, jobs, setup, setup_args, workers, address, record) -> dict:
     started_here = not ray.is_initialized()
     if started_here:
         if address:  # an existing cluster: ship this code (its nodes need the dependencies installed)
-            import manip_env
             import planners
 
-            code = [str(Path(m.__file__).parent) for m in (manip_env, planners)]
+            code = [str(Path(__file__).resolve().parent), str(Path(planners.__file__).parent)]  # manip_env, planners
             kwargs: dict[str, Any] = {"address": address, "runtime_env": {
                 "py_modules": code, "excludes": ["__pycache__"]}}  # numba compiles its kernels per node
         else:

@@ -75,7 +75,7 @@ def _setup(args: argparse.Namespace, render: str | None = None) -> None:
                   "pose_bias": tuple(args.pose_bias), "perception": args.perception}
     policy, reset_policy, *wrapped = make_policy(args.policy, env, perception)
     _WORKER.update(env=wrapped[0] if wrapped else env, policy=policy, reset=reset_policy,
-                   warmup_s=warm_up(policy, env, args.seed))
+                   warmup_s=policy.warm_up(args.seed) if isinstance(policy, PlannerPolicy) else 0.0)
 
 
 def parse_options(items: list[str]) -> dict:
@@ -91,19 +91,6 @@ def parse_options(items: list[str]) -> dict:
         if isinstance(out[key], list):
             out[key] = tuple(out[key])
     return out
-
-
-def warm_up(policy, env: gym.Env, seed: int) -> float:
-    """Plan once, untimed by the episodes: numba's kernels compile on first use (a minute or two,
-    once per machine) and load from the cache in every new process (~0.3 s); the seconds it took."""
-    if not isinstance(policy, PlannerPolicy):
-        return 0.0
-    t = time.perf_counter()
-    obs, _ = env.reset(seed=seed)
-    policy.reset(seed=seed)
-    policy.plan(obs)
-    policy.reset(seed=seed)
-    return time.perf_counter() - t
 
 
 def run_episode(seed: int, frames: list | None = None) -> dict:

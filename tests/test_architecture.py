@@ -1,18 +1,34 @@
-"""The planners package's layers: each module imports only from its own layer or those below
-(geom -> kin -> optim, motion -> komo), never from manip_env, and no two modules import each
-other in a circle (imports inside functions count; TYPE_CHECKING-only imports do not)."""
+"""The layers of both packages, as docs/architecture.md states them: each module imports only
+from its own layer or those below, and no two modules import each other in a circle (imports
+inside functions count, relative ones too; TYPE_CHECKING-only imports do not).
+
+planners: errors, backend, kernel_cache -> geom -> kin -> optim, motion -> komo; never manip_env.
+manip_env: errors, observation, robot, scene, sensors, parallel -> control, tasks (and the package,
+which registers the tasks' ids) -> env, vector -> policies -> learning -> rollout (the command that
+runs any policy, learned ones included)."""
 
 import ast
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1] / "planners"
+REPO = Path(__file__).resolve().parents[1]
+ROOT = REPO / "planners"
 LAYER = {"errors": 0, "backend": 0, "kernel_cache": 0, "geom": 1, "kin": 2, "optim": 3, "motion": 3, "komo": 4}
+MANIP_LAYER = {"errors": 0, "observation": 0, "robot": 0, "scene": 0, "sensors": 0, "parallel": 0,
+               "control": 1, "tasks": 1, "env": 2, "vector": 2, "policies": 3, "learning": 4, "rollout": 5}
 
 
-def _imports() -> dict[str, set[str]]:
+def _module_graph(package: str) -> dict[str, set[str]]:
+    """Each module of ``package`` (dotted name) -> every module name it imports (absolute, relative
+    imports resolved; ``from a import b`` names ``a.b`` where that is a module, else ``a``)."""
+    root = REPO / package
+    modules = {".".join(((package,) + p.relative_to(root).with_suffix("").parts)).removesuffix(".__init__")
+               for p in root.rglob("*.py")}
     graph = {}
-    for path in ROOT.rglob("*.py"):
-        mod = ".".join(("planners",) + path.relative_to(ROOT).with_suffix("").parts).removesuffix(".__init__")
+    for path in root.rglob("*.py"):
+        parts = (package,) + path.relative_to(root).with_suffix("").parts
+        is_init = parts[-1] == "__init__"
+        mod = ".".join(parts[:-1] if is_init else parts)
+        here = mod.split(".") if is_init else mod.split(".")[:-1]  # the package relative imports start from
         tree = ast.parse(path.read_text())
         skip = {id(n) for node in ast.walk(tree) if isinstance(node, ast.If)
                 and ast.unparse(node.test) == "TYPE_CHECKING" for n in ast.walk(node)}
@@ -20,14 +36,49 @@ def _imports() -> dict[str, set[str]]:
         for node in ast.walk(tree):
             if id(node) in skip:
                 continue
-            if isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
-                deps.add(node.module)
-                deps |= {f"{node.module}.{a.name}" for a in node.names}
+            if isinstance(node, ast.ImportFrom):
+                base = node.module or ""
+                if node.level:
+                    anchor = here[:len(here) - node.level + 1]
+                    base = ".".join(anchor + ([base] if base else []))
+                subs = {f"{base}.{a.name}" for a in node.names}
+                deps |= subs & modules
+                if subs - modules:  # names defined in the module (or package) itself
+                    deps.add(base)
             elif isinstance(node, ast.Import):
                 deps |= {a.name for a in node.names}
         graph[mod] = deps
+    return graph
+
+
+def _imports() -> dict[str, set[str]]:
+    graph = _module_graph("planners")
     return {m: {d for d in deps if d in graph and d != m} | {d for d in deps if d.startswith("manip_env")}
             for m, deps in graph.items()}
+
+
+def _manip_imports() -> dict[str, set[str]]:
+    graph = _module_graph("manip_env")
+    return {m: {d for d in deps if d in graph and d != m} for m, deps in graph.items()}
+
+
+def _manip_layer(mod: str) -> int:
+    return 1 if mod == "manip_env" else MANIP_LAYER[mod.split(".")[1]]
+
+
+def test_manip_env_imports_follow_the_layers():
+    graph = _manip_imports()
+    assert len(graph) > 30 and all(m == "manip_env" or m.split(".")[1] in MANIP_LAYER for m in graph), \
+        f"modules outside the stated layers: {sorted(m for m in graph if m != 'manip_env' and m.split('.')[1] not in MANIP_LAYER)}"
+    bad = [(m, d) for m, deps in graph.items() for d in deps if _manip_layer(d) > _manip_layer(m)]
+    assert not bad, f"imports against the layers: {bad}"
+
+
+def test_manip_env_has_no_import_cycles():
+    graph = _manip_imports()
+    for m in graph:  # packages' __init__ files re-export their modules: their own imports are edges
+        graph[m] = {d for d in graph[m] if not m.startswith(d + ".")}  # a module importing its own package
+    _assert_acyclic(graph)
 
 
 def _layer(mod: str) -> int:
@@ -47,6 +98,10 @@ def test_planners_has_no_import_cycles():
     graph = _imports()
     for m in graph:
         graph[m].discard("planners")  # the package's __init__ re-exports; modules import its submodules
+    _assert_acyclic(graph)
+
+
+def _assert_acyclic(graph: dict[str, set[str]]) -> None:
     state: dict[str, int] = {}
 
     def visit(m: str, path: list[str]) -> None:

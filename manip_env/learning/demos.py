@@ -29,11 +29,10 @@ _WORKER: dict[str, Any] = {}
 
 def _setup(env_id: str, control_mode: str, env_kwargs: dict, action_noise: float = 0.0) -> None:
     from manip_env.policies import PlannerPolicy
-    from manip_env.rollout import warm_up
 
     env = gym.make(env_id, control_mode=control_mode, **env_kwargs)
     policy = PlannerPolicy(env)
-    warm_up(policy, env, 0)  # numba's kernels load (or compile) here, not in the first episode's planning time
+    policy.warm_up(0)  # numba's kernels load (or compile) here, not in the first episode's planning time
     _WORKER.update(env=env, policy=policy, noise=action_noise)
 
 

@@ -79,6 +79,19 @@ class PlannerPolicy:
         self.perception.reset()
         self.strategy.reset()
 
+    def warm_up(self, seed: int = 0) -> float:
+        """Plan once from the env's reset, untimed by the episodes: numba's kernels compile on first
+        use (a minute or two, once per machine) and load from their cache in every new process
+        (~0.3 s); the seconds it took. The env and the policy are reset again afterwards."""
+        import time
+
+        t = time.perf_counter()
+        obs, _ = self.env.reset(seed=seed)
+        self.reset(seed=seed)
+        self.plan(obs)
+        self.reset(seed=seed)
+        return time.perf_counter() - t
+
     def sense(self, obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         """The observation as perception reports it (``Perception.sense``: with the configured noise)."""
         return self.perception.sense(obs)
