@@ -5,6 +5,8 @@
   from the current joint positions per control step; the last entry maps to width 0 .. .08 m.
 - ``ee_delta``: normalized [-1, 1]; the TCP moves by up to ``max_ee_delta`` [m] per step,
   solved by mink differential IK with the gripper held pointing down; last entry: width.
+- ``ee_delta_yaw``: ee_delta plus a 4th entry turning the hand about the vertical by up to
+  ``max_yaw_delta`` [rad] per step (fingers still pointing down); then the width.
 
 With ``block_gripper`` the gripper entry is left out of the action (the fingers stay closed, as
 panda-gym's Reach), so every mode's action has one entry less.
@@ -23,7 +25,7 @@ from gymnasium import spaces
 from manip_env import robot
 from manip_env.errors import check_choice
 
-CONTROL_MODES = ("joint_pos", "joint_delta", "ee_delta")
+CONTROL_MODES = ("joint_pos", "joint_delta", "ee_delta", "ee_delta_yaw")
 
 # TCP orientation held by ee_delta: l_gripper z up (fingers point down), fingers close along world x.
 TOP_DOWN = np.eye(3)
@@ -93,11 +95,13 @@ class EEDelta(Controller):
     DAMPING = 1e-3
 
     def __init__(self, model: mujoco.MjModel, robot_model: mujoco.MjModel, max_ee_delta: float = 0.05,
-                 iterations: int = 3, block_gripper: bool = False) -> None:
+                 iterations: int = 3, block_gripper: bool = False, max_yaw_delta: float | None = None) -> None:
         super().__init__(model, block_gripper)
         self.max_ee_delta = max_ee_delta
+        self.max_yaw_delta = max_yaw_delta  # None: the orientation is held (ee_delta)
         self.iterations = iterations
-        self.action_space = self._box(-np.ones(4), np.ones(4), np.float32)
+        n = 4 if max_yaw_delta is None else 5
+        self.action_space = self._box(-np.ones(n), np.ones(n), np.float32)
         self.configuration = mink.Configuration(robot_model)
         self.frame_task = mink.FrameTask(robot.TCP_SITE, "site", position_cost=1.0, orientation_cost=0.5)
         self.posture_task = mink.PostureTask(robot_model, cost=1e-3)
@@ -161,6 +165,10 @@ class EEDelta(Controller):
         self._q[:7] = q
         cfg.update(self._q)
         self._target[4:] = cfg.data.site_xpos[self._site] + action[:3] * self.max_ee_delta
+        if self.max_yaw_delta is not None:  # the hand's yaw now (its x axis in the table plane) plus the turn
+            R = cfg.data.site_xmat[self._site]
+            yaw = np.arctan2(R[3], R[0]) + float(action[3]) * self.max_yaw_delta
+            self._target[:4] = (np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2))  # about world z (TOP_DOWN is I)
         self.frame_task.set_target(mink.SE3(wxyz_xyz=self._target))
         for i in range(self.iterations):
             if i:
@@ -173,7 +181,7 @@ class EEDelta(Controller):
 
 
 def make_controller(mode: str, model: mujoco.MjModel, robot_model: mujoco.MjModel, *,
-                    max_joint_delta: float = 0.1, max_ee_delta: float = 0.05,
+                    max_joint_delta: float = 0.1, max_ee_delta: float = 0.05, max_yaw_delta: float = 0.15,
                     block_gripper: bool = False) -> Controller:
     """The controller of a control mode (one of ``CONTROL_MODES``)."""
     check_choice("control_mode", mode, CONTROL_MODES)
@@ -181,4 +189,5 @@ def make_controller(mode: str, model: mujoco.MjModel, robot_model: mujoco.MjMode
         return JointPos(model, block_gripper)
     if mode == "joint_delta":
         return JointDelta(model, max_joint_delta, block_gripper)
-    return EEDelta(model, robot_model, max_ee_delta, block_gripper=block_gripper)
+    return EEDelta(model, robot_model, max_ee_delta, block_gripper=block_gripper,
+                   max_yaw_delta=max_yaw_delta if mode == "ee_delta_yaw" else None)

@@ -74,7 +74,7 @@ class PandaEnv(gym.Env):
 
     Args:
         task: 'reach', 'pick', 'pick_and_place', 'push' or 'pick_and_place_obstacle'.
-        control_mode: 'joint_pos', 'joint_delta' or 'ee_delta'.
+        control_mode: 'joint_pos', 'joint_delta', 'ee_delta' or 'ee_delta_yaw' (ee_delta with the hand's yaw).
         reward_type: 'sparse' (-1 / 0) or 'dense' (minus goal distance).
         object_shape: 'box', 'cylinder' or 'capsule'.
         success_threshold: goal distance counting as success [m].
@@ -83,7 +83,8 @@ class PandaEnv(gym.Env):
         width, height: image size [px]; camera: 'front', 'side', 'top' or 'wrist'.
         control_freq: control rate [Hz]; physics_dt: physics time step [s].
         max_joint_delta: joint_delta's largest target offset from the joints per step [rad];
-        max_ee_delta: ee_delta's largest TCP move per step [m] (actions are normalized to these).
+        max_ee_delta: ee_delta's largest TCP move per step [m] (actions are normalized to these);
+            max_yaw_delta: ee_delta_yaw's largest turn of the hand about the vertical per step [rad].
         start_pose: the arm at reset: 'ready' (TCP 0.2 m above the table, fingers down, the
             orientation ee_delta holds) or 'home' (rai's home posture of the planning scene).
         block_gripper: leave the gripper entry out of the action, fingers closed; None: blocked
@@ -111,7 +112,7 @@ class PandaEnv(gym.Env):
                  terminate_on_success: bool = False, render_mode: str | None = None, width: int = 480,
                  height: int = 360, camera: str = "front", control_freq: float = 25.0,
                  physics_dt: float = 0.002, max_joint_delta: float = 0.1, max_ee_delta: float = 0.05,
-                 start_pose: str = "ready", block_gripper: bool | None = None, observation: str | None = None,
+                 max_yaw_delta: float = 0.15, start_pose: str = "ready", block_gripper: bool | None = None, observation: str | None = None,
                  obs_mode: str = "state", cameras: tuple[str, ...] = ("front", "wrist"), image_size: int = 84,
                  render_quality: str = "high", **task_options: Any) -> None:
         check_choice("task", task, tuple(TASKS))
@@ -124,7 +125,8 @@ class PandaEnv(gym.Env):
         cameras = check_cameras(cameras)
         image_hw = check_image_size(image_size)
         for name, value in (("control_freq", control_freq), ("physics_dt", physics_dt),
-                            ("max_joint_delta", max_joint_delta), ("max_ee_delta", max_ee_delta)):
+                            ("max_joint_delta", max_joint_delta), ("max_ee_delta", max_ee_delta),
+                            ("max_yaw_delta", max_yaw_delta)):
             if not (np.isfinite(value) and value > 0):
                 raise InvalidOptionError(name, value, "a positive number")
         if physics_dt > 0.01:
@@ -142,7 +144,7 @@ class PandaEnv(gym.Env):
                                  terminate_on_success=terminate_on_success, render_mode=render_mode,
                                  width=width, height=height, camera=camera, control_freq=control_freq,
                                  physics_dt=physics_dt, max_joint_delta=max_joint_delta,
-                                 max_ee_delta=max_ee_delta, start_pose=start_pose,
+                                 max_ee_delta=max_ee_delta, max_yaw_delta=max_yaw_delta, start_pose=start_pose,
                                  block_gripper=block_gripper, observation=observation, obs_mode=obs_mode,
                                  cameras=cameras, image_size=image_size, render_quality=render_quality,
                                  **task_options)
@@ -181,7 +183,8 @@ class PandaEnv(gym.Env):
             raise InvalidOptionError("block_gripper", block_gripper, "True, False or None (blocked for reach only)")
         self.block_gripper = bool(block_gripper)
         self.controller = make_controller(control_mode, self.model, robot_model, max_joint_delta=max_joint_delta,
-                                          max_ee_delta=max_ee_delta, block_gripper=self.block_gripper)
+                                          max_ee_delta=max_ee_delta, max_yaw_delta=max_yaw_delta,
+                                          block_gripper=self.block_gripper)
         self.action_space = self.controller.action_space
         self._act_low = self.action_space.low.astype(np.float64)
         self._act_high = self.action_space.high.astype(np.float64)

@@ -164,7 +164,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--seed", type=int, default=0, help="episode i uses seed S + i")
     ap.add_argument("--policy", default="planner")
     ap.add_argument("--object-shape", default="box", choices=["box", "cylinder", "capsule"])
-    ap.add_argument("--control-mode", default=None, choices=["joint_pos", "joint_delta", "ee_delta"],
+    ap.add_argument("--control-mode", default=None, choices=["joint_pos", "joint_delta", "ee_delta", "ee_delta_yaw"],
                     help="default: joint_pos for the planner, ee_delta otherwise")
     ap.add_argument("--max-joint-delta", type=float, default=0.1, metavar="RAD",
                     help="joint_delta mode: largest joint target offset per step")

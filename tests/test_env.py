@@ -10,7 +10,7 @@ import manip_env
 from manip_env.errors import InvalidOptionError
 
 IDS = sorted(manip_env.ENV_IDS)
-MODES = ["joint_pos", "joint_delta", "ee_delta"]
+MODES = ["joint_pos", "joint_delta", "ee_delta", "ee_delta_yaw"]
 
 
 @pytest.mark.parametrize("env_id", IDS)
@@ -184,6 +184,28 @@ def test_ready_start_pose_holds_the_ee_delta_orientation():
     np.testing.assert_allclose(home.reset(seed=0)[0]["observation"][0:7], [0, -.5, 0, -2, 0, 2, -.5])
     with pytest.raises(InvalidOptionError, match="ready"):
         gym.make("manip_env/PandaReach-v0", start_pose="rest")
+
+
+def test_ee_delta_yaw_turns_the_hand_about_the_vertical():
+    """ee_delta_yaw's 4th entry turns the hand about the vertical (fingers still down), a zero
+    turn keeps the yaw; ee_delta's 4-entry action is unchanged."""
+    env = gym.make("manip_env/PandaPickAndPlace-v0", control_mode="ee_delta_yaw").unwrapped
+    assert env.action_space.shape == (5,) and gym.make(IDS[0], control_mode="ee_delta").action_space.shape[0] <= 4
+    env.reset(seed=0)
+
+    def hand():
+        R = env.data.site_xmat[env._tcp].reshape(3, 3)
+        return np.arctan2(R[1, 0], R[0, 0]), R[:, 2]
+
+    for _ in range(10):
+        env.step(np.array([0, 0, 0, 1.0, 1.0], np.float32))  # 10 x 0.15 rad asked: the arm follows
+    yaw, z = hand()
+    assert 0.6 < yaw < 1.5 + 1e-6 and z[2] > 0.999
+    for _ in range(10):
+        env.step(np.array([0, 0, 0, 0.0, 1.0], np.float32))
+    assert abs(hand()[0] - yaw) < 0.05
+    with pytest.raises(InvalidOptionError, match="max_yaw_delta"):
+        gym.make("manip_env/PandaPickAndPlace-v0", control_mode="ee_delta_yaw", max_yaw_delta=0.0)
 
 
 @pytest.mark.parametrize("kwargs, listed", [

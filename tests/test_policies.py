@@ -176,7 +176,7 @@ def test_planner_acts_in_ee_delta(env_id, shape):
     assert sum(results) >= 2, policy.diag
 
 
-@pytest.mark.parametrize("mode", ["joint_pos", "joint_delta", "ee_delta"])
+@pytest.mark.parametrize("mode", ["joint_pos", "joint_delta", "ee_delta", "ee_delta_yaw"])
 def test_planner_reaches(mode):
     env = gym.make("manip_env/PandaReach-v0", control_mode=mode, observation="full")
     policy = PlannerPolicy(env)
@@ -227,6 +227,18 @@ def test_ee_delta_expert_labels_are_a_function_of_the_state():
             np.testing.assert_allclose(b.expert_action(obs), action, atol=1e-6, err_msg=f"step {t}")
         obs, _, _, _, info = env.step(action)
     assert a.diag.replans == 0 and info["is_success"]
+
+
+def test_ee_delta_yaw_planner_grasps_a_capsule_across_its_axis():
+    """ee_delta holds the hand's yaw, so its fingers close along world x, along a capsule lying
+    near world x; in ee_delta_yaw the plan turns the hand across it (and the labels follow the
+    yaw of the planned path)."""
+    env = gym.make("manip_env/PandaPickAndPlace-v0", control_mode="ee_delta_yaw", object_shape="capsule")
+    policy = PlannerPolicy(env)
+    assert all(run_episode(env, policy, seed)["is_success"] for seed in (11, 12)), policy.diag
+    fixed = gym.make("manip_env/PandaPickAndPlace-v0", control_mode="ee_delta", object_shape="capsule")
+    held = PlannerPolicy(fixed)
+    assert not any(run_episode(fixed, held, seed)["is_success"] for seed in (11, 12))
 
 
 def test_planner_needs_the_full_observation():

@@ -54,7 +54,7 @@ def record_episode(seed: int) -> dict[str, Any]:
         labels.append(label)
         action = label.copy()
         if noise > 0:
-            arm = slice(0, 3) if env.unwrapped.control_mode == "ee_delta" else slice(0, 7)
+            arm = {"ee_delta": slice(0, 3), "ee_delta_yaw": slice(0, 4)}.get(env.unwrapped.control_mode, slice(0, 7))
             action[arm] += noise * rng.standard_normal(action[arm].shape)
             action = np.clip(action, env.action_space.low, env.action_space.high)
         obs, reward, terminated, truncated, info = env.step(action)
@@ -210,7 +210,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--env", required=True, choices=sorted(manip_env.ENV_IDS))
     ap.add_argument("--episodes", type=int, default=100)
     ap.add_argument("--seed", type=int, default=0, help="episode i uses seed S + i")
-    ap.add_argument("--control-mode", default="ee_delta", choices=["joint_pos", "joint_delta", "ee_delta"])
+    ap.add_argument("--control-mode", default="ee_delta", choices=["joint_pos", "joint_delta", "ee_delta", "ee_delta_yaw"])
     ap.add_argument("--object-shape", default=None, choices=["box", "cylinder", "capsule"])
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--backend", default="local", choices=["local", "ray"], help="local processes or a Ray cluster")

@@ -30,8 +30,8 @@ class ResidualPlannerWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         gym.utils.RecordConstructorArgs.__init__(self, scale=scale, policy_config=policy_config,
                                                  observe_planner_action=observe_planner_action)
         gym.Wrapper.__init__(self, env)
-        if env.unwrapped.control_mode not in ("ee_delta", "joint_delta"):
-            raise InvalidOptionError("control_mode", env.unwrapped.control_mode, "ee_delta or joint_delta "
+        if env.unwrapped.control_mode not in ("ee_delta", "ee_delta_yaw", "joint_delta"):
+            raise InvalidOptionError("control_mode", env.unwrapped.control_mode, "ee_delta, ee_delta_yaw or joint_delta "
                                      "(normalized actions a residual can add to)")
         if not (np.isfinite(scale) and 0 < scale <= 1):
             raise InvalidOptionError("scale", scale, "a number in (0, 1]")

@@ -21,19 +21,40 @@ from planners.geom.rotations import quat_to_mat
 UP = np.array([0.0, 0.0, 1.0])
 
 
-def ee_action(tcp: np.ndarray, aim: np.ndarray, width: float, max_ee_delta: float) -> np.ndarray:
-    """The normalized ee_delta action moving the TCP towards ``aim`` [m], the fingers to ``width`` [m]."""
+def ee_action(tcp: np.ndarray, aim: np.ndarray, width: float, max_ee_delta: float,
+              turn: float | None = None) -> np.ndarray:
+    """The normalized ee_delta action moving the TCP towards ``aim`` [m], the fingers to ``width``
+    [m]; with ``turn`` (ee_delta_yaw) the normalized turn of the hand before the width."""
     action = np.clip((aim - tcp) / max_ee_delta, -1.0, 1.0)
+    if turn is not None:
+        action = np.append(action, turn)
     return np.append(action, 2.0 * width / robot.GRIPPER_WIDTH_MAX - 1.0).astype(np.float32)
 
 
-def ahead(path: np.ndarray, tcp: np.ndarray, distance: float) -> np.ndarray:
-    """The aim on ``path``: the first point after the one nearest the TCP that is at least
-    ``distance`` [m] from it (else the path's end)."""
+def hand_yaw(o: np.ndarray) -> float:
+    """[rad] the hand's yaw in an observation: its x axis (the fingers' closing axis) about the vertical."""
+    w, x, y, z = o[L.TCP_QUAT]
+    return float(np.arctan2(2.0 * (x * y + w * z), 1.0 - 2.0 * (y * y + z * z)))
+
+
+def turn(yaw: float, o: np.ndarray, max_yaw_delta: float) -> float:
+    """The normalized ee_delta_yaw turn from the observed hand towards ``yaw`` [rad], the short way."""
+    diff = (yaw - hand_yaw(o) + np.pi) % (2.0 * np.pi) - np.pi
+    return float(np.clip(diff / max_yaw_delta, -1.0, 1.0))
+
+
+def ahead_index(path: np.ndarray, tcp: np.ndarray, distance: float) -> int:
+    """The index of the aim on ``path``: the first point after the one nearest the TCP that is at
+    least ``distance`` [m] from it (else the path's end)."""
     d = np.linalg.norm(path - tcp, axis=1)
     nearest = int(np.argmin(d))
     far = np.nonzero(d[nearest:] >= distance)[0]
-    return path[nearest + far[0]] if len(far) else path[-1]
+    return nearest + int(far[0]) if len(far) else len(path) - 1
+
+
+def ahead(path: np.ndarray, tcp: np.ndarray, distance: float) -> np.ndarray:
+    """The aim on ``path`` (``ahead_index``)."""
+    return path[ahead_index(path, tcp, distance)]
 
 
 def half_extent(o: np.ndarray, obj: ObjectSlices, shape: str, d: np.ndarray) -> float:
@@ -67,8 +88,10 @@ class PushLaw:
     (so it lifts before going around the object). The line follows the object at every step,
     so a turned or deflected object is pushed from its new side."""
 
-    def __init__(self, config: PlannerPolicyConfig, obj: ObjectSlices, shape: str, max_ee_delta: float) -> None:
+    def __init__(self, config: PlannerPolicyConfig, obj: ObjectSlices, shape: str, max_ee_delta: float,
+                 yaw: bool = False, max_yaw_delta: float = 0.15) -> None:
         self.config, self.obj, self.shape, self.max_ee_delta = config, obj, shape, max_ee_delta
+        self.max_yaw_delta = max_yaw_delta if yaw else None  # ee_delta_yaw: the hand turned back to ee_delta's yaw
 
     def __call__(self, obs: dict[str, np.ndarray], diag: EpisodeDiagnostics, goal: np.ndarray | None = None
                  ) -> np.ndarray:
@@ -81,7 +104,7 @@ class PushLaw:
         dist = float(np.linalg.norm(to_goal))
         if dist <= c.push_retry_distance:
             diag.phase = "done"
-            return ee_action(tcp, tcp, 0.0, self.max_ee_delta)
+            return ee_action(tcp, tcp, 0.0, self.max_ee_delta, self._turn(o))
         d = to_goal / dist
         lead, height, behind = push_start(o, self.obj, self.shape, d)
         travel = obj[2] + half_extent(o, self.obj, self.shape, UP) + c.lift  # clear of the object's top
@@ -101,7 +124,10 @@ class PushLaw:
             aim = np.array([*(tcp[:2] + across * (behind[:2] - tcp[:2])), allowed])
         step = aim - tcp  # at most 3 cm a step: the IK keeps up
         aim = tcp + step * min(1.0, 0.03 / max(np.linalg.norm(step), 1e-9))
-        return ee_action(tcp, aim, 0.0, self.max_ee_delta)
+        return ee_action(tcp, aim, 0.0, self.max_ee_delta, self._turn(o))
+
+    def _turn(self, o: np.ndarray) -> float | None:
+        return None if self.max_yaw_delta is None else turn(0.0, o, self.max_yaw_delta)
 
 
 class PathTracking:
@@ -113,19 +139,34 @@ class PathTracking:
     when the object, not in hand, is off where the plan expects it (a missed grasp, a drop, a push).
 
     State: ``paths``, the reach and carry TCP paths [N x 3] and whether to release at the end, set
-    by the strategy's plan; the policy's ``planned_object`` is where the object was at planning."""
+    by the strategy's plan; the policy's ``planned_object`` is where the object was at planning.
+    With ``max_yaw_delta`` (ee_delta_yaw) ``yaws`` holds the hand's yaw [rad] at each point of both
+    paths, and the action turns the hand towards the yaw of the point it aims at."""
 
     def __init__(self, config: PlannerPolicyConfig, obj: ObjectSlices, shape: str, max_ee_delta: float,
-                 plan: Callable[[dict], None]) -> None:
+                 plan: Callable[[dict], None], max_yaw_delta: float | None = None) -> None:
         self.config, self.obj, self.shape, self.max_ee_delta, self.plan = config, obj, shape, max_ee_delta, plan
+        self.max_yaw_delta = max_yaw_delta
         self.reset()
 
     def reset(self) -> None:
         self.paths: tuple[np.ndarray, np.ndarray, bool] | None = None
+        self.yaws: tuple[np.ndarray, np.ndarray] | None = None
 
     def grip_extent(self, o: np.ndarray) -> float:
-        """[m] the object's extent along world x, the axis the fingers close along in ee_delta."""
-        return 2.0 * half_extent(o, self.obj, self.shape, np.array([1.0, 0.0, 0.0]))
+        """[m] the object's extent along the fingers' closing axis (world x in ee_delta, the hand's x
+        in ee_delta_yaw)."""
+        yaw = hand_yaw(o) if self.max_yaw_delta is not None else 0.0
+        return 2.0 * half_extent(o, self.obj, self.shape, np.array([np.cos(yaw), np.sin(yaw), 0.0]))
+
+    def _act(self, o: np.ndarray, aim: np.ndarray, width: float, phase: int | None = None,
+             index: int = -1) -> np.ndarray:
+        """ee_action towards ``aim``; in ee_delta_yaw turning towards the yaw at ``index`` of path
+        ``phase`` (0 reach, 1 carry; None: keep the yaw)."""
+        if self.max_yaw_delta is None:
+            return ee_action(o[L.TCP], aim, width, self.max_ee_delta)
+        t = 0.0 if phase is None or self.yaws is None else turn(self.yaws[phase][index], o, self.max_yaw_delta)
+        return ee_action(o[L.TCP], aim, width, self.max_ee_delta, t)
 
     def holding(self, o: np.ndarray) -> bool:
         """Fingers stopped on the object (closed past empty, no wider than it) with it at the TCP."""
@@ -140,12 +181,12 @@ class PathTracking:
     def __call__(self, obs: dict[str, np.ndarray], policy, goal: np.ndarray | None = None) -> np.ndarray:
         """The action at ``obs``; ``policy`` holds the episode's diagnostics and ``done``; ``goal``
         [m] is where the object goes (by default the desired goal)."""
-        o, c, diag, m = obs["observation"], self.config, policy.diag, self.max_ee_delta
+        o, c, diag = obs["observation"], self.config, policy.diag
         tcp, width, obj = o[L.TCP], o[L.FINGER_WIDTH], o[self.obj.pos]
         goal = obs["desired_goal"] if goal is None else goal
         holding = self.holding(o)
         if not holding and np.linalg.norm(obj - goal) <= c.replan_distance:
-            return ee_action(tcp, tcp, robot.GRIPPER_WIDTH_MAX, m)  # at the goal, released: stay
+            return self._act(o, tcp, robot.GRIPPER_WIDTH_MAX)  # at the goal, released: stay
         off_plan = self.paths is not None and not holding and self.off_plan(o, policy.planned_object)
         moving = np.linalg.norm(o[self.obj.velocity]) > 0.05 or np.linalg.norm(o[self.obj.angular_velocity]) > 0.5
         if off_plan and moving:
@@ -153,7 +194,7 @@ class PathTracking:
             # around a tumbling object starts in collision (the object's velocity is observed, so
             # this stays a function of the state)
             up = tcp + [0.0, 0.0, c.ee_aim_distance] if tcp[2] < obj[2] + 0.1 else tcp
-            return ee_action(tcp, up, robot.GRIPPER_WIDTH_MAX, m)
+            return self._act(o, up, robot.GRIPPER_WIDTH_MAX)
         if not policy.done and (self.paths is None or off_plan):
             if self.paths is not None:
                 diag.replans += 1
@@ -164,15 +205,17 @@ class PathTracking:
                 self.paths = None
                 self.plan(obs)
         if self.paths is None:  # planning failed: hold still, fingers open
-            return ee_action(tcp, tcp, robot.GRIPPER_WIDTH_MAX, m)
+            return self._act(o, tcp, robot.GRIPPER_WIDTH_MAX)
         reach, carry, release = self.paths
         step = robot.GRIPPER_WIDTH_MAX / c.close_steps  # the closing ramp, as a function of the width
         if holding:
             if np.linalg.norm(carry[-1] - tcp) <= c.arrive_tolerance:
                 diag.phase = "placed"
-                return ee_action(tcp, carry[-1], robot.GRIPPER_WIDTH_MAX if release else 0.0, m)
-            return ee_action(tcp, ahead(carry, tcp, c.ee_aim_distance), 0.0, m)
+                return self._act(o, carry[-1], robot.GRIPPER_WIDTH_MAX if release else 0.0, 1)
+            k = ahead_index(carry, tcp, c.ee_aim_distance)
+            return self._act(o, carry[k], 0.0, 1, k)
         if np.linalg.norm(obj - policy.planned_object) <= c.replan_distance and \
                 np.linalg.norm(reach[-1] - tcp) <= c.arrive_tolerance and width > c.min_grasp_width:
-            return ee_action(tcp, reach[-1], max(width - step, 0.0), m)
-        return ee_action(tcp, ahead(reach, tcp, c.ee_aim_distance), robot.GRIPPER_WIDTH_MAX, m)
+            return self._act(o, reach[-1], max(width - step, 0.0), 0)
+        k = ahead_index(reach, tcp, c.ee_aim_distance)
+        return self._act(o, reach[k], robot.GRIPPER_WIDTH_MAX, 0, k)

@@ -57,8 +57,9 @@ class PickAndPlace(Strategy):
         self.shape = u.scene_spec.objects[0].shape
         self.goal_in_air_above = u.task.object_rest_height() + 0.01
         self.obstacles = tuple(o.name for o in u.scene_spec.obstacles)
-        self.tracking = PathTracking(policy.config, self.obj, self.shape, policy.max_ee_delta, policy.plan) \
-            if policy.control_mode == "ee_delta" else None
+        self.tracking = PathTracking(policy.config, self.obj, self.shape, policy.max_ee_delta, policy.plan,
+                                     policy.max_yaw_delta if policy.yaw_control else None) \
+            if policy.cartesian else None
 
     @property
     def feedback(self) -> bool:
@@ -76,7 +77,7 @@ class PickAndPlace(Strategy):
         """The first feasible pick-and-place waypoint problem over the grasps tried; None if none is."""
         p, OBJ = self.policy, self.obj_name
         grasps = p.config.top_grasps if self.shape == "box" else ("cylinder",)
-        if p.control_mode == "ee_delta":
+        if p.control_mode == "ee_delta":  # its IK holds the orientation; ee_delta_yaw's only the fingers down
             grasps = ("held orientation",)
         for grasp in grasps:
             M = ManipulationModelling(f"pick-and-place {grasp}")
@@ -92,6 +93,8 @@ class PickAndPlace(Strategy):
                     M.komo.add_objective([1.0], FS.vectorZ, [GRIPPER], OT.eq, [1e0], [0.0, 0.0, 1.0])
             else:
                 M.grasp_top_box(1.0, GRIPPER, OBJ, grasp)
+            if p.yaw_control:
+                hold_orientation(M, [1.0, 2.0], yaw_free=True)
             self.place(M, C, goal)
             M.solve()
             if M.feasible:
@@ -121,8 +124,8 @@ class PickAndPlace(Strategy):
         p = self.policy
         sub = M.sub_motion(phase)
         retract = [0.0, 0.2] if phase == 0 else [0.0, 0.25]
-        if p.control_mode == "ee_delta":  # from shortly after the retract, which keeps the start's
-            hold_orientation(sub, [retract[1] + 0.1, 1.0])  # orientation (off the held one where a contact turned it)
+        if p.cartesian:  # from shortly after the retract, which keeps the start's orientation
+            hold_orientation(sub, [retract[1] + 0.1, 1.0], p.yaw_control)  # (off the held one where a contact turned it)
         sub.retract(retract, GRIPPER, p.config.lift)
         if phase == 0 or self.lowers_onto_goal:
             sub.approach([0.7, 1.0], GRIPPER, p.config.lift)
@@ -191,3 +194,6 @@ class PickAndPlace(Strategy):
         if self.tracking is not None:  # ee_delta: the planned TCP paths, followed from wherever the TCP is
             self.tracking.paths = (np.array([p.tcp_of(q) for q in traj_reach]),
                                    np.array([p.tcp_of(q) for q in traj_carry]), release)
+            if p.yaw_control:
+                self.tracking.yaws = (np.array([p.yaw_of(q) for q in traj_reach]),
+                                      np.array([p.yaw_of(q) for q in traj_carry]))

@@ -14,8 +14,10 @@ import numpy as np
 
 from manip_env import observation as L
 from manip_env import robot
+from manip_env.control import CONTROL_MODES
 from manip_env.errors import ManipEnvError, check_choice
 from manip_env.policies.planner.config import DEFAULT_CONFIG, EpisodeDiagnostics, PlannerPolicyConfig
+from manip_env.policies.planner.feedback import turn
 from manip_env.policies.planner.perception import DepthPerception, Perception
 from manip_env.policies.planner.strategy import GRIPPER, strategy_for
 from planners import Config
@@ -39,7 +41,7 @@ class PlannerPolicy:
 
     def __init__(self, env, config: PlannerPolicyConfig | None = None, seed: int | None = None) -> None:
         u = env.unwrapped
-        check_choice("control_mode of the env", u.control_mode, ("joint_pos", "joint_delta", "ee_delta"))
+        check_choice("control_mode of the env", u.control_mode, CONTROL_MODES)
         if u.observation_mode != "full":
             raise ManipEnvError("PlannerPolicy reads the joints from the observation: make the env with "
                                 "observation='full' (Reach observes only the TCP by default)")
@@ -47,6 +49,9 @@ class PlannerPolicy:
         self.control_mode = u.control_mode
         self.max_joint_delta = getattr(u.controller, "max_joint_delta", None)
         self.max_ee_delta = getattr(u.controller, "max_ee_delta", None)
+        self.max_yaw_delta = getattr(u.controller, "max_yaw_delta", None)
+        self.cartesian = self.control_mode in ("ee_delta", "ee_delta_yaw")  # TCP deltas: the feedback laws act
+        self.yaw_control = self.control_mode == "ee_delta_yaw"  # a 4th entry turns the hand about the vertical
         self.block_gripper = u.block_gripper
         if config is None:  # the packaged defaults (configs/planner_policy.yaml links to them)
             config = PlannerPolicyConfig.from_yaml(DEFAULT_CONFIG, u.task.name)
@@ -109,6 +114,12 @@ class PlannerPolicy:
         self._fk.set_joint_state(target[:7])
         return self._fk.get_frame(GRIPPER).get_position().copy()
 
+    def yaw_of(self, target: np.ndarray) -> float:
+        """[rad] the hand's yaw (its x axis about the vertical) at a planned joint target."""
+        self._fk.set_joint_state(target[:7])
+        R = self._fk.get_frame(GRIPPER).get_rotation_matrix()
+        return float(np.arctan2(R[1, 0], R[0, 0]))
+
     # --- acting ------------------------------------------------------------------------------
     def __call__(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         obs = self.perception.observe(obs)  # depth perception: the objects as the cameras see them
@@ -122,10 +133,12 @@ class PlannerPolicy:
         o = obs["observation"]
         if self.pending is None:
             self.pending, self.waited = self._next_target(obs), 0
-            if self.control_mode == "ee_delta":
+            if self.cartesian:
                 self.pending_tcp = self.tcp_of(self.pending)
-        if self.control_mode == "ee_delta":
+        if self.cartesian:
             delta = (self.pending_tcp - o[L.TCP]) / self.max_ee_delta
+            if self.yaw_control:
+                delta = np.append(delta, turn(self.yaw_of(self.pending), o, self.max_yaw_delta))
         else:
             delta = (self.pending[:7] - o[L.JOINTS]) / self.max_joint_delta
         width = self.pending[7]
@@ -143,7 +156,7 @@ class PlannerPolicy:
         target being tracked, or the object (not yet grasped) moved by more than that since planning."""
         o, d = obs["observation"], self.config.replan_distance
         if self.last is not None and self.diag.phase == "executing":
-            if self.control_mode == "ee_delta" and self.pending_tcp is not None:
+            if self.cartesian and self.pending_tcp is not None:
                 if np.linalg.norm(self.pending_tcp - o[L.TCP]) > d + self.max_ee_delta:
                     return True
             elif np.linalg.norm(self.last[:7] - o[L.JOINTS]) > 10 * d:  # [rad]: about d at the TCP per 0.1 m of arm

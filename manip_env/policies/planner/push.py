@@ -38,8 +38,8 @@ class Push(Strategy):
         u = policy.env.unwrapped
         spec = u.scene_spec.objects[0]
         self.obj, self.shape = u.layout.objects[spec.name], spec.shape
-        self.law = PushLaw(policy.config, self.obj, self.shape, policy.max_ee_delta) \
-            if policy.control_mode == "ee_delta" else None
+        self.law = PushLaw(policy.config, self.obj, self.shape, policy.max_ee_delta, policy.yaw_control,
+                           policy.max_yaw_delta) if policy.cartesian else None
 
     @property
     def feedback(self) -> bool:
@@ -74,7 +74,7 @@ class Push(Strategy):
         line = None
         tilts = ((c.push_tilt, False), (c.push_tilt, True), (0.0, False), (0.0, True))
         for tilt, flip in tilts:
-            R = np.eye(3) if p.control_mode == "ee_delta" else push_orientation(d, tilt, flip)  # held by the IK
+            R = np.eye(3) if p.cartesian else push_orientation(d, tilt, flip)  # held by the IK
             line = self.push_line(C, o[L.JOINTS], behind, end, R)
             if line is not None:  # else the hand turned, then upright fingers, where the wrist cannot
                 break

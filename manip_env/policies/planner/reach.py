@@ -13,7 +13,7 @@ from planners.motion.trajectory import time_parameterize
 
 @register_strategy
 class Reach(Strategy):
-    """Inverse kinematics at the goal (the held orientation in ee_delta), then a KOMO motion to it
+    """Inverse kinematics at the goal (in ee_delta the orientation its IK holds, in ee_delta_yaw fingers down), then a KOMO motion to it
     (the RRT where the motion is infeasible)."""
 
     tasks = ("reach",)
@@ -25,8 +25,8 @@ class Reach(Strategy):
         M = ManipulationModelling("reach")
         M.setup_inverse_kinematics(C)
         M.komo.add_objective([], FS.position, [GRIPPER], OT.eq, [1e1], np.asarray(obs["desired_goal"], float))
-        if p.control_mode == "ee_delta":
-            hold_orientation(M, [])
+        if p.cartesian:
+            hold_orientation(M, [], p.yaw_control)
         q1 = M.solve()[-1]
         p.diag.planning_time["waypoints"] = time.perf_counter() - t
         if not M.feasible:

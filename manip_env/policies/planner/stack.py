@@ -30,7 +30,8 @@ class Stack(PickAndPlace):
         u = policy.env.unwrapped
         self.specs = u.scene_spec.objects
         self.blocks = [u.layout.objects[o.name] for o in self.specs]
-        self.trackers = [PathTracking(policy.config, sl, o.shape, policy.max_ee_delta, policy.plan)
+        self.trackers = [PathTracking(policy.config, sl, o.shape, policy.max_ee_delta, policy.plan,
+                                      self.tracking.max_yaw_delta)
                          for sl, o in zip(self.blocks, self.specs)] if self.tracking is not None else []
         self.index = 0  # the box being stacked
         self.select(0)
@@ -79,12 +80,12 @@ class Stack(PickAndPlace):
 
     def place(self, M: ManipulationModelling, C: Config, goal: np.ndarray) -> None:
         """The bottom box at its goal point; the others on the box below: ``place_box`` on it
-        (resting on its top face, upright against it), or in ee_delta, whose IK holds the hand's
-        (and so the held box's) orientation, at the point above its centre."""
+        (resting on its top face, upright against it), or in ee_delta(_yaw), whose IK holds the
+        hand's (and so the held box's) tilt, at the point above its centre."""
         if self.index == 0:
             return super().place(M, C, goal)
         below = self.specs[self.index - 1]
-        if self.policy.control_mode == "ee_delta":
+        if self.policy.cartesian:
             super().place(M, C, goal)
             M.komo.add_objective([1.7, 2.0], FS.distance, [PALM, below.name], OT.ineq, [1e1], [-0.001])
             return
@@ -116,6 +117,7 @@ class Stack(PickAndPlace):
         if i is None:  # the tower stands: fingers open, hold still
             self.policy.diag.phase = "done"
             tcp = obs["observation"][L.TCP]
-            return ee_action(tcp, tcp, robot.GRIPPER_WIDTH_MAX, self.policy.max_ee_delta)
+            return ee_action(tcp, tcp, robot.GRIPPER_WIDTH_MAX, self.policy.max_ee_delta,
+                             0.0 if self.policy.yaw_control else None)
         self.select(i)
         return self.tracking(obs, self.policy, goal=self.goal(obs))

@@ -69,10 +69,12 @@ def strategy_for(task_name: str) -> type[Strategy]:
 
 
 # --- planning steps shared by strategies ---------------------------------------------------
-def hold_orientation(M: ManipulationModelling, times: list) -> None:
-    """The TCP orientation ee_delta's IK holds (l_gripper's rotation the identity) over ``times``."""
+def hold_orientation(M: ManipulationModelling, times: list, yaw_free: bool = False) -> None:
+    """The TCP orientation ee_delta's IK holds (l_gripper's rotation the identity) over ``times``;
+    ``yaw_free`` (ee_delta_yaw): only the fingers pointing down, the hand's yaw left to the plan."""
     M.komo.add_objective(times, FS.vectorZ, [GRIPPER], OT.eq, [1e0], [0.0, 0.0, 1.0])
-    M.komo.add_objective(times, FS.vectorX, [GRIPPER], OT.eq, [1e0], [1.0, 0.0, 0.0])
+    if not yaw_free:
+        M.komo.add_objective(times, FS.vectorX, [GRIPPER], OT.eq, [1e0], [1.0, 0.0, 0.0])
 
 
 def point_to_point(policy: "PlannerPolicy", C: Config, q0: np.ndarray, q1: np.ndarray,
