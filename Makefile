@@ -6,7 +6,7 @@ BIN := $(VENV)/bin
 RLLIB_BIN := .venv-rllib/bin
 export MUJOCO_GL ?= egl
 
-.PHONY: demo test bench lint clean
+.PHONY: demo test docs bench lint clean
 
 $(BIN)/.installed: pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -29,6 +29,10 @@ demo: $(BIN)/.installed
 test: $(BIN)/.installed $(RLLIB_BIN)/.installed
 	$(BIN)/python -m pytest -n 2 -q tests --ignore=tests/test_rllib.py
 	$(RLLIB_BIN)/python -m pytest -q tests/test_rllib.py
+	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict -q -d $$(mktemp -d)  # a broken reference fails
+
+docs: $(BIN)/.installed
+	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict -d site
 
 bench: $(BIN)/.installed
 	$(BIN)/python scripts/bench_env.py
@@ -37,4 +41,4 @@ lint: $(BIN)/.installed
 	$(BIN)/ruff check manip_env planners scripts tests
 
 clean:
-	rm -rf $(VENV) .venv-rllib demo
+	rm -rf $(VENV) .venv-rllib demo site

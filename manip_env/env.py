@@ -80,7 +80,9 @@ class PandaEnv(gym.Env):
         success_threshold: goal distance counting as success [m].
         terminate_on_success: end the episode (terminated) at success.
         render_mode: None, 'rgb_array', 'depth_array' or 'human'.
-        width, height: image size [px]; camera: 'front', 'side', 'top' or 'wrist'.
+        width: ``render()``'s image width [px].
+        height: its height [px].
+        camera: ``render()``'s camera: 'front', 'side', 'top' or 'wrist'.
         control_freq: control rate [Hz]; physics_dt: physics time step [s].
         max_joint_delta: joint_delta's largest target offset from the joints per step [rad];
         max_ee_delta: ee_delta's largest TCP move per step [m] (actions are normalized to these);

@@ -42,7 +42,8 @@ class PathFinder:
 
     Args:
         C: the planning model (its attachments are respected).
-        q0, q1: start and goal [rad], one value per active joint.
+        q0: start [rad], one value per active joint.
+        q1: goal [rad], one value per active joint.
         explicit_collision_pairs: frame names [a1, b1, a2, b2, ...] to check instead of all pairs.
         max_time: planning time limit [s].
         step: travel [m] of any robot point per check that sets the first checks along an edge
