@@ -59,11 +59,22 @@ def run_tasks(task: Callable[[Any], Any], items: Iterable, *, setup: Callable | 
     done: dict[int, Any] = {}
     keys = [json.dumps(item, sort_keys=True, default=str) for item in items]
     if journal is not None and Path(journal).exists():
-        logged = {}
+        logged, kept, torn = {}, [], 0
         for line in Path(journal).read_text().splitlines():
-            if line.strip():
+            if not line.strip():
+                continue
+            try:
                 rec = json.loads(line)
                 logged[rec["key"]] = rec["result"]
+                kept.append(line)
+            except (json.JSONDecodeError, KeyError, TypeError):  # a line cut by a killed writer
+                torn += 1
+        if torn:  # rewrite it whole, so that the next record does not land on the torn line
+            tmp = Path(journal).with_suffix(".tmp")
+            tmp.write_text("".join(f"{line}\n" for line in kept))
+            os.replace(tmp, journal)
+            print(f"journal {journal}: skipped {torn} unreadable line{'s' if torn > 1 else ''} (a write cut "
+                  f"short); {'their items run' if torn > 1 else 'its item runs'} again")
         done = {i: logged[k] for i, k in enumerate(keys) if k in logged and not failed(logged[k])}
     todo = [i for i in range(len(items)) if i not in done]
     bar = tqdm(total=len(items), initial=len(done), desc=desc, unit="task", disable=not progress)

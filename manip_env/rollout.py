@@ -22,6 +22,8 @@ import gymnasium as gym
 import numpy as np
 
 import manip_env
+from manip_env import cli
+from manip_env.errors import ManipEnvError
 from manip_env.parallel import failed, run_tasks
 from manip_env.policies import PlannerPolicy, ScriptedPickPlace
 from manip_env.policies.planner import DEFAULT_CONFIG, PlannerPolicyConfig
@@ -52,7 +54,8 @@ def make_policy(name: str, env: gym.Env, perception: dict | None = None):
         return p, lambda seed: p.reset(seed=seed)
     path = Path(name)
     if not path.exists():
-        raise SystemExit(f"unknown policy {name!r}: use 'planner', 'scripted', 'random' or the path of an SB3 model")
+        raise ManipEnvError(f"--policy {name!r}: no such file; use 'planner', 'scripted', 'random' or the path of "
+                            "an SB3 model (DIR/model.zip of manip-train)")
     from manip_env.learning.train import load_policy
 
     wrapped, act = load_policy(path, env)  # SAC or TQC; residual models step the planner wrapper
@@ -86,7 +89,7 @@ def parse_options(items: list[str]) -> dict:
     for item in items:
         key, sep, value = item.partition("=")
         if not sep or not key:
-            raise SystemExit(f"--option {item!r}: expected KEY=VALUE, e.g. n_objects=3")
+            raise ManipEnvError(f"--option {item!r}: expected KEY=VALUE, e.g. n_objects=3")
         out[key] = yaml.safe_load(value)
         if isinstance(out[key], list):
             out[key] = tuple(out[key])
@@ -157,29 +160,30 @@ def plot_summary(summary: dict, path: Path, threshold: float) -> None:
     plt.close(fig)
 
 
+@cli.command
 def main(argv: list[str] | None = None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=cli.HelpFormatter)
     ap.add_argument("--env", default="manip_env/PandaPickAndPlace-v0", choices=sorted(manip_env.ENV_IDS))
-    ap.add_argument("--episodes", type=int, default=10)
-    ap.add_argument("--seed", type=int, default=0, help="episode i uses seed S + i")
+    ap.add_argument("--episodes", type=cli.positive_int, default=10)
+    ap.add_argument("--seed", type=cli.seed, default=0, help="episode i uses seed S + i")
     ap.add_argument("--policy", default="planner")
     ap.add_argument("--object-shape", default="box", choices=["box", "cylinder", "capsule"])
     ap.add_argument("--control-mode", default=None, choices=["joint_pos", "joint_delta", "ee_delta", "ee_delta_yaw"],
                     help="default: joint_pos for the planner, ee_delta otherwise")
-    ap.add_argument("--max-joint-delta", type=float, default=0.1, metavar="RAD",
+    ap.add_argument("--max-joint-delta", type=cli.positive_float, default=0.1, metavar="RAD",
                     help="joint_delta mode: largest joint target offset per step")
-    ap.add_argument("--pose-noise", type=float, default=0.0, metavar="M",
+    ap.add_argument("--pose-noise", type=cli.nonnegative_float, default=0.0, metavar="M",
                     help="planner: std [m] of Gaussian noise on the perceived object position")
-    ap.add_argument("--pose-noise-rotation", type=float, default=0.0, metavar="RAD",
+    ap.add_argument("--pose-noise-rotation", type=cli.nonnegative_float, default=0.0, metavar="RAD",
                     help="planner: std [rad] of the noise on the perceived object orientation")
-    ap.add_argument("--pose-bias", type=float, nargs=2, default=(0.0, 0.0), metavar=("X", "Y"),
+    ap.add_argument("--pose-bias", type=cli.finite_float, nargs=2, default=(0.0, 0.0), metavar=("X", "Y"),
                     help="planner: constant offset [m] of the perceived object x, y (a miscalibrated camera)")
     ap.add_argument("--perception", default="state", choices=["state", "depth"],
                     help="planner: the objects' poses from the state, or fitted to depth images of its own cameras")
     ap.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
                     help="an env or task option (repeatable), e.g. n_objects=3 for PandaStack-v0")
-    ap.add_argument("--max-episode-steps", type=int, default=None, help="default: the id's registered limit")
-    ap.add_argument("--workers", type=int, default=1, help="processes running episodes in parallel")
+    ap.add_argument("--max-episode-steps", type=cli.positive_int, default=None, help="default: the id's registered limit")
+    ap.add_argument("--workers", type=cli.positive_int, default=1, help="processes running episodes in parallel")
     ap.add_argument("--backend", default="local", choices=["local", "ray"],
                     help="where workers run: local processes or a Ray cluster (episode i keeps seed S + i)")
     ap.add_argument("--address", default=None, help="ray: an existing cluster (default: RAY_ADDRESS, "

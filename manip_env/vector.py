@@ -76,6 +76,7 @@ class PandaVectorEnv(VectorEnv):
         n = self.num_envs
         self._elapsed = np.zeros(n, dtype=np.int64)
         self._needs_reset = np.zeros(n, dtype=bool)
+        self._was_reset = False  # step() before the first reset() raises, as a single env does
         self._obs: list[dict] = [{} for _ in range(n)]
         self._rewards = np.zeros(n)
         self._terminated = np.zeros(n, dtype=bool)
@@ -125,6 +126,8 @@ class PandaVectorEnv(VectorEnv):
         shape = (self.num_envs,) + self.single_action_space.shape
         if actions.shape != shape:
             raise ValueError(f"actions have shape {actions.shape}; {self.num_envs} envs expect {shape}")
+        if not self._was_reset:
+            raise gym.error.ResetNeeded("call reset() before step() (the envs have no state yet)")
         if self.autoreset_mode == AutoresetMode.DISABLED and self._needs_reset.any():
             raise gym.error.ResetNeeded(f"envs {np.flatnonzero(self._needs_reset).tolist()} ended: reset them with "
                                         "reset(options={'reset_mask': mask}) (autoreset_mode 'Disabled')")
@@ -165,6 +168,7 @@ class PandaVectorEnv(VectorEnv):
 
     def reset(self, *, seed: int | list[int | None] | None = None, options: dict | None = None):
         """Reset every env (or those in ``options["reset_mask"]``); an int seed S seeds env i with S + i."""
+        self._was_reset = True
         if seed is None or isinstance(seed, (int, np.integer)):
             seeds = [None if seed is None else int(seed) + i for i in range(self.num_envs)]
         else:

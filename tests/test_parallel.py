@@ -34,6 +34,22 @@ def test_local_pool_survives_a_dying_worker_and_resumes_from_its_journal(tmp_pat
         run_tasks(_square_or_die, [1], backend="slurm")
 
 
+def test_a_journal_with_a_torn_last_line_reruns_that_item(tmp_path, capsys):
+    """A writer killed mid-line leaves a torn last line: it is skipped (said once), its item runs
+    again, and the journal stays readable for the next run."""
+    journal = tmp_path / "j.jsonl"
+    run_tasks(lambda i: {"item": i}, range(3), journal=journal, progress=False)
+    text = journal.read_text()
+    journal.write_text(text[:-12])  # the last record cut short, no newline
+    calls = []
+    out = run_tasks(lambda i: calls.append(i) or {"item": i}, range(3), journal=journal, progress=False)
+    assert calls == [2] and [r["item"] for r in out] == [0, 1, 2]
+    assert "skipped 1 unreadable line" in capsys.readouterr().out
+    calls.clear()
+    run_tasks(lambda i: calls.append(i) or {"item": i}, range(3), journal=journal, progress=False)
+    assert calls == []  # every line readable again
+
+
 @pytest.fixture(scope="module")
 def local_ray():
     """A local Ray cluster with 2 CPUs, shared by this module's tests (run_tasks joins it)."""

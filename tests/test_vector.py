@@ -100,6 +100,8 @@ def test_bad_arguments_name_the_value():
     with pytest.raises(InvalidOptionError, match="control_mode"):
         PandaVectorEnv(1, control_mode="torque")
     venv = PandaVectorEnv(2, task="reach")
+    with pytest.raises(gym.error.ResetNeeded, match="reset"):  # as a single env refuses
+        venv.step(np.zeros((2, 3)))
     venv.reset(seed=0)
     with pytest.raises(ValueError, match=r"shape \(3,\); 2 envs expect \(2, 3\)"):
         venv.step(np.zeros(3))

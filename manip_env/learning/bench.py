@@ -16,6 +16,9 @@ from pathlib import Path
 
 import numpy as np
 
+from manip_env import cli
+from manip_env.errors import ManipEnvError
+
 
 @dataclass
 class Row:
@@ -164,19 +167,20 @@ def table(rows: list[Row]) -> str:
     return "\n".join(out)
 
 
+@cli.command
 def main(argv: list[str] | None = None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=cli.HelpFormatter)
     ap.add_argument("--suite", choices=sorted(SUITES), default="reach")
-    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    ap.add_argument("--steps", type=int, default=20_000)
-    ap.add_argument("--minutes", type=float, default=None, help="wall-time budget per row")
-    ap.add_argument("--eval-episodes", type=int, default=100)
-    ap.add_argument("--curve-every", type=int, default=2000, help="env steps between curve points")
-    ap.add_argument("--curve-episodes", type=int, default=20)
-    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--seeds", type=cli.seed, nargs="+", default=[0, 1, 2])
+    ap.add_argument("--steps", type=cli.positive_int, default=20_000)
+    ap.add_argument("--minutes", type=cli.positive_float, default=None, help="wall-time budget per row")
+    ap.add_argument("--eval-episodes", type=cli.positive_int, default=100)
+    ap.add_argument("--curve-every", type=cli.positive_int, default=2000, help="env steps between curve points")
+    ap.add_argument("--curve-episodes", type=cli.positive_int, default=20)
+    ap.add_argument("--workers", type=cli.positive_int, default=2)
     ap.add_argument("--backend", default="local", choices=["local", "ray"], help="rows on local processes or Ray")
     ap.add_argument("--address", default=None, help="ray: an existing cluster (default: RAY_ADDRESS, else a local one)")
-    ap.add_argument("--demos", type=int, default=50, help="planner demonstrations of bc, dagger, sac_demos")
+    ap.add_argument("--demos", type=cli.positive_int, default=50, help="planner demonstrations of bc, dagger, sac_demos")
     ap.add_argument("--methods", nargs="+", default=None, help="only these methods of the suite")
     ap.add_argument("--settings", nargs="+", default=None, help="only these settings of the suite")
     ap.add_argument("--envs", nargs="+", default=None, help="only these env ids of the suite")
@@ -188,6 +192,11 @@ def main(argv: list[str] | None = None) -> None:
             if (args.methods is None or method in args.methods) and (args.settings is None or settings in args.settings)
             and (args.envs is None or env in args.envs)
             if method != "planner" or seed == args.seeds[0]]  # the planner learns nothing: one row
+    if not rows:
+        suite = SUITES[args.suite]
+        raise ManipEnvError(f"no row of suite {args.suite!r} matches --methods {args.methods} --settings "
+                            f"{args.settings} --envs {args.envs}; its methods: {sorted({m for _, m, _ in suite})}, "
+                            f"settings: {sorted({s for _, _, s in suite})}, envs: {sorted({e for e, _, _ in suite})}")
     jobs = [(r, args.eval_episodes, args.curve_every, args.curve_episodes) for r in rows]
     args.out.mkdir(parents=True, exist_ok=True)
     partial = args.out / f"{args.suite}.partial.jsonl"

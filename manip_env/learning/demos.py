@@ -22,6 +22,7 @@ import gymnasium as gym
 import numpy as np
 
 import manip_env  # noqa: F401  (registers the ids)
+from manip_env import cli
 from manip_env.errors import ManipEnvError, check_choice
 
 _WORKER: dict[str, Any] = {}
@@ -205,17 +206,18 @@ def replay(dataset, index: int) -> bool:
     return bool(info.get("is_success", False))
 
 
+@cli.command
 def main(argv: list[str] | None = None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=cli.HelpFormatter)
     ap.add_argument("--env", required=True, choices=sorted(manip_env.ENV_IDS))
-    ap.add_argument("--episodes", type=int, default=100)
-    ap.add_argument("--seed", type=int, default=0, help="episode i uses seed S + i")
+    ap.add_argument("--episodes", type=cli.positive_int, default=100)
+    ap.add_argument("--seed", type=cli.seed, default=0, help="episode i uses seed S + i")
     ap.add_argument("--control-mode", default="ee_delta", choices=["joint_pos", "joint_delta", "ee_delta", "ee_delta_yaw"])
     ap.add_argument("--object-shape", default=None, choices=["box", "cylinder", "capsule"])
-    ap.add_argument("--workers", type=int, default=1)
+    ap.add_argument("--workers", type=cli.positive_int, default=1)
     ap.add_argument("--backend", default="local", choices=["local", "ray"], help="local processes or a Ray cluster")
     ap.add_argument("--address", default=None, help="ray: an existing cluster (default: RAY_ADDRESS, else a local one)")
-    ap.add_argument("--action-noise", type=float, default=0.0,
+    ap.add_argument("--action-noise", type=cli.nonnegative_float, default=0.0,
                     help="std of the noise on executed arm actions (DART); the expert's labels are kept apart")
     ap.add_argument("--out", default=None, help="Minari dataset id (default: <env id>/planner-<mode>-v0)")
     ap.add_argument("--journal", default=None,

@@ -34,6 +34,7 @@ import gymnasium as gym
 import numpy as np
 
 import manip_env  # noqa: F401
+from manip_env import cli
 from manip_env.errors import ManipEnvError, check_choice
 from manip_env.learning.rl import make_model, sb3_defaults, wall_clock_budget
 
@@ -112,7 +113,11 @@ def _demos(env_id: str, control_mode: str, episodes: int, seed: int, dataset: st
     from manip_env.learning.demos import collect, transitions
 
     if dataset:
-        return transitions(minari.load_dataset(dataset))
+        ds = minari.load_dataset(dataset)
+        ds_env = ds.spec.env_spec.id if ds.spec.env_spec is not None else None
+        if ds_env is not None and ds_env != env_id:
+            raise ManipEnvError(f"dataset {dataset!r} was recorded on {ds_env}, not on --env {env_id}")
+        return transitions(ds)
     # the same seeds and the same expert give the same episodes: a dataset recorded before is reused
     name = (f"{env_id}/train-demos-{control_mode.replace('_', '')}-s{seed}-n{episodes}"
             f"-noise{round(action_noise * 1000)}-e{_expert_version()}-v0")
@@ -148,6 +153,10 @@ def train(method: str, env_id: str, control_mode: str = "ee_delta", seed: int = 
     from manip_env.policies import PlannerPolicy
 
     check_choice("method", method, METHODS)
+    if not (np.isfinite(minutes) and minutes > 0):
+        raise ManipEnvError(f"minutes {minutes!r} must be a positive number (the wall-time budget)")
+    if Path(out).exists() and not Path(out).is_dir():
+        raise ManipEnvError(f"--out {out} is a file; it names the folder model.zip and policy.json go to")
     t0 = time.perf_counter()
     deadline = t0 + minutes * 60
     out = Path(out)
@@ -284,8 +293,22 @@ def load_policy(path: str | Path, env: gym.Env | None = None):
     path = Path(path)
     if path.is_dir():
         path = path / "model.zip"
+    if not path.is_file():
+        raise ManipEnvError(f"model {path} does not exist (a DIR/model.zip that manip-train wrote)")
+    import zipfile
+
+    if not zipfile.is_zipfile(path):
+        raise ManipEnvError(f"{path} is not an SB3 model (a .zip that manip-train or model.save wrote)")
     meta_path = path.parent / "policy.json"
     meta = json.loads(meta_path.read_text()) if meta_path.exists() else {}
+    if env is not None and meta:  # the model's own settings say which env it needs
+        u = env.unwrapped
+        trained = (meta["env"], meta["control_mode"])
+        given = (u.spec.id if u.spec is not None else None, u.control_mode)
+        if given[0] is not None and given != trained:
+            raise ManipEnvError(f"model {path} was trained on {trained[0]} in {trained[1]} ({meta_path}); "
+                                f"it was given {given[0]} in {given[1]}: run it with --env {trained[0]} "
+                                f"--control-mode {trained[1]}")
     if env is None:
         if not meta:
             raise ManipEnvError(f"{meta_path} is missing: pass the env the model was trained on")
@@ -324,31 +347,32 @@ def train_and_evaluate(row, eval_episodes: int) -> dict:
             "steps_per_s": log.get("env_steps", 0) / max(log["train_s"], 1e-9), "log": log}
 
 
+@cli.command
 def main(argv: list[str] | None = None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=cli.HelpFormatter)
     ap.add_argument("--method", required=True, choices=METHODS)
     ap.add_argument("--env", required=True, choices=sorted(manip_env.ENV_IDS))
     ap.add_argument("--control-mode", default="ee_delta", choices=["joint_pos", "joint_delta", "ee_delta", "ee_delta_yaw"])
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--minutes", type=float, default=10.0, help="wall-time budget, demonstrations included")
+    ap.add_argument("--seed", type=cli.seed, default=0)
+    ap.add_argument("--minutes", type=cli.positive_float, default=10.0, help="wall-time budget, demonstrations included")
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--algo", default="sac", choices=["sac", "tqc"])
-    ap.add_argument("--demos", type=int, default=50, help="planner episodes recorded for bc/dagger/sac_demos")
+    ap.add_argument("--demos", type=cli.positive_int, default=50, help="planner episodes recorded for bc/dagger/sac_demos")
     ap.add_argument("--dataset", default=None, help="a Minari dataset id to learn from instead of recording")
-    ap.add_argument("--workers", type=int, default=1, help="processes recording demonstrations")
-    ap.add_argument("--action-noise", type=float, default=0.15,
+    ap.add_argument("--workers", type=cli.positive_int, default=1, help="processes recording demonstrations")
+    ap.add_argument("--action-noise", type=cli.nonnegative_float, default=0.15,
                     help="std of the noise on the demonstrations' executed arm actions (DART; 0: none)")
-    ap.add_argument("--residual-scale", type=float, default=0.1,
+    ap.add_argument("--residual-scale", type=cli.positive_float, default=0.1,
                     help="residual: its share of the action range (0.1 lifted the planner most under a pose bias)")
-    ap.add_argument("--pose-noise", type=float, default=0.0, metavar="M",
+    ap.add_argument("--pose-noise", type=cli.nonnegative_float, default=0.0, metavar="M",
                     help="residual: std [m] of the noise on the object position the planner perceives")
-    ap.add_argument("--critic-warmup", type=int, default=2000,
+    ap.add_argument("--critic-warmup", type=cli.positive_int, default=2000,
                     help="residual: gradient steps during which only the critic learns (the actor stays still)")
-    ap.add_argument("--pose-bias", type=float, nargs=2, default=(0.0, 0.0), metavar=("X", "Y"),
+    ap.add_argument("--pose-bias", type=cli.finite_float, nargs=2, default=(0.0, 0.0), metavar=("X", "Y"),
                     help="residual: constant offset [m] of the object x, y the planner perceives")
     ap.add_argument("--planner-action-input", action="store_true",
                     help="residual: the learner also observes the planner's action")
-    ap.add_argument("--bc-weight", type=float, default=1.0,
+    ap.add_argument("--bc-weight", type=cli.nonnegative_float, default=1.0,
                     help="sac_demos (sac): weight of the Q-filtered behaviour-cloning loss on the demonstrations")
     args = ap.parse_args(argv)
     log = train(args.method, args.env, args.control_mode, args.seed, args.minutes, args.out, demos=args.demos,

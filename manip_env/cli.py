@@ -1,0 +1,76 @@
+"""What the installed commands share: argument types that refuse bad values up front, a help
+formatter that shows the defaults, and ``command``, which turns a bad-input error into one line
+and exit status 2 (``MANIP_DEBUG=1`` shows the traceback instead)."""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import math
+import os
+import sys
+from typing import Callable
+
+from manip_env.errors import ManipEnvError
+
+SEED_MAX = 2**32 - 1  # numpy's and Gymnasium's seeds
+
+
+class HelpFormatter(argparse.RawDescriptionHelpFormatter, argparse.ArgumentDefaultsHelpFormatter):
+    """The module docstring as written, and every option's default."""
+
+
+def _number(kind: type, text: str, low: float, high: float, what: str, low_open: bool = False):
+    try:
+        value = kind(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not {what}") from None
+    if not math.isfinite(value) or value < low or value > high or (low_open and value == low):
+        raise argparse.ArgumentTypeError(f"{text!r} is not {what}")
+    return value
+
+
+def seed(text: str) -> int:
+    return _number(int, text, 0, SEED_MAX, f"a seed from 0 to {SEED_MAX}")
+
+
+def positive_int(text: str) -> int:
+    return _number(int, text, 1, 10**9, "a positive integer")
+
+
+def positive_float(text: str) -> float:
+    return _number(float, text, 0.0, 1e9, "a positive number", low_open=True)
+
+
+def nonnegative_float(text: str) -> float:
+    return _number(float, text, 0.0, 1e9, "a number >= 0")
+
+
+def finite_float(text: str) -> float:
+    return _number(float, text, -1e9, 1e9, "a finite number")
+
+
+BAD_INPUT = (ManipEnvError, FileNotFoundError, IsADirectoryError, NotADirectoryError, PermissionError)
+
+
+def command(main: Callable) -> Callable:
+    """A command's ``main(argv)``: bad input (a manip_env error, a missing or unwritable file,
+    Gymnasium's own errors) ends with one line on stderr and exit status 2; Ctrl-C with 130."""
+
+    @functools.wraps(main)
+    def run(argv: list[str] | None = None):
+        import gymnasium as gym
+
+        try:
+            return main(argv)
+        except BAD_INPUT + (gym.error.Error,) as exc:
+            if os.environ.get("MANIP_DEBUG"):
+                raise
+            prog = os.path.basename(sys.argv[0]) if argv is None else main.__module__
+            print(f"{prog}: error: {exc} (MANIP_DEBUG=1 shows the traceback)", file=sys.stderr)
+            raise SystemExit(2) from None
+        except KeyboardInterrupt:
+            print("interrupted", file=sys.stderr)
+            raise SystemExit(130) from None
+
+    return run
