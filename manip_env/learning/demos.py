@@ -15,6 +15,7 @@ import json
 import os
 import pickle
 import time
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -130,11 +131,13 @@ def collect(env_id: str, episodes: int, seed: int = 0, control_mode: str = "ee_d
     env = gym.make(env_id, control_mode=control_mode, **env_kwargs)
     n_ok = sum(r["meta"]["success"] for r in results)
     missing = f" ({episodes - len(results)} seeds failed to record)" if len(results) < episodes else ""
-    ds = minari.create_dataset_from_buffers(
-        out, buffers, env=env, algorithm_name="manip_env PlannerPolicy", author="panda-manip",
-        description=f"PlannerPolicy episodes on {env_id} ({control_mode}), seeds {seed}..{seed + episodes - 1}, "
-                    f"action noise {action_noise}: {n_ok}/{len(results)} successful{missing}; "
-                    f"infos['expert_action'] holds the expert's labels.", requirements=["panda-manip"])
+    with warnings.catch_warnings():  # Minari's advice on fields a local dataset has no use for
+        warnings.filterwarnings("ignore", message=r".*(code_permalink|author_email|eval_env)", category=UserWarning)
+        ds = minari.create_dataset_from_buffers(
+            out, buffers, env=env, algorithm_name="manip_env PlannerPolicy", author="panda-manip",
+            description=f"PlannerPolicy episodes on {env_id} ({control_mode}), seeds {seed}..{seed + episodes - 1}, "
+                        f"action noise {action_noise}: {n_ok}/{len(results)} successful{missing}; "
+                        f"infos['expert_action'] holds the expert's labels.", requirements=["panda-manip"])
     ds.storage.update_episode_metadata([r["meta"] for r in results])
     print(f"{out}: {len(results)} episodes{missing}, {n_ok} successful, "
           f"{sum(len(b.rewards) for b in buffers)} steps, {time.perf_counter() - t0:.1f} s")
@@ -162,6 +165,8 @@ def _open_journal(folder: Path, settings: dict, seeds: list[int]) -> dict[int, d
 def episode_metadata(dataset) -> list[dict]:
     """The per-episode metadata (seed, success, planning diagnostics) of a dataset."""
     return list(dataset.storage.get_episode_metadata(range(dataset.total_episodes)))
+
+
 
 
 def transitions(dataset, successful_only: bool = True) -> dict[str, Any]:

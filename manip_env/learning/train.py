@@ -189,6 +189,9 @@ def train(method: str, env_id: str, control_mode: str = "ee_delta", seed: int = 
         log["demo_episodes"], log["demo_steps"] = data["episodes"], len(data["actions"])
         log["action_noise"] = action_noise if not dataset else None
         log["demo_s"] = time.perf_counter() - t0
+        if verbose:
+            print(f"demonstrations: {data['episodes']} successful episodes, {len(data['actions'])} steps, "
+                  f"{log['demo_s']:.0f} s", flush=True)
         from manip_env.learning.normalize import standardizer_kwargs
 
         standardize = standardizer_kwargs(data["obs"])  # inputs scaled by the demonstrations' statistics
@@ -198,6 +201,8 @@ def train(method: str, env_id: str, control_mode: str = "ee_delta", seed: int = 
             obs, acts = data["obs"], data["labels"]
             if method == "bc":
                 log["bc_loss"] = behaviour_clone(model, obs, acts, deadline - time.perf_counter(), seed=seed)
+                if verbose:
+                    print(f"bc: {len(acts)} labelled steps, final loss {log['bc_loss']:.4f}", flush=True)
             else:  # DAgger: a fifth of the remaining time per round of BC, the rest labelling learner rollouts
                 expert = PlannerPolicy(env)
                 rounds, next_seed = 0, seed * 100_000 + 50_000
@@ -214,8 +219,12 @@ def train(method: str, env_id: str, control_mode: str = "ee_delta", seed: int = 
                     acts = np.concatenate([acts, labels])
                     rounds += 1
                     log.setdefault("dagger_learner_success", []).append(wins / len(seeds))
+                    if verbose:
+                        print(f"dagger round {rounds}: learner {wins}/{len(seeds)} successful, BC loss "
+                              f"{log['bc_loss']:.4f}, {len(acts)} labelled steps, "
+                              f"{(deadline - time.perf_counter()) / 60:.1f} min left", flush=True)
                 log["dagger_rounds"], log["labelled_steps"] = rounds, len(acts)
-            log["env_steps"] = 0
+            log["env_steps"] = log.get("labelled_steps", len(acts)) - len(data["labels"])  # the learner's own steps
         else:  # sac_demos
             hp = {**sb3_defaults(algo), "learning_starts": 0, "policy_kwargs": standardize}
             if algo == "sac":  # with the Q-filtered behaviour-cloning loss
