@@ -4,6 +4,7 @@ evaluates it on 100 held-out seeds; rows run in parallel processes. Results are 
 
     python scripts/bench_learning.py --suite reach --seeds 0 1 2 --workers 2 --out bench_results/learning
     python scripts/bench_learning.py --suite pick_and_place --seeds 0 --minutes 6 --workers 2
+    python scripts/bench_learning.py --suite stack --seeds 0 --minutes 60 --workers 2 --demos 100
 """
 
 from __future__ import annotations
@@ -96,6 +97,7 @@ def run_row(args: tuple) -> Row:
 
 
 _PNP, _PUSH = "manip_env/PandaPickAndPlace-v0", "manip_env/PandaPush-v0"
+_STACK = "manip_env/PandaStack-v0"
 SUITES = {  # (env, method, settings); run pick-and-place and push with --minutes
     "reach": [("manip_env/PandaReach-v0", "sac_her", "sb3"), ("manip_env/PandaReach-v0", "sac_her", "zoo"),
               ("manip_env/PandaReach-v0", "sac_her", "fast"), ("PandaReach-v3", "sac_her", "sb3")],
@@ -104,6 +106,8 @@ SUITES = {  # (env, method, settings); run pick-and-place and push with --minute
                        ("PandaPickAndPlace-v3", "sac_her", "sb3")],
     "push": [(_PUSH, "planner", "-"), (_PUSH, "bc", "-"), (_PUSH, "dagger", "-"), (_PUSH, "sac_demos", "sb3"),
              (_PUSH, "sac_her", "sb3"), (_PUSH, "tqc_her", "sb3"), ("PandaPush-v3", "sac_her", "sb3")],
+    "stack": [(_STACK, "planner", "-"), (_STACK, "bc", "-"), (_STACK, "dagger", "-"), (_STACK, "sac_demos", "sb3"),
+              (_STACK, "sac_her", "sb3"), ("PandaStack-v3", "sac_her", "sb3")],
 }
 
 
