@@ -12,6 +12,8 @@ On Ray, each worker is an actor holding its env and policy; what travels to it i
 arguments once and one item (an int seed) per task; what comes back is the task's result (a
 small dict for an episode; the episode's arrays for demonstrations). ``address`` (or
 ``RAY_ADDRESS``) joins an existing cluster; without it a local one with ``workers`` CPUs starts.
+An actor that dies with its node restarts on a surviving one, and the item it held runs again
+(up to ``RAY_RETRIES`` times): every item is reported once, with the result a local run gives.
 """
 
 from __future__ import annotations
@@ -161,6 +163,25 @@ def _run_local(task, jobs, setup, setup_args, workers, record, fresh_workers) ->
     return {"startup_s": 0.0}  # the processes start while the first tasks are queued: not apart
 
 
+RAY_RETRIES = 2  # an item whose Ray worker dies (a lost node) runs again this often before it is reported failed
+
+
+RAY_RETRIES = 2  # an item whose Ray worker dies (a lost node) runs again this often before it is reported failed
+
+
+def _restarted(ray, actor, actors: list, worker_class, timeout: float = 120.0):
+    """``actor`` once Ray has restarted it (its node lost, or the process killed), or a new worker
+    in its place (in ``actors`` too) when it does not come back within ``timeout`` seconds."""
+    try:
+        ray.get(actor.ready.remote(), timeout=timeout)
+        return actor
+    except (ray.exceptions.RayActorError, ray.exceptions.GetTimeoutError):
+        new = worker_class.remote()
+        ray.get(new.ready.remote(), timeout=timeout)
+        actors[actors.index(actor)] = new
+        return new
+
+
 def _run_ray(task, jobs, setup, setup_args, workers, address, record) -> dict:
     try:
         import ray
@@ -181,7 +202,7 @@ def _run_ray(task, jobs, setup, setup_args, workers, address, record) -> dict:
             kwargs = {"num_cpus": workers}
         ray.init(**kwargs, include_dashboard=False, log_to_driver=False, ignore_reinit_error=True)
 
-    @ray.remote(num_cpus=1, max_restarts=-1)
+    @ray.remote(num_cpus=1, max_restarts=0)
     class Worker:
         def __init__(self) -> None:
             _init_worker(setup, setup_args)
@@ -196,25 +217,50 @@ def _run_ray(task, jobs, setup, setup_args, workers, address, record) -> dict:
     ray.get([a.ready.remote() for a in actors])
     startup = time.perf_counter() - t0
     queue = list(jobs)
-    running: dict = {}
+    running: dict = {}  # task ref -> (index, item, actor)
+    starting: dict = {}  # ready() ref of a replacement worker -> the worker
     idle = list(actors)
+    lost: dict[int, int] = {}  # item index -> how often its worker died under it
     try:
         while queue or running:
             while queue and idle:
                 actor = idle.pop()
                 i, item = queue.pop(0)
                 running[actor.run.remote(item)] = (i, item, actor)
-            ready, _ = ray.wait(list(running), num_returns=1)
+            if not running and not starting:  # every worker gone and none coming: report the rest
+                for i, item in queue:
+                    record(i, _error(item, "no Ray worker left to run it"))
+                break
+            ready, _ = ray.wait(list(running) + list(starting), num_returns=1)
             for ref in ready:
+                if ref in starting:  # a replacement worker is up (or failed to start)
+                    new = starting.pop(ref)
+                    try:
+                        ray.get(ref)
+                        idle.append(new)
+                    except ray.exceptions.RayError:
+                        actors.remove(new)
+                    continue
                 i, item, actor = running.pop(ref)
-                idle.append(actor)  # a dead actor restarts (max_restarts) and takes the next item
                 try:
                     record(i, ray.get(ref))
+                    idle.append(actor)
                 except ray.exceptions.RayActorError as e:
-                    record(i, _error(item, f"its Ray worker died: {str(e).splitlines()[0]}"))
+                    # its node was lost or its process killed: the surviving workers go on, a
+                    # replacement starts wherever the cluster has room, and the item runs again
+                    actors.remove(actor)
+                    new = Worker.remote()
+                    actors.append(new)
+                    starting[new.ready.remote()] = new
+                    lost[i] = lost.get(i, 0) + 1
+                    if lost[i] <= RAY_RETRIES:
+                        queue.insert(0, (i, item))
+                    else:
+                        record(i, _error(item, f"its Ray worker died {lost[i]} times: {str(e).splitlines()[0]}"))
                 except ray.exceptions.RayTaskError as e:
                     cause = e.cause if getattr(e, "cause", None) is not None else e
                     record(i, _error(item, f"{type(cause).__name__}: {cause}"))
+                    idle.append(actor)
     finally:
         for a in actors:
             ray.kill(a)

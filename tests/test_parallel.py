@@ -94,3 +94,49 @@ def test_demonstrations_recorded_on_ray_equal_the_local_ones(tmp_path, monkeypat
     ta, tb = transitions(a, successful_only=False), transitions(b, successful_only=False)
     np.testing.assert_array_equal(ta["actions"], tb["actions"])
     np.testing.assert_array_equal(ta["obs"]["observation"], tb["obs"]["observation"])
+
+
+def _slow_square(item):
+    import time
+
+    time.sleep(0.5)
+    return {"item": item, "square": item * item, "pid": os.getpid()}
+
+
+def test_ray_cluster_that_loses_a_node_reports_every_item_once():
+    """A head and two worker nodes (Ray's own multi-node harness on one machine); one worker node
+    is removed while the items run: its items run again on the surviving nodes, each reported once,
+    with the results a local run gives."""
+    import threading
+    import time
+    from pathlib import Path
+
+    ray = pytest.importorskip("ray")
+    from ray.cluster_utils import Cluster
+
+    if ray.is_initialized():
+        ray.shutdown()
+    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 0})
+    doomed = cluster.add_node(num_cpus=1)
+    cluster.add_node(num_cpus=1)
+    cluster.wait_for_nodes()
+    # the workers import this test module (the task) from a copy of its folder
+    ray.init(address=cluster.address, include_dashboard=False, log_to_driver=False,
+             runtime_env={"working_dir": str(Path(__file__).parent), "excludes": ["__pycache__"]})
+    finished, out = [], []
+    try:
+        runner = threading.Thread(target=lambda: out.extend(run_tasks(
+            _slow_square, range(16), backend="ray", workers=2, progress=False,
+            on_result=lambda i, r: finished.append(i))))
+        runner.start()
+        deadline = time.time() + 120
+        while len(finished) < 3 and time.time() < deadline:  # some items done, others running
+            time.sleep(0.05)
+        cluster.remove_node(doomed)
+        cluster.add_node(num_cpus=1)  # a replacement joins, as on a cloud cluster
+        runner.join(timeout=300)
+    finally:
+        ray.shutdown()
+        cluster.shutdown()
+    assert len(finished) == 16 and sorted(finished) == list(range(16))  # each reported once
+    assert [r.get("square") for r in out] == [i * i for i in range(16)], [r for r in out if failed(r)]
