@@ -168,25 +168,24 @@ def test_training_methods_run_and_save_loadable_models(method, tmp_path, minari_
 
 def test_critic_warmup_keeps_the_actor_still_then_lets_it_learn():
     """Residual RL's critic warm-up: the actor's weights do not move during the first updates
-    (the critic's do), and move after them; the hook is gone after the block."""
+    (the critic's do), and move after them."""
     import torch
 
-    from manip_env.learning.rl import make_model, sb3_defaults
-    from manip_env.learning.train import actor_frozen_for
+    from manip_env.learning.rl import algo_class, sb3_defaults, with_actor_warmup
 
     env = gym.make("manip_env/PandaReach-v0")
-    model = make_model("sac", env, {**sb3_defaults("sac"), "learning_starts": 50}, seed=0)
-    with actor_frozen_for(model, 40):
-        model.learn(60)
-        actor0 = [p.detach().clone() for p in model.actor.parameters()]
-        critic0 = [p.detach().clone() for p in model.critic.parameters()]
-        model.learn(20, reset_num_timesteps=False)  # about 30 updates in all: still warming up
-        assert 0 < model._n_updates < 40
-        assert all(torch.equal(a, b) for a, b in zip(actor0, model.actor.parameters()))
-        assert not all(torch.equal(a, b) for a, b in zip(critic0, model.critic.parameters()))
-        model.learn(40, reset_num_timesteps=False)
-        assert not all(torch.equal(a, b) for a, b in zip(actor0, model.actor.parameters()))
-    assert "_update_learning_rate" not in model.__dict__
+    hp = {**sb3_defaults("sac"), "learning_starts": 50}
+    model = with_actor_warmup(algo_class("sac"))(hp.pop("policy"), env, seed=0, **hp)
+    model.actor_warmup = 40
+    model.learn(60)
+    actor0 = [p.detach().clone() for p in model.actor.parameters()]
+    critic0 = [p.detach().clone() for p in model.critic.parameters()]
+    model.learn(20, reset_num_timesteps=False)  # about 30 updates in all: still warming up
+    assert 0 < model._n_updates < 40
+    assert all(torch.equal(a, b) for a, b in zip(actor0, model.actor.parameters()))
+    assert not all(torch.equal(a, b) for a, b in zip(critic0, model.critic.parameters()))
+    model.learn(40, reset_num_timesteps=False)
+    assert not all(torch.equal(a, b) for a, b in zip(actor0, model.actor.parameters()))
 
 
 def test_standardizer_adds_the_object_and_goal_offsets():

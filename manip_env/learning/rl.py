@@ -90,9 +90,28 @@ def saved_algo(path: str | Path) -> str:
     return "tqc" if b"sb3_contrib" in pickled else "sac"
 
 
-def load_model(path: str | Path, env: gym.Env | None = None):
-    """Load an SB3 (SAC) or sb3-contrib (TQC) model (.zip), whichever algorithm saved it."""
+def load_model(path: str | Path, env: gym.Env | None = None, algo: str | None = None):
+    """Load an SB3 (SAC) or sb3-contrib (TQC) model (.zip): ``algo`` as its ``policy.json`` names
+    it, or (a model saved elsewhere) the algorithm whose policy class the zip names."""
     path = Path(path)
     if not path.exists():
         raise ManipEnvError(f"model {path} does not exist")
-    return algo_class(saved_algo(path)).load(str(path), env=env)
+    return algo_class(algo or saved_algo(path)).load(str(path), env=env)
+
+
+def with_actor_warmup(cls):
+    """``cls`` (SAC or TQC) whose actor learns nothing during its first ``actor_warmup`` gradient
+    steps (its learning rate 0; the critic learns), so the critic values the starting policy
+    before the actor follows its gradient. Set ``model.actor_warmup`` after construction."""
+
+    class ActorWarmup(cls):
+        actor_warmup: int = 0
+
+        def _update_learning_rate(self, optimizers) -> None:  # SB3's hook, called before each train()
+            super()._update_learning_rate(optimizers)
+            if self._n_updates < self.actor_warmup:
+                for group in self.actor.optimizer.param_groups:
+                    group["lr"] = 0.0
+
+    ActorWarmup.__name__ = ActorWarmup.__qualname__ = f"{cls.__name__}WithActorWarmup"
+    return ActorWarmup

@@ -24,11 +24,10 @@ Methods (the learned policy needs no planner at test time except ``residual``):
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import time
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -166,7 +165,7 @@ def train(method: str, env_id: str, control_mode: str = "ee_delta", seed: int = 
     env_kwargs = {"observation": "full", **(env_kwargs or {})}  # the planner (expert) reads the joints
     env = gym.make(env_id, control_mode=control_mode, **env_kwargs)
     log: dict[str, Any] = {"method": method, "env": env_id, "control_mode": control_mode, "seed": seed,
-                           "env_kwargs": env_kwargs}
+                           "algo": algo, "env_kwargs": env_kwargs}
     if method == "residual":
         from manip_env.learning.residual import ResidualPlannerWrapper
 
@@ -178,11 +177,14 @@ def train(method: str, env_id: str, control_mode: str = "ee_delta", seed: int = 
         # whole episode, which SB3 fills with random residuals
         hp = {**sb3_defaults(algo), "learning_starts": env.spec.max_episode_steps if env.spec else 100,
               "ent_coef": "auto_0.01"}
-        model = make_model(algo, env, hp, seed, verbose)
+        from manip_env.learning.rl import algo_class, with_actor_warmup
+
+        hp = dict(hp)
+        model = with_actor_warmup(algo_class(algo))(hp.pop("policy"), env, seed=seed, verbose=verbose, **hp)
+        model.actor_warmup = critic_warmup
         _start_near_zero(model)
         log["critic_warmup"] = critic_warmup
-        with actor_frozen_for(model, critic_warmup):
-            model.learn(10**9, callback=wall_clock_budget(deadline - time.perf_counter()))
+        model.learn(10**9, callback=wall_clock_budget(deadline - time.perf_counter()))
         log["env_steps"] = int(model.num_timesteps)
     else:
         data = _demos(env_id, control_mode, demos, seed, dataset, workers, action_noise)
@@ -234,8 +236,7 @@ def train(method: str, env_id: str, control_mode: str = "ee_delta", seed: int = 
                 model = DemoSAC(hp.pop("policy"), env, seed=seed, verbose=verbose, **hp)
             else:
                 model = make_model(algo, env, hp, seed, verbose)
-            model._setup_learn(1, None)  # the buffer and logger exist before learn()
-            _fill_replay(model, data)
+            _fill_replay(model, data)  # the replay buffer exists once the model does
             left = deadline - time.perf_counter()
             log["bc_loss"] = behaviour_clone(model, data["obs"], data["labels"], min(60.0, left / 4), seed=seed)
             log["q_filter_bc_weight"] = bc_weight if algo == "sac" else None
@@ -247,27 +248,6 @@ def train(method: str, env_id: str, control_mode: str = "ee_delta", seed: int = 
     model.save(out / "model.zip")
     (out / "policy.json").write_text(json.dumps(log, indent=1))
     return log
-
-
-@contextlib.contextmanager
-def actor_frozen_for(model, updates: int) -> Iterator[None]:
-    """Critic warm-up inside the block: the actor's learning rate is 0 for the first ``updates``
-    gradient steps, so the critic learns the values of the (near-zero) residual before the actor
-    follows its gradient. The hook is an instance attribute holding the model, so it is removed on
-    leaving (else ``model.save`` would pickle the replay buffer with it)."""
-    update_lr = model._update_learning_rate
-
-    def frozen_first(optimizers) -> None:
-        update_lr(optimizers)
-        if model._n_updates < updates:
-            for group in model.actor.optimizer.param_groups:
-                group["lr"] = 0.0
-
-    model._update_learning_rate = frozen_first
-    try:
-        yield
-    finally:
-        del model._update_learning_rate
 
 
 def _start_near_zero(model, log_std: float = -3.0) -> None:
@@ -329,7 +309,7 @@ def load_policy(path: str | Path, env: gym.Env | None = None):
                                      _perceiving_config(meta["env"], meta.get("pose_noise", 0.0),
                                                         meta.get("pose_bias", (0.0, 0.0))),
                                      meta.get("planner_action_input", False))
-    model = load_model(path, env)
+    model = load_model(path, env, meta.get("algo"))
     return env, (lambda obs: model.predict(obs, deterministic=True)[0])
 
 
