@@ -157,8 +157,16 @@ class CameraRig:
         return np.array([[f, 0.0, self.width / 2], [0.0, f, self.height / 2], [0.0, 0.0, 1.0]])
 
     def close(self) -> None:
-        if self._gl is not None:
+        """Free the GL objects in this rig's own context (also on garbage collection, where
+        MjrContext's own finalizer would free them in whichever context is current)."""
+        if getattr(self, "_gl", None) is not None:
             self._gl.make_current()
             self._con.free()
             self._gl.free()
             self._gl = None
+
+    def __del__(self) -> None:
+        try:
+            self.close()
+        except Exception:  # interpreter shutdown: GL may be gone already
+            pass

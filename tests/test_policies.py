@@ -323,3 +323,14 @@ def test_uncertified_komo_motions_are_planned_with_the_rrt(monkeypatch):
     monkeypatch.setattr(PickAndPlace, "certified", staticmethod(lambda rrt, path: False))
     info = run_episode(env, policy, 11)
     assert policy.diag.uncertified_motions >= 2 and info["is_success"], policy.diag
+
+
+def test_planner_refuses_observations_not_of_its_env():
+    env = gym.make("manip_env/PandaPickAndPlace-v0", control_mode="ee_delta")
+    policy = PlannerPolicy(env)
+    obs, _ = env.reset(seed=0)
+    with pytest.raises(ManipEnvError, match="Dict observation"):
+        policy(obs["observation"])
+    batch = {k: np.stack([v, v]) for k, v in obs.items()}
+    with pytest.raises(ManipEnvError, match="one observation of 41 entries"):
+        policy.expert_action(batch)

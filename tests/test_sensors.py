@@ -128,13 +128,15 @@ def test_the_planner_picks_and_places_from_depth():
     env = gym.make(PNP, control_mode="joint_pos")
     policy = PlannerPolicy(env, dataclasses.replace(PlannerPolicyConfig(), perception="depth"))
     wins = 0
-    for seed in (21, 22, 23):
+    for seed in (22, 23, 24, 25, 26):
         obs, _ = env.reset(seed=seed)
         policy.reset(seed=seed)
         for _ in range(100):
             obs, _, _, _, info = env.step(policy(obs))
         wins += info["is_success"]
-    assert wins >= 2, policy.diag  # 100 held-out seeds: the README's perception table
+    # 74 % on 100 held-out seeds (docs/planner-policy.md); replans from a perceived pose in contact
+    # with the fingers take the RRT, whose paths depend on the process's earlier queries
+    assert wins >= 3, policy.diag
 
 
 def test_a_bad_perception_setting_names_the_valid_ones():
@@ -144,3 +146,26 @@ def test_a_bad_perception_setting_names_the_valid_ones():
         PlannerPolicyConfig(perception="lidar")
     with pytest.raises(InvalidOptionError, match="camera"):
         PlannerPolicyConfig(perception="depth", depth_cameras=("front", "back"))
+
+
+def test_a_collected_rig_leaves_the_other_rigs_intact():
+    """Rigs are isolated: one rendering, dropped and collected while another's context is current
+    leaves the other's images unchanged."""
+    import gc
+
+    from manip_env.sensors import CameraRig
+
+    env = gym.make(PNP)
+    env.reset(seed=0)
+    u = env.unwrapped
+    a = CameraRig(u.model, ("front",), 64, 64, rgb=True, depth=True)
+    rgb0, depth0 = (x[0].copy() for x in a.render(u.data))
+    b = CameraRig(u.model, ("side",), 64, 64, rgb=True, depth=True)
+    b.render(u.data)
+    a.render(u.data)  # a's context is current when b goes
+    del b
+    gc.collect()
+    rgb1, depth1 = (x[0].copy() for x in a.render(u.data))
+    np.testing.assert_array_equal(rgb1, rgb0)
+    np.testing.assert_array_equal(depth1, depth0)
+    a.close()

@@ -121,7 +121,19 @@ class PlannerPolicy:
         return float(np.arctan2(R[1, 0], R[0, 0]))
 
     # --- acting ------------------------------------------------------------------------------
+    def _check(self, obs) -> None:
+        """One observation of this policy's env: a Dict with its keys and shapes."""
+        n = self.perception.layout.size
+        if not isinstance(obs, dict) or not {"observation", "desired_goal"} <= set(obs):
+            raise ManipEnvError(f"PlannerPolicy takes the env's Dict observation (keys observation, "
+                                f"achieved_goal, desired_goal), not {type(obs).__name__}")
+        shape = np.shape(obs["observation"])
+        if shape != (n,):
+            raise ManipEnvError(f"PlannerPolicy takes one observation of {n} entries (its env's); got shape "
+                                f"{shape} (a vector env's batch: ask one policy per env)")
+
     def __call__(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        self._check(obs)
         obs = self.perception.observe(obs)  # depth perception: the objects as the cameras see them
         if self.strategy.feedback:
             return self.strategy.act(obs)
