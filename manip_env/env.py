@@ -131,6 +131,10 @@ class PandaEnv(gym.Env):
                             ("max_yaw_delta", max_yaw_delta)):
             if not (np.isfinite(value) and value > 0):
                 raise InvalidOptionError(name, value, "a positive number")
+        if max_ee_delta > 0.5:  # the IK's target a step ahead: farther than the arm can go in one
+            raise InvalidOptionError("max_ee_delta", max_ee_delta, "a positive number of metres up to 0.5")
+        if max_yaw_delta > np.pi:
+            raise InvalidOptionError("max_yaw_delta", max_yaw_delta, "a positive number of radians up to pi")
         if physics_dt > 0.01:
             raise InvalidOptionError("physics_dt", physics_dt, "at most 0.01 s (larger steps blow the arm up)")
         if not 1.0 / (1000 * physics_dt) <= control_freq <= 1.0 / physics_dt:
