@@ -23,6 +23,7 @@ import numpy as np
 
 import manip_env
 from manip_env import cli
+from manip_env.episodes import run_episode as run_episode_loop
 from manip_env.errors import ManipEnvError
 from manip_env.parallel import failed, run_tasks
 from manip_env.policies import PlannerPolicy, ScriptedPickPlace
@@ -99,19 +100,11 @@ def parse_options(items: list[str]) -> dict:
 def run_episode(seed: int, frames: list | None = None) -> dict:
     """One episode in this process's env; frames (a list) collects renders."""
     env, policy = _WORKER["env"], _WORKER["policy"]
-    obs, info = env.reset(seed=seed)
-    _WORKER["reset"](seed)
-    done, steps, ret = False, 0, 0.0
-    while not done:
-        obs, reward, terminated, truncated, info = env.step(policy(obs))
-        ret += reward
-        steps += 1
-        done = terminated or truncated
-        if frames is not None:
-            frames.append(env.render())
-    diag = getattr(policy, "diag", None)
-    return {"seed": seed, "success": bool(info["is_success"]), "return": ret,
-            "steps": steps, "final_distance": info["goal_distance"],
+    ep = run_episode_loop(env, policy, seed, reset=_WORKER["reset"],
+                          after_step=(lambda e: frames.append(env.render())) if frames is not None else None)
+    info, diag = ep.info, getattr(policy, "diag", None)
+    return {"seed": seed, "success": ep.success, "return": ep.ret,
+            "steps": ep.steps, "final_distance": info["goal_distance"],
             "physics_error": info.get("physics_error"),
             "planning_time_s": dict(diag.planning_time) if diag else {},
             "replans": diag.replans if diag else 0,

@@ -3,7 +3,7 @@ from its own layer or those below, and no two modules import each other in a cir
 inside functions count, relative ones too; TYPE_CHECKING-only imports do not).
 
 planners: errors, backend, kernel_cache -> geom -> kin -> optim, motion -> komo; never manip_env.
-manip_env: errors, cli, observation, robot, scene, sensors, parallel -> control, tasks (and the package,
+manip_env: errors, cli, episodes, observation, robot, scene, sensors, parallel -> control, tasks (and the package,
 which registers the tasks' ids) -> env, vector -> policies -> learning -> rollout (the command that
 runs any policy, learned ones included)."""
 
@@ -13,7 +13,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 ROOT = REPO / "planners"
 LAYER = {"errors": 0, "backend": 0, "kernel_cache": 0, "geom": 1, "kin": 2, "optim": 3, "motion": 3, "komo": 4}
-MANIP_LAYER = {"errors": 0, "cli": 0, "observation": 0, "robot": 0, "scene": 0, "sensors": 0, "parallel": 0,
+MANIP_LAYER = {"errors": 0, "cli": 0, "episodes": 0, "observation": 0, "robot": 0, "scene": 0, "sensors": 0, "parallel": 0,
                "control": 1, "tasks": 1, "env": 2, "vector": 2, "policies": 3, "learning": 4, "rollout": 5}
 
 

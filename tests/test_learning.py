@@ -231,3 +231,23 @@ def test_q_filtered_bc_loss_pulls_the_actor_towards_the_demonstrations():
     assert error() < 0.5 * before
     kept = model.logger.name_to_value.get("train/q_filter_kept")
     assert kept is not None and 0.0 <= kept <= 1.0
+
+
+def test_one_episode_loop_for_evaluation_recording_and_rollouts():
+    """manip_env.episodes.run_episode: the same seed and actions give the same episode, recorded
+    whole (one observation more than actions), and evaluation refuses zero episodes."""
+    from manip_env.episodes import run_episode
+    from manip_env.errors import ManipEnvError
+    from manip_env.learning.evaluation import evaluate
+
+    env = gym.make("manip_env/PandaReach-v0")
+    act = lambda obs: np.clip((obs["desired_goal"] - obs["observation"][:3]) / 0.05, -1, 1).astype(np.float32)  # noqa: E731
+    a = run_episode(env, act, 3, record=True)
+    b = run_episode(env, act, 3, record=True)
+    assert a.steps == len(a.actions) == len(a.observations) - 1 == 50 and a.success
+    np.testing.assert_array_equal(np.stack([o["observation"] for o in a.observations]),
+                                  np.stack([o["observation"] for o in b.observations]))
+    assert a.ret == b.ret == sum(a.rewards)
+    assert evaluate(env, act, 3) == 1.0
+    with pytest.raises(ManipEnvError, match="at least one"):
+        evaluate(env, act, 0)

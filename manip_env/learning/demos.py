@@ -43,30 +43,29 @@ def record_episode(seed: int) -> dict[str, Any]:
     With action noise (DART, Laskey et al. 2017), the env executes the expert's action plus
     Gaussian noise on the arm entries (seeded by the episode's seed); ``infos["expert_action"]``
     holds the expert's own action at every observation (what a learner imitates)."""
+    from manip_env.episodes import run_episode
+
     env, policy, noise = _WORKER["env"], _WORKER["policy"], _WORKER.get("noise", 0.0)
     rng = np.random.default_rng(seed)
-    obs, info = env.reset(seed=seed)
-    policy.reset(seed=seed)
-    observations, actions, rewards, terms, truncs, success = [obs], [], [], [], [], [info["is_success"]]
-    labels = []
+    labels, success = [], []
     expert = policy.expert_action if noise > 0 else policy  # off its plan, the expert replans
-    done = False
-    while not done:
+    arm = {"ee_delta": slice(0, 3), "ee_delta_yaw": slice(0, 4)}.get(env.unwrapped.control_mode, slice(0, 7))
+
+    def act(obs):
         label = np.asarray(expert(obs), dtype=env.action_space.dtype)
         labels.append(label)
         action = label.copy()
         if noise > 0:
-            arm = {"ee_delta": slice(0, 3), "ee_delta_yaw": slice(0, 4)}.get(env.unwrapped.control_mode, slice(0, 7))
             action[arm] += noise * rng.standard_normal(action[arm].shape)
-            action = np.clip(action, env.action_space.low, env.action_space.high)
-        obs, reward, terminated, truncated, info = env.step(action)
-        observations.append(obs)
-        actions.append(np.asarray(action, dtype=env.action_space.dtype))
-        rewards.append(float(reward))
-        terms.append(bool(terminated))
-        truncs.append(bool(truncated))
-        success.append(bool(info["is_success"]))
-        done = terminated or truncated
+            action = np.clip(action, env.action_space.low, env.action_space.high).astype(env.action_space.dtype)
+        return action
+
+    ep = run_episode(env, act, seed, reset=lambda s: policy.reset(seed=s), record=True,
+                     after_step=lambda e: success.append(bool(e.info["is_success"])))
+    observations, actions = ep.observations, ep.actions
+    rewards, terms, truncs, info = ep.rewards, ep.terminations, ep.truncations, ep.info
+    success = [bool(ep.reset_info["is_success"])] + success
+    obs = observations[-1]
     labels.append(np.asarray(expert(obs), dtype=env.action_space.dtype))  # Minari: one per observation
     d = policy.diag
     meta = {"seed": seed, "success": bool(info["is_success"]), "final_distance": float(info["goal_distance"]),

@@ -8,6 +8,8 @@ from typing import Callable
 import gymnasium as gym
 import numpy as np
 
+from manip_env.errors import ManipEnvError
+
 EVAL_SEED = 1_000_000  # evaluation episodes use seeds EVAL_SEED + i: no training run resets with these
 
 
@@ -16,20 +18,17 @@ def evaluate(env: gym.Env, act: Callable[[dict], np.ndarray], episodes: int, see
     """Success rate of ``act`` over ``episodes`` episodes with seeds seed, seed + 1, ... (the
     success at the episode's last step, as Gymnasium-Robotics and panda-gym report it); each
     episode's return is appended to ``returns`` when given."""
+    from manip_env.episodes import run_episode
+
+    if episodes < 1:
+        raise ManipEnvError(f"episodes {episodes}: evaluate at least one episode")
     wins = 0
     for i in range(episodes):
-        obs, info = env.reset(seed=seed + i)
-        if reset is not None:
-            reset(seed + i)
-        done, ret = False, 0.0
-        while not done:
-            obs, reward, terminated, truncated, info = env.step(act(obs))
-            ret += float(reward)
-            done = terminated or truncated
-        wins += bool(info.get("is_success", False))
+        ep = run_episode(env, act, seed + i, reset=reset)
+        wins += ep.success
         if returns is not None:
-            returns.append(ret)
-    return wins / max(1, episodes)
+            returns.append(ep.ret)
+    return wins / episodes
 
 
 def sb3_callback(eval_env: gym.Env, every: int, episodes: int, curve: list, t0: float | None = None):

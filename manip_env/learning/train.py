@@ -43,19 +43,18 @@ METHODS = ("bc", "dagger", "sac_demos", "residual")
 def _record(env: gym.Env, act, expert, seeds: list[int]) -> tuple[dict, np.ndarray, int]:
     """Roll out ``act`` from each seed, labelling every state with ``expert.expert_action(obs)``;
     (obs, labels, successes)."""
+    from manip_env.episodes import run_episode
+
     obs_l: list[dict] = []
     labels, wins = [], 0
+
+    def labelled(obs):
+        obs_l.append(obs)
+        labels.append(expert.expert_action(obs))
+        return act(obs)
+
     for s in seeds:
-        obs, _ = env.reset(seed=s)
-        expert.reset(seed=s)
-        done, info = False, {}
-        while not done:
-            label = expert.expert_action(obs)
-            obs_l.append(obs)
-            labels.append(label)
-            obs, _, terminated, truncated, info = env.step(act(obs))
-            done = terminated or truncated
-        wins += bool(info.get("is_success"))
+        wins += run_episode(env, labelled, s, reset=lambda seed: expert.reset(seed=seed)).success
     return {k: np.stack([o[k] for o in obs_l]) for k in obs_l[0]}, np.stack(labels), wins
 
 
