@@ -251,3 +251,13 @@ def test_one_episode_loop_for_evaluation_recording_and_rollouts():
     assert evaluate(env, act, 3) == 1.0
     with pytest.raises(ManipEnvError, match="at least one"):
         evaluate(env, act, 0)
+
+
+def test_every_method_is_one_registered_module():
+    from manip_env.learning.methods import METHODS
+    from manip_env.learning.settings import METHOD_NAMES, TrainSettings
+
+    assert set(METHODS) == set(METHOD_NAMES)
+    assert all(run.__module__.startswith("manip_env.learning.methods.") for run in METHODS.values())
+    with pytest.raises(InvalidOptionError, match="method"):
+        TrainSettings("ppo", "manip_env/PandaReach-v0")

@@ -1,0 +1,116 @@
+"""Behaviour cloning and DAgger from the planner."""
+
+from __future__ import annotations
+
+import time
+
+import gymnasium as gym
+import numpy as np
+
+from manip_env.learning.methods import register_method
+from manip_env.learning.methods.demonstrations import demonstrations
+from manip_env.learning.rl import make_model
+
+
+def record_labelled(env: gym.Env, act, expert, seeds: list[int]) -> tuple[dict, np.ndarray, int]:
+    """Roll out ``act`` from each seed, labelling every state with ``expert.expert_action(obs)``;
+    (obs, labels, successes)."""
+    from manip_env.episodes import run_episode
+
+    obs_l: list[dict] = []
+    labels, wins = [], 0
+
+    def labelled(obs):
+        obs_l.append(obs)
+        labels.append(expert.expert_action(obs))
+        return act(obs)
+
+    for s in seeds:
+        wins += run_episode(env, labelled, s, reset=lambda seed: expert.reset(seed=seed)).success
+    return {k: np.stack([o[k] for o in obs_l]) for k in obs_l[0]}, np.stack(labels), wins
+
+
+def behaviour_clone(model, obs: dict, actions: np.ndarray, seconds: float, batch_size: int = 256,
+                    lr: float = 1e-3, seed: int = 0) -> float:
+    """Regress the SAC/TQC actor's deterministic action onto ``actions`` for ``seconds``; the last loss."""
+    import torch
+
+    actor = model.actor
+    opt = torch.optim.Adam(actor.parameters(), lr=lr)
+    rng = np.random.default_rng(seed)
+    n = len(actions)
+    target = torch.as_tensor(np.clip(actions, -0.999, 0.999), dtype=torch.float32)
+    obs_t = {k: torch.as_tensor(v, dtype=torch.float32) for k, v in obs.items()}
+    deadline, loss = time.perf_counter() + seconds, torch.tensor(0.0)
+    while time.perf_counter() < deadline:
+        idx = torch.as_tensor(rng.integers(0, n, min(batch_size, n)))
+        batch = {k: v[idx] for k, v in obs_t.items()}
+        pred = actor(batch, deterministic=True)
+        loss = torch.nn.functional.mse_loss(pred, target[idx])
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    return float(loss.detach())
+
+
+def _demos_and_model(s, env, log: dict):
+    from manip_env.learning.normalize import standardizer_kwargs
+
+    data = demonstrations(s.env, s.control_mode, s.demos, s.seed, s.dataset, s.workers, s.action_noise)
+    log_demos(s, data, log)
+    model = make_model(s.algo, env, {"policy": "MultiInputPolicy", "buffer_size": 1, "learning_starts": 0,
+                                     "policy_kwargs": standardizer_kwargs(data["obs"])}, s.seed)
+    return data, model
+
+
+def log_demos(s, data: dict, log: dict) -> None:
+    log["demo_episodes"], log["demo_steps"] = data["episodes"], len(data["actions"])
+    log["action_noise"] = s.action_noise if not s.dataset else None
+    log["demo_s"] = time.perf_counter() - log["t0"]
+    if s.verbose:
+        print(f"demonstrations: {data['episodes']} successful episodes, {len(data['actions'])} steps, "
+              f"{log['demo_s']:.0f} s", flush=True)
+
+
+@register_method("bc")
+def bc(s, env: gym.Env, deadline: float, log: dict):
+    """The actor regressed onto the demonstrations' expert labels (inputs standardized by their
+    statistics, plus the object's and the goal's offsets, inside the saved policy)."""
+    data, model = _demos_and_model(s, env, log)
+    log["bc_loss"] = behaviour_clone(model, data["obs"], data["labels"], deadline - time.perf_counter(), seed=s.seed)
+    if s.verbose:
+        print(f"bc: {len(data['labels'])} labelled steps, final loss {log['bc_loss']:.4f}", flush=True)
+    log["env_steps"] = 0
+    return model
+
+
+@register_method("dagger")
+def dagger(s, env: gym.Env, deadline: float, log: dict):
+    """bc, then rounds of: the learner acts, the planner labels every visited state
+    (``PlannerPolicy.expert_action``), retrain on all labels; a fifth of the remaining time per
+    round of behaviour cloning, the rest labelling the learner's rollouts."""
+    from manip_env.policies import PlannerPolicy
+
+    data, model = _demos_and_model(s, env, log)
+    obs, acts = data["obs"], data["labels"]
+    expert = PlannerPolicy(env)
+    rounds, next_seed = 0, s.seed * 100_000 + 50_000
+    while True:
+        left = deadline - time.perf_counter()
+        log["bc_loss"] = behaviour_clone(model, obs, acts, min(left, max(20.0, left / 5)), seed=s.seed)
+        if deadline - time.perf_counter() < 30:
+            break
+        seeds = list(range(next_seed, next_seed + s.dagger_episodes))
+        next_seed += s.dagger_episodes
+        new_obs, labels, wins = record_labelled(env, lambda o: model.predict(o, deterministic=True)[0], expert, seeds)
+        obs = {k: np.concatenate([obs[k], new_obs[k]]) for k in obs}
+        acts = np.concatenate([acts, labels])
+        rounds += 1
+        log.setdefault("dagger_learner_success", []).append(wins / len(seeds))
+        if s.verbose:
+            print(f"dagger round {rounds}: learner {wins}/{len(seeds)} successful, BC loss "
+                  f"{log['bc_loss']:.4f}, {len(acts)} labelled steps, "
+                  f"{(deadline - time.perf_counter()) / 60:.1f} min left", flush=True)
+    log["dagger_rounds"], log["labelled_steps"] = rounds, len(acts)
+    log["env_steps"] = len(acts) - len(data["labels"])  # the learner's own steps
+    return model

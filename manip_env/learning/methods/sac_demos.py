@@ -1,0 +1,49 @@
+"""SAC + HER seeded with planner demonstrations: in the replay buffer, a behaviour-cloned actor to
+start from, and (SAC) the Q-filtered behaviour-cloning loss of ``learning.qfilter.DemoSAC``."""
+
+from __future__ import annotations
+
+import time
+
+import gymnasium as gym
+import numpy as np
+
+from manip_env.learning.methods import register_method
+from manip_env.learning.methods.demonstrations import demonstrations
+from manip_env.learning.methods.imitation import behaviour_clone, log_demos
+from manip_env.learning.rl import make_model, sb3_defaults, wall_clock_budget
+
+
+def _fill_replay(model, demos: dict) -> None:
+    """Put demonstration transitions into an SB3 (HER) replay buffer, episode by episode."""
+    buf = model.replay_buffer
+    o, no = demos["obs"], demos["next_obs"]
+    for i in range(len(demos["actions"])):
+        done = bool(demos["dones"][i])
+        info = [{"is_success": bool(demos["success"][i]), "TimeLimit.truncated": done}]
+        buf.add({k: v[i:i + 1] for k, v in o.items()}, {k: v[i:i + 1] for k, v in no.items()},
+                demos["actions"][i:i + 1], np.array([demos["rewards"][i]]), np.array([done]), info)
+
+
+@register_method("sac_demos")
+def sac_demos(s, env: gym.Env, deadline: float, log: dict):
+    from manip_env.learning.normalize import standardizer_kwargs
+
+    data = demonstrations(s.env, s.control_mode, s.demos, s.seed, s.dataset, s.workers, s.action_noise)
+    log_demos(s, data, log)
+    hp = {**sb3_defaults(s.algo), "learning_starts": 0, "policy_kwargs": standardizer_kwargs(data["obs"])}
+    if s.algo == "sac":  # with the Q-filtered behaviour-cloning loss
+        from manip_env.learning.qfilter import DemoSAC
+
+        model = DemoSAC(hp.pop("policy"), env, seed=s.seed, verbose=s.verbose, **hp)
+    else:
+        model = make_model(s.algo, env, hp, s.seed, s.verbose)
+    _fill_replay(model, data)  # the replay buffer exists once the model does
+    left = deadline - time.perf_counter()
+    log["bc_loss"] = behaviour_clone(model, data["obs"], data["labels"], min(60.0, left / 4), seed=s.seed)
+    log["q_filter_bc_weight"] = s.bc_weight if s.algo == "sac" else None
+    if s.algo == "sac":
+        model.set_demonstrations(data["obs"], data["labels"], s.bc_weight)
+    model.learn(10**9, callback=wall_clock_budget(deadline - time.perf_counter()), reset_num_timesteps=False)
+    log["env_steps"] = int(model.num_timesteps)
+    return model

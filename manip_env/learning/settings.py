@@ -1,0 +1,62 @@
+"""What ``manip-train`` trains with: one settings object that every method reads."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from manip_env.errors import ManipEnvError, check_choice
+
+METHOD_NAMES = ("bc", "dagger", "sac_demos", "residual")  # learning.methods registers one module each
+
+
+@dataclass(frozen=True)
+class TrainSettings:
+    """A training run.
+
+    Attributes:
+        method, env, control_mode, seed: what learns, where, in which action mode, its seed.
+        minutes: wall-time budget, demonstrations included.
+        out: the folder model.zip and policy.json go to.
+        demos: planner episodes recorded for bc, dagger, sac_demos (or ``dataset``, a Minari id).
+        algo: 'sac' or 'tqc'.
+        workers: processes recording demonstrations.
+        action_noise: DART noise on the demonstrations' executed arm actions (normalized units).
+        dagger_episodes: learner episodes labelled per DAgger round.
+        residual_scale, pose_noise, pose_bias, planner_action_input, critic_warmup: the residual
+            method's share of the action range, its planner's perception noise [m] and bias [m],
+            whether the learner sees the planner's action, and the gradient steps its actor waits.
+        bc_weight: sac_demos (SAC): the weight of the Q-filtered behaviour-cloning loss.
+        env_kwargs: options of ``gym.make``.
+        verbose: print progress.
+    """
+
+    method: str
+    env: str
+    control_mode: str = "ee_delta"
+    seed: int = 0
+    minutes: float = 10.0
+    out: Path = Path("runs/model")
+    demos: int = 50
+    dataset: str | None = None
+    algo: str = "sac"
+    workers: int = 1
+    residual_scale: float = 0.1
+    dagger_episodes: int = 25
+    env_kwargs: dict = field(default_factory=dict)
+    pose_noise: float = 0.0
+    pose_bias: tuple[float, float] = (0.0, 0.0)
+    planner_action_input: bool = False
+    action_noise: float = 0.15
+    critic_warmup: int = 2000
+    bc_weight: float = 1.0
+    verbose: int = 0
+
+    def __post_init__(self) -> None:
+        check_choice("method", self.method, METHOD_NAMES)
+        if not (np.isfinite(self.minutes) and self.minutes > 0):
+            raise ManipEnvError(f"minutes {self.minutes!r} must be a positive number (the wall-time budget)")
+        if Path(self.out).exists() and not Path(self.out).is_dir():
+            raise ManipEnvError(f"--out {self.out} is a file; it names the folder model.zip and policy.json go to")
