@@ -79,7 +79,7 @@ def run_tasks(task: Callable[[Any], Any], items: Iterable, *, setup: Callable | 
                   f"short); {'their items run' if torn > 1 else 'its item runs'} again")
         done = {i: logged[k] for i, k in enumerate(keys) if k in logged and not failed(logged[k])}
     todo = [i for i in range(len(items)) if i not in done]
-    bar = tqdm(total=len(items), initial=len(done), desc=desc, unit="task", disable=not progress)
+    bar = tqdm(total=len(items), initial=len(done), desc=desc, unit="task", disable=not progress or not items)
 
     def record(i: int, result: Any) -> None:
         done[i] = result
