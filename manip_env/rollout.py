@@ -139,6 +139,7 @@ def plot_summary(summary: dict, path: Path, threshold: float) -> None:
     ax1.axvline(threshold * 100, color="tab:red", ls="--", label=f"success threshold {threshold * 100:g} cm")
     ax1.set_xlabel("final distance to the goal [cm]")
     ax1.set_ylabel("episodes")
+    ax1.yaxis.get_major_locator().set_params(integer=True)  # whole episodes
     ax1.set_title(f"{summary['env'].split('/')[-1]}: {summary['success_rate']:.1%} success")
     ax1.legend()
     stages = sorted({k for e in eps for k in e["planning_time_s"]})
