@@ -384,11 +384,15 @@ class ManipulationModelling:
         return bool(self.ret is not None and self.ret.feasible)
 
     def report(self, print_out: bool = False) -> list[dict]:
-        """Objectives with their violations, worst first (see ``KOMO.report``)."""
+        """Objectives with their violations, worst first (see ``KOMO.report``); ``print_out`` prints
+        a table: each objective's summed and worst scaled violation, whether it is within the
+        feasibility tolerance, and its feature, frames and phase times as the call added them."""
         rep = self.komo.report()
-        if print_out:
+        if print_out:  # violations in the objectives' scaled units (scale x feature: m, rad, ...)
+            print(f"  {'type':5s} {'violation':>10s} {'worst':>10s}  feasible  objective: feature[frames]@[times]")
             for r in rep:
-                print(f"  {r['type']:5s} {r['violation']:10.4g}  {r['name']}")
+                print(f"  {r['type']:5s} {r['violation']:10.4g} {r['max']:10.4g}  {'yes' if r['feasible'] else 'NO':8s}"
+                      f"  {r['name']}")
         return rep
 
     def play(self, C: Config, duration: float = 1.0, *, frames: list | None = None) -> None:
