@@ -241,9 +241,12 @@ def test_ee_delta_yaw_planner_grasps_a_capsule_across_its_axis():
     assert not any(run_episode(fixed, held, seed)["is_success"] for seed in (11, 12))
 
 
-def test_planner_needs_the_full_observation():
+def test_planner_needs_the_full_observation_except_for_reach_in_ee_delta():
     with pytest.raises(ManipEnvError, match="observation='full'"):
-        PlannerPolicy(gym.make("manip_env/PandaReach-v0"))
+        PlannerPolicy(gym.make("manip_env/PandaReach-v0", control_mode="joint_pos"))
+    env = gym.make("manip_env/PandaReach-v0")  # its default: the TCP alone, ee_delta
+    policy = PlannerPolicy(env)
+    assert all(run_episode(env, policy, seed)["is_success"] for seed in (11, 12))
 
 
 def test_planner_rejects_an_unknown_control_mode():

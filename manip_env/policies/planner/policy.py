@@ -42,9 +42,10 @@ class PlannerPolicy:
     def __init__(self, env, config: PlannerPolicyConfig | None = None, seed: int | None = None) -> None:
         u = env.unwrapped
         check_choice("control_mode of the env", u.control_mode, CONTROL_MODES)
-        if u.observation_mode != "full":
-            raise ManipEnvError("PlannerPolicy reads the joints from the observation: make the env with "
-                                "observation='full' (Reach observes only the TCP by default)")
+        if u.observation_mode != "full" and u.control_mode not in ("ee_delta", "ee_delta_yaw"):
+            raise ManipEnvError(f"PlannerPolicy in {u.control_mode} reads the joints from the observation: make "
+                                "the env with observation='full' (Reach observes only the TCP by default; in "
+                                "ee_delta it steers the TCP from that)")
         self.env = env
         self.control_mode = u.control_mode
         self.max_joint_delta = getattr(u.controller, "max_joint_delta", None)
@@ -123,7 +124,8 @@ class PlannerPolicy:
     # --- acting ------------------------------------------------------------------------------
     def _check(self, obs) -> None:
         """One observation of this policy's env: a Dict with its keys and shapes."""
-        n = self.perception.layout.size
+        n = self.env.unwrapped.observation_space["observation"].shape[0] \
+            if self.env.unwrapped.obs_mode == "state" else self.perception.layout.size
         if not isinstance(obs, dict) or not {"observation", "desired_goal"} <= set(obs):
             raise ManipEnvError(f"PlannerPolicy takes the env's Dict observation (keys observation, "
                                 f"achieved_goal, desired_goal), not {type(obs).__name__}")

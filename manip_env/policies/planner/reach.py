@@ -18,6 +18,21 @@ class Reach(Strategy):
 
     tasks = ("reach",)
 
+    @property
+    def feedback(self) -> bool:
+        """Reach's default observation (the TCP alone) in ee_delta: steer the TCP straight to the goal."""
+        return self.policy.env.unwrapped.observation_mode == "tcp"
+
+    def act(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        p = self.policy
+        self.policy.diag.phase = "executing"
+        action = np.clip((obs["desired_goal"] - obs["observation"][:3]) / p.max_ee_delta, -1.0, 1.0)
+        if p.yaw_control:
+            action = np.append(action, 0.0)
+        if not p.block_gripper:
+            action = np.append(action, -1.0)  # fingers closed, as Reach's blocked gripper
+        return action.astype(np.float32)
+
     def plan(self, obs: dict[str, np.ndarray]) -> None:
         p = self.policy
         t = time.perf_counter()
