@@ -94,7 +94,8 @@ class PlannerPolicy:
         t = time.perf_counter()
         obs, _ = self.env.reset(seed=seed)
         self.reset(seed=seed)
-        self.plan(obs)
+        if self.env.unwrapped.observation_mode == "full":  # (Reach on the TCP alone plans nothing)
+            self.plan(obs)
         self.reset(seed=seed)
         return time.perf_counter() - t
 
