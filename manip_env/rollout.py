@@ -189,8 +189,6 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--summary", type=Path, default=None, help="write the summary as JSON")
     ap.add_argument("--plot", type=Path, default=None, help="write a PNG: final distances, planning times")
     args = ap.parse_args(argv)
-    if args.workers < 1:
-        raise SystemExit(f"--workers {args.workers}: expected at least 1")
     args.env_options = parse_options(args.option)
     if args.max_episode_steps is not None:
         args.env_options["max_episode_steps"] = args.max_episode_steps

@@ -86,10 +86,9 @@ def _step_and_record(env: gym.Env, steps: int, warmup: int) -> tuple[float, tupl
     return steps / (time.perf_counter() - t), start, ctrls
 
 
-def time_env(env: gym.Env, steps: int) -> tuple[float, float]:
-    """(env steps/s, physics-limit steps/s): the limit replays the env's own controls with raw mj_step."""
-    u = env.unwrapped
-    rate, start, ctrls = _step_and_record(env, steps, warmup=50)
+def _replay(u, start: tuple, ctrls: np.ndarray, renderers: list = ()) -> float:
+    """Steps/s of raw mj_step x substeps replaying ``ctrls`` from ``start`` (qpos, qvel), each step
+    also rendering with every (mujoco.Renderer, camera) of ``renderers``."""
     m, d = u.model, u.data
     d.qpos[:], d.qvel[:] = start
     mujoco.mj_forward(m, d)
@@ -97,7 +96,16 @@ def time_env(env: gym.Env, steps: int) -> tuple[float, float]:
     for c in ctrls:
         d.ctrl[:] = c
         mujoco.mj_step(m, d, nstep=u.n_substeps)
-    return rate, steps / (time.perf_counter() - t)
+        for r, cam in renderers:
+            r.update_scene(d, camera=cam)
+            r.render()
+    return len(ctrls) / (time.perf_counter() - t)
+
+
+def time_env(env: gym.Env, steps: int) -> tuple[float, float]:
+    """(env steps/s, physics-limit steps/s): the limit replays the env's own controls with raw mj_step."""
+    rate, start, ctrls = _step_and_record(env, steps, warmup=50)
+    return rate, _replay(env.unwrapped, start, ctrls)
 
 
 ENV_ID = "manip_env/PandaPickAndPlace-v0"
@@ -243,23 +251,14 @@ def time_images(env_id: str, obs_mode: str, cameras: tuple[str, ...], size: int,
     env = gym.make(env_id, control_mode="ee_delta", obs_mode=obs_mode, cameras=cameras, image_size=size)
     u = env.unwrapped
     rate, start, ctrls = _step_and_record(env, steps, warmup=20)
-    m, d = u.model, u.data
+    m = u.model
     kinds = [False] * (obs_mode != "depth") + [True] * (obs_mode != "rgb")  # depth rendering off / on
     renderers = [(r, cam, depth) for cam in cameras for r, depth in zip(_bare_renderers(m, size, len(kinds), "fast"),
                                                                          kinds)]
     for r, _, depth in renderers:
         if depth:
             r.enable_depth_rendering()
-    d.qpos[:], d.qvel[:] = start
-    mujoco.mj_forward(m, d)
-    t = time.perf_counter()
-    for c in ctrls:
-        d.ctrl[:] = c
-        mujoco.mj_step(m, d, nstep=u.n_substeps)
-        for r, cam, _ in renderers:
-            r.update_scene(d, camera=cam)
-            r.render()
-    bare = steps / (time.perf_counter() - t)
+    bare = _replay(u, start, ctrls, [(r, cam) for r, cam, _ in renderers])
     for r, *_ in renderers:
         r.close()
     env.close()

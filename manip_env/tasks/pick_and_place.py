@@ -13,6 +13,16 @@ from manip_env.tasks.base import TABLE_TOP, Task, TaskConfig, TaskSample, check_
 TABLE_HALF = 1.25  # [m]: the table spans +-1.25 m in x and y
 
 
+def check_object_and_goal_boxes(config) -> None:
+    """A config's object and goal boxes (``object_low/high``, ``goal_low/high``: (x, y) on the
+    table [m], low <= high) and its ``object_yaw_range`` [rad]."""
+    check_range("object_low/object_high", config.object_low, config.object_high)
+    check_range("goal_low/goal_high", config.goal_low, config.goal_high)
+    check_range("object_yaw_range", config.object_yaw_range[:1], config.object_yaw_range[1:])
+    for name in ("object_low", "object_high", "goal_low", "goal_high"):
+        check_lengths(name, getattr(config, name), 2, -TABLE_HALF, TABLE_HALF, "(x, y) on the table [m]")
+
+
 @dataclass(frozen=True)
 class PickAndPlaceConfig(TaskConfig):
     """Object and goal boxes (x, y) [m]; goals in the air with probability ``goal_in_air_prob``,
@@ -30,15 +40,10 @@ class PickAndPlaceConfig(TaskConfig):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        check_range("object_low/object_high", self.object_low, self.object_high)
-        check_range("goal_low/goal_high", self.goal_low, self.goal_high)
+        check_object_and_goal_boxes(self)
         check_range("goal_air_range", self.goal_air_range[:1], self.goal_air_range[1:])
         check_range("goal_in_air_prob", (0.0,), (self.goal_in_air_prob,))
         check_range("goal_in_air_prob", (self.goal_in_air_prob,), (1.0,))
-        check_range("object_yaw_range", self.object_yaw_range[:1], self.object_yaw_range[1:])
-        for name, value in (("object_low", self.object_low), ("object_high", self.object_high),
-                            ("goal_low", self.goal_low), ("goal_high", self.goal_high)):
-            check_lengths(name, value, 2, -TABLE_HALF, TABLE_HALF, "(x, y) on the table [m]")
         gl, gh, ol, oh = (np.asarray(v, float) for v in (self.goal_low, self.goal_high, self.object_low,
                                                           self.object_high))
         reach = float(np.hypot(*np.maximum(gh - ol, oh - gl)))  # the farthest goal from any object start

@@ -13,8 +13,8 @@ import numpy as np
 
 from manip_env.errors import InvalidOptionError, ManipEnvError, check_lengths
 from manip_env.scene import GOAL_COLOURS, ObjectSpec
-from manip_env.tasks.base import TABLE_TOP, Task, TaskConfig, TaskSample, check_range, register_task
-from manip_env.tasks.pick_and_place import TABLE_HALF
+from manip_env.tasks.base import TABLE_TOP, Task, TaskConfig, TaskSample, register_task
+from manip_env.tasks.pick_and_place import check_object_and_goal_boxes
 
 MAX_OBJECTS = 5
 # the goal markers' colours, solid: box i goes to the marker of its colour
@@ -42,12 +42,7 @@ class StackConfig(TaskConfig):
         if not isinstance(self.n_objects, (int, np.integer)) or isinstance(self.n_objects, bool) or \
                 not 1 <= self.n_objects <= MAX_OBJECTS:
             raise InvalidOptionError("n_objects", self.n_objects, f"an integer from 1 to {MAX_OBJECTS}")
-        check_range("object_low/object_high", self.object_low, self.object_high)
-        check_range("goal_low/goal_high", self.goal_low, self.goal_high)
-        check_range("object_yaw_range", self.object_yaw_range[:1], self.object_yaw_range[1:])
-        for name, value in (("object_low", self.object_low), ("object_high", self.object_high),
-                            ("goal_low", self.goal_low), ("goal_high", self.goal_high)):
-            check_lengths(name, value, 2, -TABLE_HALF, TABLE_HALF, "(x, y) on the table [m]")
+        check_object_and_goal_boxes(self)
         check_lengths("min_separation", [self.min_separation], 1, 0.0, 0.5, "distance [m]")
 
 

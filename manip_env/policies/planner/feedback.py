@@ -89,9 +89,9 @@ class PushLaw:
     so a turned or deflected object is pushed from its new side."""
 
     def __init__(self, config: PlannerPolicyConfig, obj: ObjectSlices, shape: str, max_ee_delta: float,
-                 yaw: bool = False, max_yaw_delta: float = 0.15) -> None:
+                 max_yaw_delta: float | None = None) -> None:
         self.config, self.obj, self.shape, self.max_ee_delta = config, obj, shape, max_ee_delta
-        self.max_yaw_delta = max_yaw_delta if yaw else None  # ee_delta_yaw: the hand turned back to ee_delta's yaw
+        self.max_yaw_delta = max_yaw_delta  # ee_delta_yaw: the hand turned back to ee_delta's yaw
 
     def __call__(self, obs: dict[str, np.ndarray], diag: EpisodeDiagnostics, goal: np.ndarray | None = None
                  ) -> np.ndarray:

@@ -38,8 +38,8 @@ class Push(Strategy):
         u = policy.env.unwrapped
         spec = u.scene_spec.objects[0]
         self.obj, self.shape = u.layout.objects[spec.name], spec.shape
-        self.law = PushLaw(policy.config, self.obj, self.shape, policy.max_ee_delta, policy.yaw_control,
-                           policy.max_yaw_delta) if policy.cartesian else None
+        self.law = PushLaw(policy.config, self.obj, self.shape, policy.max_ee_delta,
+                           policy.max_yaw_delta if policy.yaw_control else None) if policy.cartesian else None
 
     @property
     def feedback(self) -> bool:
