@@ -74,3 +74,21 @@ def command(main: Callable) -> Callable:
             raise SystemExit(130) from None
 
     return run
+
+
+def add_camera_arguments(ap: argparse.ArgumentParser) -> None:
+    """--obs-mode, --cameras, --image-size: the env's camera observations (``PandaEnv``'s options)."""
+    from manip_env.sensors import CAMERAS, OBS_MODES
+
+    ap.add_argument("--obs-mode", default="state", choices=OBS_MODES,
+                    help="the observation: the state, or images of --cameras beside the proprioception")
+    ap.add_argument("--cameras", nargs="+", default=["front", "wrist"], choices=CAMERAS,
+                    help="the image modes' cameras")
+    ap.add_argument("--image-size", type=positive_int, default=84, metavar="PX", help="the images' side")
+
+
+def camera_options(args: argparse.Namespace) -> dict:
+    """The env options of ``add_camera_arguments``' flags (none for the state)."""
+    if args.obs_mode == "state":
+        return {}
+    return {"obs_mode": args.obs_mode, "cameras": tuple(args.cameras), "image_size": args.image_size}

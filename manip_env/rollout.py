@@ -73,7 +73,8 @@ def _setup(args: argparse.Namespace, render: str | None = None) -> None:
     mode = args.control_mode or ("joint_pos" if args.policy == "planner" else "ee_delta")
     extra = {"observation": "full"} if args.policy == "planner" else {}  # the planner reads the joints
     env = gym.make(args.env, control_mode=mode, object_shape=args.object_shape, render_mode=render, width=480,
-                   height=360, max_joint_delta=args.max_joint_delta, **extra, **getattr(args, "env_options", {}))
+                   height=360, max_joint_delta=args.max_joint_delta, **extra, **cli.camera_options(args),
+                   **getattr(args, "env_options", {}))
     env.action_space.seed(args.seed)
     perception = {"pose_noise_position": args.pose_noise, "pose_noise_rotation": args.pose_noise_rotation,
                   "pose_bias": tuple(args.pose_bias), "perception": args.perception}
@@ -174,6 +175,7 @@ def main(argv: list[str] | None = None) -> None:
                     help="planner: constant offset [m] of the perceived object x, y (a miscalibrated camera)")
     ap.add_argument("--perception", default="state", choices=["state", "depth"],
                     help="planner: the objects' poses from the state, or fitted to depth images of its own cameras")
+    cli.add_camera_arguments(ap)
     ap.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
                     help="an env or task option (repeatable), e.g. n_objects=3 for PandaStack-v0")
     ap.add_argument("--max-episode-steps", type=cli.positive_int, default=None, help="default: the id's registered limit")

@@ -68,6 +68,9 @@ def train(method: str, env_id: str, control_mode: str = "ee_delta", seed: int = 
     torch.manual_seed(s.seed)
     torch.set_num_threads(1)  # SB3's small networks: one thread is quicker, and rows run side by side
     env = gym.make(s.env, control_mode=s.control_mode, **s.env_kwargs)
+    if env.unwrapped.obs_mode != "state" and s.method not in ("bc", "dagger"):
+        raise ManipEnvError(f"--method {s.method} learns from the state; camera observations (--obs-mode "
+                            f"{env.unwrapped.obs_mode}) train with --method bc or dagger")
     log: dict[str, Any] = {"method": s.method, "env": s.env, "control_mode": s.control_mode, "seed": s.seed,
                            "algo": s.algo, "env_kwargs": s.env_kwargs, "t0": t0}
     model = RUNS[s.method](s, env, deadline, log)
@@ -106,6 +109,7 @@ def load_policy(path: str | Path, env: gym.Env | None = None):
             raise ManipEnvError(f"model {path} was trained on {trained[0]} in {trained[1]} ({meta_path}); "
                                 f"it was given {given[0]} in {given[1]}: run it with --env {trained[0]} "
                                 f"--control-mode {trained[1]}")
+        check_camera_settings(path, meta.get("env_kwargs", {}), u)
     if env is None:
         if not meta:
             raise ManipEnvError(f"{meta_path} is missing: pass the env the model was trained on")
@@ -120,6 +124,24 @@ def load_policy(path: str | Path, env: gym.Env | None = None):
                                      meta.get("planner_action_input", False))
     model = load_model(path, env, meta.get("algo"))
     return env, (lambda obs: model.predict(obs, deterministic=True)[0])
+
+
+def check_camera_settings(path: Path, env_kwargs: dict, u) -> None:
+    """A model trained on camera observations runs on an env with the same obs mode, cameras and
+    image size (and a state model on the state)."""
+    from manip_env.sensors import check_image_size
+
+    trained = (env_kwargs.get("obs_mode", "state"), tuple(env_kwargs.get("cameras", ("front", "wrist"))),
+               check_image_size(env_kwargs.get("image_size", 84)))
+    given = (u.obs_mode, tuple(u.cameras), tuple(u.image_size))
+    if trained[0] == given[0] == "state":
+        return
+    if trained != given:
+        flags = f"--obs-mode {trained[0]}" + (f" --cameras {' '.join(trained[1])} --image-size {trained[2][0]}"
+                                              if trained[0] != "state" else "")
+        raise ManipEnvError(f"model {path} was trained on obs_mode={trained[0]!r}, cameras={trained[1]}, image size "
+                            f"{trained[2]}; it was given obs_mode={given[0]!r}, cameras={given[1]}, image size "
+                            f"{given[2]}: run it with {flags}")
 
 
 def train_and_evaluate(row, eval_episodes: int) -> dict:
@@ -172,12 +194,16 @@ def main(argv: list[str] | None = None) -> None:
                     help="residual: the learner also observes the planner's action")
     ap.add_argument("--bc-weight", type=cli.nonnegative_float, default=1.0,
                     help="sac_demos (sac): weight of the Q-filtered behaviour-cloning loss on the demonstrations")
+    cli.add_camera_arguments(ap)
     args = ap.parse_args(argv)
     log = train(args.method, args.env, args.control_mode, args.seed, args.minutes, args.out, demos=args.demos,
                 dataset=args.dataset, algo=args.algo, workers=args.workers, residual_scale=args.residual_scale,
                 pose_noise=args.pose_noise, pose_bias=tuple(args.pose_bias),
                 planner_action_input=args.planner_action_input, action_noise=args.action_noise,
-                critic_warmup=args.critic_warmup, bc_weight=args.bc_weight, verbose=1)
+                critic_warmup=args.critic_warmup, bc_weight=args.bc_weight, env_kwargs=cli.camera_options(args),
+                verbose=1)
     print(json.dumps(log, indent=1))
-    print(f"model: {args.out / 'model.zip'}; evaluate with: python scripts/rollout.py --policy "
-          f"{args.out / 'model.zip'} --env {args.env} --control-mode {args.control_mode}")
+    cams = f" --obs-mode {args.obs_mode} --cameras {' '.join(args.cameras)} --image-size {args.image_size}" \
+        if args.obs_mode != "state" else ""
+    print(f"model: {args.out / 'model.zip'}; evaluate with: manip-rollout --policy "
+          f"{args.out / 'model.zip'} --env {args.env} --control-mode {args.control_mode}{cams}")

@@ -21,7 +21,12 @@ def expert_version() -> str:
 
 
 def demonstrations(env_id: str, control_mode: str, episodes: int, seed: int, dataset: str | None, workers: int,
-           action_noise: float) -> dict:
+                   action_noise: float, env_kwargs: dict | None = None) -> dict:
+    """Transitions of ``episodes`` planner episodes (or of ``dataset``) on ``env_id`` made with
+    ``env_kwargs`` (a camera env's observations hold its images)."""
+    import hashlib
+    import json
+
     import minari
 
     from manip_env.learning.demos import collect, transitions
@@ -32,15 +37,18 @@ def demonstrations(env_id: str, control_mode: str, episodes: int, seed: int, dat
         if ds_env is not None and ds_env != env_id:
             raise ManipEnvError(f"dataset {dataset!r} was recorded on {ds_env}, not on --env {env_id}")
         return transitions(ds)
-    # the same seeds and the same expert give the same episodes: a dataset recorded before is reused
+    # the same seeds, options and expert give the same episodes: a dataset recorded before is reused
+    env_kwargs = {"observation": "full", **(env_kwargs or {})}
+    extra = {k: v for k, v in env_kwargs.items() if k != "observation" or v != "full"}
+    options = f"-o{hashlib.sha256(json.dumps(extra, sort_keys=True).encode()).hexdigest()[:6]}" if extra else ""
     name = (f"{env_id}/train-demos-{control_mode.replace('_', '')}-s{seed}-n{episodes}"
-            f"-noise{round(action_noise * 1000)}-e{expert_version()}-v0")
+            f"-noise{round(action_noise * 1000)}-e{expert_version()}{options}-v0")
     if name in minari.list_local_datasets():
         ds = minari.load_dataset(name)
     else:
         try:
             ds = collect(env_id, episodes, seed, control_mode, workers, out=name, progress=False,
-                         action_noise=action_noise)
+                         action_noise=action_noise, **env_kwargs)
         except ValueError:  # another process wrote the same dataset meanwhile: the same episodes
             if name not in minari.list_local_datasets():
                 raise

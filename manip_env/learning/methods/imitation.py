@@ -32,7 +32,9 @@ def record_labelled(env: gym.Env, act, expert, seeds: list[int]) -> tuple[dict, 
 
 def behaviour_clone(model, obs: dict, actions: np.ndarray, seconds: float, batch_size: int = 256,
                     lr: float = 1e-3, seed: int = 0) -> float:
-    """Regress the SAC/TQC actor's deterministic action onto ``actions`` for ``seconds``; the last loss."""
+    """Regress the SAC/TQC actor's deterministic action onto ``actions`` for ``seconds``; the last
+    loss. Batches go through the policy's own preprocessing (camera images stay uint8 until then;
+    the actor trains in training mode: a camera policy's image augmentation is on)."""
     import torch
 
     actor = model.actor
@@ -40,27 +42,50 @@ def behaviour_clone(model, obs: dict, actions: np.ndarray, seconds: float, batch
     rng = np.random.default_rng(seed)
     n = len(actions)
     target = torch.as_tensor(np.clip(actions, -0.999, 0.999), dtype=torch.float32)
-    obs_t = {k: torch.as_tensor(v, dtype=torch.float32) for k, v in obs.items()}
     deadline, loss = time.perf_counter() + seconds, torch.tensor(0.0)
+    actor.set_training_mode(True)
     while time.perf_counter() < deadline:
-        idx = torch.as_tensor(rng.integers(0, n, min(batch_size, n)))
-        batch = {k: v[idx] for k, v in obs_t.items()}
+        idx = rng.integers(0, n, min(batch_size, n))
+        batch = model.policy.obs_to_tensor({k: v[idx] for k, v in obs.items()})[0]
         pred = actor(batch, deterministic=True)
         loss = torch.nn.functional.mse_loss(pred, target[idx])
         opt.zero_grad()
         loss.backward()
         opt.step()
+    actor.set_training_mode(False)
     return float(loss.detach())
+
+
+def batch_size(env: gym.Env) -> int:
+    """Behaviour cloning's batch: 256 states, or 64 camera observations (a CNN step costs ~40x more)."""
+    from manip_env.learning.vision import is_camera_space
+
+    return 64 if is_camera_space(env.observation_space) else 256
 
 
 def _demos_and_model(s, env, log: dict):
     from manip_env.learning.normalize import standardizer_kwargs
+    from manip_env.learning.vision import camera_policy_kwargs, is_camera_space
 
-    data = demonstrations(s.env, s.control_mode, s.demos, s.seed, s.dataset, s.workers, s.action_noise)
+    camera = is_camera_space(env.observation_space)
+    data = demonstrations(s.env, s.control_mode, s.demos, s.seed, s.dataset, s.workers, s.action_noise,
+                          s.env_kwargs)
+    check_observation_keys(data["obs"], env, s.dataset)
     log_demos(s, data, log)
+    kwargs = camera_policy_kwargs(data["obs"]) if camera else standardizer_kwargs(data["obs"])
     model = make_model(s.algo, env, {"policy": "MultiInputPolicy", "buffer_size": 1, "learning_starts": 0,
-                                     "policy_kwargs": standardizer_kwargs(data["obs"])}, s.seed)
+                                     "policy_kwargs": kwargs}, s.seed)
     return data, model
+
+
+def check_observation_keys(obs: dict, env: gym.Env, dataset: str | None) -> None:
+    """The demonstrations observe what the env observes (a state dataset cannot teach a camera policy)."""
+    from manip_env.errors import ManipEnvError
+
+    have, want = sorted(obs), sorted(env.observation_space.spaces)
+    if have != want:
+        raise ManipEnvError(f"dataset {dataset!r} observes {have}; the env (--obs-mode {env.unwrapped.obs_mode}) "
+                            f"observes {want}: record demonstrations with the same --obs-mode and --cameras")
 
 
 def log_demos(s, data: dict, log: dict) -> None:
@@ -77,7 +102,8 @@ def bc(s, env: gym.Env, deadline: float, log: dict):
     """The actor regressed onto the demonstrations' expert labels (inputs standardized by their
     statistics, plus the object's and the goal's offsets, inside the saved policy)."""
     data, model = _demos_and_model(s, env, log)
-    log["bc_loss"] = behaviour_clone(model, data["obs"], data["labels"], deadline - time.perf_counter(), seed=s.seed)
+    log["bc_loss"] = behaviour_clone(model, data["obs"], data["labels"], deadline - time.perf_counter(),
+                                     batch_size(env), seed=s.seed)
     if s.verbose:
         print(f"bc: {len(data['labels'])} labelled steps, final loss {log['bc_loss']:.4f}", flush=True)
     log["env_steps"] = 0
@@ -97,7 +123,8 @@ def dagger(s, env: gym.Env, deadline: float, log: dict):
     rounds, next_seed = 0, s.seed * 100_000 + 50_000
     while True:
         left = deadline - time.perf_counter()
-        log["bc_loss"] = behaviour_clone(model, obs, acts, min(left, max(20.0, left / 5)), seed=s.seed)
+        log["bc_loss"] = behaviour_clone(model, obs, acts, min(left, max(20.0, left / 5)), batch_size(env),
+                                         seed=s.seed)
         if deadline - time.perf_counter() < 30:
             break
         seeds = list(range(next_seed, next_seed + s.dagger_episodes))

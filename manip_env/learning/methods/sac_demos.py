@@ -29,7 +29,8 @@ def _fill_replay(model, demos: dict) -> None:
 def sac_demos(s, env: gym.Env, deadline: float, log: dict):
     from manip_env.learning.normalize import standardizer_kwargs
 
-    data = demonstrations(s.env, s.control_mode, s.demos, s.seed, s.dataset, s.workers, s.action_noise)
+    data = demonstrations(s.env, s.control_mode, s.demos, s.seed, s.dataset, s.workers, s.action_noise,
+                          s.env_kwargs)
     log_demos(s, data, log)
     hp = {**sb3_defaults(s.algo), "learning_starts": 0, "policy_kwargs": standardizer_kwargs(data["obs"])}
     if s.algo == "sac":  # with the Q-filtered behaviour-cloning loss

@@ -95,7 +95,7 @@ class PlannerPolicy:
         obs, _ = self.env.reset(seed=seed)
         self.reset(seed=seed)
         if self.env.unwrapped.observation_mode == "full":  # (Reach on the TCP alone plans nothing)
-            self.plan(obs)
+            self.plan(self.state_of(obs))
         self.reset(seed=seed)
         return time.perf_counter() - t
 
@@ -123,6 +123,15 @@ class PlannerPolicy:
         return float(np.arctan2(R[1, 0], R[0, 0]))
 
     # --- acting ------------------------------------------------------------------------------
+    def state_of(self, obs):
+        """The state observation the policy reads: ``obs`` itself, or, given a camera env's
+        observation (``proprio`` and images, no object pose), its env's privileged state now
+        (``state_observation()``): the planner labels a camera policy's states from the simulator."""
+        if isinstance(obs, dict) and "observation" not in obs and "proprio" in obs \
+                and self.env.unwrapped.obs_mode != "state":
+            return self.env.unwrapped.state_observation()
+        return obs
+
     def _check(self, obs) -> None:
         """One observation of this policy's env: a Dict with its keys and shapes."""
         n = self.env.unwrapped.observation_space["observation"].shape[0] \
@@ -136,6 +145,7 @@ class PlannerPolicy:
                                 f"{shape} (a vector env's batch: ask one policy per env)")
 
     def __call__(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        obs = self.state_of(obs)
         self._check(obs)
         obs = self.perception.observe(obs)  # depth perception: the objects as the cameras see them
         if self.strategy.feedback:
@@ -184,6 +194,7 @@ class PlannerPolicy:
         """The expert's action at an arbitrary observation (DAgger's labels): it follows its plan
         while the state stays on it and replans from ``obs`` when the state has left it (a held
         object is put down and grasped again; the ee_delta feedback laws need no replanning here)."""
+        obs = self.state_of(obs)
         if not self.strategy.feedback and self.left_plan(self.perception.observe(obs)):
             replans, expert = self.diag.replans, self.diag.expert_replans
             self.reset()
