@@ -17,6 +17,7 @@ from manip_env import observation as L
 from manip_env import robot
 from manip_env.control import CONTROL_MODES, make_controller
 from manip_env.errors import InvalidOptionError, check_choice
+from manip_env.randomization import VisualRandomizer, check_visual_randomization
 from manip_env.scene import SceneSpec, build_scene, goal_site_name
 from manip_env.sensors import CAMERAS, OBS_MODES, QUALITIES, CameraRig, check_cameras, check_image_size, image_keys
 from manip_env.tasks import TASKS
@@ -104,6 +105,13 @@ class PandaEnv(gym.Env):
         image_size: their size [px]: an int (square) or (height, width).
         render_quality: 'high' (shadows, 4x multisampling: videos) or 'fast' (the observations'
             settings) for ``render()``.
+        visual_randomization: None, or largest deviations drawn at every reset of what the cameras
+            see, a dict of any of ``colors`` (objects' and table's RGB), ``lighting`` (relative
+            intensity; the top light's tilt [rad]), ``camera_position`` [m] and ``camera_angle``
+            [rad] (``manip_env.randomization``); physics and state observations stay as without.
+        robot_look: 'primitive' (the collision capsules and boxes, as drawn so far) or 'mesh'
+            (Franka visual meshes from the ``gymnasium-robotics`` package; collisions, masses and
+            every rollout stay bit for bit those of 'primitive').
         **task_options: fields of the task's config (randomization ranges, e.g. ``object_low``).
     """
 
@@ -116,7 +124,8 @@ class PandaEnv(gym.Env):
                  physics_dt: float = 0.002, max_joint_delta: float = 0.1, max_ee_delta: float = 0.05,
                  max_yaw_delta: float = 0.15, start_pose: str = "ready", block_gripper: bool | None = None, observation: str | None = None,
                  obs_mode: str = "state", cameras: tuple[str, ...] = ("front", "wrist"), image_size: int = 84,
-                 render_quality: str = "high", **task_options: Any) -> None:
+                 render_quality: str = "high", visual_randomization: dict | None = None, robot_look: str = "primitive",
+                 **task_options: Any) -> None:
         check_choice("task", task, tuple(TASKS))
         check_choice("control_mode", control_mode, CONTROL_MODES)
         check_choice("render_mode", render_mode, (None,) + RENDER_MODES)
@@ -125,6 +134,7 @@ class PandaEnv(gym.Env):
         check_choice("obs_mode", obs_mode, OBS_MODES)
         check_choice("render_quality", render_quality, tuple(QUALITIES))
         cameras = check_cameras(cameras)
+        visuals = check_visual_randomization(visual_randomization)
         image_hw = check_image_size(image_size)
         for name, value in (("control_freq", control_freq), ("physics_dt", physics_dt),
                             ("max_joint_delta", max_joint_delta), ("max_ee_delta", max_ee_delta),
@@ -153,7 +163,7 @@ class PandaEnv(gym.Env):
                                  max_ee_delta=max_ee_delta, max_yaw_delta=max_yaw_delta, start_pose=start_pose,
                                  block_gripper=block_gripper, observation=observation, obs_mode=obs_mode,
                                  cameras=cameras, image_size=image_size, render_quality=render_quality,
-                                 **task_options)
+                                 visual_randomization=visual_randomization, robot_look=robot_look, **task_options)
         task_cls, config_cls = TASKS[task]
         fields = {f.name for f in dataclasses.fields(config_cls)}
         for key in task_options:
@@ -172,9 +182,10 @@ class PandaEnv(gym.Env):
         self.obs_mode, self.cameras, self.image_size = obs_mode, cameras, image_hw
 
         self.scene_spec: SceneSpec = dataclasses.replace(self.task.scene_spec(), timestep=physics_dt,
-                                                         goal_markers=self.task.goal_size // 3)
-        self.scene_xml = build_scene(self.scene_spec).to_xml_string(precision=8)
-        self.model = mujoco.MjModel.from_xml_string(self.scene_xml)
+                                                         goal_markers=self.task.goal_size // 3, robot_look=robot_look)
+        scene = build_scene(self.scene_spec)
+        self.scene_xml = scene.to_xml_string(precision=8)
+        self.model = mujoco.MjModel.from_xml_string(self.scene_xml, scene.get_assets())
         self.data = mujoco.MjData(self.model)
         self._warning_counts = self.data.warning.number  # views of MjData's arrays, read every step
         self._qpos, self._qvel = self.data.qpos, self.data.qvel
@@ -230,6 +241,9 @@ class PandaEnv(gym.Env):
         self._viewer: Any = None
         self._state_size = mujoco.mj_stateSize(m, mujoco.mjtState.mjSTATE_INTEGRATION)
         self._last_good_state = np.zeros(self._state_size)
+        self.visuals = VisualRandomizer(m, visuals, [m.geom(o.name).id for o in self.scene_spec.objects],
+                                        m.material("table_mat").id) if visuals else None
+        self._visual_rng: np.random.Generator | None = None  # its own stream: the task's samples stay as they are
 
     # --- observations ------------------------------------------------------------------
     def _observation_bounds(self, n_obs: int) -> np.ndarray:
@@ -321,6 +335,10 @@ class PandaEnv(gym.Env):
         for (body, *_), spec in zip(self._obstacle_blocks, self.scene_spec.obstacles):
             m.body_pos[body] = sample.obstacles[spec.name]
         self._set_goal(sample.goal)
+        if self.visuals is not None:
+            if seed is not None or self._visual_rng is None:
+                self._visual_rng = np.random.default_rng(None if seed is None else [seed, 1])
+            self.visuals.apply(self._visual_rng)
         self.controller.reset()
         mujoco.mj_forward(m, d)
         mujoco.mj_getState(m, d, self._last_good_state, mujoco.mjtState.mjSTATE_INTEGRATION)
@@ -438,8 +456,10 @@ class PandaEnv(gym.Env):
         mujoco.mj_getState(self.model, self.data, state, mujoco.mjtState.mjSTATE_INTEGRATION)
         rng = self._np_random.bit_generator.state if self._np_random is not None else None
         obstacles = [self.model.body_pos[body].copy() for body, *_ in self._obstacle_blocks]
+        visuals = None if self.visuals is None else (
+            self.visuals.values(), self._visual_rng.bit_generator.state if self._visual_rng is not None else None)
         return {"kwargs": self._init_kwargs, "physics": state, "goal": self.goal, "rng": rng,
-                "obstacles": obstacles, "last_good": self._last_good_state.copy()}
+                "obstacles": obstacles, "last_good": self._last_good_state.copy(), "visuals": visuals}
 
     def __setstate__(self, s: dict[str, Any]) -> None:
         self.__init__(**s["kwargs"])
@@ -449,6 +469,12 @@ class PandaEnv(gym.Env):
         for (body, *_), pos in zip(self._obstacle_blocks, s["obstacles"]):
             self.model.body_pos[body] = pos
         self._set_goal(s["goal"])
+        if s.get("visuals") is not None:
+            values, rng_state = s["visuals"]
+            self.visuals.set_values(values)
+            if rng_state is not None:
+                self._visual_rng = np.random.Generator(np.random.PCG64())
+                self._visual_rng.bit_generator.state = rng_state
         mujoco.mj_setState(self.model, self.data, s["physics"], mujoco.mjtState.mjSTATE_INTEGRATION)
         mujoco.mj_forward(self.model, self.data)
         self._last_good_state[:] = s.get("last_good", s["physics"])  # where a physics error restores to

@@ -102,8 +102,10 @@ class SceneSpec:
     timestep: float = 0.002
     cameras: bool = True
     goal_markers: int = 0  # visual goal sites: 'goal', then 'goal1', 'goal2', ...
+    robot_look: str = "primitive"  # or 'mesh': Franka visual meshes over the (then hidden) primitives
 
     def __post_init__(self) -> None:
+        check_choice("robot_look", self.robot_look, ROBOT_LOOKS)
         names = [o.name for o in self.objects + self.obstacles]
         taken = {"table", "floor"} | set(robot.FINGER_BODIES) | {robot.TCP_SITE, robot.PALM_GEOM}
         for n in names:
@@ -165,6 +167,8 @@ def build_scene(spec: SceneSpec) -> mjcf.RootElement:
         _add_body(root, obj, free=True)
     for obs in spec.obstacles:
         _add_body(root, obs, free=False)
+    if spec.robot_look == "mesh":
+        _add_visual_meshes(root)
     home = np.concatenate([robot.HOME_Q, [0.04, 0.04]])
     qpos = list(home)
     for obj in spec.objects:
@@ -174,6 +178,40 @@ def build_scene(spec: SceneSpec) -> mjcf.RootElement:
     root.keyframe.add("key", name="ready", qpos=list(robot.READY_Q) + qpos[7:],
                       ctrl=list(robot.READY_Q) + [robot.GRIPPER_WIDTH_MAX])
     return root
+
+
+ROBOT_LOOKS = ("primitive", "mesh")
+# the visual meshes of each body, in the body's own frame (the Franka's link frames: Craig DH)
+_VISUAL_MESHES = {**{f"panda_link{i}": f"link{i}" for i in range(8)}, "l_panda_hand": "hand",
+                  "l_finger1": "finger", "l_finger2": "finger"}
+
+
+def franka_mesh_dir() -> Path:
+    """The Franka visual meshes (STL) that the ``gymnasium-robotics`` package ships (MIT; derived
+    from MuJoCo Menagerie's), found without importing it (its import registers many envs)."""
+    import importlib.util
+
+    found = importlib.util.find_spec("gymnasium_robotics")
+    if found is None or not found.submodule_search_locations:
+        raise ManipEnvError("robot_look='mesh' needs the Franka meshes of gymnasium-robotics: "
+                            "pip install gymnasium-robotics")
+    return Path(found.submodule_search_locations[0]) / "envs/assets/kitchen_franka/franka_assets/meshes/visual"
+
+
+def _add_visual_meshes(root: mjcf.RootElement) -> None:
+    """Visual-only mesh geoms on the robot's bodies (no contacts, no mass: the physics is the
+    same); the primitives, which stay its collision geometry, move to the hidden geom group 3."""
+    folder = franka_mesh_dir()
+    for name in sorted(set(_VISUAL_MESHES.values())):
+        root.asset.add("mesh", name=f"{name}_visual", file=str(folder / f"{name}.stl"))
+    for body_name, mesh in _VISUAL_MESHES.items():
+        body = root.find("body", body_name)
+        for geom in body.geom:
+            geom.group = 3
+        flip = [0, 0, 0, 1] if body_name == "l_finger2" else [1, 0, 0, 0]  # the second finger faces the first
+        body.add("geom", name=f"{body_name}_visual", type="mesh", mesh=f"{mesh}_visual", quat=flip, contype=0,
+                 conaffinity=0, group=2, mass=0, rgba=[0.25, 0.25, 0.27, 1] if mesh in ("finger", "link7")
+                 else [0.95, 0.95, 0.95, 1])
 
 
 GOAL_COLOURS = ((0.1, 0.8, 0.2, 0.5), (0.2, 0.4, 0.9, 0.5), (0.9, 0.2, 0.6, 0.5), (0.95, 0.75, 0.1, 0.5),

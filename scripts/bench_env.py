@@ -19,8 +19,8 @@ threads each stepping their share of the MjData, and ``mujoco.rollout`` (its C++
 replaying the batched env's own controls from its start states.
 
 ``--images``: ee_delta env steps/s with camera observations (rgb, rgbd; 1 and 2 cameras; 84x84 and
-128x128) against the bare cost of the same work in the same run: ``mj_step`` x substeps plus
-``mujoco.Renderer`` calls (update_scene, render; depth a second render) for each camera, made with
+128x128; rgb also with ``robot_look="mesh"``, the Franka's visual meshes) against the bare cost of
+the same work in the same run: ``mj_step`` x substeps plus ``mujoco.Renderer`` calls (update_scene, render; depth a second render) for each camera, made with
 the observations' settings (no shadow map, no multisampling, no reflections) on the same model;
 and one frame of ``mujoco.Renderer`` at MuJoCo's default quality for reference.
 
@@ -245,10 +245,12 @@ def _bare_renderers(model: mujoco.MjModel, size: int, n: int, quality: str) -> l
     return renderers
 
 
-def time_images(env_id: str, obs_mode: str, cameras: tuple[str, ...], size: int, steps: int) -> tuple[float, float]:
+def time_images(env_id: str, obs_mode: str, cameras: tuple[str, ...], size: int, steps: int,
+                look: str = "primitive") -> tuple[float, float]:
     """(env steps/s, bare steps/s): the bare loop replays the env's controls with mj_step and renders
     each camera with mujoco.Renderer at the same settings (rgbd: an rgb and a depth render)."""
-    env = gym.make(env_id, control_mode="ee_delta", obs_mode=obs_mode, cameras=cameras, image_size=size)
+    env = gym.make(env_id, control_mode="ee_delta", obs_mode=obs_mode, cameras=cameras, image_size=size,
+                   robot_look=look)
     u = env.unwrapped
     rate, start, ctrls = _step_and_record(env, steps, warmup=20)
     m = u.model
@@ -281,14 +283,14 @@ def image_table(steps: int) -> None:
     default.close()
     print(f"{env_id}, ee_delta, {steps} steps per row; one 84x84 frame of mujoco.Renderer at MuJoCo's default "
           f"quality (4096 shadow map, 4x multisampling): {frame_ms:.1f} ms\n")
-    header = f"{'obs_mode':9s} {'cameras':15s} {'size':>5s} {'steps/s':>8s} {'ms/step':>8s} {'bare/s':>8s} {'env/bare':>9s}"
+    header = f"{'obs_mode':9s} {'look':9s} {'cameras':15s} {'size':>5s} {'steps/s':>8s} {'ms/step':>8s} {'bare/s':>8s} {'env/bare':>9s}"
     print(header)
     print("-" * len(header))
-    for obs_mode in ("rgb", "rgbd"):
+    for obs_mode, look in (("rgb", "primitive"), ("rgbd", "primitive"), ("rgb", "mesh")):
         for cameras in (("front",), ("front", "wrist")):
             for size in (84, 128):
-                rate, bare = time_images(env_id, obs_mode, cameras, size, steps)
-                print(f"{obs_mode:9s} {'+'.join(cameras):15s} {size:5d} {rate:8.0f} {1e3 / rate:8.2f} {bare:8.0f} "
+                rate, bare = time_images(env_id, obs_mode, cameras, size, steps, look)
+                print(f"{obs_mode:9s} {look:9s} {'+'.join(cameras):15s} {size:5d} {rate:8.0f} {1e3 / rate:8.2f} {bare:8.0f} "
                       f"{bare / rate:8.2f}x", flush=True)
 
 

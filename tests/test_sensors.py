@@ -90,6 +90,11 @@ def test_the_fast_rig_renders_what_mujocos_renderer_renders():
     (dict(obs_mode="rgb", image_size=4), "image_size"),
     (dict(obs_mode="rgb", image_size="84"), "image_size"),
     (dict(render_quality="ultra"), "render_quality"),
+    (dict(visual_randomization={"colour": 0.1}), "visual_randomization"),
+    (dict(visual_randomization={"camera_angle": -0.1}), "camera_angle"),
+    (dict(visual_randomization={"lighting": float("nan")}), "lighting"),
+    (dict(visual_randomization=0.2), "visual_randomization"),
+    (dict(robot_look="cad"), "robot_look"),
 ])
 def test_bad_camera_options_name_the_option(kwargs, match):
     with pytest.raises(InvalidOptionError, match=match):
@@ -169,3 +174,54 @@ def test_a_collected_rig_leaves_the_other_rigs_intact():
     np.testing.assert_array_equal(rgb1, rgb0)
     np.testing.assert_array_equal(depth1, depth0)
     a.close()
+
+
+RANDOM_VISUALS = {"colors": 0.3, "lighting": 0.4, "camera_position": 0.01, "camera_angle": 0.03}
+
+
+def test_visual_randomization_changes_images_only_and_follows_the_seed():
+    """Randomized visuals: the same physics and state observations as without, other images,
+    the same images for the same seed (also after pickling), other ones for another seed."""
+    import pickle
+
+    from manip_env.policies import PlannerPolicy
+
+    plain = gym.make(PNP, control_mode="ee_delta", obs_mode="rgb", observation="full")
+    varied = gym.make(PNP, control_mode="ee_delta", obs_mode="rgb", observation="full",
+                      visual_randomization=RANDOM_VISUALS)
+    policy = PlannerPolicy(plain)
+    (op, _), (ov, _) = plain.reset(seed=4), varied.reset(seed=4)
+    first = ov["front_rgb"].copy()
+    policy.reset(seed=4)
+    for _ in range(30):
+        assert np.abs(op["front_rgb"].astype(int) - ov["front_rgb"]).mean() > 2
+        np.testing.assert_array_equal(plain.unwrapped.state_observation()["observation"],
+                                      varied.unwrapped.state_observation()["observation"])
+        a = policy(op)
+        op, *_ = plain.step(a)
+        ov, *_ = varied.step(a)
+    copy = pickle.loads(pickle.dumps(varied.unwrapped))
+    for key, value in varied.unwrapped.visuals.values().items():  # the visuals drawn travel with the env
+        np.testing.assert_array_equal(copy.visuals.values()[key], value)
+    assert not np.array_equal(varied.reset(seed=5)[0]["front_rgb"], first)
+    np.testing.assert_array_equal(varied.reset(seed=4)[0]["front_rgb"], first)
+
+
+@pytest.mark.parametrize("control_mode", ["ee_delta", "joint_pos", "joint_delta"])
+def test_the_mesh_look_changes_the_pictures_not_the_physics(control_mode):
+    """robot_look='mesh' draws the Franka's visual meshes; masses, inertias and every rollout stay
+    bit for bit those of the primitive look."""
+    plain = gym.make(PNP, control_mode=control_mode, obs_mode="rgb", cameras=("front",))
+    meshed = gym.make(PNP, control_mode=control_mode, obs_mode="rgb", cameras=("front",), robot_look="mesh")
+    mp, mm = plain.unwrapped.model, meshed.unwrapped.model
+    np.testing.assert_array_equal(mp.body_mass, mm.body_mass)
+    np.testing.assert_array_equal(mp.body_inertia, mm.body_inertia)
+    (op, _), (om, _) = plain.reset(seed=3), meshed.reset(seed=3)
+    assert np.abs(op["front_rgb"].astype(int) - om["front_rgb"]).mean() > 1  # another picture
+    plain.action_space.seed(0)
+    for _ in range(60):
+        a = plain.action_space.sample()
+        (op, *_), (om, *_) = plain.step(a), meshed.step(a)
+        np.testing.assert_array_equal(plain.unwrapped.data.qpos, meshed.unwrapped.data.qpos)
+        np.testing.assert_array_equal(op["proprio"], om["proprio"])
+    assert plain.unwrapped.data.ncon == meshed.unwrapped.data.ncon
