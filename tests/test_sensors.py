@@ -125,23 +125,31 @@ def test_depth_perception_fits_the_object_pose(shape, tol_mm):
         np.testing.assert_array_equal(seen[:22], true[:22])  # the robot's entries stay as observed
 
 
-def test_the_planner_picks_and_places_from_depth():
+@pytest.mark.parametrize("env_id, control_mode, worst_mm", [(PNP, "joint_pos", 10.0),
+                                                            ("manip_env/PandaPush-v0", "ee_delta", 30.0)])
+def test_the_planner_acts_from_depth_through_occlusion(env_id, control_mode, worst_mm):
+    """Pick-and-place and push from depth perception: every episode succeeds, and the perceived
+    object stays near the true one at every step, while the hand hides part of it and while it is
+    carried between the fingers: within 1 cm in pick-and-place; a pushed box turns several degrees
+    a step while the hand hides most of it, and may be 3 cm off for a few steps (median error 5 mm)
+    (docs/planner-policy.md: 100 % on 100 held-out seeds)."""
     import dataclasses
 
     from manip_env.policies import PlannerPolicy, PlannerPolicyConfig
 
-    env = gym.make(PNP, control_mode="joint_pos")
+    env = gym.make(env_id, control_mode=control_mode)
     policy = PlannerPolicy(env, dataclasses.replace(PlannerPolicyConfig(), perception="depth"))
-    wins = 0
-    for seed in (22, 23, 24, 25, 26):
+    errors, wins = [], 0
+    for seed in (22, 23, 24):
         obs, _ = env.reset(seed=seed)
         policy.reset(seed=seed)
         for _ in range(100):
+            seen = policy.perception.observe(obs)["observation"]
+            errors.append(float(np.linalg.norm(seen[22:25] - obs["observation"][22:25])) * 1e3)
             obs, _, _, _, info = env.step(policy(obs))
         wins += info["is_success"]
-    # 74 % on 100 held-out seeds (docs/planner-policy.md); replans from a perceived pose in contact
-    # with the fingers take the RRT, whose paths depend on the process's earlier queries
-    assert wins >= 3, policy.diag
+    assert wins == 3, policy.diag
+    assert max(errors) < worst_mm and np.median(errors) < 5.0, (max(errors), np.median(errors))
 
 
 def test_a_bad_perception_setting_names_the_valid_ones():

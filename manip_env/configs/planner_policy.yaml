@@ -20,6 +20,6 @@ pose_noise_position: 0.0  # [m] std of Gaussian noise on the perceived object po
 pose_noise_rotation: 0.0  # [rad]
 pose_bias: [0.0, 0.0]   # [m] constant offset of the perceived object (and obstacle) x, y
 perception: state     # 'depth': objects fitted to depth images of the policy's own cameras
-depth_cameras: [front, side]
+depth_cameras: [front, side, top]  # the top view sees past a pushing hand
 depth_image_size: 128  # [px]
 tasks: {}             # per-task overrides, e.g. {pick_and_place_obstacle: {speed: 0.6}}

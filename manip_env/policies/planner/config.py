@@ -78,7 +78,7 @@ class PlannerPolicyConfig:
     push_lateral_tolerance: float = 0.015
     certify_motions: bool = True
     perception: str = "state"
-    depth_cameras: tuple[str, ...] = ("front", "side")
+    depth_cameras: tuple[str, ...] = ("front", "side", "top")  # the top view sees past a pushing hand
     depth_image_size: int = 128
 
     @classmethod

@@ -84,9 +84,13 @@ class DepthPerception(Perception):
     fitted to the cluster's top face with the object's sizes from the task spec: a box's centre
     and yaw from the smallest rectangle around its top face, a standing cylinder's centre from its
     top disc, a lying capsule's axis from the principal direction of its points; the height from
-    the top face. Velocities are differences of successive estimates. Obstacles keep their
-    observed pose. An object no camera sees keeps its last estimate (or the observation's, before
-    any)."""
+    the top face. Where the hand hides part of the face, the fit is the pose consistent with the
+    visible part (a box of the known size that holds every visible point, a disc of the known
+    radius) nearest to the last estimate. An object between closed fingers moves with the hand: its
+    pose relative to the TCP is kept from the moment the fingers closed on it until they open (or
+    close on nothing: it slipped). Velocities are differences of successive estimates. Obstacles
+    keep their observed pose. An object no camera sees keeps its last estimate (or the
+    observation's, before any)."""
 
     def __init__(self, env, config: PlannerPolicyConfig, rng: np.random.Generator) -> None:
         super().__init__(env, config, rng)
@@ -112,6 +116,7 @@ class DepthPerception(Perception):
 
     def reset(self) -> None:
         self.last: dict[str, tuple[np.ndarray, np.ndarray, float]] = {}  # name -> (pos, quat, sim time)
+        self.held: dict[str, tuple[np.ndarray, np.ndarray]] = {}  # name -> pose in the TCP frame
         self._seen: tuple[float, np.ndarray] | None = None  # (sim time, estimate): one render per state
 
     def points(self) -> np.ndarray:
@@ -143,12 +148,14 @@ class DepthPerception(Perception):
         clusters = _clusters(pts, 0.015) if len(pts) else []
         for name, sl in self.layout.objects.items():
             spec = self._specs[name]
-            fit = self._fit(spec, clusters, name)
-            if fit is None:
-                pos, quat = (self.last[name][:2] if name in self.last else (o[sl.pos].copy(), o[sl.quat].copy()))
-            else:
-                pos, quat = fit
             prev = self.last.get(name)
+            pred = prev[:2] if prev is not None else None  # the last estimate (extrapolating it drifts)
+            pose = self._held_pose(name, spec, o, pred)
+            if pose is None:
+                pose = self._fit(spec, clusters, name, pred)
+            if pose is None:
+                pose = pred if pred is not None else (o[sl.pos].copy(), o[sl.quat].copy())
+            pos, quat = pose
             vel = np.zeros(3)
             if prev is not None and 0 < now - prev[2] <= 0.2:
                 vel = (pos - prev[0]) / (now - prev[2])
@@ -158,7 +165,28 @@ class DepthPerception(Perception):
         self._seen = (now, o)
         return {**obs, "observation": o}
 
-    def _fit(self, spec, clusters: list[np.ndarray], name: str) -> tuple[np.ndarray, np.ndarray] | None:
+    def _held_pose(self, name: str, spec, o: np.ndarray, pred) -> tuple[np.ndarray, np.ndarray] | None:
+        """The pose of an object held between closed fingers: its pose in the TCP frame when they
+        closed on it, carried along with the TCP; None when it is not held."""
+        from scipy.spatial.transform import Rotation
+
+        width = o[L.FINGER_WIDTH]
+        tcp, R = o[L.TCP], Rotation.from_quat(o[L.TCP_QUAT], scalar_first=True)
+        grip = min(_extents(spec)[:2])  # the object's narrower side across the fingers
+        closed_on_it = self.config.min_grasp_width < width < grip + 0.008
+        if not closed_on_it:
+            self.held.pop(name, None)
+            return None
+        if name not in self.held:
+            if pred is None or np.linalg.norm(pred[0] - tcp) > 0.03:
+                return None  # the fingers closed on something else
+            self.held[name] = (R.inv().apply(pred[0] - tcp),
+                               (R.inv() * Rotation.from_quat(pred[1], scalar_first=True)).as_quat(scalar_first=True))
+        rel_pos, rel_quat = self.held[name]
+        quat = (R * Rotation.from_quat(rel_quat, scalar_first=True)).as_quat(scalar_first=True)
+        return tcp + R.apply(rel_pos), quat
+
+    def _fit(self, spec, clusters: list[np.ndarray], name: str, pred=None) -> tuple[np.ndarray, np.ndarray] | None:
         from manip_env.tasks.base import Task, quat_mul, yaw_quat
 
         if not clusters:
@@ -173,14 +201,22 @@ class DepthPerception(Perception):
         c = clusters[int(np.argmin(cost))]
         top = np.percentile(c[:, 2], 95)
         face = c[c[:, 2] > top - 0.006, :2]
-        if len(face) < 5:
+        if len(face) < 5 and pred is None:
             return None
         base = np.asarray(spec.quat)
-        if spec.shape == "box":
-            centre, yaw = _min_rectangle(face, spec.size[0], spec.size[1])
-            z = top - spec.size[2] / 2
+        if spec.shape == "box":  # every point of an upright box lies over its footprint: all constrain it
+            centre, yaw = _min_rectangle(face, spec.size[0], spec.size[1]) if len(face) >= 5 else (None, 0.0)
+            if pred is not None:  # part of it hidden: the box that holds its points nearest the prediction
+                centre, yaw = _box_consistent(c[:, :2], spec.size[0], spec.size[1], centre, yaw, pred[0][:2],
+                                              _yaw(pred[1], base))
+            z = top - spec.size[2] / 2 if len(face) >= 5 else pred[0][2]  # (the top hidden: as before)
         elif spec.shape == "cylinder":  # the top disc, its rim's band left out (side points lie there)
-            centre, yaw, z = c[c[:, 2] > top - 0.002, :2].mean(0), 0.0, top - spec.size[0] / 2
+            disc = c[c[:, 2] > top - 0.002, :2]
+            centre, yaw = disc.mean(0) if len(disc) else pred[0][:2], 0.0
+            z = top - spec.size[0] / 2 if len(face) >= 5 else pred[0][2]
+            if pred is not None and (len(face) < 5 or np.linalg.norm(c[:, :2] - centre, axis=1).max()
+                                     > spec.size[1] + 0.002):  # part of it hidden
+                centre = _disc_consistent(c[:, :2], spec.size[1], pred[0][:2])
         else:  # capsule lying: its axis is the points' principal direction, its ridge the top band
             xy = c[:, :2]
             mean = xy.mean(0)
@@ -191,7 +227,79 @@ class DepthPerception(Perception):
             centre = mean + axis * 0.5 * (along.max() + along.min()) + across * ridge.mean()
             yaw, z = float(np.arctan2(axis[1], axis[0])), top - spec.size[1]
             yaw = (yaw + np.pi / 2) % np.pi - np.pi / 2  # the capsule is symmetric end to end
+            if pred is not None:  # its footprint: a length x diameter rectangle holding its points
+                length, width = _extents(spec)[2], _extents(spec)[0]
+                centre, yaw = _box_consistent(xy, length, width, centre, yaw, pred[0][:2], _yaw(pred[1], base))
         return np.array([centre[0], centre[1], z]), quat_mul(yaw_quat(yaw), base)
+
+
+def _extents(spec) -> np.ndarray:
+    """An object's full extents along its own axes [m] (box sides; cylinder and capsule: diameter,
+    diameter, length)."""
+    if spec.shape == "box":
+        return np.asarray(spec.size, float)
+    length = spec.size[0] + (2 * spec.size[1] if spec.shape == "capsule" else 0.0)
+    return np.array([2 * spec.size[1], 2 * spec.size[1], length])
+
+
+def _yaw(quat: np.ndarray, base: np.ndarray) -> float:
+    """The turn about the vertical of ``quat`` relative to the object's resting orientation ``base``."""
+    from scipy.spatial.transform import Rotation
+
+    R = Rotation.from_quat(quat, scalar_first=True) * Rotation.from_quat(base, scalar_first=True).inv()
+    x = R.apply([1.0, 0.0, 0.0])
+    return float(np.arctan2(x[1], x[0]))
+
+
+def _box_consistent(xy: np.ndarray, sx: float, sy: float, centre: np.ndarray | None, yaw: float,
+                    pred_centre: np.ndarray, pred_yaw: float) -> tuple[np.ndarray, float]:
+    """The pose of an ``sx`` x ``sy`` rectangle that holds all points ``xy`` nearest to a predicted
+    one. Points that span the whole rectangle (to 4 mm) at the yaw of the top face's fit
+    (``centre``, ``yaw``; None: too little of the face seen) fix it; else the yaw is the predicted
+    one turned as little as the points demand (a partial outline's edges mislead a fit), and the
+    centre the prediction clipped into the interval that the points leave along each axis."""
+    if centre is not None:
+        fitted, slack, _ = _rectangle_centre(xy, sx, sy, yaw, pred_centre)
+        if slack <= 0.004:
+            return fitted, yaw
+    best = None
+    for turn in sorted(np.linspace(-0.35, 0.35, 29), key=abs):
+        c, _, overflow = _rectangle_centre(xy, sx, sy, pred_yaw + turn, pred_centre)
+        if best is None or overflow < best[2] - 1e-4:
+            best = (c, pred_yaw + turn, overflow)
+        if overflow <= 0.001:
+            break
+    return best[0], float(best[1])
+
+
+def _rectangle_centre(xy: np.ndarray, sx: float, sy: float, yaw: float,
+                      pred_centre: np.ndarray) -> tuple[np.ndarray, float, float]:
+    """(centre, slack, overflow) of the rectangle turned by ``yaw``: per axis, the centre
+    coordinates that keep every point inside form an interval, into which the prediction is
+    clipped; slack: the widest interval [m] (at most 0: the points fix the centre); overflow: how
+    far the points spill over the rectangle, summed over both axes [m]."""
+    coords, slack, overflow = [], -np.inf, 0.0
+    axes = (np.array([np.cos(yaw), np.sin(yaw)]), np.array([-np.sin(yaw), np.cos(yaw)]))
+    for axis, side in zip(axes, (sx, sy)):
+        p = xy @ axis
+        lo, hi = p.max() - side / 2, p.min() + side / 2
+        slack, overflow = max(slack, hi - lo), overflow + max(lo - hi, 0.0)
+        coords.append(float(np.clip(pred_centre @ axis, lo, hi)) if hi > lo else 0.5 * (lo + hi))
+    return coords[0] * axes[0] + coords[1] * axes[1], float(slack), overflow
+
+
+def _disc_consistent(points: np.ndarray, radius: float, pred_centre: np.ndarray) -> np.ndarray:
+    """A centre within ``radius`` of every point (a disc of that radius holding them), nearest to a
+    predicted centre (alternating projections)."""
+    c = np.asarray(pred_centre, float).copy()
+    for _ in range(20):
+        d = points - c
+        far = np.linalg.norm(d, axis=1)
+        i = int(np.argmax(far))
+        if far[i] <= radius + 1e-4:
+            break
+        c += d[i] * (far[i] - radius) / far[i]
+    return c
 
 
 def _clusters(pts: np.ndarray, radius: float) -> list[np.ndarray]:
