@@ -24,7 +24,7 @@ $(RLLIB_BIN)/.installed: pyproject.toml
 
 demo: $(BIN)/.installed
 	$(BIN)/python scripts/rollout.py --env manip_env/PandaPickAndPlace-v0 --episodes 4 --seed 1000 \
-		--policy planner --video demo/pick_and_place.mp4 --video-episodes 4 --summary demo/summary.json --plot demo/summary.png
+		--policy planner --option robot_look=mesh --video demo/pick_and_place.mp4 --video-episodes 4 --summary demo/summary.json --plot demo/summary.png
 
 test: $(BIN)/.installed $(RLLIB_BIN)/.installed
 	$(BIN)/python -m pytest -n 2 -q tests --ignore=tests/test_rllib.py

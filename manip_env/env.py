@@ -183,9 +183,14 @@ class PandaEnv(gym.Env):
 
         self.scene_spec: SceneSpec = dataclasses.replace(self.task.scene_spec(), timestep=physics_dt,
                                                          goal_markers=self.task.goal_size // 3, robot_look=robot_look)
-        scene = build_scene(self.scene_spec)
-        self.scene_xml = scene.to_xml_string(precision=8)
-        self.model = mujoco.MjModel.from_xml_string(self.scene_xml, scene.get_assets())
+        # scene_xml (what the planner and the tutorial read) is the primitive look's: the same physics
+        self.scene_xml = build_scene(dataclasses.replace(self.scene_spec, robot_look="primitive")).to_xml_string(
+            precision=8)
+        if robot_look == "primitive":
+            self.model = mujoco.MjModel.from_xml_string(self.scene_xml)
+        else:
+            scene = build_scene(self.scene_spec)
+            self.model = mujoco.MjModel.from_xml_string(scene.to_xml_string(precision=8), scene.get_assets())
         self.data = mujoco.MjData(self.model)
         self._warning_counts = self.data.warning.number  # views of MjData's arrays, read every step
         self._qpos, self._qvel = self.data.qpos, self.data.qvel

@@ -233,3 +233,8 @@ def test_the_mesh_look_changes_the_pictures_not_the_physics(control_mode):
         np.testing.assert_array_equal(plain.unwrapped.data.qpos, meshed.unwrapped.data.qpos)
         np.testing.assert_array_equal(op["proprio"], om["proprio"])
     assert plain.unwrapped.data.ncon == meshed.unwrapped.data.ncon
+    assert meshed.unwrapped.scene_xml == plain.unwrapped.scene_xml  # what the planner reads
+    from manip_env.policies import PlannerPolicy
+
+    meshed.reset(seed=3)
+    assert PlannerPolicy(meshed)(meshed.unwrapped.state_observation()).shape == meshed.action_space.shape
