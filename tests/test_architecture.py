@@ -14,6 +14,7 @@ REPO = Path(__file__).resolve().parents[1]
 ROOT = REPO / "planners"
 LAYER = {"errors": 0, "backend": 0, "kernel_cache": 0, "geom": 1, "kin": 2, "optim": 3, "motion": 3, "komo": 4}
 MANIP_LAYER = {"errors": 0, "cli": 0, "episodes": 0, "observation": 0, "robot": 0, "scene": 0, "sensors": 0, "parallel": 0,
+               "randomization": 0,
                "control": 1, "tasks": 1, "env": 2, "vector": 2, "policies": 3, "learning": 4, "rollout": 5}
 
 
