@@ -92,3 +92,18 @@ def camera_options(args: argparse.Namespace) -> dict:
     if args.obs_mode == "state":
         return {}
     return {"obs_mode": args.obs_mode, "cameras": tuple(args.cameras), "image_size": args.image_size}
+
+
+def parse_options(items: list[str]) -> dict:
+    """``KEY=VALUE`` strings as keyword options, the values read as YAML (3, 0.1, [0.1, 0.2], true)."""
+    import yaml
+
+    out = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise ManipEnvError(f"--option {item!r}: expected KEY=VALUE, e.g. n_objects=3")
+        out[key] = yaml.safe_load(value)
+        if isinstance(out[key], list):
+            out[key] = tuple(out[key])
+    return out

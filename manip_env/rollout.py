@@ -83,21 +83,6 @@ def _setup(args: argparse.Namespace, render: str | None = None) -> None:
                    warmup_s=policy.warm_up(args.seed) if isinstance(policy, PlannerPolicy) else 0.0)
 
 
-def parse_options(items: list[str]) -> dict:
-    """``KEY=VALUE`` strings as keyword options, the values read as YAML (3, 0.1, [0.1, 0.2], true)."""
-    import yaml
-
-    out = {}
-    for item in items:
-        key, sep, value = item.partition("=")
-        if not sep or not key:
-            raise ManipEnvError(f"--option {item!r}: expected KEY=VALUE, e.g. n_objects=3")
-        out[key] = yaml.safe_load(value)
-        if isinstance(out[key], list):
-            out[key] = tuple(out[key])
-    return out
-
-
 def run_episode(seed: int, frames: list | None = None) -> dict:
     """One episode in this process's env; frames (a list) collects renders."""
     env, policy = _WORKER["env"], _WORKER["policy"]
@@ -191,7 +176,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--summary", type=Path, default=None, help="write the summary as JSON")
     ap.add_argument("--plot", type=Path, default=None, help="write a PNG: final distances, planning times")
     args = ap.parse_args(argv)
-    args.env_options = parse_options(args.option)
+    args.env_options = cli.parse_options(args.option)
     if args.max_episode_steps is not None:
         args.env_options["max_episode_steps"] = args.max_episode_steps
 

@@ -195,15 +195,19 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--bc-weight", type=cli.nonnegative_float, default=1.0,
                     help="sac_demos (sac): weight of the Q-filtered behaviour-cloning loss on the demonstrations")
     cli.add_camera_arguments(ap)
+    ap.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
+                    help="an env or task option (repeatable), e.g. 'visual_randomization={colors: 0.3}'")
     args = ap.parse_args(argv)
+    env_kwargs = {**cli.camera_options(args), **cli.parse_options(args.option)}
     log = train(args.method, args.env, args.control_mode, args.seed, args.minutes, args.out, demos=args.demos,
                 dataset=args.dataset, algo=args.algo, workers=args.workers, residual_scale=args.residual_scale,
                 pose_noise=args.pose_noise, pose_bias=tuple(args.pose_bias),
                 planner_action_input=args.planner_action_input, action_noise=args.action_noise,
-                critic_warmup=args.critic_warmup, bc_weight=args.bc_weight, env_kwargs=cli.camera_options(args),
+                critic_warmup=args.critic_warmup, bc_weight=args.bc_weight, env_kwargs=env_kwargs,
                 verbose=1)
     print(json.dumps(log, indent=1))
     cams = f" --obs-mode {args.obs_mode} --cameras {' '.join(args.cameras)} --image-size {args.image_size}" \
         if args.obs_mode != "state" else ""
+    cams += "".join(f" --option '{o}'" for o in args.option)
     print(f"model: {args.out / 'model.zip'}; evaluate with: manip-rollout --policy "
           f"{args.out / 'model.zip'} --env {args.env} --control-mode {args.control_mode}{cams}")
