@@ -39,28 +39,30 @@ from manip_env.learning.settings import TrainSettings
 
 
 def train(method: str, env_id: str, control_mode: str = "ee_delta", seed: int = 0, minutes: float = 10.0,
-          out: str | Path = "runs/model", *, demos: int = 50, dataset: str | None = None, algo: str = "sac",
-          workers: int = 1, residual_scale: float = 0.1, dagger_episodes: int = 25, env_kwargs: dict | None = None,
-          pose_noise: float = 0.0, pose_bias: tuple[float, float] = (0.0, 0.0),
-          planner_action_input: bool = False, action_noise: float = 0.15, critic_warmup: int = 2000,
-          bc_weight: float = 1.0, verbose: int = 0) -> dict[str, Any]:
+          out: str | Path = "runs/model", **options: Any) -> dict[str, Any]:
     """Train ``method`` within ``minutes`` of wall time (demonstration recording included); writes
     ``out/model.zip`` and ``out/policy.json``; returns what it did (times, steps, losses).
-    ``action_noise``: the demonstrations execute the expert's arm actions plus this much Gaussian
-    noise (normalized units; DART), so they show how the expert recovers; the learner imitates
-    the expert's labels. ``pose_noise`` [m]: the residual method's planner perceives the object
-    with this noise and offset by ``pose_bias`` [m] (x, y); with ``planner_action_input`` the residual
-    also observes the planner's action; ``critic_warmup``: its actor stays still for this many gradient steps.
-    ``bc_weight``: sac_demos (SAC): the weight of the Q-filtered behaviour-cloning loss in the actor's."""
+    ``options``: any other field of :class:`TrainSettings` (``demos``, ``dataset``, ``algo``,
+    ``action_noise``, ``env_kwargs``, ...: its docstring says what each does)."""
+    import dataclasses
+
+    fields = {f.name for f in dataclasses.fields(TrainSettings)}
+    for key in options:
+        if key not in fields:
+            raise ManipEnvError(f"train() got an unknown option {key!r}; TrainSettings' fields: {sorted(fields)}")
+    return run(TrainSettings(method, env_id, control_mode, seed, minutes, Path(out), **options))
+
+
+def run(s: TrainSettings) -> dict[str, Any]:
+    """Train as ``s`` says (``train``'s body): the model and policy.json in ``s.out``; the log."""
+    import dataclasses
+
     import torch
 
     from manip_env.learning.methods import METHODS as RUNS
 
-    s = TrainSettings(method, env_id, control_mode, seed, minutes, Path(out), demos=demos, dataset=dataset,
-                      algo=algo, workers=workers, residual_scale=residual_scale, dagger_episodes=dagger_episodes,
-                      env_kwargs={"observation": "full", **(env_kwargs or {})},  # the expert reads the joints
-                      pose_noise=pose_noise, pose_bias=tuple(pose_bias), planner_action_input=planner_action_input,
-                      action_noise=action_noise, critic_warmup=critic_warmup, bc_weight=bc_weight, verbose=verbose)
+    s = dataclasses.replace(s, out=Path(s.out), pose_bias=tuple(s.pose_bias),
+                            env_kwargs={"observation": "full", **s.env_kwargs})  # the expert reads the joints
     t0 = time.perf_counter()
     deadline = t0 + s.minutes * 60
     out = s.out
@@ -199,12 +201,12 @@ def main(argv: list[str] | None = None) -> None:
                     help="an env or task option (repeatable), e.g. 'visual_randomization={colors: 0.3}'")
     args = ap.parse_args(argv)
     env_kwargs = {**cli.camera_options(args), **cli.parse_options(args.option)}
-    log = train(args.method, args.env, args.control_mode, args.seed, args.minutes, args.out, demos=args.demos,
-                dataset=args.dataset, algo=args.algo, workers=args.workers, residual_scale=args.residual_scale,
-                pose_noise=args.pose_noise, pose_bias=tuple(args.pose_bias),
-                planner_action_input=args.planner_action_input, action_noise=args.action_noise,
-                critic_warmup=args.critic_warmup, bc_weight=args.bc_weight, env_kwargs=env_kwargs,
-                verbose=1)
+    log = run(TrainSettings(args.method, args.env, args.control_mode, args.seed, args.minutes, args.out,
+                            demos=args.demos, dataset=args.dataset, algo=args.algo, workers=args.workers,
+                            residual_scale=args.residual_scale, pose_noise=args.pose_noise,
+                            pose_bias=tuple(args.pose_bias), planner_action_input=args.planner_action_input,
+                            action_noise=args.action_noise, critic_warmup=args.critic_warmup,
+                            bc_weight=args.bc_weight, env_kwargs=env_kwargs, verbose=1))
     print(json.dumps(log, indent=1))
     cams = f" --obs-mode {args.obs_mode} --cameras {' '.join(args.cameras)} --image-size {args.image_size}" \
         if args.obs_mode != "state" else ""
