@@ -159,10 +159,12 @@ def push_waypoints(C: Config, obj: str, target: np.ndarray, info: str) -> tuple[
     return M, push_start
 
 
-def push_approach_motion(M: ManipulationModelling, obj: str) -> ManipulationModelling:
-    """The push cell's motion to the push start (unsolved), fingers clear of the object and table."""
+def push_approach_motion(M: ManipulationModelling, obj: str, retract: bool = True) -> ManipulationModelling:
+    """The push cell's motion to the push start (unsolved), fingers clear of the object and table;
+    ``retract``: it first leaves the start pose backwards and up, as in the seed."""
     M1 = M.sub_motion(0, accumulated_collisions=False)
-    M1.retract_push([0.0, 0.15], GRIPPER, 0.03)
+    if retract:
+        M1.retract_push([0.0, 0.15], GRIPPER, 0.03)
     M1.approach_push([0.85, 1.0], GRIPPER, 0.03)
     for part in ("l_finger1_coll", "l_finger2_coll", "l_palm"):
         M1.no_collisions([0.15, 0.85], [obj, part], 0.02)
@@ -308,6 +310,7 @@ def run(out: Path | None) -> list[Cell]:
     C.get_frame(BOX).set_relative_position([-0.0, 0.3 - 0.055, 0.095]).set_relative_quaternion([1.0, 0, 0, 0])
     wp, m1, m2 = Cell("push: waypoints", out), Cell("push: motion to push start", out), \
         Cell("push: pushing motion", out)
+    m1b = Cell("push: ... without the retract", out)  # the fallback where the seed's retract fails
     for i in range(30):
         M, push_start = push_waypoints(C, BOX, 0.4 * np.random.rand(3) - 0.2 + np.array([0.0, 0.3, 0.0]), f"push {i}")
         wp.solve(M)
@@ -315,8 +318,11 @@ def run(out: Path | None) -> list[Cell]:
             continue
         M1 = push_approach_motion(M, BOX)
         m1.solve(M1)
-        if not M1.feasible:
-            continue
+        if not M1.feasible:  # the start pose's backwards and up may lead into the box: go without it
+            M1 = push_approach_motion(M, BOX, retract=False)
+            m1b.solve(M1)
+            if not M1.feasible:
+                continue
         M2 = M.sub_motion(1, accumulated_collisions=False)
         M2.komo.add_objective([], FS.positionRel, [GRIPPER, push_start], OT.eq, 1e1 * np.array([[1, 0, 0], [0, 0, 1]]))
         m2.solve(M2)
@@ -327,7 +333,7 @@ def run(out: Path | None) -> list[Cell]:
         M2.play(C, 1.0)
         C.attach(TABLE, BOX)
         m2.picture(C)
-    cells += [wp, m1, m2]
+    cells += [wp, m1, m1b, m2]
     return cells
 
 

@@ -44,3 +44,26 @@ def test_a_slowly_converging_push_motion_is_not_taken_for_a_stall():
         M1.solve()
         runs.append((M1.feasible, M1.ret.evals))
     assert runs[0] == runs[1] and runs[0][0] and runs[0][1] > 60
+
+
+# the feasible counts of `python scripts/tutorial.py` (seed 0), held a little below today's
+# (6, 30, 10, 9, 20, 20, 7, 7, 7, 3, 3, 3, 22, 20 + 1 without the retract, 21): a cell that falls fails
+FLOORS = {"grasp_top_box": 6, "grasp_box": 28, "grasp_cylinder": 9, "pick_and_place_waypoints": 8,
+          "p2p: grasp IK": 19, "point_to_point_motion": 19, "obstacle pnp: waypoints": 6,
+          "obstacle pnp: motion to grasp": 6, "obstacle pnp: motion to place": 6, "endless pnp: waypoints": 2,
+          "endless pnp: motion to grasp": 2, "endless pnp: motion to place": 2, "push: waypoints": 19,
+          "push: pushing motion": 19}
+
+
+def test_every_tutorial_cell_keeps_its_feasible_counts():
+    """Every cell of the tutorial runs, and none falls below its floor; the push cell reaches its
+    push start (with or without the seed's retract) in at least 19 tries and completes at least 19
+    pushes (rai 0.4.2 on the seed's cell, from its own earlier cells' states: 4)."""
+    random.seed(0)
+    np.random.seed(0)
+    cells = {c.name: c for c in tutorial.run(None)}
+    assert set(FLOORS) <= set(cells), sorted(cells)
+    low = {name: cells[name].line() for name, floor in FLOORS.items() if cells[name].feasible < floor}
+    assert not low, low
+    reached = cells["push: motion to push start"].feasible + cells["push: ... without the retract"].feasible
+    assert reached >= 19, (cells["push: motion to push start"].line(), cells["push: ... without the retract"].line())
