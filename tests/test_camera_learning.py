@@ -48,7 +48,8 @@ def test_random_shift_translates_each_image_within_its_pad():
 
 def test_image_demonstrations_round_trip_through_minari_compressed(minari_path):
     """Image demonstrations are Minari datasets whose uint8 images are stored compressed (lossy, a few
-    grey levels on average): about 0.65 MB per 100-step episode with two 84 px cameras, against 4.3 MB raw."""
+    grey levels on average): 0.4-0.65 MB per 100-step episode with two 84 px cameras (docs/learning.md),
+    against 4.3 MB raw."""
     import minari
 
     from manip_env.learning.demos import collect, transitions
