@@ -3,6 +3,8 @@ planner labelling camera envs, and a tiny camera BC run that manip-rollout evalu
 to docs/learning.md)."""
 
 import subprocess
+import sys
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -15,6 +17,7 @@ from manip_env.learning.vision import SpatialSoftmax, random_shift
 from manip_env.policies import PlannerPolicy
 
 PNP = "manip_env/PandaPickAndPlace-v0"
+ROLLOUT = str(Path(sys.executable).parent / "manip-rollout")  # the installed command, beside the interpreter
 CAMERA = {"obs_mode": "rgb", "cameras": ("front", "wrist")}
 
 
@@ -109,10 +112,10 @@ def test_a_camera_policy_trains_reads_no_object_pose_and_runs_only_with_its_came
     with pytest.raises(ManipEnvError, match="--method bc or dagger"):
         train("sac_demos", PNP, "ee_delta", seed=0, minutes=0.1, out=tmp_path / "x", env_kwargs=dict(CAMERA))
 
-    run = subprocess.run(["manip-rollout", "--policy", str(out / "model.zip"), "--env", PNP, "--episodes", "1",
+    run = subprocess.run([ROLLOUT, "--policy", str(out / "model.zip"), "--env", PNP, "--episodes", "1",
                           "--obs-mode", "rgb", "--cameras", "front", "wrist"], capture_output=True, text=True)
     assert run.returncode == 0 and "success" in run.stdout, run.stdout + run.stderr
-    run = subprocess.run(["manip-rollout", "--policy", str(out / "model.zip"), "--env", PNP, "--episodes", "1"],
+    run = subprocess.run([ROLLOUT, "--policy", str(out / "model.zip"), "--env", PNP, "--episodes", "1"],
                          capture_output=True, text=True)
     assert run.returncode != 0 and "--obs-mode rgb" in run.stderr and "Traceback" not in run.stderr
 
