@@ -94,6 +94,13 @@ def camera_options(args: argparse.Namespace) -> dict:
     return {"obs_mode": args.obs_mode, "cameras": tuple(args.cameras), "image_size": args.image_size}
 
 
+def camera_flags(obs_mode: str, cameras, image_size: int) -> str:
+    """The command-line flags of an env's camera settings (none for the state)."""
+    if obs_mode == "state":
+        return "--obs-mode state"
+    return f"--obs-mode {obs_mode} --cameras {' '.join(cameras)} --image-size {image_size}"
+
+
 def parse_options(items: list[str]) -> dict:
     """``KEY=VALUE`` strings as keyword options, the values read as YAML (3, 0.1, [0.1, 0.2], true)."""
     import yaml

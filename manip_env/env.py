@@ -33,12 +33,7 @@ OBS_VEL_BOUND = 100.0  # [m/s], [rad/s]
 
 def _static_observation(obj) -> np.ndarray:
     """An object's constant entries: its extents along its own axes [m] and its shape one-hot."""
-    if obj.shape == "box":
-        extents = np.asarray(obj.size, float)
-    else:
-        length = obj.size[0] + (2 * obj.size[1] if obj.shape == "capsule" else 0.0)
-        extents = np.array([2 * obj.size[1], 2 * obj.size[1], length])
-    return np.concatenate([extents, np.eye(3)[SHAPE_IDS[obj.shape]]])
+    return np.concatenate([obj.extents(), np.eye(3)[SHAPE_IDS[obj.shape]]])
 
 
 class PandaEnv(gym.Env):

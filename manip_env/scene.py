@@ -82,6 +82,14 @@ class ObjectSpec:
             return [s / 2 for s in self.size]
         return [self.size[1], self.size[0] / 2]
 
+    def extents(self) -> np.ndarray:
+        """Full extents along the object's own x, y, z axes [m] (box sides; cylinder and capsule:
+        diameter, diameter, length, a capsule's caps included)."""
+        if self.shape == "box":
+            return np.asarray(self.size, float)
+        length = self.size[0] + (2 * self.size[1] if self.shape == "capsule" else 0.0)
+        return np.array([2 * self.size[1], 2 * self.size[1], length])
+
     def half_height(self) -> float:
         """Half the extent along the object's own z axis [m] (resting height above the table)."""
         if self.shape == "box":

@@ -139,8 +139,7 @@ def check_camera_settings(path: Path, env_kwargs: dict, u) -> None:
     if trained[0] == given[0] == "state":
         return
     if trained != given:
-        flags = f"--obs-mode {trained[0]}" + (f" --cameras {' '.join(trained[1])} --image-size {trained[2][0]}"
-                                              if trained[0] != "state" else "")
+        flags = cli.camera_flags(trained[0], trained[1], trained[2][0])
         raise ManipEnvError(f"model {path} was trained on obs_mode={trained[0]!r}, cameras={trained[1]}, image size "
                             f"{trained[2]}; it was given obs_mode={given[0]!r}, cameras={given[1]}, image size "
                             f"{given[2]}: run it with {flags}")
@@ -208,8 +207,7 @@ def main(argv: list[str] | None = None) -> None:
                             action_noise=args.action_noise, critic_warmup=args.critic_warmup,
                             bc_weight=args.bc_weight, env_kwargs=env_kwargs, verbose=1))
     print(json.dumps(log, indent=1))
-    cams = f" --obs-mode {args.obs_mode} --cameras {' '.join(args.cameras)} --image-size {args.image_size}" \
-        if args.obs_mode != "state" else ""
+    cams = f" {cli.camera_flags(args.obs_mode, args.cameras, args.image_size)}" if args.obs_mode != "state" else ""
     cams += "".join(f" --option '{o}'" for o in args.option)
     print(f"model: {args.out / 'model.zip'}; evaluate with: manip-rollout --policy "
           f"{args.out / 'model.zip'} --env {args.env} --control-mode {args.control_mode}{cams}")

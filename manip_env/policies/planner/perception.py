@@ -172,7 +172,7 @@ class DepthPerception(Perception):
 
         width = o[L.FINGER_WIDTH]
         tcp, R = o[L.TCP], Rotation.from_quat(o[L.TCP_QUAT], scalar_first=True)
-        grip = min(_extents(spec)[:2])  # the object's narrower side across the fingers
+        grip = min(spec.extents()[:2])  # the object's narrower side across the fingers
         closed_on_it = self.config.min_grasp_width < width < grip + 0.008
         if not closed_on_it:
             self.held.pop(name, None)
@@ -228,18 +228,9 @@ class DepthPerception(Perception):
             yaw, z = float(np.arctan2(axis[1], axis[0])), top - spec.size[1]
             yaw = (yaw + np.pi / 2) % np.pi - np.pi / 2  # the capsule is symmetric end to end
             if pred is not None:  # its footprint: a length x diameter rectangle holding its points
-                length, width = _extents(spec)[2], _extents(spec)[0]
+                width, _, length = spec.extents()
                 centre, yaw = _box_consistent(xy, length, width, centre, yaw, pred[0][:2], _yaw(pred[1], base))
         return np.array([centre[0], centre[1], z]), quat_mul(yaw_quat(yaw), base)
-
-
-def _extents(spec) -> np.ndarray:
-    """An object's full extents along its own axes [m] (box sides; cylinder and capsule: diameter,
-    diameter, length)."""
-    if spec.shape == "box":
-        return np.asarray(spec.size, float)
-    length = spec.size[0] + (2 * spec.size[1] if spec.shape == "capsule" else 0.0)
-    return np.array([2 * spec.size[1], 2 * spec.size[1], length])
 
 
 def _yaw(quat: np.ndarray, base: np.ndarray) -> float:
