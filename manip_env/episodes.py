@@ -31,10 +31,12 @@ class Episode:
 
 def run_episode(env, act: Callable[[Any], np.ndarray], seed: int | None = None, *,
                 reset: Callable[[int | None], Any] | None = None, record: bool = False,
-                after_step: Callable[["Episode"], None] | None = None, max_steps: int | None = None) -> Episode:
+                after_step: Callable[["Episode"], None] | None = None, max_steps: int | None = None,
+                stop: Callable[[], bool] | None = None) -> Episode:
     """Reset ``env`` with ``seed`` (and the policy with ``reset(seed)``), then step ``act(obs)``
-    until the episode terminates or is truncated (or after ``max_steps``); ``after_step(episode)``
-    runs after every step (a video's render; ``episode.info`` is the step's)."""
+    until the episode terminates or is truncated (or after ``max_steps``, or once ``stop()`` says
+    so after a step); ``after_step(episode)`` runs after every step (a video's render;
+    ``episode.info`` is the step's)."""
     obs, info = env.reset(seed=seed)
     if reset is not None:
         reset(seed)
@@ -56,4 +58,6 @@ def run_episode(env, act: Callable[[Any], np.ndarray], seed: int | None = None, 
             ep.truncations.append(bool(truncated))
         if after_step is not None:
             after_step(ep)
+        if stop is not None and stop():
+            break
     return ep

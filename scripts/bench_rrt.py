@@ -30,6 +30,7 @@ from manip_env import ObjectSpec, scene_path
 from manip_env.scene import ContactCheck
 from planners import ST, Config
 from planners.errors import PlanningFailed
+from planners.motion.dynamics import PAYLOAD_MAX, Dynamics
 from planners.motion.ik import solve_ik
 from planners.motion.rrt import PLANNERS, PathFinder, path_length
 from planners.motion.trajectory import stop_and_go_duration, time_parameterize
@@ -176,11 +177,12 @@ def queries(n: int, seed: int, kinds: list[str]) -> list[tuple[str, Config, np.n
     return out
 
 
-ROW_KEYS = ("ok", "plan", "simp", "cps", "raw", "smooth", "ratio", "topp", "stopgo", "topp_ms", "dense_bad")
+ROW_KEYS = ("ok", "plan", "simp", "cps", "raw", "smooth", "ratio", "topp", "stopgo", "topp_ms", "dense_bad",
+            "tau_plain", "tau_timed", "tau_cost", "tau_ms")
 
 
 def plan_one(r: dict, kind: str, planner: str, C: Config, q0: np.ndarray, q1: np.ndarray, seed: int,
-             checker: "DenseCheck") -> None:
+             checker: "DenseCheck", payload: float) -> None:
     """One query by one planner, its measurements appended to the row r."""
     pf = PathFinder(C, q0, q1, max_time=1.0, seed=seed, planner=planner)
     t = time.perf_counter()
@@ -205,6 +207,14 @@ def plan_one(r: dict, kind: str, planner: str, C: Config, q0: np.ndarray, q1: np
     r["topp"].append(traj.duration)
     r["stopgo"].append(stop_and_go_duration(path))
     r["dense_bad"].append(checker.path_collides(pf, path))
+    dyn = Dynamics(C)  # torques at 1 kHz with the payload held at the TCP, plain and torque-limited timing
+    plain = time_parameterize(path, dt=0.001)
+    r["tau_plain"].append(dyn.peak_ratio(plain.q, plain.dq, plain.ddq, payload))
+    t = time.perf_counter()
+    timed = time_parameterize(path, dt=0.001, dynamics=dyn, torque_limits=True, payload=payload)
+    r["tau_ms"].append((time.perf_counter() - t) * 1e3)
+    r["tau_timed"].append(dyn.peak_ratio(timed.q, timed.dq, timed.ddq, payload))
+    r["tau_cost"].append(timed.duration / plain.duration)
 
 
 def main() -> None:
@@ -214,6 +224,7 @@ def main() -> None:
     ap.add_argument("--planners", nargs="+", default=list(PLANNERS), choices=list(PLANNERS))
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--no-rai", action="store_true")
+    ap.add_argument("--payload", type=float, default=PAYLOAD_MAX, help="[kg] held at the TCP for the torque table")
     args = ap.parse_args()
     ry = None if args.no_rai else load_rai()
     rai_scenes: dict = {}
@@ -241,7 +252,7 @@ def main() -> None:
             checkers[kind] = DenseCheck(kind, C)
         for planner in args.planners:
             plan_one(rows.setdefault((kind, planner), {k: [] for k in ROW_KEYS}), kind, planner, C, q0, q1,
-                     args.seed, checkers[kind])
+                     args.seed, checkers[kind], args.payload)
 
     def med(v, scale=1.0):
         return f"{np.median(v) * scale:8.1f}" if v else f"{'-':>8s}"
@@ -273,6 +284,16 @@ def main() -> None:
             cells = [np.median(both(rows[kind, p])) for p in args.planners]
             print(f"{kind:14s} {sum(rr['ok']):9d}/{len(rr['ok']):<6d} {rai * 1e3:14.1f} "
                   + " ".join(f"{c * 1e3:14.1f} {rai / c:8.2f}x" for c in cells))
+    print(f"\ntorques of the smoothed paths with {args.payload:g} kg at the TCP (inverse dynamics at 1 kHz samples; "
+          f"peak: the largest |torque| / limit, Panda limits 87 / 12 N m):")
+    print(f"{'family':14s} {'planner':10s} {'plain peak':>10s} {'max':>6s} {'over':>5s} {'timed peak':>10s} "
+          f"{'max':>6s} {'duration':>9s} {'max':>6s} {'timing ms':>9s}")
+    for (kind, planner), r in rows.items():
+        if r["tau_plain"]:
+            print(f"{kind:14s} {planner:10s} {np.median(r['tau_plain']):10.2f} {np.max(r['tau_plain']):6.2f} "
+                  f"{sum(x > 1 for x in r['tau_plain']):5d} {np.median(r['tau_timed']):10.2f} {np.max(r['tau_timed']):6.2f} "
+                  f"{np.median(r['tau_cost']):8.2f}x {np.max(r['tau_cost']):5.2f}x {np.median(r['tau_ms']):9.0f}")
+    print("('over': paths whose plain timing exceeds a limit; 'duration': torque-limited over plain duration)")
     print("\nbatch validation throughput (1,000 random configurations per call, one core):")
     rng = np.random.default_rng(args.seed)
     for kind in dict.fromkeys(k for k, _ in rows):

@@ -73,3 +73,80 @@ def test_jacobians_agree_with_pinocchio(models):
             assert np.abs(Jp).max() > 0.05 and np.abs(Jr).max() > 0.5  # the arm moves the frame
             np.testing.assert_allclose(Rb.T @ Jp, Rb_pin.T @ ref[:3], atol=1e-9, err_msg=name)
             np.testing.assert_allclose(Rb.T @ Jr, Rb_pin.T @ ref[3:], atol=1e-9, err_msg=name)
+
+
+def _pin_with_payload(path: str, payload: float):
+    """pinocchio's model of the MJCF, with a point mass ``payload`` [kg] at the TCP."""
+    pm = pin.buildModelFromMJCF(path)
+    if payload:
+        f = pm.frames[pm.getFrameId("l_gripper")]
+        inertia = pin.Inertia(payload, np.zeros(3), np.zeros((3, 3)))
+        pm.appendBodyToJoint(f.parentJoint, inertia, f.placement)
+    return pm
+
+
+@pytest.mark.parametrize("payload", [0.0, 3.0])
+def test_inverse_dynamics_agrees_with_pinocchio(models, payload):
+    """The planner's torques (recursive Newton-Euler on the Config's masses and inertias, the
+    joints' armature and damping) against pinocchio's RNEA on the same MJCF, at random states, with
+    and without a held 3 kg mass."""
+    from planners.motion.dynamics import Dynamics
+
+    C, _, _ = models
+    pm = _pin_with_payload(str(scene_path("panda_single")), payload)
+    pd = pm.createData()
+    dyn = Dynamics(C)
+    rng = np.random.default_rng(1)
+    qs = _configurations(C, 8)
+    dqs, ddqs = rng.uniform(-2, 2, qs.shape), rng.uniform(-10, 10, qs.shape)
+    fingers = {f"l_panda_finger_joint{k}": C._frame_data(f"l_finger{k}").q[0] for k in (1, 2)}
+    cols = [pm.joints[pm.getJointId(f"panda_joint{k}")].idx_v for k in range(1, 8)]
+    ours = dyn.torques(qs, dqs, ddqs, payload)
+    for q7, dq7, ddq7, tau in zip(qs, dqs, ddqs, ours):
+        qp = _pin_q(pm, q7)
+        for name, value in fingers.items():
+            qp[pm.joints[pm.getJointId(name)].idx_q] = value
+        v, a = np.zeros(pm.nv), np.zeros(pm.nv)
+        v[cols], a[cols] = dq7, ddq7
+        ref = pin.rnea(pm, pd, qp, v, a)[cols] + pm.damping[cols] * dq7  # pinocchio's rnea leaves out damping
+        assert np.abs(ref).max() > 1.0
+        np.testing.assert_allclose(tau, ref, atol=1e-9)
+
+
+def test_torque_timed_trajectories_stay_within_the_limits_by_pinocchio(models):
+    """time_parameterize(..., torque_limits=True, payload=3 kg) on random joint paths: pinocchio's
+    torques at every 1 kHz sample within the Panda's limits, where plain timing exceeds them."""
+    from planners.motion.dynamics import TAU_MAX, Dynamics
+    from planners.motion.trajectory import time_parameterize
+
+    C, _, _ = models
+    pm = _pin_with_payload(str(scene_path("panda_single")), 3.0)
+    pd = pm.createData()
+    cols = [pm.joints[pm.getJointId(f"panda_joint{k}")].idx_v for k in range(1, 8)]
+    fingers = {f"l_panda_finger_joint{k}": C._frame_data(f"l_finger{k}").q[0] for k in (1, 2)}
+    dyn = Dynamics(C)
+    lo, hi = C.get_joint_limits()
+    rng = np.random.default_rng(0)
+
+    def peak(traj) -> float:
+        worst = 0.0
+        for q7, dq7, ddq7 in zip(traj.q, traj.dq, traj.ddq):
+            qp = _pin_q(pm, q7)
+            for name, value in fingers.items():
+                qp[pm.joints[pm.getJointId(name)].idx_q] = value
+            v, a = np.zeros(pm.nv), np.zeros(pm.nv)
+            v[cols], a[cols] = dq7, ddq7
+            tau = pin.rnea(pm, pd, qp, v, a)[cols] + pm.damping[cols] * dq7
+            worst = max(worst, float(np.max(np.abs(tau) / TAU_MAX)))
+        return worst
+
+    plain_over = 0
+    for _ in range(3):
+        path = rng.uniform(lo * 0.8, hi * 0.8, (4, 7))
+        plain = time_parameterize(path, dt=0.001)
+        timed = time_parameterize(path, dt=0.001, dynamics=dyn, torque_limits=True, payload=3.0)
+        plain_over += peak(plain) > 1.0
+        assert peak(timed) <= 1.0
+        np.testing.assert_allclose(timed.torques, dyn.torques(timed.q, timed.dq, timed.ddq, 3.0))
+        assert timed.duration >= plain.duration
+    assert plain_over >= 1  # the payload matters: plain timing exceeds a limit somewhere

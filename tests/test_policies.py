@@ -337,3 +337,17 @@ def test_planner_refuses_observations_not_of_its_env():
     batch = {k: np.stack([v, v]) for k, v in obs.items()}
     with pytest.raises(ManipEnvError, match="one observation of 41 entries"):
         policy.expert_action(batch)
+
+
+def test_planner_reports_its_trajectories_peak_torque():
+    """diag.peak_torque: the planned trajectories' largest |torque| / limit (inverse dynamics with
+    the carried object's mass); a heavier object needs more, and torque_limits keeps it <= 1."""
+    from manip_env.policies import PlannerPolicyConfig
+
+    peaks = {}
+    for mass in (0.1, 3.0):
+        env = gym.make("manip_env/PandaPickAndPlace-v0", control_mode="joint_pos", object_mass=mass)
+        policy = PlannerPolicy(env, PlannerPolicyConfig(torque_limits=True))
+        assert run_episode(env, policy, 11)["is_success"], policy.diag
+        peaks[mass] = policy.diag.peak_torque
+    assert 0.05 < peaks[0.1] < peaks[3.0] <= 1.0

@@ -37,6 +37,10 @@ class FrameData:
     color: np.ndarray = field(default_factory=lambda: np.array([0.7, 0.7, 0.7, 1.0]))
     contact: int = 0
     mass: float = 0.0
+    com: np.ndarray = field(default_factory=lambda: np.zeros(3))  # centre of mass in the frame [m]
+    inertia: np.ndarray = field(default_factory=lambda: np.zeros((3, 3)))  # about the com, frame axes [kg m^2]
+    armature: float = 0.0  # the joint's rotor inertia [kg m^2] (MJCF armature)
+    damping: float = 0.0  # the joint's viscous damping [N m s/rad] (MJCF damping)
 
 
 def _copy_frame(d: FrameData) -> FrameData:
@@ -109,10 +113,24 @@ class Frame:
         self._d.contact = int(contact)
         return self
 
-    def set_mass(self, mass: float) -> "Frame":
+    def set_mass(self, mass: float, com: Sequence[float] | None = None,
+                 inertia: Sequence[float] | None = None) -> "Frame":
+        """Mass [kg]; optionally the centre of mass in the frame [m] and the inertia about it
+        [kg m^2] (3 principal values along the frame's axes, or a symmetric 3x3 matrix); the
+        planner's inverse dynamics (``planners.motion.dynamics``) reads them."""
         if not (np.isfinite(mass) and mass >= 0):
             raise InvalidArgumentError(f"mass {mass} of {self.name!r}: expected a non-negative mass [kg]")
         self._d.mass = float(mass)
+        if com is not None:
+            self._d.com = _vec(com, 3, "centre of mass")
+        if inertia is not None:
+            inertia_m = np.asarray(inertia, dtype=float)
+            inertia_m = np.diag(inertia_m) if inertia_m.shape == (3,) else inertia_m
+            if (inertia_m.shape != (3, 3) or not np.all(np.isfinite(inertia_m))
+                    or not np.allclose(inertia_m, inertia_m.T, atol=1e-12) or np.linalg.eigvalsh(inertia_m).min() < -1e-12):
+                raise InvalidArgumentError(f"inertia {np.asarray(inertia).tolist()} of {self.name!r}: expected 3 "
+                                           "non-negative principal values or a symmetric positive semi-definite 3x3 [kg m^2]")
+            self._d.inertia = inertia_m.copy()
         return self
 
     def set_joint(self, joint: JT, limits: Sequence[float] | None = None) -> "Frame":

@@ -107,11 +107,15 @@ def add_mjcf(C: Config, m: "mujoco.MjModel") -> None:
             else:  # ball
                 fd.joint, fd.q = JT.quatBall, np.zeros(3)
             fd.active = j not in coupled
+            fd.armature, fd.damping = float(m.dof_armature[m.jnt_dofadr[j]]), float(m.dof_damping[m.jnt_dofadr[j]])
             jname = m.joint(j).name
             if jname and jname != name and jname not in C._frames:
                 C._joint_aliases[jname] = name
         fd.pos, fd.quat = p, mat_to_quat(R)
         fd.mass = float(m.body_mass[b])
+        Ri = fix.T @ quat_to_mat(m.body_iquat[b])  # inertial axes in the frame's (axis-aligned) axes
+        fd.com = fix.T @ (m.body_ipos[b] - anchor)
+        fd.inertia = Ri @ np.diag(m.body_inertia[b]) @ Ri.T
         child_rot[b], child_off[b] = fix, anchor
 
     for g in range(m.ngeom):

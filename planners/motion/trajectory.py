@@ -12,10 +12,14 @@ does not serve here.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from planners.errors import InvalidArgumentError
+
+if TYPE_CHECKING:
+    from planners.motion.dynamics import Dynamics
 
 DQ_MAX = np.array([2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61])  # [rad/s]
 DDQ_MAX = np.array([15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0])  # [rad/s^2]
@@ -29,6 +33,7 @@ class Trajectory:
     q: np.ndarray
     dq: np.ndarray
     ddq: np.ndarray
+    torques: np.ndarray | None = None  # [N m] when timed with dynamics
 
     @property
     def duration(self) -> float:
@@ -45,11 +50,16 @@ def densify(path: np.ndarray, max_step: float = 0.05) -> np.ndarray:
 
 
 def time_parameterize(path: np.ndarray, dt: float = 0.04, speed: float = 1.0, *, dq_max: np.ndarray = DQ_MAX,
-                      ddq_max: np.ndarray = DDQ_MAX) -> Trajectory:
+                      ddq_max: np.ndarray = DDQ_MAX, dynamics: "Dynamics | None" = None, torque_limits: bool = False,
+                      payload: float = 0.0) -> Trajectory:
     """A time-optimal trajectory along ``path`` [waypoints x DOFs], sampled every ``dt`` [s].
 
     Args:
         speed: in (0, 1]: scales the velocity limits by ``speed`` and accelerations by ``speed``^2.
+        dynamics: a :class:`~planners.motion.dynamics.Dynamics` of the robot: the trajectory's
+            ``torques`` are computed (with ``payload`` [kg] held at its payload frame).
+        torque_limits: also keep every sample's torques within ``dynamics.tau_max`` (TOPPRA's
+            second-order constraint on the path, then checked at the samples).
     """
     import toppra as ta
     import toppra.algorithm as algo
@@ -64,6 +74,12 @@ def time_parameterize(path: np.ndarray, dt: float = 0.04, speed: float = 1.0, *,
         raise InvalidArgumentError(f"speed {speed}: expected a value in (0, 1]")
     if not dt > 0:
         raise InvalidArgumentError(f"dt {dt}: expected a positive period [s]")
+    if torque_limits and dynamics is None:
+        raise InvalidArgumentError("torque_limits=True needs dynamics=Dynamics(C) (planners.motion.dynamics)")
+    if dynamics is not None and dynamics.dofs != path.shape[1]:
+        raise InvalidArgumentError(f"dynamics of {dynamics.dofs} joints for a path of {path.shape[1]}")
+    if not (np.isfinite(payload) and payload >= 0):
+        raise InvalidArgumentError(f"payload {payload} kg: expected a non-negative mass")
     keep = [0]  # drop points within 0.1 mrad of the previous kept one (TOPPRA fails on them)
     for i in range(1, len(path)):
         if np.abs(path[i] - path[keep[-1]]).max() > 1e-4:
@@ -73,32 +89,97 @@ def time_parameterize(path: np.ndarray, dt: float = 0.04, speed: float = 1.0, *,
     path = path[keep]
     if len(path) == 1:
         z = np.zeros((1, path.shape[1]))
-        return Trajectory(np.zeros(1), path.copy(), z, z.copy())
+        return _with_torques(Trajectory(np.zeros(1), path.copy(), z, z.copy()), dynamics, payload, torque_limits)
     ta.setup_logging("WARNING")
     dense = densify(path)
     s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(dense, axis=0), axis=1))])
     spline = ta.SplineInterpolator(s / s[-1], dense, bc_type="clamped")
     vlim = dq_max * speed * 0.999
     alim = ddq_max * speed**2 * 0.999
-    inst = algo.TOPPRA([constraint.JointVelocityConstraint(np.stack([-vlim, vlim], 1)),
-                        constraint.JointAccelerationConstraint(np.stack([-alim, alim], 1))], spline,
-                       parametrizer="ParametrizeConstAccel", gridpt_min_nb_points=max(100, 4 * len(dense)))
+    constraints = [constraint.JointVelocityConstraint(np.stack([-vlim, vlim], 1)),
+                   constraint.JointAccelerationConstraint(np.stack([-alim, alim], 1))]
+    if torque_limits:
+        constraints.append(_torque_constraint(dynamics, payload, vlim))
+    inst = algo.TOPPRA(constraints, spline, parametrizer="ParametrizeConstAccel",
+                       gridpt_min_nb_points=max(100, 4 * len(dense)))
     traj = inst.compute_trajectory()
     if traj is None:  # TOPPRA can fail on degenerate splines: the stop-and-go profiles always exist
-        return stop_and_go(path, dt, speed, dq_max=dq_max, ddq_max=ddq_max)
+        out = stop_and_go(path, dt, speed, dq_max=dq_max, ddq_max=ddq_max)
+        return _with_torques(out, dynamics, payload, torque_limits, lambda c: stop_and_go(
+            path, dt, speed / c, dq_max=dq_max, ddq_max=ddq_max))
     # TOPPRA holds the limits at its grid points; between them the spline's curvature can exceed
     # them slightly: slow the whole trajectory down until every output sample is within limits
     c = 1.0
-    for _ in range(8):
+    for _ in range(12):
         T = traj.duration * c
         times = np.append(np.arange(0.0, T, dt), T)
         s_t = np.minimum(times / c, traj.duration)
-        dq, ddq = traj(s_t, 1) / c, traj(s_t, 2) / c**2
+        q, dq, ddq = traj(s_t), traj(s_t, 1) / c, traj(s_t, 2) / c**2
         ratio = max(np.max(np.abs(dq) / (dq_max * speed)), np.sqrt(np.max(np.abs(ddq) / (ddq_max * speed**2))))
+        if torque_limits:
+            ratio = max(ratio, _torque_slowdown(dynamics, q, dq, ddq, payload))
         if ratio <= 1.0:
             break
         c *= ratio * 1.001
-    return Trajectory(times, traj(s_t), dq, ddq)
+    return _with_torques(Trajectory(times, q, dq, ddq), dynamics, payload, torque_limits)
+
+
+def _torque_constraint(dynamics, payload: float, vlim: np.ndarray):
+    """TOPPRA's torque constraint (a ``SecondOrderConstraint``: tau = a(s) s'' + b(s) s'^2 + c(s)
+    within the limits) with the inverse dynamics evaluated over all grid points in one batch."""
+    from toppra.constraint import SecondOrderConstraint
+    from toppra.constraint.linear_constraint import canlinear_colloc_to_interpolate
+
+    n = dynamics.dofs
+    F = np.vstack([np.eye(n), -np.eye(n)])
+    g = np.concatenate([dynamics.tau_max, dynamics.tau_max])
+
+    class BatchedTorque(SecondOrderConstraint):
+        def compute_constraint_params(self, path, gridpoints):
+            q, qs, qss = path(gridpoints), path(gridpoints, 1), path(gridpoints, 2)
+            zero = np.zeros_like(q)
+            c = dynamics.torques(q, zero, zero, payload)  # gravity
+            a = dynamics.torques(q, zero, qs, payload) - c
+            b = dynamics.torques(q, qs, qss, payload) - c - dynamics.damping * qs
+            # damping * q' s' is linear in s', which TOPPRA's form cannot hold: the limits keep room
+            # for it at the fastest s' the velocity limits allow there
+            s_dot = np.min(vlim / np.maximum(np.abs(qs), 1e-9), axis=1, keepdims=True)
+            room = np.maximum(dynamics.tau_max - dynamics.damping * np.abs(qs) * s_dot, 0.05 * dynamics.tau_max)
+            k = len(gridpoints)
+            return canlinear_colloc_to_interpolate(a, b, c, np.repeat(F[None], k, 0), np.hstack([room, room]),
+                                                   None, None, gridpoints)
+
+    return BatchedTorque(lambda q, v, a: dynamics.torques(q, v, a, payload), lambda _: F, lambda _: g, n,
+                         discretization_scheme=1)
+
+
+def _torque_slowdown(dynamics, q, dq, ddq, payload: float) -> float:
+    """The factor (>= 1: slow down) by which stretching time brings every sample's torques within
+    the limits: what moves scales as 1 / factor^2 (damping as 1 / factor), gravity stays."""
+    static = dynamics.torques(q, np.zeros_like(dq), np.zeros_like(ddq), payload)
+    room = dynamics.tau_max - np.abs(static)
+    if np.any(room <= 0):
+        t, j = np.unravel_index(np.argmin(room), room.shape)
+        raise InvalidArgumentError(f"holding a {payload} kg payload needs {abs(static[t, j]):.1f} N m at joint {j + 1} "
+                                   f"(limit {dynamics.tau_max[j]:.1f}): no timing keeps the path within the torque limits")
+    moving = dynamics.torques(q, dq, ddq, payload) - static
+    signed_room = dynamics.tau_max - np.sign(moving) * static  # |static + moving / f^2| <= limit
+    return float(np.sqrt(max(1.0, np.max(np.abs(moving) / signed_room))))
+
+
+def _with_torques(traj: Trajectory, dynamics, payload: float, torque_limits: bool, slower=None) -> Trajectory:
+    """``traj`` with its torques when ``dynamics`` is given; with ``torque_limits``, a stop-and-go
+    trajectory (``slower(c)``: at speed / c) is slowed until within them."""
+    if dynamics is None:
+        return traj
+    if torque_limits and slower is not None:
+        for _ in range(12):
+            c = _torque_slowdown(dynamics, traj.q, traj.dq, traj.ddq, payload)
+            if c <= 1.0:
+                break
+            traj = slower(c * 1.001)
+    traj.torques = dynamics.torques(traj.q, traj.dq, traj.ddq, payload)
+    return traj
 
 
 def stop_and_go_duration(path: np.ndarray, speed: float = 1.0) -> float:

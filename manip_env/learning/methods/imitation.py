@@ -14,20 +14,39 @@ from manip_env.learning.rl import make_model
 
 def record_labelled(env: gym.Env, act, expert, seeds: list[int]) -> tuple[dict, np.ndarray, int]:
     """Roll out ``act`` from each seed, labelling every state with ``expert.expert_action(obs)``;
-    (obs, labels, successes)."""
+    (obs, labels, successes). Where the expert finds no plan (``expert.done`` with a failure: an
+    object knocked out of reach) its action only holds still, which is no label: the episode
+    stops there, that state unlabelled."""
     from manip_env.episodes import run_episode
 
     obs_l: list[dict] = []
     labels, wins = [], 0
 
     def labelled(obs):
-        obs_l.append(obs)
-        labels.append(expert.expert_action(obs))
+        label = expert.expert_action(obs)
+        if not gave_up():
+            obs_l.append(obs)
+            labels.append(label)
         return act(obs)
 
+    def gave_up() -> bool:
+        return bool(expert.done and expert.diag.failure)
+
     for s in seeds:
-        wins += run_episode(env, labelled, s, reset=lambda seed: expert.reset(seed=seed)).success
+        wins += run_episode(env, labelled, s, reset=lambda seed: expert.reset(seed=seed), stop=gave_up).success
     return {k: np.stack([o[k] for o in obs_l]) for k in obs_l[0]}, np.stack(labels), wins
+
+
+def labelling_expert(env: gym.Env):
+    """The planner as DAgger's labeller: it replans as often as the learner's states need (an
+    episode's replan budget would leave the rest of a clumsy episode with stale labels)."""
+    import dataclasses
+
+    from manip_env.policies import PlannerPolicy
+    from manip_env.policies.planner.config import DEFAULT_CONFIG, PlannerPolicyConfig
+
+    config = PlannerPolicyConfig.from_yaml(DEFAULT_CONFIG, env.unwrapped.task.name)
+    return PlannerPolicy(env, dataclasses.replace(config, max_replans=10**6, max_tracking_replans=10**6))
 
 
 def behaviour_clone(model, obs: dict, actions: np.ndarray, seconds: float, batch_size: int = 256,
@@ -115,11 +134,9 @@ def dagger(s, env: gym.Env, deadline: float, log: dict):
     """bc, then rounds of: the learner acts, the planner labels every visited state
     (``PlannerPolicy.expert_action``), retrain on all labels; a fifth of the remaining time per
     round of behaviour cloning, the rest labelling the learner's rollouts."""
-    from manip_env.policies import PlannerPolicy
-
     data, model = _demos_and_model(s, env, log)
     obs, acts = data["obs"], data["labels"]
-    expert = PlannerPolicy(env)
+    expert = labelling_expert(env)
     rounds, next_seed = 0, s.seed * 100_000 + 50_000
     while True:
         left = deadline - time.perf_counter()

@@ -19,6 +19,9 @@ class PlannerPolicyConfig:
     Attributes:
         top_grasps: grasp directions tried for boxes, in order.
         speed: trajectory speed scale in (0, 1].
+        torque_limits: time the joint trajectories within the Panda's torque limits as well (the
+            carried object's mass at the TCP; ``planners.motion.dynamics``); either way each
+            trajectory's peak torque over its limit goes to ``diag.peak_torque``.
         settle_steps: control steps holding a target before the gripper acts.
         close_steps: control steps to close (or open) the gripper.
         max_replans: replans allowed per episode (after a failed grasp, or pushes after the first).
@@ -55,6 +58,7 @@ class PlannerPolicyConfig:
 
     top_grasps: tuple[str, ...] = ("xz", "yz")
     speed: float = 0.8
+    torque_limits: bool = False
     settle_steps: int = 3
     close_steps: int = 6
     max_replans: int = 2
@@ -127,4 +131,5 @@ class EpisodeDiagnostics:
     failure: str | None = None
     replans: int = 0
     expert_replans: int = 0  # expert_action's replans after the state left the plan
+    peak_torque: float | None = None  # the planned joint trajectories' largest |torque| / limit (inverse dynamics)
     uncertified_motions: int = 0  # KOMO motions feasible at their slices, not between them (RRT instead)

@@ -18,12 +18,12 @@ from manip_env.policies.planner.strategy import (
     Strategy,
     hold_orientation,
     register_strategy,
+    timed,
 )
 from planners import FS, OT, Config, ManipulationModelling
 from planners.errors import PlanningFailed
 from planners.geom.rotations import quat_to_mat
 from planners.motion.rrt import PathFinder
-from planners.motion.trajectory import time_parameterize
 
 HAND_PARTS = (PALM, "l_hand_coll", "l_finger1_coll", "l_finger2_coll")
 
@@ -57,6 +57,7 @@ class PickAndPlace(Strategy):
         self.shape = u.scene_spec.objects[0].shape
         self.goal_in_air_above = u.task.object_rest_height() + 0.01
         self.obstacles = tuple(o.name for o in u.scene_spec.obstacles)
+        self.masses = {o.name: o.mass for o in u.scene_spec.objects}
         self.tracking = PathTracking(policy.config, self.obj, self.shape, policy.max_ee_delta, policy.plan,
                                      policy.max_yaw_delta if policy.yaw_control else None) \
             if policy.cartesian else None
@@ -177,8 +178,8 @@ class PickAndPlace(Strategy):
         p.diag.planning_time["motions"] = p.diag.planning_time.get("motions", 0.0) + time.perf_counter() - t
         c = p.config
         open_w, closed_w = robot.GRIPPER_WIDTH_MAX, 0.0
-        traj_reach = time_parameterize(np.vstack([o[L.JOINTS], reach]), p.dt, c.speed).q
-        traj_carry = time_parameterize(carry, p.dt, c.speed).q
+        traj_reach = timed(p, C, np.vstack([o[L.JOINTS], reach]), c.speed)
+        traj_carry = timed(p, C, carry, c.speed, payload=self.masses[self.obj_name])
         queue = [np.append(q, open_w) for q in traj_reach]
         queue += [np.append(traj_reach[-1], open_w)] * c.settle_steps
         # close along a ramp: fast fingers would tunnel into thin objects within one physics step

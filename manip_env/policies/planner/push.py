@@ -11,9 +11,8 @@ import numpy as np
 from manip_env import observation as L
 from manip_env.policies.planner.feedback import PushLaw, push_start
 from manip_env.policies.planner.perception import FINGER_JOINT
-from manip_env.policies.planner.strategy import GRIPPER, Strategy, point_to_point, register_strategy
+from manip_env.policies.planner.strategy import GRIPPER, Strategy, point_to_point, register_strategy, timed
 from planners import Config
-from planners.motion.trajectory import time_parameterize
 
 
 def push_orientation(d: np.ndarray, tilt: float, flip: bool = False) -> np.ndarray:
@@ -99,9 +98,9 @@ class Push(Strategy):
             return
         to_above = np.vstack([lift_path, path])
         p.diag.planning_time["motions"] = time.perf_counter() - t
-        parts = [time_parameterize(np.vstack([o[L.JOINTS], to_above]), p.dt, c.speed).q,
-                 time_parameterize(np.stack([q_above, q_behind]), p.dt, c.speed).q,
-                 time_parameterize(np.array(line), p.dt, c.push_speed).q]
+        parts = [timed(p, C, np.vstack([o[L.JOINTS], to_above]), c.speed),
+                 timed(p, C, np.stack([q_above, q_behind]), c.speed),
+                 timed(p, C, np.array(line), c.push_speed)]
         p.queue = [np.append(q, 0.0) for part in parts for q in part]
         p.queue += [np.append(parts[-1][-1], 0.0)] * c.settle_steps
         p.diag.phase = "executing"

@@ -6,9 +6,15 @@ import time
 
 import numpy as np
 
-from manip_env.policies.planner.strategy import GRIPPER, Strategy, hold_orientation, point_to_point, register_strategy
+from manip_env.policies.planner.strategy import (
+    GRIPPER,
+    Strategy,
+    hold_orientation,
+    point_to_point,
+    register_strategy,
+    timed,
+)
 from planners import FS, OT, ManipulationModelling
-from planners.motion.trajectory import time_parameterize
 
 
 @register_strategy
@@ -54,6 +60,6 @@ class Reach(Strategy):
         if path is None:
             return
         p.diag.planning_time["motions"] = time.perf_counter() - t
-        traj = time_parameterize(np.vstack([q0, path]), p.dt, p.config.speed).q
+        traj = timed(p, C, np.vstack([q0, path]), p.config.speed)
         p.queue = [np.append(q, 0.0) for q in traj] + [np.append(traj[-1], 0.0)] * p.config.settle_steps
         p.diag.phase = "executing"

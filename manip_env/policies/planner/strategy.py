@@ -10,7 +10,9 @@ import numpy as np
 from manip_env.errors import ManipEnvError
 from planners import FS, OT, Config, ManipulationModelling
 from planners.errors import InvalidArgumentError, PlanningFailed
+from planners.motion.dynamics import Dynamics
 from planners.motion.rrt import PathFinder
+from planners.motion.trajectory import time_parameterize
 
 if TYPE_CHECKING:
     from manip_env.policies.planner.policy import PlannerPolicy
@@ -75,6 +77,18 @@ def hold_orientation(M: ManipulationModelling, times: list, yaw_free: bool = Fal
     M.komo.add_objective(times, FS.vectorZ, [GRIPPER], OT.eq, [1e0], [0.0, 0.0, 1.0])
     if not yaw_free:
         M.komo.add_objective(times, FS.vectorX, [GRIPPER], OT.eq, [1e0], [1.0, 0.0, 0.0])
+
+
+def timed(policy: "PlannerPolicy", C: Config, path: np.ndarray, speed: float, payload: float = 0.0) -> np.ndarray:
+    """``path``'s time-optimal joint targets at the control rate (within the torque limits, with
+    ``payload`` [kg] at the TCP, where ``config.torque_limits``); its peak |torque| / limit from
+    the planner's inverse dynamics goes to ``policy.diag.peak_torque`` (the largest this episode)."""
+    dynamics = Dynamics(C)
+    traj = time_parameterize(path, policy.dt, speed, dynamics=dynamics,
+                             torque_limits=policy.config.torque_limits, payload=payload)
+    peak = float(np.max(np.abs(traj.torques) / dynamics.tau_max))
+    policy.diag.peak_torque = max(policy.diag.peak_torque or 0.0, peak)
+    return traj.q
 
 
 def point_to_point(policy: "PlannerPolicy", C: Config, q0: np.ndarray, q1: np.ndarray,
