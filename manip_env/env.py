@@ -16,7 +16,7 @@ from gymnasium import spaces
 from manip_env import observation as L
 from manip_env import robot
 from manip_env.control import CONTROL_MODES, make_controller
-from manip_env.errors import InvalidOptionError, check_choice
+from manip_env.errors import InvalidOptionError, check_choice, check_number
 from manip_env.randomization import VisualRandomizer, check_visual_randomization
 from manip_env.scene import SceneSpec, build_scene, goal_site_name
 from manip_env.sensors import CAMERAS, OBS_MODES, QUALITIES, CameraRig, check_cameras, check_image_size, image_keys
@@ -131,25 +131,22 @@ class PandaEnv(gym.Env):
         cameras = check_cameras(cameras)
         visuals = check_visual_randomization(visual_randomization)
         image_hw = check_image_size(image_size)
-        for name, value in (("control_freq", control_freq), ("physics_dt", physics_dt),
-                            ("max_joint_delta", max_joint_delta), ("max_ee_delta", max_ee_delta),
-                            ("max_yaw_delta", max_yaw_delta)):
-            if not (np.isfinite(value) and value > 0):
-                raise InvalidOptionError(name, value, "a positive number")
-        if max_ee_delta > 0.5:  # the IK's target a step ahead: farther than the arm can go in one
-            raise InvalidOptionError("max_ee_delta", max_ee_delta, "a positive number of metres up to 0.5")
-        if max_yaw_delta > np.pi:
-            raise InvalidOptionError("max_yaw_delta", max_yaw_delta, "a positive number of radians up to pi")
-        if physics_dt > 0.01:
-            raise InvalidOptionError("physics_dt", physics_dt, "at most 0.01 s (larger steps blow the arm up)")
+        control_freq = check_number("control_freq", control_freq, 1e-3, 1e4, "a rate [Hz]")
+        # at 0.006 s and above the fingers pass through each other (to -2 mm) under bang-bang actions
+        physics_dt = check_number("physics_dt", physics_dt, 1e-4, 0.005, "a physics time step [s]")
+        max_joint_delta = check_number("max_joint_delta", max_joint_delta, 1e-6, np.pi, "radians per step")
+        # max_ee_delta: the IK's target a step ahead, up to farther than the arm can go in one
+        max_ee_delta = check_number("max_ee_delta", max_ee_delta, 1e-6, 0.5, "metres per step")
+        max_yaw_delta = check_number("max_yaw_delta", max_yaw_delta, 1e-6, np.pi, "radians per step")
+        check_number("success_threshold", success_threshold, 1e-4, 1e3, "a distance [m]")
         if not 1.0 / (1000 * physics_dt) <= control_freq <= 1.0 / physics_dt:
             raise InvalidOptionError("control_freq", control_freq, f"between {1 / (1000 * physics_dt):g} and "
                                      f"{1 / physics_dt:g} Hz (1 to 1000 physics steps of {physics_dt} s per action)")
         if render_mode == "human" and not os.environ.get("DISPLAY") and sys.platform.startswith("linux"):
             raise InvalidOptionError("render_mode", render_mode, "'rgb_array' or 'depth_array' without a display "
                                      "(DISPLAY is not set; 'human' opens a window)")
-        if int(width) <= 0 or int(height) <= 0:
-            raise InvalidOptionError("width/height", (width, height), "positive pixel counts")
+        width = check_number("width", width, 1, 8192, "a pixel count", integer=True)
+        height = check_number("height", height, 1, 8192, "a pixel count", integer=True)
         self._init_kwargs = dict(task=task, control_mode=control_mode, reward_type=reward_type,
                                  object_shape=object_shape, success_threshold=success_threshold,
                                  terminate_on_success=terminate_on_success, render_mode=render_mode,
@@ -164,8 +161,8 @@ class PandaEnv(gym.Env):
         for key in task_options:
             check_choice(f"option of task {task!r}", key, tuple(sorted(fields - {"reward_type", "object_shape",
                                                                                   "success_threshold"})))
-        if task_options.get("object_size") is not None:
-            task_options["object_size"] = tuple(task_options["object_size"])
+        if isinstance(task_options.get("object_size"), (list, np.ndarray)):
+            task_options["object_size"] = tuple(task_options["object_size"])  # hashable, as the config's
         config = config_cls(reward_type=reward_type, object_shape=object_shape,
                             success_threshold=success_threshold, **task_options)
         self.task = task_cls(config)
@@ -353,7 +350,10 @@ class PandaEnv(gym.Env):
             self.model.site_pos[site] = self.goal[3 * i:3 * i + 3]
 
     def _check_action(self, action: Any) -> np.ndarray:
-        a = np.asarray(action, dtype=np.float64)
+        try:
+            a = np.asarray(action, dtype=np.float64)
+        except (OverflowError, TypeError, ValueError) as exc:
+            raise ValueError(f"action {action!r:.80} is not an array of {self.action_space.shape} numbers: {exc}") from None
         if a.shape != self.action_space.shape:
             if a.shape != (1,) + self.action_space.shape:  # one batched action is accepted, nothing else
                 raise ValueError(f"action has shape {np.shape(action)}; {self.control_mode} expects "

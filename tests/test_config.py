@@ -110,6 +110,16 @@ def test_bad_input(C):
         C.add_frame("table")
     with pytest.raises(InvalidArgumentError, match="does not exist"):
         C.add_file("/nonexistent.xml")
+    with pytest.raises(InvalidArgumentError, match="corner radius 0.2"):
+        C.add_frame("d").set_shape(ST.ssBox, [0.1, 0.1, 0.1, 0.2])
+    for limits in ([1.0, -1.0], [np.nan, 1.0], [0.0, 1.0, 2.0]):
+        with pytest.raises(InvalidArgumentError, match="lower <= upper"):
+            C.add_frame(f"e{len(C.get_frame_names())}").set_joint(JT.hingeZ, limits)
+    with pytest.raises(InvalidArgumentError, match="not finite"):
+        C.add_frame("f").set_joint(JT.hingeZ).set_joint_state([np.nan])
+    for bad in (dict(inertia=[[1, 2, 0], [0, 1, 0], [0, 0, 1]]), dict(inertia=[-1, 1, 1]), dict(com=[0, 0])):
+        with pytest.raises(InvalidArgumentError):
+            C.add_frame(f"g{len(C.get_frame_names())}").set_mass(1.0, **bad)
 
 
 def test_view_renders_headless(C):

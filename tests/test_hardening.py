@@ -159,6 +159,38 @@ def test_sizes_and_masses_are_bounded(kwargs, named):
         gym.make("manip_env/PandaPickAndPlaceObstacle-v0", **kwargs)
 
 
+@pytest.mark.parametrize("kwargs, named", [(dict(success_threshold="0.05"), "success_threshold"),
+                                           (dict(control_freq="25"), "control_freq"),
+                                           (dict(width="abc"), "width"), (dict(height=2.5), "height"),
+                                           (dict(physics_dt=0.01), "physics_dt"),
+                                           (dict(max_ee_delta=True), "max_ee_delta"),
+                                           (dict(object_size=0.05), "object_size")])
+def test_numeric_options_refuse_strings_bools_and_unsafe_values(kwargs, named):
+    with pytest.raises(InvalidOptionError, match=named):
+        gym.make("manip_env/PandaPickAndPlace-v0", **kwargs)
+
+
+def test_an_action_too_large_for_a_float_is_refused_with_its_shape():
+    env = gym.make("manip_env/PandaPickAndPlace-v0")
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match=r"not an array of \(4,\) numbers"):
+        env.step([10**400, 0, 0, 0])
+
+
+def test_planning_model_terms_refuse_wrong_shapes_and_values():
+    from manip_env import scene_path
+
+    C = Config()
+    C.add_file(str(scene_path("panda_single")))
+    C.add_frame("box").set_position([0, 0.3, 0.7]).set_shape(ST.ssBox, [0.05, 0.05, 0.05, 0.005]).set_contact(1)
+    M = ManipulationModelling()
+    M.setup_inverse_kinematics(C)
+    with pytest.raises(InvalidArgumentError, match="is a ssBox"):
+        M.grasp_cylinder(1.0, "l_gripper", "box", "l_palm")
+    with pytest.raises(InvalidArgumentError, match="2 or 3 finite values"):
+        M.target_relative_xy_position(1.0, "box", "table", [0.1])
+
+
 def test_every_failed_episode_says_why(tmp_path):
     import json
 

@@ -47,3 +47,29 @@ def test_gripper_closes_without_oscillation():
         obs, *_ = env.step(a)
         widths.append(obs["observation"][14])
     assert widths[-1] < 1e-3 and np.all(np.diff(widths[3:]) <= 1e-6)
+
+
+@pytest.mark.parametrize("mode", ["joint_pos", "joint_delta", "ee_delta"])
+def test_joint_and_finger_limits_hold_on_both_sides_under_bang_bang_actions(mode):
+    """Maximal random actions (every entry at a bound) for 4 episodes: the arm joints stay within
+    0.02 rad of their limits and the finger width within [-1 mm, 0.085 m] (the closed limit is a
+    soft constraint: each finger may pass it by half a millimetre, not through the other)."""
+    from manip_env import observation as L
+
+    env = gym.make("manip_env/PandaPickAndPlace-v0", control_mode=mode, observation="full")
+    lo, hi = env.unwrapped.model.jnt_range[:7].T
+    rng = np.random.default_rng(0)
+    widths, overshoot = [], 0.0
+    for seed in range(4):
+        env.reset(seed=seed)
+        done = False
+        while not done:
+            a = np.where(rng.random(env.action_space.shape) < 0.5, env.action_space.low, env.action_space.high)
+            obs, _, terminated, truncated, info = env.step(a)
+            o, done = obs["observation"], terminated or truncated
+            widths.append(o[L.FINGER_WIDTH])
+            overshoot = max(overshoot, float(np.max(np.maximum(lo - o[L.JOINTS], o[L.JOINTS] - hi))))
+            assert info.get("physics_error") is None
+    assert -1e-3 <= min(widths) and max(widths) <= 0.085, (min(widths), max(widths))
+    assert overshoot <= 0.02, overshoot
+    print(mode, f"width {min(widths) * 1e3:.3f} .. {max(widths) * 1e3:.2f} mm, joint overshoot {overshoot:.4f} rad")

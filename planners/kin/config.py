@@ -95,6 +95,12 @@ class Frame:
         if len(size) not in SIZE_LENGTHS[shape] or not np.all(np.isfinite(size)) or np.any(size < 0):
             raise InvalidArgumentError(f"size {size.tolist()} of {shape.name} {self.name!r}: expected "
                                        f"{' or '.join(map(str, SIZE_LENGTHS[shape]))} non-negative lengths [m]")
+        if shape == ST.ssBox and size[3] > 0.5 * size[:3].min() + 1e-12:
+            raise InvalidArgumentError(f"size {size.tolist()} of ssBox {self.name!r}: the corner radius {size[3]:g} "
+                                       f"exceeds half the shortest side ({0.5 * size[:3].min():g} m)")
+        if shape == ST.ssCylinder and len(size) == 3 and size[2] > min(size[1], 0.5 * size[0]) + 1e-12:
+            raise InvalidArgumentError(f"size {size.tolist()} of ssCylinder {self.name!r}: the edge radius {size[2]:g} "
+                                       "exceeds the radius or half the length")
         self._d.shape, self._d.size = shape, size
         return self
 
@@ -140,7 +146,13 @@ class Frame:
         d.joint = joint
         n = len(JOINT_DOFS[joint])
         d.q = np.zeros(n)
-        d.limits = None if limits is None else np.asarray(limits, dtype=float).reshape(n, 2)
+        if limits is not None:
+            lim = np.asarray(limits, dtype=float)
+            if lim.size != 2 * n or np.any(np.isnan(lim)) or np.any(lim.reshape(n, 2)[:, 0] > lim.reshape(n, 2)[:, 1]):
+                raise InvalidArgumentError(f"limits {np.asarray(limits).tolist()} of {joint.name} {self.name!r}: expected "
+                                           f"{n} (lower, upper) pairs with lower <= upper (+-inf for none)")
+            limits = lim.reshape(n, 2)
+        d.limits = limits
         self._C._changed()
         return self
 
@@ -149,6 +161,8 @@ class Frame:
         q = np.asarray(q, dtype=float).reshape(-1)
         if q.shape != d.q.shape:
             raise InvalidArgumentError(f"joint state of {self.name!r} has {len(d.q)} values, got {q.tolist()}")
+        if not np.all(np.isfinite(q)):
+            raise InvalidArgumentError(f"joint state {q.tolist()} of {self.name!r} is not finite")
         d.q = q.copy()
         for other in self._C._coupled.get(self.name, []):
             self._C._frames[other].q = q.copy()

@@ -190,7 +190,12 @@ class ManipulationModelling:
 
     def grasp_cylinder(self, time: float, gripper: str, obj: str, palm: str, margin: float = 0.02) -> None:
         """Squeeze a cylinder or capsule normal to its axis, within ``margin`` of its ends."""
-        size = self.komo.C.get_frame(obj).get_size()
+        frame = self.komo.C.get_frame(obj)
+        if frame.get_shape_type() not in (ST.cylinder, ST.capsule, ST.ssCylinder):
+            kind = frame.get_shape_type().name if frame.get_shape_type() is not None else "no shape"
+            raise InvalidArgumentError(f"grasp_cylinder: {obj!r} is a {kind}; it grasps a cylinder, ssCylinder or "
+                                       "capsule (a box: grasp_box or grasp_top_box)")
+        size = frame.get_size()
         self._grippers.append(gripper)
         self.komo.add_objective([time], FS.positionRel, [gripper, obj], OT.eq, np.array([[1.0, 0, 0], [0, 1.0, 0]]) * 1e1)
         self.komo.add_objective([time], FS.positionRel, [gripper, obj], OT.ineq, np.array([[0, 0, 1.0]]) * 1e1,
@@ -269,9 +274,9 @@ class ManipulationModelling:
 
     def target_relative_xy_position(self, time: float, obj: str, relative_to: str, pos: Sequence[float]) -> None:
         """Place ``obj`` at (x, y) in ``relative_to``'s coordinates (the caller's list is not modified)."""
+        if len(pos) not in (2, 3) or not np.all(np.isfinite(np.asarray(pos, dtype=float))):
+            raise InvalidArgumentError(f"position {list(pos)}: expected 2 or 3 finite values [m] (x, y)")
         target = list(pos) + [0.0] * (3 - len(pos))
-        if len(target) != 3:
-            raise InvalidArgumentError(f"position {list(pos)}: expected 2 or 3 values")
         self.komo.add_objective([time], FS.positionRel, [obj, relative_to], OT.eq,
                                 1e1 * np.array([[1.0, 0, 0], [0, 1.0, 0]]), target)
 
