@@ -6,6 +6,10 @@ one solution per cell goes to --out. Kinematic "execution" as in the seed (``pla
 Config's joint state); ``--physics N`` also executes the integrated cells in MuJoCo through
 SimBot: pick-and-place over the obstacle, N iterations of the endless pick-and-place, random
 pushes (their lines count placements within 2 cm, pushes within 3 cm, and time the execution).
+Physics asks two things of the seed's pick-and-place problems that kinematics does not: the
+carried box keeps 3 cm from the table and the obstacle mid-carry (brushing them turns it between
+the fingers), and it is set down from its re-perceived pose in the hand (an IK to the planned
+placement, replacing the carry's last slices).
 
     python scripts/tutorial.py [--out tutorial_out] [--seed 0] [--no-images] [--physics 20]
 """
@@ -32,6 +36,8 @@ GRIPPER, PALM, BOX, TABLE = "l_gripper", "l_palm", "box", "table"
 # our feasibility (every scaled residual within 1e-3) that is a contradiction, which rai's looser
 # test lets pass. The equivalent here: no penetration (margin 0) for the pair that ends in contact.
 PLACED_MARGIN = 0.0
+SET_DOWN_SLICES = 4  # physics cells: the carry's last slices replaced by a set-down from the re-perceived grasp
+CARRY_CLEARANCE = 0.03  # [m] physics cells: the carried box this far above the table mid-carry
 
 
 def seed_bias(limits: tuple[np.ndarray, np.ndarray], q_home: np.ndarray) -> np.ndarray:
@@ -113,14 +119,19 @@ def endless_problem(M, C, obj: str, grasp_direction: str, place_direction: str) 
     M.target_relative_xy_position(2.0, obj, TABLE, [0.2, 0.3])
 
 
-def endless_motions(M: ManipulationModelling, obj: str) -> tuple[ManipulationModelling, ManipulationModelling]:
-    """The endless cell's two motions (unsolved): to the grasp, and carrying to the placement."""
+def endless_motions(M: ManipulationModelling, obj: str, clearance: float = 0.0) -> tuple[ManipulationModelling,
+                                                                                         ManipulationModelling]:
+    """The endless cell's two motions (unsolved): to the grasp, and carrying to the placement.
+    ``clearance`` [m] (physics): the carried box keeps that far from the table between lifting off
+    and setting down (dragged along the table, the box turns between the fingers)."""
     M2 = M.sub_motion(0)
     M2.no_collisions([0.3, 0.7], [PALM, obj], margin=0.05)
     M2.retract([0.0, 0.2], GRIPPER)
     M2.approach([0.8, 1.0], GRIPPER)
     M3 = M.sub_motion(1)
     M3.no_collisions([], [TABLE, obj], PLACED_MARGIN)
+    if clearance:
+        M3.no_collisions([0.2, 0.8], [TABLE, obj], clearance)
     return M2, M3
 
 
@@ -136,15 +147,19 @@ def obstacle_waypoints(C: Config, obj: str, i: int) -> ManipulationModelling:
     return M
 
 
-def obstacle_motions(M: ManipulationModelling, obj: str, q_home: np.ndarray
+def obstacle_motions(M: ManipulationModelling, obj: str, q_home: np.ndarray, clearance: float = 0.0
                      ) -> tuple[ManipulationModelling, ManipulationModelling]:
-    """The obstacle cell's motions (unsolved): to the grasp; carrying over the obstacle."""
+    """The obstacle cell's motions (unsolved): to the grasp; carrying over the obstacle.
+    ``clearance`` [m] (physics): the carried box keeps that far from the obstacle, and from the
+    table between lifting off and setting down (the slices alone let it brush both)."""
     M2 = M.sub_motion(0)
     M2.retract([0.0, 0.2], GRIPPER)
     M2.approach([0.8, 1.0], GRIPPER)
     M3 = M.sub_motion(1)
     M3.no_collisions([], [TABLE, obj], PLACED_MARGIN)
-    M3.no_collisions([], [obj, "obstacle"])
+    M3.no_collisions([], [obj, "obstacle"], max(clearance, 0.001))
+    if clearance:
+        M3.no_collisions([0.2, 0.8], [TABLE, obj], clearance)
     M3.bias(0.5, q_home, 1e0)
     return M2, M3
 
@@ -344,7 +359,7 @@ def run_physics(iterations: int = 20) -> Cell:
     env, C, bot = physics_env("manip_env/PandaPickAndPlace-v0")
     return _pick_and_place_in_physics("physics: endless pnp placements", env, C, bot, iterations,
                                       lambda C, i: endless_waypoints(C, "object"),
-                                      lambda M: endless_motions(M, "object"))
+                                      lambda M: endless_motions(M, "object", clearance=CARRY_CLEARANCE))
 
 
 def physics_env(env_id: str, **options):
@@ -374,7 +389,7 @@ def run_physics_obstacle(iterations: int = 7) -> Cell:
     q_home = bot.q
     return _pick_and_place_in_physics("physics: obstacle pnp placements", env, C, bot, iterations,
                                       lambda C, i: obstacle_waypoints(C, "object", i),
-                                      lambda M: obstacle_motions(M, "object", q_home))
+                                      lambda M: obstacle_motions(M, "object", q_home, CARRY_CLEARANCE))
 
 
 def _pick_and_place_in_physics(name: str, env, C: Config, bot, iterations: int, waypoints, motions) -> Cell:
@@ -401,7 +416,9 @@ def _pick_and_place_in_physics(name: str, env, C: Config, bot, iterations: int, 
         t = time.perf_counter()
         bot.move(M2.path)
         bot.gripper_close()
-        bot.move(M3.path)
+        bot.move(M3.path[:-SET_DOWN_SLICES])  # to just above the placement
+        q_down = set_down(C, bot, obj, C_end.get_frame(obj))
+        bot.move(q_down[None] if q_down is not None else M3.path[-SET_DOWN_SLICES:])
         bot.gripper_open()
         bot.wait(10)
         cell.times.append(time.perf_counter() - t)
@@ -410,6 +427,26 @@ def _pick_and_place_in_physics(name: str, env, C: Config, bot, iterations: int, 
         cell.feasible += error < 0.02
         print(f"  {name} ({M.info}): error {error * 1e3:.1f} mm")
     return cell
+
+
+def set_down(C: Config, bot, obj: str, planned) -> np.ndarray:
+    """The joint state that sets the held box down at its planned pose as it now sits between the
+    fingers (it may have turned there while carried: re-perceived, the hand makes up for it); the
+    carry's own last slice where that IK is infeasible."""
+    bot.sync(C)
+    C.attach(GRIPPER, obj)  # the box's actual pose in the hand
+    try:
+        P = ManipulationModelling("set down")
+        P.setup_inverse_kinematics(C, accumulated_collisions=False)
+        P.komo.add_objective([], FS.position, [obj], OT.eq, [1e1], planned.get_position() + [0.0, 0.0, 0.001])
+        R = planned.get_rotation_matrix()
+        P.komo.add_objective([], FS.vectorX, [obj], OT.eq, [1e0], R[:, 0])
+        P.komo.add_objective([], FS.vectorZ, [obj], OT.eq, [1e0], R[:, 2])
+        P.komo.add_objective([], FS.distance, [PALM, TABLE], OT.ineq, [1e1], [-0.005])
+        q = P.solve()[-1]
+    finally:
+        C.attach(TABLE, obj)
+    return q if P.feasible else None
 
 
 def run_physics_push(iterations: int = 10) -> Cell:

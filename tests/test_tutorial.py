@@ -67,3 +67,14 @@ def test_every_tutorial_cell_keeps_its_feasible_counts():
     assert not low, low
     reached = cells["push: motion to push start"].feasible + cells["push: ... without the retract"].feasible
     assert reached >= 19, (cells["push: motion to push start"].line(), cells["push: ... without the retract"].line())
+
+
+def test_every_executed_placement_lands_within_2_cm():
+    """The integrated pick-and-place cells in physics (the seed's problems; the carry keeps 3 cm
+    from the table and the obstacle, and the box is set down from its re-perceived pose between the
+    fingers): every executed placement rests within 2 cm of its planned pose."""
+    random.seed(0)
+    np.random.seed(0)
+    for run, iterations, floor in ((tutorial.run_physics_obstacle, 7, 7), (tutorial.run_physics, 20, 5)):
+        cell = run(iterations)
+        assert cell.total >= floor and cell.feasible == cell.total, cell.line()

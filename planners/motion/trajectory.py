@@ -90,7 +90,7 @@ def time_parameterize(path: np.ndarray, dt: float = 0.04, speed: float = 1.0, *,
     if len(path) == 1:
         z = np.zeros((1, path.shape[1]))
         return _with_torques(Trajectory(np.zeros(1), path.copy(), z, z.copy()), dynamics, payload, torque_limits)
-    ta.setup_logging("WARNING")
+    ta.setup_logging("ERROR")  # a failed parameterization falls back to stop-and-go (below): no noise
     dense = densify(path)
     s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(dense, axis=0), axis=1))])
     spline = ta.SplineInterpolator(s / s[-1], dense, bc_type="clamped")
