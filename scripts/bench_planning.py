@@ -13,7 +13,7 @@ MJCF): no robot penetration beyond 1 mm, joint limits held, and the grasp geomet
 how many pass; rai plans with its own collision model of the Panda, so some of its solutions touch here).
 One untimed warm-up solve of each kind first (our numba kernels load from their cache, or
 compile, on first use). Random variants (``--variants`` each, seeded): box grasps with random box
-sizes, positions and yaw; capsules lying at random yaw near the edge of the workspace (0.5-0.7 m
+sizes, positions and yaw; the same with the seed's random joint-space bias and 2 cm margin; capsules lying at random yaw near the edge of the workspace (0.5-0.7 m
 from the base); pick-and-place of boxes from there to random table targets with a random post as
 obstacle; point-to-point motions to the seed's box grasps with a random box obstacle over the table;
 and the box grasps once more with two seeded restarts of our solver after an infeasible solve
@@ -140,6 +140,13 @@ def seed_problems(rng: np.random.Generator, variants: int) -> list[Problem]:
         out.append(Problem("motions, random obstacle", kind="motion", obstacle=obstacle,
                            build=lambda m, C, g=g: (m.setup_inverse_kinematics(C, accumulated_collisions=True),
                                                     m.grasp_box(1.0, GRIPPER, BOX, PALM, g))))
+    for _ in range(variants):  # as above with the seed's random bias, its 2 cm margin and boxes of 3-7 cm
+        size, g = tuple(rng.uniform(0.03, 0.07, 3)), ["x", "y", "z"][rng.integers(3)]
+        pos = (rng.uniform(-0.3, 0.3), rng.uniform(0.0, 0.4), rng.uniform(0.8, 1.1))
+        qb = lo + rng.uniform(1, 7) % (hi - lo)
+        out.append(Problem("box grasps, random + bias", box_size=size, box_pos=pos, box_yaw=rng.uniform(-np.pi, np.pi),
+                           build=lambda m, C, g=g, qb=qb: (m.setup_inverse_kinematics(C), m.bias(1.0, qb, 1e0),
+                                                           m.grasp_box(1.0, GRIPPER, BOX, PALM, g, margin=0.02))))
     return out
 
 

@@ -65,6 +65,24 @@ def test_grasp_box_with_bias(C, direction):
         independent_check(C, pose[0])
 
 
+@pytest.mark.parametrize("direction", ["x", "y", "z"])
+def test_a_box_side_shorter_than_twice_the_margin_is_grasped_at_its_middle(C, direction):
+    """rai's bound (half the side minus the margin) leaves no room on a 3 cm side with the 2 cm
+    margin: the grasp goes to the middle of that side instead of being infeasible."""
+    C.get_frame(BOX).set_shape(ST.ssBox, size=[0.03, 0.035, 0.06, 0.005])
+    man = ManipulationModelling()
+    man.setup_inverse_kinematics(C)
+    man.grasp_box(1.0, GRIPPER, BOX, PALM, direction, margin=0.02)
+    pose = man.solve()
+    assert man.feasible, man.report()
+    independent_check(C, pose[0])
+    C2 = C.copy().set_joint_state(pose[0])
+    Rb, pb = C2.eval_frame(BOX)
+    tcp = Rb.T @ (C2.eval_frame(GRIPPER)[1] - pb)
+    thin = [i for i, side in enumerate([0.03, 0.035, 0.06]) if side < 0.04]
+    assert np.all(np.abs(tcp[thin]) < 2e-3), tcp  # at the middle of every side shorter than 4 cm
+
+
 def test_grasp_cylinder(C):
     man = ManipulationModelling()
     man.setup_inverse_kinematics(C)

@@ -175,15 +175,16 @@ class ManipulationModelling:
 
     def grasp_box(self, time: float, gripper: str, obj: str, palm: str, grasp_direction: str = "x",
                   margin: float = 0.02) -> None:
-        """Squeeze a box along its x, y or z axis, anywhere within ``margin`` [m] of its faces."""
+        """Squeeze a box along its x, y or z axis, anywhere within ``margin`` [m] of its faces (a side
+        shorter than twice the margin at its middle: rai's bound, half the side minus the margin,
+        would leave no room there, which rai's looser feasibility tolerance lets through)."""
         _check_direction("grasp direction", grasp_direction, BOX_GRASPS)
         x_line, yz_plane, align = BOX_GRASPS[grasp_direction]
         self._grippers.append(gripper)
-        size = self._box_size(obj)
+        room = np.maximum(0.5 * self._box_size(obj) - margin, 0.0)
         self.komo.add_objective([time], FS.positionRel, [gripper, obj], OT.eq, x_line * 1e1)
-        self.komo.add_objective([time], FS.positionRel, [gripper, obj], OT.ineq, yz_plane * 1e1, 0.5 * size - margin)
-        self.komo.add_objective([time], FS.positionRel, [gripper, obj], OT.ineq, yz_plane * -1e1,
-                                -0.5 * size + margin)
+        self.komo.add_objective([time], FS.positionRel, [gripper, obj], OT.ineq, yz_plane * 1e1, room)
+        self.komo.add_objective([time], FS.positionRel, [gripper, obj], OT.ineq, yz_plane * -1e1, -room)
         for feature in align:
             self.komo.add_objective([time - 0.2, time], feature, [gripper, obj], OT.eq, [1e0])
         self.komo.add_objective([time - 0.3, time], FS.distance, [palm, obj], OT.ineq, [1e1], [-0.001])
@@ -195,13 +196,13 @@ class ManipulationModelling:
             kind = frame.get_shape_type().name if frame.get_shape_type() is not None else "no shape"
             raise InvalidArgumentError(f"grasp_cylinder: {obj!r} is a {kind}; it grasps a cylinder, ssCylinder or "
                                        "capsule (a box: grasp_box or grasp_top_box)")
-        size = frame.get_size()
+        room = max(0.5 * frame.get_size()[0] - margin, 0.0)  # a cylinder shorter than twice the margin: its middle
         self._grippers.append(gripper)
         self.komo.add_objective([time], FS.positionRel, [gripper, obj], OT.eq, np.array([[1.0, 0, 0], [0, 1.0, 0]]) * 1e1)
         self.komo.add_objective([time], FS.positionRel, [gripper, obj], OT.ineq, np.array([[0, 0, 1.0]]) * 1e1,
-                                [0.0, 0.0, 0.5 * size[0] - margin])
+                                [0.0, 0.0, room])
         self.komo.add_objective([time], FS.positionRel, [gripper, obj], OT.ineq, np.array([[0, 0, 1.0]]) * -1e1,
-                                [0.0, 0.0, -0.5 * size[0] + margin])
+                                [0.0, 0.0, -room])
         self.komo.add_objective([time - 0.2, time], FS.scalarProductXZ, [gripper, obj], OT.eq, [1e0])
         self.komo.add_objective([time - 0.3, time], FS.distance, [palm, obj], OT.ineq, [1e1], [-0.001])
 
