@@ -66,7 +66,7 @@ class JointPos(Controller):
     def __init__(self, model: mujoco.MjModel, block_gripper: bool = False) -> None:
         super().__init__(model, block_gripper)
         self.action_space = self._box(np.append(robot.Q_MIN, 0.0), np.append(robot.Q_MAX, robot.GRIPPER_WIDTH_MAX),
-                                      np.float64)
+                                      np.float32)
 
     def ctrl(self, action: np.ndarray, q: np.ndarray) -> np.ndarray:
         return np.append(action[:7], self.width(action, unit=False))

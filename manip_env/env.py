@@ -40,7 +40,7 @@ class PandaEnv(gym.Env):
     """Franka Panda manipulation on a table (MuJoCo), goal-conditioned as Gymnasium-Robotics.
 
     Observation: ``Dict(observation, achieved_goal, desired_goal)``; goals are 3-D positions [m]
-    (the TCP for reach, the object's centre otherwise; a task of several goal points concatenates them). ``observation`` (float64) holds:
+    (the TCP for reach, the object's centre otherwise; a task of several goal points concatenates them). ``observation`` (float32, computed in float64) holds:
 
     | slice   | content                                                        | unit  |
     |---------|----------------------------------------------------------------|-------|
@@ -227,9 +227,10 @@ class PandaEnv(gym.Env):
         self._tcp_quat = np.zeros(4)
         self._obs_high = self._observation_bounds(n_obs)
         self._obs_low = -self._obs_high
-        box = spaces.Box(-OBS_POS_BOUND, OBS_POS_BOUND, shape=(self.task.goal_size,), dtype=np.float64)
-        self._state_space = spaces.Dict({
-            "observation": spaces.Box(-self._obs_high, self._obs_high, dtype=np.float64),
+        box = spaces.Box(-OBS_POS_BOUND, OBS_POS_BOUND, shape=(self.task.goal_size,), dtype=np.float32)
+        self._state_space = spaces.Dict({  # float32, as panda-gym's and SB3's buffers (computed in float64)
+            "observation": spaces.Box(-self._obs_high.astype(np.float32), self._obs_high.astype(np.float32),
+                                      dtype=np.float32),
             "achieved_goal": box, "desired_goal": box})
         self.observation_space = self._state_space if obs_mode == "state" else self._image_space(box)
         self._rig: CameraRig | None = None  # made on the first image observation (after any fork)
@@ -299,7 +300,7 @@ class PandaEnv(gym.Env):
             o[L.TCP_ONLY_VELOCITY] = self._tcp_vel[3:6]
             np.minimum(np.maximum(o, low, out=o), high, out=o)  # np.clip, without its Python overhead
             achieved = np.minimum(np.maximum(tcp_pos, -OBS_POS_BOUND), OBS_POS_BOUND)
-            return {"observation": o.copy(), "achieved_goal": achieved, "desired_goal": self.goal.copy()}
+            return self._state_dict(o, achieved)
         o[L.JOINTS] = qpos[0:7]
         o[L.JOINT_VELOCITIES] = qvel[0:7]
         o[L.FINGER_WIDTH] = qpos[7] + qpos[8]
@@ -316,7 +317,11 @@ class PandaEnv(gym.Env):
         np.minimum(np.maximum(o, low, out=o), high, out=o)
         achieved = self.task.achieved_goal(tcp_pos, self._object_pos)
         achieved = np.minimum(np.maximum(achieved, -OBS_POS_BOUND), OBS_POS_BOUND)
-        return {"observation": o.copy(), "achieved_goal": achieved, "desired_goal": self.goal.copy()}
+        return self._state_dict(o, achieved)
+
+    def _state_dict(self, o: np.ndarray, achieved: np.ndarray) -> dict[str, np.ndarray]:
+        return {"observation": o.astype(np.float32), "achieved_goal": achieved.astype(np.float32),
+                "desired_goal": self.goal.astype(np.float32)}
 
     # --- Gymnasium API -----------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):

@@ -299,3 +299,17 @@ def test_ee_delta_ik_equals_mink_solve_ik():
             cfg.integrate_inplace(vel, c.DT)
         want = np.append(np.clip(cfg.q[:7], robot.Q_MIN, robot.Q_MAX), c.width(action))
         np.testing.assert_array_equal(got, want)
+
+
+@pytest.mark.parametrize("mode", ["joint_pos", "ee_delta"])
+def test_observations_and_actions_are_float32(mode):
+    """panda-gym's and SB3's convention: every observation entry and action space float32; the
+    reward and success read the float32 goals, so compute_reward agrees with the step's."""
+    env = gym.make("manip_env/PandaPickAndPlace-v0", control_mode=mode)
+    obs, _ = env.reset(seed=0)
+    assert env.action_space.dtype == np.float32
+    for key, space in env.observation_space.spaces.items():
+        assert space.dtype == np.float32 and obs[key].dtype == np.float32, key
+    assert env.observation_space.contains(obs)
+    obs, reward, *_, info = env.step(env.action_space.sample())
+    assert reward == env.unwrapped.compute_reward(obs["achieved_goal"], obs["desired_goal"], info)
