@@ -217,20 +217,46 @@ def test_q_filtered_bc_loss_pulls_the_actor_towards_the_demonstrations():
     env = gym.make("manip_env/PandaReach-v0")
     obs = {k: np.stack([env.reset(seed=s)[0][k] for s in range(64)]) for k in env.observation_space.spaces}
     demo = np.clip((obs["desired_goal"] - obs["observation"][:, :3]) / 0.05, -1, 1).astype(np.float32)  # towards the goal
-    hp = dict(sb3_defaults("sac"), learning_starts=50)
-    model = DemoSAC(hp.pop("policy"), env, seed=0, **hp)
-    model.set_demonstrations(obs, demo, bc_weight=10.0, batch_size=64)
     demo_obs = {k: torch.as_tensor(v, dtype=torch.float32) for k, v in obs.items()}
+    errors = {}
+    for weight in (0.0, 10.0):
+        hp = dict(sb3_defaults("sac"), learning_starts=50)
+        model = DemoSAC(hp.pop("policy"), env, seed=0, **hp)
+        model.set_demonstrations(obs, demo, bc_weight=weight, batch_size=64)
 
-    def error() -> float:
-        with torch.no_grad():
-            return float(((model.actor(demo_obs, deterministic=True).numpy() - demo) ** 2).mean())
+        def error() -> float:
+            with torch.no_grad():
+                return float(((model.actor(demo_obs, deterministic=True).numpy() - demo) ** 2).mean())
 
-    before = error()
-    model.learn(250)
-    assert error() < 0.5 * before
+        before = error()
+        model.learn(250)
+        errors[weight] = error()
+    assert errors[10.0] < 0.6 * before and errors[10.0] < 0.6 * errors[0.0]
     kept = model.logger.name_to_value.get("train/q_filter_kept")
     assert kept is not None and 0.0 <= kept <= 1.0
+
+
+def test_demo_sac_actor_waits_for_its_critic():
+    """DemoSAC.actor_warmup: the actor's weights stay as behaviour cloning left them for the first
+    gradient steps (the critic's move), then they learn."""
+    import torch
+
+    from manip_env.learning.qfilter import DemoSAC
+    from manip_env.learning.rl import sb3_defaults
+
+    env = gym.make("manip_env/PandaReach-v0")
+    obs = {k: np.stack([env.reset(seed=s)[0][k] for s in range(16)]) for k in env.observation_space.spaces}
+    hp = dict(sb3_defaults("sac"), learning_starts=60)  # HER samples after the first (50-step) episode
+    model = DemoSAC(hp.pop("policy"), env, seed=0, **hp)
+    model.set_demonstrations(obs, np.zeros((16, 3), np.float32), batch_size=16)
+    model.actor_warmup = 30
+    actor0 = [p.detach().clone() for p in model.actor.parameters()]
+    critic0 = [p.detach().clone() for p in model.critic.parameters()]
+    model.learn(80)  # 20 gradient steps
+    assert all(torch.equal(a, b) for a, b in zip(actor0, model.actor.parameters()))
+    assert not all(torch.equal(a, b) for a, b in zip(critic0, model.critic.parameters()))
+    model.learn(60, reset_num_timesteps=False)
+    assert not all(torch.equal(a, b) for a, b in zip(actor0, model.actor.parameters()))
 
 
 def test_one_episode_loop_for_evaluation_recording_and_rollouts():

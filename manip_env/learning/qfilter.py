@@ -5,7 +5,11 @@ Each gradient step draws a batch from the replay buffer (demonstrations included
 demonstration transitions. The critic and the entropy coefficient learn as in SAC. The actor's
 loss is SAC's plus ``bc_weight`` times the behaviour-cloning loss on the demonstration batch,
 counted only where the critic values the demonstrated action above the actor's own (the
-Q-filter), so the actor leaves a demonstration where it has learned better.
+Q-filter), so the actor leaves a demonstration where it has learned better. SAC's term is divided
+by the batch's mean |Q| (as TD3+BC balances the two: Fujimoto and Gu 2021), so that the
+behaviour-cloning term keeps its weight whatever the scale of the returns; and for its first
+``actor_warmup`` gradient steps the actor waits while the critic learns the values of the
+behaviour-cloned policy it starts from (a random critic's gradient would undo it first).
 """
 
 from __future__ import annotations
@@ -24,6 +28,7 @@ class DemoSAC(SAC):
 
     bc_weight: float = 1.0
     demo_batch_size: int = 128
+    actor_warmup: int = 0  # gradient steps during which only the critic (and entropy) learn
 
     def set_demonstrations(self, obs: dict[str, np.ndarray], actions: np.ndarray, bc_weight: float = 1.0,
                            batch_size: int = 128) -> None:
@@ -77,8 +82,13 @@ class DemoSAC(SAC):
             critic_loss.backward()
             self.critic.optimizer.step()
 
+            if self._n_updates <= self.actor_warmup:
+                if self._n_updates % self.target_update_interval == 0:
+                    polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
+                    polyak_update(self.batch_norm_stats, self.batch_norm_stats_target, 1.0)
+                continue
             q_pi = th.cat(self.critic(data.observations, pi), dim=1).min(dim=1, keepdim=True)[0]
-            actor_loss = (ent_coef * log_prob - q_pi).mean()
+            actor_loss = (ent_coef * log_prob - q_pi).mean() / q_pi.abs().mean().detach().clamp(min=1.0)
             demo_obs, demo_act = self._demo_batch()
             demo_pi = self.actor(demo_obs, deterministic=True)
             with th.no_grad():  # the Q-filter: imitate only where the demonstration looks better
@@ -99,6 +109,7 @@ class DemoSAC(SAC):
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         self.logger.record("train/ent_coef", float(ent_coef.mean()))
         self.logger.record("train/critic_loss", float(critic_loss.detach()))
-        self.logger.record("train/actor_loss", float(actor_loss.detach()))
-        self.logger.record("train/bc_loss", float(np.mean(bc_losses)))
-        self.logger.record("train/q_filter_kept", float(np.mean(kept)))
+        if bc_losses:
+            self.logger.record("train/actor_loss", float(actor_loss.detach()))
+            self.logger.record("train/bc_loss", float(np.mean(bc_losses)))
+            self.logger.record("train/q_filter_kept", float(np.mean(kept)))

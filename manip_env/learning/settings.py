@@ -27,7 +27,8 @@ class TrainSettings:
         dagger_episodes: learner episodes labelled per DAgger round.
         residual_scale, pose_noise, pose_bias, planner_action_input, critic_warmup: the residual
             method's share of the action range, its planner's perception noise [m] and bias [m],
-            whether the learner sees the planner's action, and the gradient steps its actor waits.
+            whether the learner sees the planner's action, and the gradient steps its actor waits
+            (sac_demos' actor waits as long).
         bc_weight: sac_demos (SAC): the weight of the Q-filtered behaviour-cloning loss.
         env_kwargs: options of ``gym.make``.
         verbose: print progress.

@@ -15,7 +15,9 @@ Methods (the learned policy needs no planner at test time except ``residual``):
 - ``sac_demos``: SAC + HER whose replay buffer starts with the demonstrations, whose actor starts
   from behaviour cloning and keeps a behaviour-cloning loss on them where the critic prefers the
   demonstrated action (the Q-filter; Nair et al. 2018; ``learning.qfilter.DemoSAC``, weight
-  ``--bc-weight``); with ``--algo tqc`` without the loss and the filter.
+  ``--bc-weight``; SAC's term scaled by its mean |Q| as in TD3+BC, the actor still for the first
+  ``--critic-warmup`` gradient steps, a small initial entropy weight); with ``--algo tqc`` without
+  the loss and the filter.
 - ``residual``: SAC + HER on ``ResidualPlannerWrapper``: the planner's action plus a learned residual
   that starts at zero (the actor's mean layer zeroed, exploration std 0.05; one warm-up episode)
   and stays there while the critic warms up (``--critic-warmup`` gradient steps).
@@ -188,7 +190,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--pose-noise", type=cli.nonnegative_float, default=0.0, metavar="M",
                     help="residual: std [m] of the noise on the object position the planner perceives")
     ap.add_argument("--critic-warmup", type=cli.positive_int, default=2000,
-                    help="residual: gradient steps during which only the critic learns (the actor stays still)")
+                    help="residual and sac_demos: gradient steps during which only the critic learns (the actor stays still)")
     ap.add_argument("--pose-bias", type=cli.finite_float, nargs=2, default=(0.0, 0.0), metavar=("X", "Y"),
                     help="residual: constant offset [m] of the object x, y the planner perceives")
     ap.add_argument("--planner-action-input", action="store_true",

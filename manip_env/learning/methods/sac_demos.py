@@ -36,12 +36,14 @@ def sac_demos(s, env: gym.Env, deadline: float, log: dict):
     if s.algo == "sac":  # with the Q-filtered behaviour-cloning loss
         from manip_env.learning.qfilter import DemoSAC
 
-        model = DemoSAC(hp.pop("policy"), env, seed=s.seed, verbose=s.verbose, **hp)
+        # a small initial entropy weight: the behaviour-cloned actor explores near the demonstrations
+        model = DemoSAC(hp.pop("policy"), env, seed=s.seed, verbose=s.verbose, ent_coef="auto_0.01", **hp)
+        model.actor_warmup = s.critic_warmup
     else:
         model = make_model(s.algo, env, hp, s.seed, s.verbose)
     _fill_replay(model, data)  # the replay buffer exists once the model does
     left = deadline - time.perf_counter()
-    log["bc_loss"] = behaviour_clone(model, data["obs"], data["labels"], min(60.0, left / 4), seed=s.seed)
+    log["bc_loss"] = behaviour_clone(model, data["obs"], data["labels"], min(300.0, left / 4), seed=s.seed)
     log["q_filter_bc_weight"] = s.bc_weight if s.algo == "sac" else None
     if s.algo == "sac":
         model.set_demonstrations(data["obs"], data["labels"], s.bc_weight)
