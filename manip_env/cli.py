@@ -101,8 +101,14 @@ def camera_flags(obs_mode: str, cameras, image_size: int) -> str:
     return f"--obs-mode {obs_mode} --cameras {' '.join(cameras)} --image-size {image_size}"
 
 
-def parse_options(items: list[str]) -> dict:
-    """``KEY=VALUE`` strings as keyword options, the values read as YAML (3, 0.1, [0.1, 0.2], true)."""
+FLAG_OPTIONS = {"control_mode": "--control-mode", "object_shape": "--object-shape", "obs_mode": "--obs-mode",
+                "cameras": "--cameras", "image_size": "--image-size", "max_joint_delta": "--max-joint-delta",
+                "max_episode_steps": "--max-episode-steps"}  # settings a command takes as flags of their own
+
+
+def parse_options(items: list[str], flags: dict[str, str] = FLAG_OPTIONS) -> dict:
+    """``KEY=VALUE`` strings as keyword options, the values read as YAML (3, 0.1, [0.1, 0.2], true);
+    a key that has a flag of its own (``flags``) is refused, naming the flag."""
     import yaml
 
     out = {}
@@ -110,6 +116,8 @@ def parse_options(items: list[str]) -> dict:
         key, sep, value = item.partition("=")
         if not sep or not key:
             raise ManipEnvError(f"--option {item!r}: expected KEY=VALUE, e.g. n_objects=3")
+        if key in flags:
+            raise ManipEnvError(f"--option {item!r}: {key} has a flag of its own, use {flags[key]} {value}")
         out[key] = yaml.safe_load(value)
         if isinstance(out[key], list):
             out[key] = tuple(out[key])

@@ -201,7 +201,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
                     help="an env or task option (repeatable), e.g. 'visual_randomization={colors: 0.3}'")
     args = ap.parse_args(argv)
-    env_kwargs = {**cli.camera_options(args), **cli.parse_options(args.option)}
+    own_flags = {k: v for k, v in cli.FLAG_OPTIONS.items() if k in ("control_mode", "obs_mode", "cameras", "image_size")}
+    env_kwargs = {**cli.camera_options(args), **cli.parse_options(args.option, own_flags)}
     log = run(TrainSettings(args.method, args.env, args.control_mode, args.seed, args.minutes, args.out,
                             demos=args.demos, dataset=args.dataset, algo=args.algo, workers=args.workers,
                             residual_scale=args.residual_scale, pose_noise=args.pose_noise,
