@@ -46,6 +46,10 @@ def nonnegative_float(text: str) -> float:
     return _number(float, text, 0.0, 1e9, "a number >= 0")
 
 
+def probability(text: str) -> float:
+    return _number(float, text, 0.0, 1.0, "a probability from 0 to 1")
+
+
 def finite_float(text: str) -> float:
     return _number(float, text, -1e9, 1e9, "a finite number")
 

@@ -287,3 +287,17 @@ def test_every_method_is_one_registered_module():
     assert all(run.__module__.startswith("manip_env.learning.methods.") for run in METHODS.values())
     with pytest.raises(InvalidOptionError, match="method"):
         TrainSettings("ppo", "manip_env/PandaReach-v0")
+
+
+def test_dagger_mixture_executes_the_planners_action_with_probability_beta():
+    """record_labelled's beta: at 1 the planner's actions run (the episode succeeds), at 0 the
+    learner's (here: still, never); the labels are the planner's either way."""
+    from manip_env.learning.methods.imitation import labelling_expert, record_labelled
+
+    env = gym.make("manip_env/PandaReach-v0")
+    expert = labelling_expert(env)
+    still = lambda obs: np.zeros(3, np.float32)  # noqa: E731
+    obs1, labels1, wins1 = record_labelled(env, still, expert, [0, 1], beta=1.0, rng=np.random.default_rng(0))
+    obs0, labels0, wins0 = record_labelled(env, still, expert, [0, 1], beta=0.0)
+    assert wins1 == 2 and wins0 == 0
+    assert np.abs(labels0).max() > 0.1  # the planner's labels where the learner stood still

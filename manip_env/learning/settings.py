@@ -25,6 +25,8 @@ class TrainSettings:
         workers: processes recording demonstrations.
         action_noise: DART noise on the demonstrations' executed arm actions (normalized units).
         dagger_episodes: learner episodes labelled per DAgger round.
+        dagger_beta: the probability that a step of DAgger's first round executes the planner's
+            action instead of the learner's, halved each round (0: the learner alone).
         residual_scale, pose_noise, pose_bias, planner_action_input, critic_warmup: the residual
             method's share of the action range, its planner's perception noise [m] and bias [m],
             whether the learner sees the planner's action, and the gradient steps its actor waits
@@ -46,6 +48,7 @@ class TrainSettings:
     workers: int = 1
     residual_scale: float = 0.1
     dagger_episodes: int = 25
+    dagger_beta: float = 0.0
     env_kwargs: dict = field(default_factory=dict)
     pose_noise: float = 0.0
     pose_bias: tuple[float, float] = (0.0, 0.0)
@@ -59,5 +62,7 @@ class TrainSettings:
         check_choice("method", self.method, METHOD_NAMES)
         if not (np.isfinite(self.minutes) and self.minutes > 0):
             raise ManipEnvError(f"minutes {self.minutes!r} must be a positive number (the wall-time budget)")
+        if not 0.0 <= self.dagger_beta <= 1.0:
+            raise ManipEnvError(f"dagger_beta {self.dagger_beta!r} must be a probability in [0, 1]")
         if Path(self.out).exists() and not Path(self.out).is_dir():
             raise ManipEnvError(f"--out {self.out} is a file; it names the folder model.zip and policy.json go to")

@@ -195,6 +195,9 @@ def main(argv: list[str] | None = None) -> None:
                     help="residual: constant offset [m] of the object x, y the planner perceives")
     ap.add_argument("--planner-action-input", action="store_true",
                     help="residual: the learner also observes the planner's action")
+    ap.add_argument("--dagger-beta", type=cli.probability, default=0.0,
+                    help="dagger: probability that a step of the first round executes the planner's action "
+                         "(halved each round; 0: the learner alone)")
     ap.add_argument("--bc-weight", type=cli.nonnegative_float, default=1.0,
                     help="sac_demos (sac): weight of the Q-filtered behaviour-cloning loss on the demonstrations")
     cli.add_camera_arguments(ap)
@@ -208,7 +211,8 @@ def main(argv: list[str] | None = None) -> None:
                             residual_scale=args.residual_scale, pose_noise=args.pose_noise,
                             pose_bias=tuple(args.pose_bias), planner_action_input=args.planner_action_input,
                             action_noise=args.action_noise, critic_warmup=args.critic_warmup,
-                            bc_weight=args.bc_weight, env_kwargs=env_kwargs, verbose=1))
+                            bc_weight=args.bc_weight, dagger_beta=args.dagger_beta, env_kwargs=env_kwargs,
+                            verbose=1))
     print(json.dumps(log, indent=1))
     cams = f" {cli.camera_flags(args.obs_mode, args.cameras, args.image_size)}" if args.obs_mode != "state" else ""
     cams += "".join(f" --option '{o}'" for o in args.option)

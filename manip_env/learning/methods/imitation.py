@@ -12,11 +12,13 @@ from manip_env.learning.methods.demonstrations import demonstrations
 from manip_env.learning.rl import make_model
 
 
-def record_labelled(env: gym.Env, act, expert, seeds: list[int]) -> tuple[dict, np.ndarray, int]:
-    """Roll out ``act`` from each seed, labelling every state with ``expert.expert_action(obs)``;
-    (obs, labels, successes). Where the expert finds no plan (``expert.done`` with a failure: an
-    object knocked out of reach) its action only holds still, which is no label: the episode
-    stops there, that state unlabelled."""
+def record_labelled(env: gym.Env, act, expert, seeds: list[int], beta: float = 0.0,
+                    rng: np.random.Generator | None = None) -> tuple[dict, np.ndarray, int]:
+    """Roll out ``act`` from each seed, labelling every state with ``expert.expert_action(obs)``
+    (and executing the expert's action instead at a step with probability ``beta``: DAgger's
+    mixture, drawn from ``rng``); (obs, labels, successes). Where the expert finds no plan
+    (``expert.done`` with a failure: an object knocked out of reach) its action only holds still,
+    which is no label: the episode stops there, that state unlabelled."""
     from manip_env.episodes import run_episode
 
     obs_l: list[dict] = []
@@ -27,6 +29,8 @@ def record_labelled(env: gym.Env, act, expert, seeds: list[int]) -> tuple[dict, 
         if not gave_up():
             obs_l.append(obs)
             labels.append(label)
+        if beta and rng.random() < beta:
+            return label
         return act(obs)
 
     def gave_up() -> bool:
@@ -133,11 +137,15 @@ def bc(s, env: gym.Env, deadline: float, log: dict):
 def dagger(s, env: gym.Env, deadline: float, log: dict):
     """bc, then rounds of: the learner acts, the planner labels every visited state
     (``PlannerPolicy.expert_action``), retrain on all labels; a fifth of the remaining time per
-    round of behaviour cloning, the rest labelling the learner's rollouts."""
+    round of behaviour cloning, the rest labelling the learner's rollouts. With ``dagger_beta``,
+    round i executes the planner's action at a step with probability dagger_beta / 2^i (DAgger's
+    mixture: early rounds reach the later phases of a task the learner cannot reach alone yet);
+    the learner's success is counted on those mixed rollouts."""
     data, model = _demos_and_model(s, env, log)
     obs, acts = data["obs"], data["labels"]
     expert = labelling_expert(env)
     rounds, next_seed = 0, s.seed * 100_000 + 50_000
+    rng = np.random.default_rng([s.seed, 7])
     while True:
         left = deadline - time.perf_counter()
         log["bc_loss"] = behaviour_clone(model, obs, acts, min(left, max(20.0, left / 5)), batch_size(env),
@@ -146,7 +154,9 @@ def dagger(s, env: gym.Env, deadline: float, log: dict):
             break
         seeds = list(range(next_seed, next_seed + s.dagger_episodes))
         next_seed += s.dagger_episodes
-        new_obs, labels, wins = record_labelled(env, lambda o: model.predict(o, deterministic=True)[0], expert, seeds)
+        beta = s.dagger_beta * 0.5 ** rounds
+        new_obs, labels, wins = record_labelled(env, lambda o: model.predict(o, deterministic=True)[0], expert, seeds,
+                                                beta, rng)
         obs = {k: np.concatenate([obs[k], new_obs[k]]) for k in obs}
         acts = np.concatenate([acts, labels])
         rounds += 1
