@@ -65,12 +65,27 @@ def make_policy(name: str, env: gym.Env, perception: dict | None = None):
     return act, lambda seed: None
 
 
+def trained_settings(policy: str) -> dict:
+    """What a model's policy.json says it was trained on (env, control_mode, ...); {} for the
+    named policies and models without one."""
+    import json
+
+    if policy in ("planner", "scripted", "random"):
+        return {}
+    path = Path(policy)
+    meta = (path if path.is_dir() else path.parent) / "policy.json"
+    try:
+        return json.loads(meta.read_text()) if meta.is_file() else {}
+    except (OSError, ValueError):
+        return {}
+
+
 _WORKER: dict = {}
 
 
 def _setup(args: argparse.Namespace, render: str | None = None) -> None:
     """Build this process's env and policy (once per worker)."""
-    mode = args.control_mode or ("joint_pos" if args.policy == "planner" else "ee_delta")
+    mode = args.control_mode
     extra = {"observation": "full"} if args.policy == "planner" else {}  # the planner reads the joints
     env = gym.make(args.env, control_mode=mode, object_shape=args.object_shape, render_mode=render, width=480,
                    height=360, max_joint_delta=args.max_joint_delta, **extra, **cli.camera_options(args),
@@ -143,13 +158,14 @@ def plot_summary(summary: dict, path: Path, threshold: float) -> None:
 @cli.command
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=cli.HelpFormatter)
-    ap.add_argument("--env", default="manip_env/PandaPickAndPlace-v0", choices=sorted(manip_env.ENV_IDS))
+    ap.add_argument("--env", default=None, choices=sorted(manip_env.ENV_IDS),
+                    help="default: a model's own (its policy.json), else manip_env/PandaPickAndPlace-v0")
     ap.add_argument("--episodes", type=cli.positive_int, default=10)
     ap.add_argument("--seed", type=cli.seed, default=0, help="episode i uses seed S + i")
     ap.add_argument("--policy", default="planner")
     ap.add_argument("--object-shape", default="box", choices=["box", "cylinder", "capsule"])
     ap.add_argument("--control-mode", default=None, choices=["joint_pos", "joint_delta", "ee_delta", "ee_delta_yaw"],
-                    help="default: joint_pos for the planner, ee_delta otherwise")
+                    help="default: a model's own (its policy.json), else ee_delta (the env's default)")
     ap.add_argument("--max-joint-delta", type=cli.positive_float, default=0.1, metavar="RAD",
                     help="joint_delta mode: largest joint target offset per step")
     ap.add_argument("--pose-noise", type=cli.nonnegative_float, default=0.0, metavar="M",
@@ -176,6 +192,9 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--summary", type=Path, default=None, help="write the summary as JSON")
     ap.add_argument("--plot", type=Path, default=None, help="write a PNG: final distances, planning times")
     args = ap.parse_args(argv)
+    trained = trained_settings(args.policy)
+    args.env = args.env or trained.get("env", "manip_env/PandaPickAndPlace-v0")
+    args.control_mode = args.control_mode or trained.get("control_mode", "ee_delta")
     args.env_options = cli.parse_options(args.option)
     if args.max_episode_steps is not None:
         args.env_options["max_episode_steps"] = args.max_episode_steps

@@ -301,3 +301,21 @@ def test_dagger_mixture_executes_the_planners_action_with_probability_beta():
     obs0, labels0, wins0 = record_labelled(env, still, expert, [0, 1], beta=0.0)
     assert wins1 == 2 and wins0 == 0
     assert np.abs(labels0).max() > 0.1  # the planner's labels where the learner stood still
+
+
+def test_a_model_saved_with_float64_observations_loads_on_the_float32_env(tmp_path):
+    """Models saved before observations became float32 keep working (same shapes, other dtype)."""
+    from gymnasium import spaces
+
+    from manip_env.learning.rl import load_model, make_model, sb3_defaults
+
+    env = gym.make("manip_env/PandaReach-v0")
+    old = gym.wrappers.TransformObservation(env, lambda o: {k: v.astype(np.float64) for k, v in o.items()},
+                                            spaces.Dict({k: spaces.Box(s.low.astype(np.float64), s.high.astype(np.float64),
+                                                                       dtype=np.float64)
+                                                         for k, s in env.observation_space.spaces.items()}))
+    model = make_model("sac", old, dict(sb3_defaults("sac"), learning_starts=0, buffer_size=100), 0)
+    model.save(tmp_path / "old.zip")
+    loaded = load_model(tmp_path / "old.zip", gym.make("manip_env/PandaReach-v0"), "sac")
+    obs, _ = gym.make("manip_env/PandaReach-v0").reset(seed=0)
+    assert loaded.predict(obs, deterministic=True)[0].shape == (3,)

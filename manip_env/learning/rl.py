@@ -96,7 +96,24 @@ def load_model(path: str | Path, env: gym.Env | None = None, algo: str | None = 
     path = Path(path)
     if not path.exists():
         raise ManipEnvError(f"model {path} does not exist")
-    return algo_class(algo or saved_algo(path)).load(str(path), env=env)
+    custom = None
+    if env is not None and _same_but_dtype(path, env.observation_space):
+        custom = {"observation_space": env.observation_space}  # saved before observations were float32
+    return algo_class(algo or saved_algo(path)).load(str(path), env=env, custom_objects=custom)
+
+
+def _same_but_dtype(path: Path, space) -> bool:
+    """Whether the model at ``path`` observes ``space`` but for the entries' dtype (a model saved
+    when observations were float64 runs on the float32 ones unchanged)."""
+    from gymnasium import spaces
+    from stable_baselines3.common.save_util import load_from_zip_file
+
+    saved = load_from_zip_file(path, load_data=True)[0].get("observation_space")
+    if not (isinstance(saved, spaces.Dict) and isinstance(space, spaces.Dict)) or set(saved.spaces) != set(space.spaces):
+        return False
+    boxes = [k for k in space.spaces if isinstance(space[k], spaces.Box) and isinstance(saved[k], spaces.Box)]
+    return len(boxes) == len(space.spaces) and all(saved[k].shape == space[k].shape for k in boxes) and \
+        any(saved[k].dtype != space[k].dtype for k in boxes)
 
 
 def with_actor_warmup(cls):
