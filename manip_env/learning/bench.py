@@ -30,7 +30,7 @@ class Row:
     minutes: float | None = None  # wall-time budget (stops earlier than steps where set)
     settings: str = "sb3"  # 'sb3' (SB3's defaults + HER), 'zoo' (configs/rl), or 'fast' (throughput)
     control_mode: str = "ee_delta"
-    demos: int = 50  # planner episodes recorded for bc, dagger, sac_demos
+    demos: int = 300  # planner episodes recorded for bc, dagger, sac_demos
     result: dict = field(default_factory=dict)
 
 
@@ -184,7 +184,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--workers", type=cli.positive_int, default=2)
     ap.add_argument("--backend", default="local", choices=["local", "ray"], help="rows on local processes or Ray")
     ap.add_argument("--address", default=None, help="ray: an existing cluster (default: RAY_ADDRESS, else a local one)")
-    ap.add_argument("--demos", type=cli.positive_int, default=50, help="planner demonstrations of bc, dagger, sac_demos")
+    ap.add_argument("--demos", type=cli.positive_int, default=300, help="planner demonstrations of bc, dagger, sac_demos")
     ap.add_argument("--methods", nargs="+", default=None, help="only these methods of the suite")
     ap.add_argument("--settings", nargs="+", default=None, help="only these settings of the suite")
     ap.add_argument("--envs", nargs="+", default=None, help="only these env ids of the suite")

@@ -42,7 +42,7 @@ class TrainSettings:
     seed: int = 0
     minutes: float = 10.0
     out: Path = Path("runs/model")
-    demos: int = 50
+    demos: int = 300
     dataset: str | None = None
     algo: str = "sac"
     workers: int = 1

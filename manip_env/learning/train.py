@@ -180,7 +180,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--minutes", type=cli.positive_float, default=10.0, help="wall-time budget, demonstrations included")
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--algo", default="sac", choices=["sac", "tqc"])
-    ap.add_argument("--demos", type=cli.positive_int, default=50, help="planner episodes recorded for bc/dagger/sac_demos")
+    ap.add_argument("--demos", type=cli.positive_int, default=300, help="planner episodes recorded for bc/dagger/sac_demos (the documented rows: 300)")
     ap.add_argument("--dataset", default=None, help="a Minari dataset id to learn from instead of recording")
     ap.add_argument("--workers", type=cli.positive_int, default=1, help="processes recording demonstrations")
     ap.add_argument("--action-noise", type=cli.nonnegative_float, default=0.15,
