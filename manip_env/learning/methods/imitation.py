@@ -38,6 +38,8 @@ def record_labelled(env: gym.Env, act, expert, seeds: list[int], beta: float = 0
 
     for s in seeds:
         wins += run_episode(env, labelled, s, reset=lambda seed: expert.reset(seed=seed), stop=gave_up).success
+    if not obs_l:  # the expert found no plan at any visited state
+        return {}, np.zeros((0,) + env.action_space.shape, np.float32), wins
     return {k: np.stack([o[k] for o in obs_l]) for k in obs_l[0]}, np.stack(labels), wins
 
 
@@ -157,8 +159,9 @@ def dagger(s, env: gym.Env, deadline: float, log: dict):
         beta = s.dagger_beta * 0.5 ** rounds
         new_obs, labels, wins = record_labelled(env, lambda o: model.predict(o, deterministic=True)[0], expert, seeds,
                                                 beta, rng)
-        obs = {k: np.concatenate([obs[k], new_obs[k]]) for k in obs}
-        acts = np.concatenate([acts, labels])
+        if len(labels):
+            obs = {k: np.concatenate([obs[k], new_obs[k]]) for k in obs}
+            acts = np.concatenate([acts, labels])
         rounds += 1
         log.setdefault("dagger_learner_success", []).append(wins / len(seeds))
         if s.verbose:
