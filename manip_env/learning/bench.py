@@ -64,6 +64,9 @@ def run_rl(row: Row, eval_episodes: int, curve_every: int, curve_episodes: int) 
         hp = sb3_defaults(algo)
         if row.settings == "fast":
             hp.update(FAST)
+    horizon = env.spec.max_episode_steps if env.spec is not None else None
+    if horizon and hp.get("learning_starts", 100) <= horizon:  # HER samples only after a whole episode
+        hp["learning_starts"] = horizon + 1  # (SB3's 100 < Stack's 200 steps: SB3 raises otherwise)
     model = make_model(algo, env, hp, row.seed)
     curve: list = []
     callbacks = [sb3_callback(eval_env, curve_every, curve_episodes, curve)]
