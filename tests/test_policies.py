@@ -107,7 +107,7 @@ def test_pose_bias_offsets_the_perceived_object_and_rejects_bad_values():
     exact = PlannerPolicy(env)
     biased = PlannerPolicy(env, dataclasses.replace(exact.config, pose_bias=(0.02, -0.01)))
     o, seen = obs["observation"], biased.sense(obs)["observation"]
-    np.testing.assert_allclose(seen[L.OBJECT_XY] - o[L.OBJECT_XY], [0.02, -0.01])
+    np.testing.assert_allclose(seen[L.OBJECT_XY] - o[L.OBJECT_XY], [0.02, -0.01], atol=1e-6)  # float32 observations
     xy = np.arange(len(o))[L.OBJECT_XY]
     np.testing.assert_allclose(np.delete(seen, xy), np.delete(o, xy))  # the quaternion renormalized at most
     for bad in ((0.1,), (0.0, float("nan")), "xy", ("a", "b")):

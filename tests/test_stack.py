@@ -23,7 +23,7 @@ def test_stack_env_spaces_goals_and_check_env():
     assert obs["desired_goal"].shape == (6,) and obs["observation"].shape == (22 + 2 * 19,)
     g = obs["desired_goal"].reshape(2, 3)
     np.testing.assert_allclose(g[0, :2], g[1, :2])  # one tower
-    np.testing.assert_allclose(g[1, 2] - g[0, 2], 0.05)  # the second box one box height above the first
+    np.testing.assert_allclose(g[1, 2] - g[0, 2], 0.05, rtol=1e-6)  # the second box one box height above the first (float32)
     for i, name in enumerate(u.layout.objects):
         np.testing.assert_allclose(obs["achieved_goal"][3 * i:3 * i + 3], obs["observation"][u.layout.objects[name].pos])
         np.testing.assert_allclose(u.data.site_xpos[u._goal_sites[i]], g[i])
@@ -42,7 +42,8 @@ def test_stack_success_and_compute_reward_over_batches():
     achieved[2, 3:] += [0.06, 0.0, -0.05]  # the upper box beside the tower on the table: not stacked
     achieved[3, :3] += [0.0, 0.07, 0.0]  # the lower box off its place
     np.testing.assert_array_equal(u.compute_reward(achieved, desired, {}), [0.0, 0.0, -1.0, -1.0])
-    np.testing.assert_allclose(u.task.goal_distance(achieved, desired), [0.0, 0.049, np.hypot(0.06, 0.05), 0.07])
+    np.testing.assert_allclose(u.task.goal_distance(achieved, desired), [0.0, 0.049, np.hypot(0.06, 0.05), 0.07],
+                               atol=1e-6)
     for i in range(4):  # batched and one by one agree
         assert u.compute_reward(achieved[i], desired[i], {}) == u.compute_reward(achieved, desired, {})[i]
     dense = gym.make(STACK, reward_type="dense").unwrapped

@@ -52,7 +52,8 @@ class ResidualPlannerWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self._base = np.asarray(self.planner(obs), dtype=np.float64)
         if not self.observe_planner_action:
             return obs
-        return {**obs, "observation": np.concatenate([obs["observation"], self._base])}
+        shown = np.concatenate([obs["observation"], self._base]).astype(obs["observation"].dtype)
+        return {**obs, "observation": shown}
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         obs, info = self.env.reset(seed=seed, options=options)
