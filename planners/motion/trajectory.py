@@ -173,11 +173,13 @@ def _with_torques(traj: Trajectory, dynamics, payload: float, torque_limits: boo
     if dynamics is None:
         return traj
     if torque_limits and slower is not None:
+        total = 1.0
         for _ in range(12):
             c = _torque_slowdown(dynamics, traj.q, traj.dq, traj.ddq, payload)
             if c <= 1.0:
                 break
-            traj = slower(c * 1.001)
+            total *= c * 1.001  # relative to the last (already slowed) trajectory
+            traj = slower(total)
     traj.torques = dynamics.torques(traj.q, traj.dq, traj.ddq, payload)
     return traj
 
