@@ -429,10 +429,10 @@ def _pick_and_place_in_physics(name: str, env, C: Config, bot, iterations: int, 
     return cell
 
 
-def set_down(C: Config, bot, obj: str, planned) -> np.ndarray:
+def set_down(C: Config, bot, obj: str, planned) -> np.ndarray | None:
     """The joint state that sets the held box down at its planned pose as it now sits between the
-    fingers (it may have turned there while carried: re-perceived, the hand makes up for it); the
-    carry's own last slice where that IK is infeasible."""
+    fingers (it may have turned there while carried: re-perceived, the hand makes up for it); None
+    where that IK is infeasible (the caller then follows the carry's own last slices)."""
     bot.sync(C)
     C.attach(GRIPPER, obj)  # the box's actual pose in the hand
     try:
