@@ -138,7 +138,6 @@ class PandaEnv(gym.Env):
         # max_ee_delta: the IK's target a step ahead, up to farther than the arm can go in one
         max_ee_delta = check_number("max_ee_delta", max_ee_delta, 1e-6, 0.5, "metres per step")
         max_yaw_delta = check_number("max_yaw_delta", max_yaw_delta, 1e-6, np.pi, "radians per step")
-        check_number("success_threshold", success_threshold, 1e-4, 1e3, "a distance [m]")
         if not 1.0 / (1000 * physics_dt) <= control_freq <= 1.0 / physics_dt:
             raise InvalidOptionError("control_freq", control_freq, f"between {1 / (1000 * physics_dt):g} and "
                                      f"{1 / physics_dt:g} Hz (1 to 1000 physics steps of {physics_dt} s per action)")

@@ -65,29 +65,13 @@ def make_policy(name: str, env: gym.Env, perception: dict | None = None):
     return act, lambda seed: None
 
 
-def trained_settings(policy: str) -> dict:
-    """What a model's policy.json says it was trained on (env, control_mode, ...); {} for the
-    named policies and models without one."""
-    import json
-
-    if policy in ("planner", "scripted", "random"):
-        return {}
-    path = Path(policy)
-    meta = (path if path.is_dir() else path.parent) / "policy.json"
-    try:
-        return json.loads(meta.read_text()) if meta.is_file() else {}
-    except (OSError, ValueError):
-        return {}
-
-
 _WORKER: dict = {}
 
 
 def _setup(args: argparse.Namespace, render: str | None = None) -> None:
     """Build this process's env and policy (once per worker)."""
-    mode = args.control_mode
     extra = {"observation": "full"} if args.policy == "planner" else {}  # the planner reads the joints
-    env = gym.make(args.env, control_mode=mode, object_shape=args.object_shape, render_mode=render, width=480,
+    env = gym.make(args.env, control_mode=args.control_mode, object_shape=args.object_shape, render_mode=render, width=480,
                    height=360, max_joint_delta=args.max_joint_delta, **extra, **cli.camera_options(args),
                    **getattr(args, "env_options", {}))
     env.action_space.seed(args.seed)
@@ -192,7 +176,9 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--summary", type=Path, default=None, help="write the summary as JSON")
     ap.add_argument("--plot", type=Path, default=None, help="write a PNG: final distances, planning times")
     args = ap.parse_args(argv)
-    trained = trained_settings(args.policy)
+    from manip_env.learning.train import trained_settings
+
+    trained = {} if args.policy in ("planner", "scripted", "random") else trained_settings(args.policy)
     args.env = args.env or trained.get("env", "manip_env/PandaPickAndPlace-v0")
     args.control_mode = args.control_mode or trained.get("control_mode", "ee_delta")
     args.env_options = cli.parse_options(args.option)

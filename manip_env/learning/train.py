@@ -104,7 +104,7 @@ def load_policy(path: str | Path, env: gym.Env | None = None):
     if not zipfile.is_zipfile(path):
         raise ManipEnvError(f"{path} is not an SB3 model (a .zip that manip-train or model.save wrote)")
     meta_path = path.parent / "policy.json"
-    meta = json.loads(meta_path.read_text()) if meta_path.exists() else {}
+    meta = trained_settings(path)
     if env is not None and meta:  # the model's own settings say which env it needs
         u = env.unwrapped
         trained = (meta["env"], meta["control_mode"])
@@ -128,6 +128,19 @@ def load_policy(path: str | Path, env: gym.Env | None = None):
                                      meta.get("planner_action_input", False))
     model = load_model(path, env, meta.get("algo"))
     return env, (lambda obs: model.predict(obs, deterministic=True)[0])
+
+
+def trained_settings(path: str | Path) -> dict:
+    """What the ``policy.json`` beside a model (``DIR/model.zip`` or DIR) says it was trained on
+    (env, control_mode, env_kwargs, ...); {} where there is none."""
+    path = Path(path)
+    meta = (path if path.is_dir() else path.parent) / "policy.json"
+    if not meta.is_file():
+        return {}
+    try:
+        return json.loads(meta.read_text())
+    except ValueError:
+        raise ManipEnvError(f"{meta} is not JSON (manip-train writes it beside model.zip)") from None
 
 
 def check_camera_settings(path: Path, env_kwargs: dict, u) -> None:

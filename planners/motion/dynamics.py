@@ -37,18 +37,16 @@ class Dynamics:
         frames = {d.name: d for d in C.frames()}
         if payload_frame not in frames:
             raise InvalidArgumentError(f"payload frame {payload_frame!r} is not a frame of the Config")
-        self.order = _parents_first(frames)
-        moved = set()  # frames an active joint moves, and their ancestors (the rest add no torque)
-        for name in self.order:
-            d = frames[name]
-            if name in C.get_joint_names() or d.parent in moved:
+        active = C.get_joint_names()
+        order, moved = _parents_first(frames), set()  # frames an active joint moves, and their ancestors
+        for name in order:
+            if name in active or frames[name].parent in moved:
                 moved.add(name)
         for name in list(moved):
             while frames[name].parent is not None:
                 name = frames[name].parent
                 moved.add(name)
-        self.order = [name for name in self.order if name in moved]
-        active = C.get_joint_names()
+        self.order = [name for name in order if name in moved]  # the rest add no torque
         for name in active:
             if len(JOINT_DOFS[frames[name].joint]) != 1:
                 raise InvalidArgumentError(f"joint {name!r} ({frames[name].joint.name}) has "
@@ -67,7 +65,7 @@ class Dynamics:
             self._frames.append((name, index[d.parent] if d.parent is not None else -1, quat_to_mat(d.quat),
                                  d.pos.copy(), d.joint, col.get(name, -1), d.q.copy(), d.mass, d.com.copy(),
                                  d.inertia.copy()))
-        self._payload_index = index[payload_frame]
+        self._payload_index = index.get(payload_frame, -1)  # a frame no joint moves: its payload adds no torque
         joints = [frames[name] for name in active]
         self.armature = np.array([d.armature for d in joints])  # rotor inertia: armature * ddq
         self.damping = np.array([d.damping for d in joints])  # the joints' viscous friction: damping * dq
