@@ -208,12 +208,12 @@ def plan_one(r: dict, kind: str, planner: str, C: Config, q0: np.ndarray, q1: np
     r["stopgo"].append(stop_and_go_duration(path))
     r["dense_bad"].append(checker.path_collides(pf, path))
     dyn = Dynamics(C)  # torques at 1 kHz with the payload held at the TCP, plain and torque-limited timing
-    plain = time_parameterize(path, dt=0.001)
-    r["tau_plain"].append(dyn.peak_ratio(plain.q, plain.dq, plain.ddq, payload))
+    plain = time_parameterize(path, dt=0.001, dynamics=dyn, payload=payload)
+    r["tau_plain"].append(dyn.peak_ratio(plain.torques))
     t = time.perf_counter()
     timed = time_parameterize(path, dt=0.001, dynamics=dyn, torque_limits=True, payload=payload)
     r["tau_ms"].append((time.perf_counter() - t) * 1e3)
-    r["tau_timed"].append(dyn.peak_ratio(timed.q, timed.dq, timed.ddq, payload))
+    r["tau_timed"].append(dyn.peak_ratio(timed.torques))
     r["tau_cost"].append(timed.duration / plain.duration)
 
 

@@ -134,9 +134,9 @@ class Dynamics:
                 moment[par] += moment[i] + np.cross(p[i] - p[par], force[i])
         return tau
 
-    def peak_ratio(self, q, dq, ddq, payload: float = 0.0) -> float:
+    def peak_ratio(self, torques: np.ndarray) -> float:
         """max over samples and joints of |torque| / limit (<= 1: within the limits)."""
-        return float(np.max(np.abs(self.torques(q, dq, ddq, payload)) / self.tau_max))
+        return float(np.max(np.abs(torques) / self.tau_max))
 
 
 def _parallel_axis(m: float, r: np.ndarray) -> np.ndarray:

@@ -86,8 +86,7 @@ def timed(policy: "PlannerPolicy", C: Config, path: np.ndarray, speed: float, pa
     dynamics = Dynamics(C)
     traj = time_parameterize(path, policy.dt, speed, dynamics=dynamics,
                              torque_limits=policy.config.torque_limits, payload=payload)
-    peak = float(np.max(np.abs(traj.torques) / dynamics.tau_max))
-    policy.diag.peak_torque = max(policy.diag.peak_torque or 0.0, peak)
+    policy.diag.peak_torque = max(policy.diag.peak_torque or 0.0, dynamics.peak_ratio(traj.torques))
     return traj.q
 
 
