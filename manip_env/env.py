@@ -36,6 +36,15 @@ def _static_observation(obj) -> np.ndarray:
     return np.concatenate([obj.extents(), np.eye(3)[SHAPE_IDS[obj.shape]]])
 
 
+class _RenderModes(list):
+    """The render modes, as metadata lists them. ``gym.make`` calls ``str`` methods on a
+    render_mode it does not find here; a non-string (``render_mode=1``) is let through to the env,
+    whose check names it and the valid modes, instead of crashing inside Gymnasium."""
+
+    def __contains__(self, mode) -> bool:
+        return not isinstance(mode, str) or super().__contains__(mode)
+
+
 class PandaEnv(gym.Env):
     """Franka Panda manipulation on a table (MuJoCo), goal-conditioned as Gymnasium-Robotics.
 
@@ -110,7 +119,7 @@ class PandaEnv(gym.Env):
         **task_options: fields of the task's config (randomization ranges, e.g. ``object_low``).
     """
 
-    metadata = {"render_modes": list(RENDER_MODES), "render_fps": 25}
+    metadata = {"render_modes": _RenderModes(RENDER_MODES), "render_fps": 25}
 
     def __init__(self, task: str = "pick_and_place", *, control_mode: str = "ee_delta",
                  reward_type: str = "sparse", object_shape: str = "box", success_threshold: float = 0.05,

@@ -97,6 +97,26 @@ def run_episode(seed: int, frames: list | None = None) -> dict:
             "failure": None if info["is_success"] else failure_reason(info, diag)}
 
 
+def captioned(frames: list[np.ndarray], result: dict, index: int, count: int, fps: int) -> list[np.ndarray]:
+    """An episode's frames with a caption band (episode, seed; at the end its outcome, held for a
+    second in green or red), so that episodes back to back in one video are told apart."""
+    from PIL import Image, ImageDraw
+
+    def band(frame: np.ndarray, text: str, colour: tuple) -> np.ndarray:
+        img = Image.fromarray(frame)
+        draw = ImageDraw.Draw(img)
+        draw.rectangle([0, 0, img.width, 22], fill=colour)
+        draw.text((6, 5), text, fill=(255, 255, 255))
+        return np.asarray(img)
+
+    head = f"episode {index + 1}/{count}, seed {result['seed']}"
+    out = [band(f, head, (40, 40, 40)) for f in frames]
+    if frames:
+        end = "success" if result["success"] else f"failed: {result['failure']}"
+        out += [band(frames[-1], f"{head}: {end}", (30, 130, 60) if result["success"] else (170, 40, 40))] * fps
+    return out
+
+
 def failure_reason(info: dict, diag) -> str:
     """Why an episode failed: the physics error, the planner's own reason, or where its plan stood."""
     if info.get("physics_error"):
@@ -194,8 +214,11 @@ def main(argv: list[str] | None = None) -> None:
     if n_video or in_process:
         _setup(args, "rgb_array" if n_video else None)
     setup_s = time.perf_counter() - t0
-    for seed in seeds[:n_video]:  # recorded episodes run here
-        results.append(run_episode(seed, frames))
+    for i, seed in enumerate(seeds[:n_video]):  # recorded episodes run here, rendered and captioned
+        episode_frames: list[np.ndarray] = []
+        results.append(run_episode(seed, episode_frames))
+        frames += captioned(episode_frames, results[-1], i, n_video, _WORKER["env"].metadata["render_fps"])
+    video_s = time.perf_counter() - t0 - setup_s
     timings: dict = {}
     outcomes = run_tasks(run_episode, seeds[n_video:], setup=None if in_process else _setup, setup_args=(args,),
                          backend=args.backend, workers=args.workers, address=args.address, journal=args.journal,
@@ -239,9 +262,12 @@ def main(argv: list[str] | None = None) -> None:
               f"planned with the RRT instead")
     for reason, count in summary["failure_reasons"].items():
         print(f"  {count:3d} x {reason}")
-    summary["episodes_per_s"] = len(results) / max(wall - summary["startup_s"], 1e-9)
-    print(f"{summary['episodes_per_s']:.2f} episodes/s after {summary['startup_s']:.1f} s of start-up "
-          f"({args.backend}, {args.workers} worker{'s' if args.workers > 1 else ''})")
+    unrecorded = len(results) - n_video  # the rendered episodes' time is not the policy's rate
+    summary["episodes_per_s"] = (unrecorded / max(wall - summary["startup_s"] - video_s, 1e-9)) if unrecorded else None
+    if unrecorded:
+        print(f"{summary['episodes_per_s']:.2f} episodes/s after {summary['startup_s']:.1f} s of start-up "
+              f"({args.backend}, {args.workers} worker{'s' if args.workers > 1 else ''}"
+              f"{f'; the {n_video} recorded episodes not counted' if n_video else ''})")
     if lost:
         again = ("the same command again runs only these" if args.journal else
                  "with --journal F, a rerun would skip the finished episodes")

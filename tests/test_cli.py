@@ -49,3 +49,15 @@ def test_debug_shows_the_traceback(monkeypatch):
     monkeypatch.setenv("MANIP_DEBUG", "1")
     with pytest.raises(ManipEnvError, match="no such file"):
         rollout.main(["--policy", "no/such/model.zip", "--episodes", "1"])
+
+
+def test_video_episodes_are_captioned_and_end_on_their_outcome():
+    import numpy as np
+
+    frames = [np.zeros((60, 80, 3), np.uint8)] * 3
+    ok = rollout.captioned(frames, {"seed": 7, "success": True, "failure": None}, 0, 2, fps=5)
+    bad = rollout.captioned(frames, {"seed": 8, "success": False, "failure": "no plan"}, 1, 2, fps=5)
+    assert len(ok) == len(bad) == 3 + 5  # the outcome held for a second
+    assert ok[0][:22].any() and not ok[0][30:].any()  # a band on top, the picture below untouched
+    assert ok[-1][2, 2, 1] > ok[-1][2, 2, 0] and bad[-1][2, 2, 0] > bad[-1][2, 2, 1]  # green, red
+    assert rollout.captioned([], {"seed": 9, "success": True, "failure": None}, 0, 1, fps=5) == []

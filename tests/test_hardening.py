@@ -164,7 +164,8 @@ def test_sizes_and_masses_are_bounded(kwargs, named):
                                            (dict(width="abc"), "width"), (dict(height=2.5), "height"),
                                            (dict(physics_dt=0.01), "physics_dt"),
                                            (dict(max_ee_delta=True), "max_ee_delta"),
-                                           (dict(object_size=0.05), "object_size")])
+                                           (dict(object_size=0.05), "object_size"),
+                                           (dict(render_mode=1), "render_mode")])
 def test_numeric_options_refuse_strings_bools_and_unsafe_values(kwargs, named):
     with pytest.raises(InvalidOptionError, match=named):
         gym.make("manip_env/PandaPickAndPlace-v0", **kwargs)

@@ -289,3 +289,18 @@ def test_a_start_near_the_joint_limits_starts_inside_them(monkeypatch):
 
     assert sum(cell(0.0)) <= 3  # 0 clearance moves no start
     assert cell(ManipulationModelling.LIMIT_CLEARANCE) == [True] * 6 and len(retried) <= 1
+
+
+def test_the_infeasibility_report_names_the_call_units_and_unscaled_values(C, capsys):
+    man = ManipulationModelling("far")
+    man.setup_inverse_kinematics(C)
+    man.grasp_box(1.0, GRIPPER, BOX, PALM, "y")
+    man.target_relative_xy_position(1.0, GRIPPER, TABLE, [3.0, 0.0])  # 3 m out: out of reach
+    man.solve()
+    rows = man.report(print_out=True)
+    worst = rows[0]
+    assert not worst["feasible"] and worst["source"].startswith("target_relative_xy_position() at test_manipulation.py:")
+    assert worst["unit"] == "m" and worst["max_unscaled"] == pytest.approx(worst["max"] / 10)  # its scale 1e1
+    assert {r["source"].split("()")[0] for r in rows} >= {"grasp_box", "setup_inverse_kinematics"}
+    printed = capsys.readouterr().out
+    assert "added by" in printed and "unscaled" in printed and " m " in printed

@@ -32,6 +32,9 @@ class TrainSettings:
             whether the learner sees the planner's action, and the gradient steps its actor waits
             (sac_demos' actor waits as long).
         bc_weight: sac_demos (SAC): the weight of the Q-filtered behaviour-cloning loss.
+        bc_schedule: behaviour cloning's learning rate: 'constant' (1e-3) or 'cosine' (from 1e-3 to
+            1e-5 over each cloning phase).
+        net_arch: the hidden layers' sizes of the learned actor and critic (None: SB3's, 256 x 2).
         env_kwargs: options of ``gym.make``.
         verbose: print progress.
     """
@@ -56,13 +59,19 @@ class TrainSettings:
     action_noise: float = 0.15
     critic_warmup: int = 2000
     bc_weight: float = 1.0
+    bc_schedule: str = "constant"
+    net_arch: tuple[int, ...] | None = None
     verbose: int = 0
 
     def __post_init__(self) -> None:
         check_choice("method", self.method, METHOD_NAMES)
+        check_choice("bc_schedule", self.bc_schedule, ("constant", "cosine"))
         if not (np.isfinite(self.minutes) and self.minutes > 0):
             raise ManipEnvError(f"minutes {self.minutes!r} must be a positive number (the wall-time budget)")
         if not 0.0 <= self.dagger_beta <= 1.0:
             raise ManipEnvError(f"dagger_beta {self.dagger_beta!r} must be a probability in [0, 1]")
+        if self.net_arch is not None and not (len(self.net_arch) and all(
+                isinstance(n, (int, np.integer)) and not isinstance(n, bool) and n > 0 for n in self.net_arch)):
+            raise ManipEnvError(f"net_arch {self.net_arch!r} must be positive layer sizes, e.g. (512, 512, 512)")
         if Path(self.out).exists() and not Path(self.out).is_dir():
             raise ManipEnvError(f"--out {self.out} is a file; it names the folder model.zip and policy.json go to")

@@ -77,6 +77,10 @@ def run(s: TrainSettings) -> dict[str, Any]:
                             f"{env.unwrapped.obs_mode}) train with --method bc or dagger")
     log: dict[str, Any] = {"method": s.method, "env": s.env, "control_mode": s.control_mode, "seed": s.seed,
                            "algo": s.algo, "env_kwargs": s.env_kwargs, "t0": t0}
+    if s.net_arch is not None:
+        log["net_arch"] = list(s.net_arch)
+    if s.method in ("bc", "dagger"):
+        log["bc_schedule"] = s.bc_schedule
     model = RUNS[s.method](s, env, deadline, log)
     del log["t0"]
     log["train_s"] = time.perf_counter() - t0
@@ -214,6 +218,10 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--bc-weight", type=cli.nonnegative_float, default=1.0,
                     help="sac_demos (sac): weight of the Q-filtered behaviour-cloning loss on the demonstrations")
     cli.add_camera_arguments(ap)
+    ap.add_argument("--bc-schedule", default="constant", choices=["constant", "cosine"],
+                    help="behaviour cloning's learning rate: constant 1e-3, or cosine from 1e-3 to 1e-5")
+    ap.add_argument("--net-arch", type=cli.positive_int, nargs="+", default=None, metavar="N",
+                    help="hidden layer sizes of the learned networks (default: SB3's, 256 256)")
     ap.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
                     help="an env or task option (repeatable), e.g. 'visual_randomization={colors: 0.3}'")
     args = ap.parse_args(argv)
@@ -224,7 +232,9 @@ def main(argv: list[str] | None = None) -> None:
                             residual_scale=args.residual_scale, pose_noise=args.pose_noise,
                             pose_bias=tuple(args.pose_bias), planner_action_input=args.planner_action_input,
                             action_noise=args.action_noise, critic_warmup=args.critic_warmup,
-                            bc_weight=args.bc_weight, dagger_beta=args.dagger_beta, env_kwargs=env_kwargs,
+                            bc_weight=args.bc_weight, net_arch=tuple(args.net_arch) if args.net_arch else None,
+                            bc_schedule=args.bc_schedule,
+                            dagger_beta=args.dagger_beta, env_kwargs=env_kwargs,
                             verbose=1))
     print(json.dumps(log, indent=1))
     cams = f" {cli.camera_flags(args.obs_mode, args.cameras, args.image_size)}" if args.obs_mode != "state" else ""

@@ -9,6 +9,8 @@ the DOFs of stable frames (``add_frame_dof``), shared by all slices.
 
 from __future__ import annotations
 
+import os
+import sys
 from dataclasses import dataclass, field
 from enum import Enum
 from typing import Sequence
@@ -62,6 +64,59 @@ class Objective:
     dim: int = 0  # feature dimension
     rows: int = 0  # rows after scaling
     data: dict = field(default_factory=dict)
+    source: tuple = ()  # (ManipulationModelling method or None, file, line) of the call that added it
+
+
+_KOMO_FILE = os.path.normcase(__file__)
+_MANIPULATION_FILE = os.path.join(os.path.dirname(_KOMO_FILE), "manipulation.py")
+_UNITS = {FS.qItself: "rad", FS.jointLimits: "rad", FS.distance: "m", FS.negDistance: "m",
+          FS.accumulatedCollisions: "m", FS.position: "m", FS.positionDiff: "m", FS.positionRel: "m"}
+
+
+def _call_site() -> tuple:
+    """(the outermost ManipulationModelling method in the call, or None; the caller's file and
+    line): where an objective came from, for the infeasibility report."""
+    f, method = sys._getframe(2), None
+    while f is not None and os.path.normcase(f.f_code.co_filename) == _KOMO_FILE:
+        f = f.f_back
+    while f is not None and os.path.normcase(f.f_code.co_filename) == _MANIPULATION_FILE:
+        method, f = f.f_code.co_name, f.f_back
+    return (method, f.f_code.co_filename, f.f_lineno) if f is not None else (method, "?", 0)
+
+
+def objective_unit(obj: Objective) -> str:
+    """The unit of an objective's unscaled feature values: m, rad (joints), 1 (unit vectors,
+    scalar products, quaternions), per s or s^2 at order 1 or 2."""
+    unit = _UNITS.get(obj.feature, "1")
+    return unit + {0: "", 1: "/s", 2: "/s^2"}[obj.order]
+
+
+def _worst(phi: np.ndarray, type: OT) -> float:
+    """The worst value: the largest |phi| (eq, sos) or phi (ineq)."""
+    return float(phi.max() if type == OT.ineq else np.abs(phi).max()) if phi.size else 0.0
+
+
+def _row_scales(obj: Objective) -> np.ndarray | None:
+    """Each scaled row's factor (its magnitude) where every row scales one feature entry (a number,
+    a vector, or a matrix with one nonzero per row: an xy selection), else None: then the
+    feature's own values are not recoverable row by row."""
+    s = obj.scale
+    if s.ndim == 1:
+        d = np.broadcast_to(s, (obj.rows,)) if s.size == 1 else s
+    else:
+        if np.any(np.count_nonzero(s, axis=1) != 1):
+            return None
+        d = s[np.arange(len(s)), np.argmax(s != 0, axis=1)]
+    return None if np.any(d == 0) else np.abs(np.asarray(d, dtype=float))
+
+
+def describe_source(source: tuple) -> str:
+    """'grasp_box() at tutorial.py:120' (the call that added an objective)."""
+    if not source:
+        return ""
+    method, path, line = source
+    where = f"{os.path.basename(path)}:{line}"
+    return f"{method}() at {where}" if method else where
 
 
 @dataclass
@@ -205,7 +260,8 @@ class KOMO:
         for a in (scale, tgt, slices, *data.values()):
             if isinstance(a, np.ndarray):
                 a.flags.writeable = False
-        obj = Objective(feature, frames, type, scale, tgt, order, tuple(times or ()), slices, name, dim, rows, data)
+        obj = Objective(feature, frames, type, scale, tgt, order, tuple(times or ()), slices, name, dim, rows, data,
+                        _call_site())
         self.objectives.append(obj)
         return obj
 
@@ -662,8 +718,10 @@ class KOMO:
         return True
 
     def report(self) -> list[dict]:
-        """Each objective with its violation (eq: sum |h|, ineq: sum max(0, g), sos: sum of squares),
-        worst first."""
+        """Each objective with its violation (eq: sum |h|, ineq: sum max(0, g), sos: sum of squares,
+        of the scaled values), worst first; ``max`` is the worst scaled value, ``max_unscaled`` the
+        same in the feature's ``unit`` (where the scale is one number), ``source`` the call that
+        added the objective."""
         if self._x is None:
             self._compile()
         out = []
@@ -674,9 +732,13 @@ class KOMO:
                 v = float(np.maximum(phi, 0).sum())
             else:
                 v = float((phi**2).sum())
-            out.append({"name": obj.name, "type": obj.type.name, "violation": v,
-                        "max": float(np.abs(phi).max() if obj.type != OT.ineq else phi.max()),
-                        "feasible": obj.type == OT.sos or (np.abs(phi).max() if obj.type == OT.eq else phi.max()) <= FEASIBILITY_TOLERANCE})
+            worst = _worst(phi, obj.type)
+            divisor = _row_scales(obj)
+            raw = None if divisor is None or not phi.size else _worst(phi.reshape(-1, len(divisor)) / divisor, obj.type)
+            out.append({"name": obj.name, "type": obj.type.name, "violation": v, "max": worst,
+                        "max_unscaled": raw, "unit": objective_unit(obj),
+                        "source": describe_source(obj.source),
+                        "feasible": obj.type == OT.sos or worst <= FEASIBILITY_TOLERANCE})
         out.sort(key=lambda d: (d["type"] == "sos", -d["violation"]))
         return out
 

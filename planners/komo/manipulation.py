@@ -17,6 +17,7 @@ from planners.kin.config import Config
 from planners.kin.joints import JT
 from planners.komo.features import FS
 from planners.komo.komo import KOMO, OT
+from planners.optim.nlp import FEASIBILITY_TOLERANCE
 from planners.optim.nlp import SolverOptions, SolverReturn
 
 TOP_GRASPS = {
@@ -391,14 +392,19 @@ class ManipulationModelling:
 
     def report(self, print_out: bool = False) -> list[dict]:
         """Objectives with their violations, worst first (see ``KOMO.report``); ``print_out`` prints
-        a table: each objective's summed and worst scaled violation, whether it is within the
-        feasibility tolerance, and its feature, frames and phase times as the call added them."""
+        a table: each objective's summed and worst violation as the solver sees them (scaled),
+        the worst in the feature's own unit, whether it is within the feasibility tolerance, its
+        feature, frames and phase times, and the call that added it."""
         rep = self.komo.report()
-        if print_out:  # violations in the objectives' scaled units (scale x feature: m, rad, ...)
-            print(f"  {'type':5s} {'violation':>10s} {'worst':>10s}  feasible  objective: feature[frames]@[times]")
+        if print_out:
+            print(f"  {'type':5s} {'scaled sum':>10s} {'worst':>10s} {'unscaled':>15s}  feasible  "
+                  f"objective: feature[frames]@[times]  <- added by")
             for r in rep:
-                print(f"  {r['type']:5s} {r['violation']:10.4g} {r['max']:10.4g}  {'yes' if r['feasible'] else 'NO':8s}"
-                      f"  {r['name']}")
+                raw = f"{r['max_unscaled']:.4g} {r['unit']}" if r["max_unscaled"] is not None else "-"
+                print(f"  {r['type']:5s} {r['violation']:10.4g} {r['max']:10.4g} {raw:>15s}  "
+                      f"{'yes' if r['feasible'] else 'NO':8s}  {r['name']}  <- {r['source']}")
+            print(f"  (scaled: the solver's scale times the feature; feasible: the worst scaled value within "
+                  f"{FEASIBILITY_TOLERANCE:g})")
         return rep
 
     def play(self, C: Config, duration: float = 1.0, *, frames: list | None = None) -> None:

@@ -7,9 +7,13 @@ import time
 import gymnasium as gym
 import numpy as np
 
+from manip_env.errors import check_choice
 from manip_env.learning.methods import register_method
 from manip_env.learning.methods.demonstrations import demonstrations
 from manip_env.learning.rl import make_model
+
+
+BC_SCHEDULES = ("constant", "cosine")
 
 
 def record_labelled(env: gym.Env, act, expert, seeds: list[int], beta: float = 0.0,
@@ -56,11 +60,14 @@ def labelling_expert(env: gym.Env):
 
 
 def behaviour_clone(model, obs: dict, actions: np.ndarray, seconds: float, batch_size: int = 256,
-                    lr: float = 1e-3, seed: int = 0) -> float:
+                    lr: float = 1e-3, seed: int = 0, schedule: str = "constant") -> float:
     """Regress the SAC/TQC actor's deterministic action onto ``actions`` for ``seconds``; the last
     loss. Batches go through the policy's own preprocessing (camera images stay uint8 until then;
-    the actor trains in training mode: a camera policy's image augmentation is on)."""
+    the actor trains in training mode: a camera policy's image augmentation is on). ``schedule``
+    'cosine' lowers the learning rate from ``lr`` to lr / 100 over the ``seconds`` (by wall time)."""
     import torch
+
+    check_choice("schedule", schedule, BC_SCHEDULES)
 
     actor = model.actor
     opt = torch.optim.Adam(actor.parameters(), lr=lr)
@@ -69,7 +76,11 @@ def behaviour_clone(model, obs: dict, actions: np.ndarray, seconds: float, batch
     target = torch.as_tensor(np.clip(actions, -0.999, 0.999), dtype=torch.float32)
     deadline, loss = time.perf_counter() + seconds, torch.tensor(0.0)
     actor.set_training_mode(True)
-    while time.perf_counter() < deadline:
+    start = time.perf_counter()
+    while (now := time.perf_counter()) < deadline:
+        if schedule == "cosine":
+            for group in opt.param_groups:
+                group["lr"] = lr * (0.01 + 0.99 * 0.5 * (1.0 + np.cos(np.pi * (now - start) / seconds)))
         idx = rng.integers(0, n, min(batch_size, n))
         batch = model.policy.obs_to_tensor({k: v[idx] for k, v in obs.items()})[0]
         pred = actor(batch, deterministic=True)
@@ -98,6 +109,8 @@ def _demos_and_model(s, env, log: dict):
     check_observation_keys(data["obs"], env, s.dataset)
     log_demos(s, data, log)
     kwargs = camera_policy_kwargs(data["obs"]) if camera else standardizer_kwargs(data["obs"])
+    if s.net_arch is not None:
+        kwargs["net_arch"] = list(s.net_arch)
     model = make_model(s.algo, env, {"policy": "MultiInputPolicy", "buffer_size": 1, "learning_starts": 0,
                                      "policy_kwargs": kwargs}, s.seed)
     return data, model
@@ -128,7 +141,7 @@ def bc(s, env: gym.Env, deadline: float, log: dict):
     statistics, plus the object's and the goal's offsets, inside the saved policy)."""
     data, model = _demos_and_model(s, env, log)
     log["bc_loss"] = behaviour_clone(model, data["obs"], data["labels"], deadline - time.perf_counter(),
-                                     batch_size(env), seed=s.seed)
+                                     batch_size(env), seed=s.seed, schedule=s.bc_schedule)
     if s.verbose:
         print(f"bc: {len(data['labels'])} labelled steps, final loss {log['bc_loss']:.4f}", flush=True)
     log["env_steps"] = 0
@@ -151,7 +164,7 @@ def dagger(s, env: gym.Env, deadline: float, log: dict):
     while True:
         left = deadline - time.perf_counter()
         log["bc_loss"] = behaviour_clone(model, obs, acts, min(left, max(20.0, left / 5)), batch_size(env),
-                                         seed=s.seed)
+                                         seed=s.seed, schedule=s.bc_schedule)
         if deadline - time.perf_counter() < 30:
             break
         seeds = list(range(next_seed, next_seed + s.dagger_episodes))

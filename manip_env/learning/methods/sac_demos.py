@@ -33,6 +33,8 @@ def sac_demos(s, env: gym.Env, deadline: float, log: dict):
                           s.env_kwargs)
     log_demos(s, data, log)
     hp = {**sb3_defaults(s.algo), "learning_starts": 0, "policy_kwargs": standardizer_kwargs(data["obs"])}
+    if s.net_arch is not None:
+        hp["policy_kwargs"]["net_arch"] = list(s.net_arch)
     if s.algo == "sac":  # with the Q-filtered behaviour-cloning loss
         from manip_env.learning.qfilter import DemoSAC
 
