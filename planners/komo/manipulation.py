@@ -17,8 +17,7 @@ from planners.kin.config import Config
 from planners.kin.joints import JT
 from planners.komo.features import FS
 from planners.komo.komo import KOMO, OT
-from planners.optim.nlp import FEASIBILITY_TOLERANCE
-from planners.optim.nlp import SolverOptions, SolverReturn
+from planners.optim.nlp import FEASIBILITY_TOLERANCE, SolverOptions, SolverReturn
 
 TOP_GRASPS = {
     "xz": (FS.scalarProductXY, FS.scalarProductXZ, FS.scalarProductYZ),

@@ -12,7 +12,6 @@ from manip_env.learning.methods import register_method
 from manip_env.learning.methods.demonstrations import demonstrations
 from manip_env.learning.rl import make_model
 
-
 BC_SCHEDULES = ("constant", "cosine")
 
 
