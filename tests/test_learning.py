@@ -236,6 +236,20 @@ def test_q_filtered_bc_loss_pulls_the_actor_towards_the_demonstrations():
     assert kept is not None and 0.0 <= kept <= 1.0
 
 
+def test_without_the_q_filter_every_demonstration_keeps_its_loss():
+    from manip_env.learning.qfilter import DemoSAC
+    from manip_env.learning.rl import sb3_defaults
+
+    env = gym.make("manip_env/PandaReach-v0")
+    obs = {k: np.stack([env.reset(seed=s)[0][k] for s in range(16)]) for k in env.observation_space.spaces}
+    hp = dict(sb3_defaults("sac"), learning_starts=50)
+    model = DemoSAC(hp.pop("policy"), env, seed=0, **hp)
+    model.set_demonstrations(obs, np.zeros((16,) + env.action_space.shape, np.float32), batch_size=16)
+    model.q_filter = False
+    model.learn(80)
+    assert model.logger.name_to_value["train/q_filter_kept"] == 1.0
+
+
 def test_demo_sac_actor_waits_for_its_critic():
     """DemoSAC.actor_warmup: the actor's weights stay as behaviour cloning left them for the first
     gradient steps (the critic's move), then they learn."""

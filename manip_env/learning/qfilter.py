@@ -9,7 +9,9 @@ Q-filter), so the actor leaves a demonstration where it has learned better. SAC'
 by the batch's mean |Q| (as TD3+BC balances the two: Fujimoto and Gu 2021), so that the
 behaviour-cloning term keeps its weight whatever the scale of the returns; and for its first
 ``actor_warmup`` gradient steps the actor waits while the critic learns the values of the
-behaviour-cloned policy it starts from (a random critic's gradient would undo it first).
+behaviour-cloned policy it starts from (a random critic's gradient would undo it first). Without
+the filter (``q_filter = False``) every demonstration keeps its loss: SAC's term then only refines
+the behaviour-cloned actor where the two agree (TD3+BC's form).
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ class DemoSAC(SAC):
     bc_weight: float = 1.0
     demo_batch_size: int = 128
     actor_warmup: int = 0  # gradient steps during which only the critic (and entropy) learn
+    q_filter: bool = True  # False: the behaviour-cloning loss on every demonstration (TD3+BC's form)
 
     def set_demonstrations(self, obs: dict[str, np.ndarray], actions: np.ndarray, bc_weight: float = 1.0,
                            batch_size: int = 128) -> None:
@@ -94,7 +97,7 @@ class DemoSAC(SAC):
             with th.no_grad():  # the Q-filter: imitate only where the demonstration looks better
                 q_demo = th.cat(self.critic(demo_obs, demo_act), dim=1).min(dim=1)[0]
                 q_own = th.cat(self.critic(demo_obs, demo_pi), dim=1).min(dim=1)[0]
-                keep = (q_demo > q_own).float()
+                keep = (q_demo > q_own).float() if self.q_filter else th.ones_like(q_demo)
             bc = (keep * ((demo_pi - demo_act) ** 2).sum(dim=1)).sum() / keep.sum().clamp(min=1.0)
             actor_loss = actor_loss + self.bc_weight * bc
             self.actor.optimizer.zero_grad()

@@ -32,6 +32,8 @@ class TrainSettings:
             whether the learner sees the planner's action, and the gradient steps its actor waits
             (sac_demos' actor waits as long).
         bc_weight: sac_demos (SAC): the weight of the Q-filtered behaviour-cloning loss.
+        q_filter: sac_demos (SAC): the behaviour-cloning loss only where the critic prefers the
+            demonstrated action (Nair et al.); False: on every demonstration.
         bc_schedule: behaviour cloning's learning rate: 'constant' (1e-3) or 'cosine' (from 1e-3 to
             1e-5 over each cloning phase).
         net_arch: the hidden layers' sizes of the learned actor and critic (None: SB3's, 256 x 2).
@@ -59,6 +61,7 @@ class TrainSettings:
     action_noise: float = 0.15
     critic_warmup: int = 2000
     bc_weight: float = 1.0
+    q_filter: bool = True
     bc_schedule: str = "constant"
     net_arch: tuple[int, ...] | None = None
     verbose: int = 0

@@ -218,6 +218,9 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--bc-weight", type=cli.nonnegative_float, default=1.0,
                     help="sac_demos (sac): weight of the Q-filtered behaviour-cloning loss on the demonstrations")
     cli.add_camera_arguments(ap)
+    ap.add_argument("--no-q-filter", action="store_true",
+                    help="sac_demos (sac): the behaviour-cloning loss on every demonstration, not only where the "
+                         "critic prefers it")
     ap.add_argument("--bc-schedule", default="constant", choices=["constant", "cosine"],
                     help="behaviour cloning's learning rate: constant 1e-3, or cosine from 1e-3 to 1e-5")
     ap.add_argument("--net-arch", type=cli.positive_int, nargs="+", default=None, metavar="N",
@@ -233,7 +236,7 @@ def main(argv: list[str] | None = None) -> None:
                             pose_bias=tuple(args.pose_bias), planner_action_input=args.planner_action_input,
                             action_noise=args.action_noise, critic_warmup=args.critic_warmup,
                             bc_weight=args.bc_weight, net_arch=tuple(args.net_arch) if args.net_arch else None,
-                            bc_schedule=args.bc_schedule,
+                            bc_schedule=args.bc_schedule, q_filter=not args.no_q_filter,
                             dagger_beta=args.dagger_beta, env_kwargs=env_kwargs,
                             verbose=1))
     print(json.dumps(log, indent=1))

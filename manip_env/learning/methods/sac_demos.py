@@ -40,13 +40,14 @@ def sac_demos(s, env: gym.Env, deadline: float, log: dict):
 
         # a small initial entropy weight: the behaviour-cloned actor explores near the demonstrations
         model = DemoSAC(hp.pop("policy"), env, seed=s.seed, verbose=s.verbose, ent_coef="auto_0.01", **hp)
-        model.actor_warmup = s.critic_warmup
+        model.actor_warmup, model.q_filter = s.critic_warmup, s.q_filter
     else:
         model = make_model(s.algo, env, hp, s.seed, s.verbose)
     _fill_replay(model, data)  # the replay buffer exists once the model does
     left = deadline - time.perf_counter()
     log["bc_loss"] = behaviour_clone(model, data["obs"], data["labels"], min(300.0, left / 4), seed=s.seed)
     log["q_filter_bc_weight"] = s.bc_weight if s.algo == "sac" else None
+    log["q_filter"] = s.q_filter if s.algo == "sac" else None
     if s.algo == "sac":
         model.set_demonstrations(data["obs"], data["labels"], s.bc_weight)
     model.learn(10**9, callback=wall_clock_budget(deadline - time.perf_counter()), reset_num_timesteps=False)
