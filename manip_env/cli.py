@@ -54,7 +54,7 @@ def finite_float(text: str) -> float:
     return _number(float, text, -1e9, 1e9, "a finite number")
 
 
-BAD_INPUT = (ManipEnvError, FileNotFoundError, IsADirectoryError, NotADirectoryError, PermissionError)
+BAD_INPUT = (ManipEnvError, OSError)  # OSError: a missing, unwritable or clashing file or folder, a refused connection
 
 
 def command(main: Callable) -> Callable:

@@ -426,9 +426,23 @@ class PandaEnv(gym.Env):
 
     def compute_reward(self, achieved_goal: np.ndarray, desired_goal: np.ndarray, info: Any) -> np.ndarray:
         """Reward from goals alone (vectorized over leading axes), as HER needs it."""
+        self._check_goals(achieved_goal, desired_goal)
         return self.task.compute_reward(achieved_goal, desired_goal)
 
+    def _check_goals(self, achieved_goal, desired_goal) -> None:
+        """Both goals end in the task's goal size and their leading axes broadcast."""
+        a, d = np.shape(achieved_goal), np.shape(desired_goal)
+        n = self.task.goal_size
+        try:
+            ok = a[-1:] == (n,) and d[-1:] == (n,) and np.broadcast_shapes(a, d) is not None
+        except ValueError:
+            ok = False
+        if not ok:
+            raise ValueError(f"goals of shapes {a} and {d}: {self.task.name}'s goals have {n} entries "
+                             f"along the last axis (leading axes broadcast)")
+
     def compute_terminated(self, achieved_goal: np.ndarray, desired_goal: np.ndarray, info: Any) -> np.ndarray:
+        self._check_goals(achieved_goal, desired_goal)
         success = self.task.is_success(achieved_goal, desired_goal)
         return np.logical_and(success, self.terminate_on_success)
 

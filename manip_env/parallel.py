@@ -24,7 +24,7 @@ import time
 from pathlib import Path
 from typing import Any, Callable, Iterable
 
-from manip_env.errors import InvalidOptionError, check_choice
+from manip_env.errors import InvalidOptionError, ManipEnvError, check_choice
 
 BACKENDS = ("local", "ray")
 
@@ -182,6 +182,24 @@ def _restarted(ray, actor, actors: list, worker_class, timeout: float = 120.0):
         return new
 
 
+def check_reachable(address: str, timeout: float = 10.0) -> None:
+    """Refuse, within ``timeout`` seconds, a cluster address where nothing listens (``ray.init``
+    itself retries for minutes); 'auto' and 'local' are Ray's own lookups and pass."""
+    import socket
+
+    if address in ("auto", "local"):
+        return
+    hostport = address.split("://", 1)[-1]
+    host, _, port = hostport.rpartition(":")
+    if not host or not port.isdigit():
+        raise InvalidOptionError("address", address, "HOST:PORT of a Ray cluster's head (or ray://HOST:PORT, auto)")
+    try:
+        socket.create_connection((host, int(port)), timeout=timeout).close()
+    except OSError as e:
+        raise ManipEnvError(f"no Ray cluster answers at --address {address} ({e}); start one with "
+                            f"`ray start --head`, or leave --address out for a local one") from None
+
+
 def _run_ray(task, jobs, setup, setup_args, workers, address, record) -> dict:
     try:
         import ray
@@ -192,7 +210,8 @@ def _run_ray(task, jobs, setup, setup_args, workers, address, record) -> dict:
     address = address or os.environ.get("RAY_ADDRESS")
     started_here = not ray.is_initialized()
     if started_here:
-        if address:  # an existing cluster: ship this code (its nodes need the dependencies installed)
+        if address:
+            check_reachable(address)  # an existing cluster: ship this code (its nodes need the dependencies installed)
             import planners
 
             code = [str(Path(__file__).resolve().parent), str(Path(planners.__file__).parent)]  # manip_env, planners

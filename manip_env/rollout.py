@@ -71,9 +71,9 @@ _WORKER: dict = {}
 def _setup(args: argparse.Namespace, render: str | None = None) -> None:
     """Build this process's env and policy (once per worker)."""
     extra = {"observation": "full"} if args.policy == "planner" else {}  # the planner reads the joints
-    env = gym.make(args.env, control_mode=args.control_mode, object_shape=args.object_shape, render_mode=render, width=480,
-                   height=360, max_joint_delta=args.max_joint_delta, **extra, **cli.camera_options(args),
-                   **getattr(args, "env_options", {}))
+    options = {"width": 480, "height": 360, **getattr(args, "env_options", {})}  # the video's size, unless given
+    env = gym.make(args.env, control_mode=args.control_mode, object_shape=args.object_shape, render_mode=render,
+                   max_joint_delta=args.max_joint_delta, **extra, **cli.camera_options(args), **options)
     env.action_space.seed(args.seed)
     perception = {"pose_noise_position": args.pose_noise, "pose_noise_rotation": args.pose_noise_rotation,
                   "pose_bias": tuple(args.pose_bias), "perception": args.perception}
@@ -192,7 +192,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--journal", type=Path, default=None, help="append each finished episode to this JSONL "
                     "file; a rerun with it runs only the episodes not finished yet")
     ap.add_argument("--video", type=Path, default=None, help="write an mp4 of the first episodes")
-    ap.add_argument("--video-episodes", type=int, default=2)
+    ap.add_argument("--video-episodes", type=cli.positive_int, default=2, help="how many episodes --video shows")
     ap.add_argument("--summary", type=Path, default=None, help="write the summary as JSON")
     ap.add_argument("--plot", type=Path, default=None, help="write a PNG: final distances, planning times")
     args = ap.parse_args(argv)

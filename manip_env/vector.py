@@ -28,6 +28,22 @@ from manip_env.errors import InvalidOptionError, check_choice
 AUTORESET_MODES = {m.value: m for m in (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP, AutoresetMode.DISABLED)}
 
 
+ENV_MB = 6  # [MB] one PandaEnv's memory (measured: 5.4 MB each for 64 envs)
+
+
+def max_envs() -> int:
+    """How many envs fit into this machine's memory."""
+    try:
+        total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):  # no sysconf: no limit known
+        return 2**31
+    return max(1, total // (ENV_MB * 2**20))
+
+
+def _is_seed(seed) -> bool:
+    return isinstance(seed, (int, np.integer)) and not isinstance(seed, bool) and seed >= 0
+
+
 class PandaVectorEnv(VectorEnv):
     """``num_envs`` PandaEnvs with the same arguments, their physics stepped by ``num_threads``
     threads (the calling one and a pool).
@@ -50,6 +66,9 @@ class PandaVectorEnv(VectorEnv):
                  autoreset_mode: str | AutoresetMode = AutoresetMode.NEXT_STEP, **env_kwargs: Any) -> None:
         if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
             raise InvalidOptionError("num_envs", num_envs, "a positive integer")
+        if num_envs > (most := max_envs()):
+            raise InvalidOptionError("num_envs", num_envs, f"at most {most}: each env takes about {ENV_MB} MB, and "
+                                     f"this machine has {most * ENV_MB // 1024} GB")
         if num_threads is None:
             num_threads = min(int(num_envs), os.cpu_count() or 1)
         if isinstance(num_threads, bool) or not isinstance(num_threads, (int, np.integer)) or num_threads < 1:
@@ -169,12 +188,16 @@ class PandaVectorEnv(VectorEnv):
     def reset(self, *, seed: int | list[int | None] | None = None, options: dict | None = None):
         """Reset every env (or those in ``options["reset_mask"]``); an int seed S seeds env i with S + i."""
         self._was_reset = True
-        if seed is None or isinstance(seed, (int, np.integer)):
+        valid = f"None, an int >= 0 or a list of {self.num_envs} such seeds (or None)"
+        if seed is None or _is_seed(seed):
             seeds = [None if seed is None else int(seed) + i for i in range(self.num_envs)]
-        else:
+        elif isinstance(seed, (list, tuple, np.ndarray)) and len(seed) == self.num_envs \
+                and all(s is None or _is_seed(s) for s in seed):
             seeds = list(seed)
-            if len(seeds) != self.num_envs:
-                raise InvalidOptionError("seed", seed, f"None, an int or a list of {self.num_envs} seeds")
+        else:
+            raise InvalidOptionError("seed", seed, valid)
+        if options is not None and not isinstance(options, dict):
+            raise InvalidOptionError("options", options, "None or a dict (e.g. {'reset_mask': mask})")
         options = dict(options or {})
         mask = options.pop("reset_mask", None)
         if mask is None:

@@ -22,6 +22,11 @@ from manip_env.learning import bench, demos, train
     (demos.main, ["--env", "manip_env/PandaPick-v0", "--episodes", "-5"], "--episodes"),
     (demos.main, ["--env", "manip_env/PandaPick-v0", "--workers", "0"], "--workers"),
     (bench.main, ["--suite", "reach", "--methods", "bogus"], "no row of suite"),
+    (rollout.main, ["--video-episodes", "0"], "--video-episodes"),
+    (rollout.main, ["--backend", "ray", "--address", "127.0.0.1:9", "--episodes", "1"], "no Ray cluster answers"),
+    (demos.main, ["--env", "manip_env/PandaReach-v0", "--out", "a b c"], "not a Minari dataset id"),
+    (train.main, ["--method", "bc", "--env", "manip_env/PandaReach-v0", "--out", "x", "--dataset", "no/such-v0"],
+     "not a local Minari dataset"),
 ])
 def test_bad_arguments_fail_with_one_line(main, argv, says, capsys, monkeypatch):
     monkeypatch.delenv("MANIP_DEBUG", raising=False)

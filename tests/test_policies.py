@@ -244,6 +244,8 @@ def test_ee_delta_yaw_planner_grasps_a_capsule_across_its_axis():
 def test_planner_needs_the_full_observation_except_for_reach_in_ee_delta():
     with pytest.raises(ManipEnvError, match="observation='full'"):
         PlannerPolicy(gym.make("manip_env/PandaReach-v0", control_mode="joint_pos"))
+    with pytest.raises(ManipEnvError, match="manip_env's envs"):
+        PlannerPolicy(gym.make("CartPole-v1"))
     env = gym.make("manip_env/PandaReach-v0")  # its default: the TCP alone, ee_delta
     policy = PlannerPolicy(env)
     assert all(run_episode(env, policy, seed)["is_success"] for seed in (11, 12))

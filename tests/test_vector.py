@@ -135,3 +135,25 @@ def test_sb3_trains_sac_her_on_the_batched_env():
                 batch_size=64, policy_kwargs={"net_arch": [32, 32]})
     model.learn(300)
     assert model.num_timesteps >= 300 and model.replay_buffer.size() > 0
+
+
+@pytest.mark.parametrize("seed", [1.5, True, -1, [0, 1, 2], "0"])
+def test_reset_refuses_seeds_that_are_not_seeds(seed):
+    envs = PandaVectorEnv(2)
+    with pytest.raises(InvalidOptionError, match="seed"):
+        envs.reset(seed=seed)
+    with pytest.raises(InvalidOptionError, match="options"):
+        envs.reset(seed=0, options=[1])
+    envs.reset(seed=[3, None])  # a list of seeds or None
+
+
+def test_more_envs_than_memory_holds_are_refused():
+    with pytest.raises(InvalidOptionError, match="num_envs"):
+        PandaVectorEnv(10**9)
+
+
+def test_compute_reward_refuses_goals_of_the_wrong_size():
+    env = gym.make("manip_env/PandaPick-v0").unwrapped
+    assert env.compute_reward(np.zeros((5, 3)), np.zeros(3), {}).shape == (5,)
+    with pytest.raises(ValueError, match="3 entries"):
+        env.compute_reward(np.zeros(2), np.zeros(3), {})

@@ -210,6 +210,17 @@ def replay(dataset, index: int) -> bool:
     return bool(info.get("is_success", False))
 
 
+def check_dataset_id(name: str) -> None:
+    """A Minari dataset id: (namespace/)name-vN."""
+    from minari.dataset.minari_dataset import parse_dataset_id
+
+    try:
+        parse_dataset_id(name)
+    except ValueError:
+        raise ManipEnvError(f"--out {name!r} is not a Minari dataset id: (namespace/)name-vN, e.g. "
+                            f"manip_env/PandaPick-v0/planner-eedelta-v0") from None
+
+
 @cli.command
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=cli.HelpFormatter)
@@ -227,6 +238,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--journal", default=None,
                     help="folder keeping each recorded episode; the same command again records only the rest")
     args = ap.parse_args(argv)
+    if args.out is not None:
+        check_dataset_id(args.out)
     kwargs = {"object_shape": args.object_shape} if args.object_shape else {}
     collect(args.env, args.episodes, args.seed, args.control_mode, args.workers, args.out,
             action_noise=args.action_noise, backend=args.backend, address=args.address, journal=args.journal,

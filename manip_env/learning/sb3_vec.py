@@ -10,7 +10,7 @@ import numpy as np
 from gymnasium.vector import AutoresetMode
 from stable_baselines3.common.vec_env import VecEnv
 
-from manip_env.errors import check_choice
+from manip_env.errors import InvalidOptionError, check_choice
 from manip_env.vector import PandaVectorEnv
 
 
@@ -82,8 +82,11 @@ def make_sb3_vec_env(env_id: str, n_envs: int, seed: int | None = None, num_thre
     import manip_env
 
     check_choice("env_id", env_id, tuple(manip_env.ENV_IDS))
+    if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0):
+        raise InvalidOptionError("seed", seed, "None or an int >= 0 (env i is seeded with seed + i)")
     spec = gym.spec(env_id)
-    venv = PandaVectorEnv(n_envs, max_episode_steps=spec.max_episode_steps, num_threads=num_threads,
+    steps = env_kwargs.pop("max_episode_steps", spec.max_episode_steps)  # the id's, unless given
+    venv = PandaVectorEnv(n_envs, max_episode_steps=steps, num_threads=num_threads,
                           autoreset_mode=AutoresetMode.SAME_STEP, **{**spec.kwargs, **env_kwargs})
     env = SB3VecEnv(venv)
     if seed is not None:

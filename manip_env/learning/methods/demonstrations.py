@@ -32,6 +32,11 @@ def demonstrations(env_id: str, control_mode: str, episodes: int, seed: int, dat
     from manip_env.learning.demos import collect, transitions
 
     if dataset:
+        local = minari.list_local_datasets()
+        if dataset not in local:
+            mine = sorted(d for d in local if d.startswith(env_id + "/"))
+            raise ManipEnvError(f"--dataset {dataset!r} is not a local Minari dataset (nothing is downloaded); "
+                                f"{env_id}'s: {mine or 'none'}; record one with manip-collect-demos")
         ds = minari.load_dataset(dataset)
         ds_env = ds.spec.env_spec.id if ds.spec.env_spec is not None else None
         if ds_env is not None and ds_env != env_id:

@@ -41,6 +41,11 @@ class PlannerPolicy:
 
     def __init__(self, env, config: PlannerPolicyConfig | None = None, seed: int | None = None) -> None:
         u = env.unwrapped
+        from manip_env.env import PandaEnv
+
+        if not isinstance(u, PandaEnv):
+            raise ManipEnvError(f"PlannerPolicy plans for manip_env's envs (gym.make('manip_env/...')), not "
+                                f"{type(u).__name__}")
         check_choice("control_mode of the env", u.control_mode, CONTROL_MODES)
         if u.observation_mode != "full" and u.control_mode not in ("ee_delta", "ee_delta_yaw"):
             raise ManipEnvError(f"PlannerPolicy in {u.control_mode} reads the joints from the observation: make "
