@@ -434,8 +434,9 @@ class PandaEnv(gym.Env):
         a, d = np.shape(achieved_goal), np.shape(desired_goal)
         n = self.task.goal_size
         try:
-            ok = a[-1:] == (n,) and d[-1:] == (n,) and np.broadcast_shapes(a, d) is not None
-        except ValueError:
+            np.broadcast_shapes(a, d)
+            ok = a[-1:] == (n,) and d[-1:] == (n,)
+        except ValueError:  # leading axes that do not broadcast
             ok = False
         if not ok:
             raise ValueError(f"goals of shapes {a} and {d}: {self.task.name}'s goals have {n} entries "

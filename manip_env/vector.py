@@ -187,15 +187,13 @@ class PandaVectorEnv(VectorEnv):
 
     def reset(self, *, seed: int | list[int | None] | None = None, options: dict | None = None):
         """Reset every env (or those in ``options["reset_mask"]``); an int seed S seeds env i with S + i."""
-        self._was_reset = True
-        valid = f"None, an int >= 0 or a list of {self.num_envs} such seeds (or None)"
         if seed is None or _is_seed(seed):
             seeds = [None if seed is None else int(seed) + i for i in range(self.num_envs)]
         elif isinstance(seed, (list, tuple, np.ndarray)) and len(seed) == self.num_envs \
                 and all(s is None or _is_seed(s) for s in seed):
             seeds = list(seed)
         else:
-            raise InvalidOptionError("seed", seed, valid)
+            raise InvalidOptionError("seed", seed, f"None, an int >= 0 or a list of {self.num_envs} such seeds (or None)")
         if options is not None and not isinstance(options, dict):
             raise InvalidOptionError("options", options, "None or a dict (e.g. {'reset_mask': mask})")
         options = dict(options or {})
@@ -206,6 +204,7 @@ class PandaVectorEnv(VectorEnv):
         if mask.dtype != np.bool_ or mask.shape != (self.num_envs,) or not mask.any():
             raise InvalidOptionError("options['reset_mask']", mask, f"a bool array of shape ({self.num_envs},) "
                                      "with at least one True")
+        self._was_reset = True
         infos: dict[str, Any] = {}
         for i in np.flatnonzero(mask):
             self._reset_one(i, seeds[i], options or None)
