@@ -173,12 +173,12 @@ class Task:
     @property
     def reward_term_names(self) -> tuple[str, ...]:
         """The info keys whose values add up to the reward."""
-        return ("success",) if self.config.reward_type == "sparse" else ("goal_distance_penalty",)
+        return ("success_penalty",) if self.config.reward_type == "sparse" else ("goal_distance_penalty",)
 
     def reward_terms(self, distance: float) -> dict[str, float]:
         """Named reward terms at a goal distance [m]; their sum is the reward."""
         if self.config.reward_type == "sparse":
-            return {"success": -float(not distance < self.config.success_threshold)}
+            return {"success_penalty": -float(not distance < self.config.success_threshold)}
         return {"goal_distance_penalty": -distance}
 
     def sample_object_xy_quat(self, rng: np.random.Generator, low: tuple, high: tuple,
