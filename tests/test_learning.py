@@ -250,6 +250,21 @@ def test_without_the_q_filter_every_demonstration_keeps_its_loss():
     assert model.logger.name_to_value["train/q_filter_kept"] == 1.0
 
 
+def test_the_behaviour_cloned_actor_explores_with_a_small_std():
+    import torch
+
+    from manip_env.learning.methods.sac_demos import explore_near
+    from manip_env.learning.rl import make_model, sb3_defaults
+
+    env = gym.make("manip_env/PandaReach-v0")
+    model = make_model("sac", env, sb3_defaults("sac"), seed=0)
+    obs = model.policy.obs_to_tensor({k: v[None] for k, v in env.reset(seed=0)[0].items()})[0]
+    explore_near(model, 0.1)
+    with torch.no_grad():
+        _, log_std, _ = model.actor.get_action_dist_params(obs)
+    np.testing.assert_allclose(log_std.numpy(), np.log(0.1), rtol=1e-6)
+
+
 def test_demo_sac_actor_waits_for_its_critic():
     """DemoSAC.actor_warmup: the actor's weights stay as behaviour cloning left them for the first
     gradient steps (the critic's move), then they learn."""

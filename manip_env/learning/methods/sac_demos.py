@@ -25,6 +25,20 @@ def _fill_replay(model, demos: dict) -> None:
                 demos["actions"][i:i + 1], np.array([demos["rewards"][i]]), np.array([done]), info)
 
 
+EXPLORATION_STD = 0.1  # the behaviour-cloned actor's initial exploration (before the tanh)
+
+
+def explore_near(model, std: float) -> None:
+    """Make the actor's exploration a constant ``std`` around its mean: SAC's (and TQC's) log-std layer starts
+    near 0 (std ~1), noise that buries the behaviour-cloned actions (the first rollouts then fail
+    every time); the entropy coefficient adapts from there."""
+    import torch
+
+    with torch.no_grad():
+        model.actor.log_std.weight.zero_()
+        model.actor.log_std.bias.fill_(float(np.log(std)))
+
+
 @register_method("sac_demos")
 def sac_demos(s, env: gym.Env, deadline: float, log: dict):
     from manip_env.learning.normalize import standardizer_kwargs
@@ -46,6 +60,7 @@ def sac_demos(s, env: gym.Env, deadline: float, log: dict):
     _fill_replay(model, data)  # the replay buffer exists once the model does
     left = deadline - time.perf_counter()
     log["bc_loss"] = behaviour_clone(model, data["obs"], data["labels"], min(300.0, left / 4), seed=s.seed)
+    explore_near(model, EXPLORATION_STD)
     log["q_filter_bc_weight"] = s.bc_weight if s.algo == "sac" else None
     log["q_filter"] = s.q_filter if s.algo == "sac" else None
     if s.algo == "sac":
