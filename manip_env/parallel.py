@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import json
 import os
+import sys
 import time
 from pathlib import Path
 from typing import Any, Callable, Iterable
@@ -49,7 +50,8 @@ def run_tasks(task: Callable[[Any], Any], items: Iterable, *, setup: Callable | 
               on_result: Callable[[int, Any], None] | None = None, fresh_workers: bool = False) -> list[Any]:
     """``task(item)`` for every item (see the module doc); ``task`` and ``setup`` must be module-level
     functions (they are pickled by name). ``timings`` (a dict) receives ``startup_s`` (starting the
-    workers: processes, a Ray cluster, their setup) and ``run_s``; ``on_result(index, result)`` is
+    workers: processes, a Ray cluster, their setup), ``run_s`` and ``reruns`` (items run again
+    because their Ray worker was lost); ``on_result(index, result)`` is
     called as each result arrives; ``fresh_workers``: every task in a new process (local backend
     with several workers: long tasks that must not inherit each other's state, such as training runs)."""
     from tqdm import tqdm
@@ -102,7 +104,8 @@ def run_tasks(task: Callable[[Any], Any], items: Iterable, *, setup: Callable | 
         stamps = {"startup_s": 0.0}
     bar.close()
     if timings is not None:
-        timings.update(startup_s=stamps["startup_s"], run_s=time.perf_counter() - t0 - stamps["startup_s"])
+        timings.update(startup_s=stamps["startup_s"], run_s=time.perf_counter() - t0 - stamps["startup_s"],
+                       reruns=stamps.get("reruns", 0))
     return [done[i] for i in range(len(items))]
 
 
@@ -274,6 +277,8 @@ def _run_ray(task, jobs, setup, setup_args, workers, address, record) -> dict:
                     lost[i] = lost.get(i, 0) + 1
                     if lost[i] <= RAY_RETRIES:
                         queue.insert(0, (i, item))
+                        print(f"a Ray worker was lost while it ran item {item!r} ({str(e).splitlines()[0][:120]}): "
+                              f"the item runs again, a replacement worker starts", file=sys.stderr, flush=True)
                     else:
                         record(i, _error(item, f"its Ray worker died {lost[i]} times: {str(e).splitlines()[0]}"))
                 except ray.exceptions.RayTaskError as e:
@@ -285,4 +290,4 @@ def _run_ray(task, jobs, setup, setup_args, workers, address, record) -> dict:
             ray.kill(a)
         if started_here:
             ray.shutdown()
-    return {"startup_s": startup}
+    return {"startup_s": startup, "reruns": sum(lost.values())}

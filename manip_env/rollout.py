@@ -235,7 +235,8 @@ def main(argv: list[str] | None = None) -> None:
                "median_final_distance_m": float(np.median(dist)) if len(dist) else None,
                "wall_time_s": wall, "startup_s": setup_s + timings.get("startup_s", 0.0),
                "warmup_s": _WORKER.get("warmup_s", 0.0), "backend": args.backend, "workers": args.workers,
-               "failed_seeds": [{"seed": r["item"], "error": r["error"]} for r in lost], "episodes_detail": results}
+               "failed_seeds": [{"seed": r["item"], "error": r["error"]} for r in lost],
+               "reruns": timings.get("reruns", 0), "episodes_detail": results}
     plan_times = [sum(r["planning_time_s"].values()) for r in results if r["planning_time_s"]]
     if plan_times:
         stages = sorted({k for r in results for k in r["planning_time_s"]})

@@ -70,7 +70,8 @@ def main() -> None:
     if run.returncode:
         sys.exit(f"the cluster rollout failed (exit {run.returncode}):\n{log}")
     print(f"cluster rollout: {time.perf_counter() - t0:.0f} s; node removed: {doomed is None}")
-    print("\n".join(line for line in log.splitlines() if "seed" in line or "success" in line or "rerun" in line))
+    print("\n".join(line for line in log.splitlines() if "task/s" not in line))
+    print(f"episodes run again after their worker was lost: {json.loads(on_cluster.read_text())['reruns']}")
     subprocess.run(rollout_command(args, local), check=True, stdout=subprocess.DEVNULL)
     a, b = outcomes(on_cluster), outcomes(local)
     seeds = [o[0] for o in a]
