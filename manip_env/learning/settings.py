@@ -10,6 +10,7 @@ import numpy as np
 from manip_env.errors import ManipEnvError, check_choice
 
 METHOD_NAMES = ("bc", "dagger", "sac_demos", "residual")  # learning.methods registers one module each
+BC_SCHEDULES = ("constant", "cosine")  # behaviour cloning's learning rate over a cloning phase
 
 
 @dataclass(frozen=True)
@@ -68,7 +69,7 @@ class TrainSettings:
 
     def __post_init__(self) -> None:
         check_choice("method", self.method, METHOD_NAMES)
-        check_choice("bc_schedule", self.bc_schedule, ("constant", "cosine"))
+        check_choice("bc_schedule", self.bc_schedule, BC_SCHEDULES)
         if not (np.isfinite(self.minutes) and self.minutes > 0):
             raise ManipEnvError(f"minutes {self.minutes!r} must be a positive number (the wall-time budget)")
         if not 0.0 <= self.dagger_beta <= 1.0:

@@ -36,8 +36,8 @@ import gymnasium as gym
 import manip_env  # noqa: F401
 from manip_env import cli
 from manip_env.errors import ManipEnvError
+from manip_env.learning.settings import BC_SCHEDULES, TrainSettings
 from manip_env.learning.settings import METHOD_NAMES as METHODS
-from manip_env.learning.settings import TrainSettings
 
 
 def train(method: str, env_id: str, control_mode: str = "ee_delta", seed: int = 0, minutes: float = 10.0,
@@ -79,7 +79,7 @@ def run(s: TrainSettings) -> dict[str, Any]:
                            "algo": s.algo, "env_kwargs": s.env_kwargs, "t0": t0}
     if s.net_arch is not None:
         log["net_arch"] = list(s.net_arch)
-    if s.method in ("bc", "dagger"):
+    if s.method in ("bc", "dagger", "sac_demos"):
         log["bc_schedule"] = s.bc_schedule
     model = RUNS[s.method](s, env, deadline, log)
     del log["t0"]
@@ -221,7 +221,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--no-q-filter", action="store_true",
                     help="sac_demos (sac): the behaviour-cloning loss on every demonstration, not only where the "
                          "critic prefers it")
-    ap.add_argument("--bc-schedule", default="constant", choices=["constant", "cosine"],
+    ap.add_argument("--bc-schedule", default="constant", choices=BC_SCHEDULES,
                     help="behaviour cloning's learning rate: constant 1e-3, or cosine from 1e-3 to 1e-5")
     ap.add_argument("--net-arch", type=cli.positive_int, nargs="+", default=None, metavar="N",
                     help="hidden layer sizes of the learned networks (default: SB3's, 256 256)")

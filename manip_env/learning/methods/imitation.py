@@ -11,8 +11,7 @@ from manip_env.errors import check_choice
 from manip_env.learning.methods import register_method
 from manip_env.learning.methods.demonstrations import demonstrations
 from manip_env.learning.rl import make_model
-
-BC_SCHEDULES = ("constant", "cosine")
+from manip_env.learning.settings import BC_SCHEDULES
 
 
 def record_labelled(env: gym.Env, act, expert, seeds: list[int], beta: float = 0.0,

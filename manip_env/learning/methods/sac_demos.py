@@ -29,9 +29,9 @@ EXPLORATION_STD = 0.1  # the behaviour-cloned actor's initial exploration (befor
 
 
 def explore_near(model, std: float) -> None:
-    """Make the actor's exploration a constant ``std`` around its mean: SAC's (and TQC's) log-std layer starts
-    near 0 (std ~1), noise that buries the behaviour-cloned actions (the first rollouts then fail
-    every time); the entropy coefficient adapts from there."""
+    """Make the actor's exploration a constant ``std`` around its mean: SAC's (and TQC's) log-std
+    layer starts near 0 (std ~1), noise that buries the behaviour-cloned actions (the first
+    rollouts then fail every time); the entropy coefficient adapts from there."""
     import torch
 
     with torch.no_grad():
@@ -59,7 +59,8 @@ def sac_demos(s, env: gym.Env, deadline: float, log: dict):
         model = make_model(s.algo, env, hp, s.seed, s.verbose)
     _fill_replay(model, data)  # the replay buffer exists once the model does
     left = deadline - time.perf_counter()
-    log["bc_loss"] = behaviour_clone(model, data["obs"], data["labels"], min(300.0, left / 4), seed=s.seed)
+    log["bc_loss"] = behaviour_clone(model, data["obs"], data["labels"], min(300.0, left / 4), seed=s.seed,
+                                     schedule=s.bc_schedule)
     explore_near(model, EXPLORATION_STD)
     log["q_filter_bc_weight"] = s.bc_weight if s.algo == "sac" else None
     log["q_filter"] = s.q_filter if s.algo == "sac" else None
