@@ -26,12 +26,13 @@ def _fill_replay(model, demos: dict) -> None:
 
 
 EXPLORATION_STD = 0.1  # the behaviour-cloned actor's initial exploration (before the tanh)
+ENTROPY_WEIGHT = 0.01  # SAC's entropy coefficient, fixed
 
 
 def explore_near(model, std: float) -> None:
     """Make the actor's exploration a constant ``std`` around its mean: SAC's (and TQC's) log-std
     layer starts near 0 (std ~1), noise that buries the behaviour-cloned actions (the first
-    rollouts then fail every time); the entropy coefficient adapts from there."""
+    rollouts then fail every time)."""
     import torch
 
     with torch.no_grad():
@@ -52,8 +53,10 @@ def sac_demos(s, env: gym.Env, deadline: float, log: dict):
     if s.algo == "sac":  # with the Q-filtered behaviour-cloning loss
         from manip_env.learning.qfilter import DemoSAC
 
-        # a small initial entropy weight: the behaviour-cloned actor explores near the demonstrations
-        model = DemoSAC(hp.pop("policy"), env, seed=s.seed, verbose=s.verbose, ent_coef="auto_0.01", **hp)
+        # a small fixed entropy weight: the behaviour-cloned actor explores near the demonstrations. (Tuned
+        # towards SAC's target entropy it grew 150-fold during the critic warm-up: the planner's actions
+        # often sit at the action bounds, where the tanh makes every std look too small.)
+        model = DemoSAC(hp.pop("policy"), env, seed=s.seed, verbose=s.verbose, ent_coef=ENTROPY_WEIGHT, **hp)
         model.actor_warmup, model.q_filter = s.critic_warmup, s.q_filter
     else:
         model = make_model(s.algo, env, hp, s.seed, s.verbose)
