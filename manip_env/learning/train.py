@@ -16,8 +16,8 @@ Methods (the learned policy needs no planner at test time except ``residual``):
   from behaviour cloning and keeps a behaviour-cloning loss on them where the critic prefers the
   demonstrated action (the Q-filter; Nair et al. 2018; ``learning.qfilter.DemoSAC``, weight
   ``--bc-weight``; SAC's term scaled by its mean |Q| as in TD3+BC, the actor still for the first
-  ``--critic-warmup`` gradient steps, exploring with std 0.1, a fixed entropy weight 0.01); with ``--algo tqc`` without
-  the loss and the filter.
+  ``--critic-warmup`` gradient steps, exploring with std 0.1, a fixed entropy weight 0.01); with
+  ``--algo tqc`` without the loss and the filter.
 - ``residual``: SAC + HER on ``ResidualPlannerWrapper``: the planner's action plus a learned residual
   that starts at zero (the actor's mean layer zeroed, exploration std 0.05; one warm-up episode)
   and stays there while the critic warms up (``--critic-warmup`` gradient steps).
