@@ -54,6 +54,22 @@ def finite_float(text: str) -> float:
     return _number(float, text, -1e9, 1e9, "a finite number")
 
 
+def check_output(flag: str, path, folder: bool = False) -> None:
+    """Refuse, before any work, an output path that cannot be written: one under a file, or (for
+    a file) an existing folder, (for a ``folder``) an existing file; the message names the flag."""
+    from pathlib import Path
+
+    if path is None:
+        return
+    path = Path(path)
+    for parent in path.parents:
+        if parent.exists() and not parent.is_dir():
+            raise ManipEnvError(f"{flag} {path}: {parent} is a file, not a folder")
+    if path.exists() and path.is_dir() != folder:
+        raise ManipEnvError(f"{flag} {path} is {'a file' if folder else 'a folder'}; it names "
+                            f"{'a folder' if folder else 'a file'} to write")
+
+
 BAD_INPUT = (ManipEnvError, OSError)  # OSError: a missing, unwritable or clashing file or folder, a refused connection
 
 

@@ -196,6 +196,9 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--summary", type=Path, default=None, help="write the summary as JSON")
     ap.add_argument("--plot", type=Path, default=None, help="write a PNG: final distances, planning times")
     args = ap.parse_args(argv)
+    for flag, path in (("--summary", args.summary), ("--plot", args.plot), ("--video", args.video),
+                       ("--journal", args.journal)):
+        cli.check_output(flag, path)
     from manip_env.learning.train import trained_settings
 
     trained = {} if args.policy in ("planner", "scripted", "random") else trained_settings(args.policy)

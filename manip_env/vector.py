@@ -150,6 +150,14 @@ class PandaVectorEnv(VectorEnv):
         if self.autoreset_mode == AutoresetMode.DISABLED and self._needs_reset.any():
             raise gym.error.ResetNeeded(f"envs {np.flatnonzero(self._needs_reset).tolist()} ended: reset them with "
                                         "reset(options={'reset_mask': mask}) (autoreset_mode 'Disabled')")
+        try:
+            finite = np.isfinite(actions.astype(np.float64)).reshape(self.num_envs, -1)
+        except (TypeError, ValueError, OverflowError):
+            raise ValueError(f"actions of dtype {actions.dtype}: expected finite numbers, shape {shape}") from None
+        if not finite.all():  # refused before any env moves (no half-applied step)
+            bad = np.flatnonzero(~finite.all(1))
+            raise ValueError(f"actions of env{'s' if len(bad) > 1 else ''} {bad.tolist()} have non-finite entries "
+                             f"{np.flatnonzero(~finite[bad[0]]).tolist()} (env {bad[0]}); actions must be finite")
         live = [i for i in range(self.num_envs) if not self._needs_reset[i]]
         for i in live:  # controls in this thread (ee_delta's IK is Python), physics in the pool, then the rest
             self.envs[i]._apply_action(actions[i])

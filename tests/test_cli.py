@@ -23,6 +23,8 @@ from manip_env.learning import bench, demos, train
     (demos.main, ["--env", "manip_env/PandaPick-v0", "--workers", "0"], "--workers"),
     (bench.main, ["--suite", "reach", "--methods", "bogus"], "no row of suite"),
     (rollout.main, ["--video-episodes", "0"], "--video-episodes"),
+    (rollout.main, ["--summary", f"{__file__}/summary.json"], "is a file, not a folder"),
+    (demos.main, ["--env", "manip_env/PandaReach-v0", "--journal", __file__], "--journal"),
     (rollout.main, ["--backend", "ray", "--address", "127.0.0.1:9", "--episodes", "1"], "no Ray cluster answers"),
     (demos.main, ["--env", "manip_env/PandaReach-v0", "--out", "a b c"], "not a Minari dataset id"),
     (train.main, ["--method", "bc", "--env", "manip_env/PandaReach-v0", "--out", "x", "--dataset", "no/such-v0"],

@@ -157,3 +157,14 @@ def test_compute_reward_refuses_goals_of_the_wrong_size():
     assert env.compute_reward(np.zeros((5, 3)), np.zeros(3), {}).shape == (5,)
     with pytest.raises(ValueError, match="3 entries"):
         env.compute_reward(np.zeros(2), np.zeros(3), {})
+
+
+def test_a_non_finite_action_names_its_env_and_moves_no_env():
+    envs = PandaVectorEnv(3)
+    envs.reset(seed=0)
+    before = [e.data.qpos.copy() for e in envs.envs]
+    actions = np.zeros((3, 4))
+    actions[2, 1] = np.nan
+    with pytest.raises(ValueError, match=r"env \[2\] have non-finite entries \[1\]"):
+        envs.step(actions)
+    assert all(np.array_equal(b, e.data.qpos) for b, e in zip(before, envs.envs))

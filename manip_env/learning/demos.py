@@ -240,6 +240,7 @@ def main(argv: list[str] | None = None) -> None:
     args = ap.parse_args(argv)
     if args.out is not None:
         check_dataset_id(args.out)
+    cli.check_output("--journal", args.journal, folder=True)
     kwargs = {"object_shape": args.object_shape} if args.object_shape else {}
     collect(args.env, args.episodes, args.seed, args.control_mode, args.workers, args.out,
             action_noise=args.action_noise, backend=args.backend, address=args.address, journal=args.journal,
