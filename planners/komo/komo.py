@@ -720,7 +720,7 @@ class KOMO:
     def report(self) -> list[dict]:
         """Each objective with its violation (eq: sum |h|, ineq: sum max(0, g), sos: sum of squares,
         of the scaled values), worst first; ``max`` is the worst scaled value, ``max_unscaled`` the
-        same in the feature's ``unit`` (where the scale is one number), ``source`` the call that
+        same in the feature's ``unit`` (where each row scales one feature entry), ``source`` the call that
         added the objective."""
         if self._x is None:
             self._compile()
