@@ -81,8 +81,9 @@ def run_tasks(task: Callable[[Any], Any], items: Iterable, *, setup: Callable | 
                   f"short); {'their items run' if torn > 1 else 'its item runs'} again")
         done = {i: logged[k] for i, k in enumerate(keys) if k in logged and not failed(logged[k])}
     todo = [i for i in range(len(items)) if i not in done]
-    if backend == "ray" and (address or os.environ.get("RAY_ADDRESS")):
-        check_reachable(address or os.environ["RAY_ADDRESS"])  # before the progress bar: one clean line
+    address = address or os.environ.get("RAY_ADDRESS")
+    if backend == "ray" and address:
+        check_reachable(address)  # before the progress bar: one clean line
     bar = tqdm(total=len(items), initial=len(done), desc=desc, unit="task", disable=not progress or not items)
 
     def record(i: int, result: Any) -> None:
@@ -212,10 +213,10 @@ def _run_ray(task, jobs, setup, setup_args, workers, address, record) -> dict:
         raise InvalidOptionError("backend", "ray", "'local' (Ray is not installed: pip install 'panda-manip[dist]')") \
             from e
     t0 = time.perf_counter()
-    address = address or os.environ.get("RAY_ADDRESS")
     started_here = not ray.is_initialized()
     if started_here:
-        if address:  # (run_tasks has checked that it answers)  # an existing cluster: ship this code (its nodes need the dependencies installed)
+        if address:  # an existing cluster (run_tasks checked that it answers): ship this code
+            # (its nodes need the dependencies installed)
             import planners
 
             code = [str(Path(__file__).resolve().parent), str(Path(planners.__file__).parent)]  # manip_env, planners

@@ -40,7 +40,8 @@ def max_envs() -> int:
     return max(1, total // (ENV_MB * 2**20))
 
 
-def _is_seed(seed) -> bool:
+def is_seed(seed) -> bool:
+    """An int >= 0 (numpy's too; not a bool): what Gymnasium seeds with."""
     return isinstance(seed, (int, np.integer)) and not isinstance(seed, bool) and seed >= 0
 
 
@@ -151,8 +152,8 @@ class PandaVectorEnv(VectorEnv):
             raise gym.error.ResetNeeded(f"envs {np.flatnonzero(self._needs_reset).tolist()} ended: reset them with "
                                         "reset(options={'reset_mask': mask}) (autoreset_mode 'Disabled')")
         try:
-            finite = np.isfinite(actions.astype(np.float64)).reshape(self.num_envs, -1)
-        except (TypeError, ValueError, OverflowError):
+            finite = np.isfinite(actions).reshape(self.num_envs, -1)
+        except TypeError:  # object arrays (e.g. ints too large for a float)
             raise ValueError(f"actions of dtype {actions.dtype}: expected finite numbers, shape {shape}") from None
         if not finite.all():  # refused before any env moves (no half-applied step)
             bad = np.flatnonzero(~finite.all(1))
@@ -195,10 +196,10 @@ class PandaVectorEnv(VectorEnv):
 
     def reset(self, *, seed: int | list[int | None] | None = None, options: dict | None = None):
         """Reset every env (or those in ``options["reset_mask"]``); an int seed S seeds env i with S + i."""
-        if seed is None or _is_seed(seed):
+        if seed is None or is_seed(seed):
             seeds = [None if seed is None else int(seed) + i for i in range(self.num_envs)]
         elif isinstance(seed, (list, tuple, np.ndarray)) and len(seed) == self.num_envs \
-                and all(s is None or _is_seed(s) for s in seed):
+                and all(s is None or is_seed(s) for s in seed):
             seeds = list(seed)
         else:
             raise InvalidOptionError("seed", seed, f"None, an int >= 0 or a list of {self.num_envs} such seeds (or None)")

@@ -11,7 +11,7 @@ from gymnasium.vector import AutoresetMode
 from stable_baselines3.common.vec_env import VecEnv
 
 from manip_env.errors import InvalidOptionError, check_choice
-from manip_env.vector import PandaVectorEnv
+from manip_env.vector import PandaVectorEnv, is_seed
 
 
 class SB3VecEnv(VecEnv):
@@ -82,7 +82,7 @@ def make_sb3_vec_env(env_id: str, n_envs: int, seed: int | None = None, num_thre
     import manip_env
 
     check_choice("env_id", env_id, tuple(manip_env.ENV_IDS))
-    if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0):
+    if seed is not None and not is_seed(seed):
         raise InvalidOptionError("seed", seed, "None or an int >= 0 (env i is seeded with seed + i)")
     spec = gym.spec(env_id)
     steps = env_kwargs.pop("max_episode_steps", spec.max_episode_steps)  # the id's, unless given
