@@ -38,6 +38,10 @@ def positive_int(text: str) -> int:
     return _number(int, text, 1, 10**9, "a positive integer")
 
 
+def nonnegative_int(text: str) -> int:
+    return _number(int, text, 0, 10**9, "an integer >= 0")
+
+
 def positive_float(text: str) -> float:
     return _number(float, text, 0.0, 1e9, "a positive number", low_open=True)
 

@@ -11,7 +11,7 @@ import pytest
 from episodes import run_episode
 
 import manip_env  # noqa: F401
-from manip_env.errors import InvalidOptionError
+from manip_env.errors import InvalidOptionError, ManipEnvError
 from manip_env.learning.residual import ResidualPlannerWrapper
 from manip_env.policies import PlannerPolicy
 
@@ -155,7 +155,8 @@ def test_residual_wrapper_can_show_the_planners_action():
 def test_training_methods_run_and_save_loadable_models(method, tmp_path, minari_path):
     from manip_env.learning.train import load_policy, train
 
-    log = train(method, PNP, "ee_delta", seed=0, minutes=0.4, out=tmp_path / method, demos=2)
+    extra = {"select_episodes": 1, "bc_minutes": 0.1} if method == "sac_demos" else {}
+    log = train(method, PNP, "ee_delta", seed=0, minutes=0.4, out=tmp_path / method, demos=2, **extra)
     assert (tmp_path / method / "model.zip").exists() and log["train_s"] < 24 + 30
     env, act = load_policy(tmp_path / method / "model.zip")
     obs, _ = env.reset(seed=0)
@@ -265,6 +266,72 @@ def test_the_behaviour_cloned_actor_explores_with_a_small_std():
     np.testing.assert_allclose(log_std.numpy(), np.log(0.1), rtol=1e-6)
 
 
+def test_the_exploration_std_stays_fixed_and_the_actor_learns_at_its_own_rate():
+    """sac_demos' RL phase: the log-std layer keeps explore_near's std while the actor's mean learns,
+    at ``actor_lr`` (the critic at SAC's rate)."""
+    import torch
+
+    from manip_env.learning.methods.sac_demos import explore_near
+    from manip_env.learning.qfilter import DemoSAC
+    from manip_env.learning.rl import sb3_defaults
+
+    env = gym.make("manip_env/PandaReach-v0")
+    obs = {k: np.stack([env.reset(seed=s)[0][k] for s in range(16)]) for k in env.observation_space.spaces}
+    hp = dict(sb3_defaults("sac"), learning_starts=60)
+    model = DemoSAC(hp.pop("policy"), env, seed=0, **hp)
+    model.set_demonstrations(obs, np.zeros((16, 3), np.float32), batch_size=16)
+    model.actor_lr = 1e-5
+    explore_near(model, 0.1)
+    log_std0 = [p.detach().clone() for p in model.actor.log_std.parameters()]
+    mu0 = [p.detach().clone() for p in model.actor.mu.parameters()]
+    model.learn(100)
+    assert all(torch.equal(a, b) for a, b in zip(log_std0, model.actor.log_std.parameters()))
+    assert not all(torch.equal(a, b) for a, b in zip(mu0, model.actor.mu.parameters()))
+    assert {g["lr"] for g in model.actor.optimizer.param_groups} == {1e-5}
+    assert {g["lr"] for g in model.critic.optimizer.param_groups} == {3e-4}
+
+
+def test_model_selection_keeps_the_best_policy_seen(monkeypatch):
+    """BestOfEvaluations: ``restore`` puts back the policy of the highest success (the earliest of
+    equals), whatever came after it."""
+    import torch
+
+    from manip_env.learning import evaluation
+    from manip_env.learning.rl import make_model, sb3_defaults
+
+    env = gym.make("manip_env/PandaReach-v0")
+    model = make_model("sac", env, sb3_defaults("sac"), seed=0)
+    select = evaluation.BestOfEvaluations(env, every=10, episodes=2)
+    states = []
+    for rate in (0.5, 0.9, 0.9, 0.2):
+        monkeypatch.setattr(evaluation, "evaluate", lambda *a, rate=rate, **k: rate)
+        with torch.no_grad():
+            for p in model.policy.parameters():
+                p.add_(torch.randn_like(p))
+        states.append({k: v.clone() for k, v in model.policy.state_dict().items()})
+        select.evaluate_now(model)
+    select.restore(model)
+    assert select.best_rate == 0.9 and [r for _, r in select.curve] == [0.5, 0.9, 0.9, 0.2]
+    assert all(torch.equal(v, states[1][k]) for k, v in model.policy.state_dict().items())
+    with pytest.raises(ManipEnvError, match="episodes"):
+        evaluation.BestOfEvaluations(env, every=10, episodes=0)
+
+
+def test_sac_demos_saves_its_best_evaluated_policy(tmp_path, minari_path):
+    """The selection curve starts at the behaviour-cloned policy (0 env steps) and ends after the
+    last step; the saved model is the best of them, on seeds neither training nor evaluation use."""
+    from manip_env.learning.evaluation import EVAL_SEED, SELECT_SEED
+    from manip_env.learning.train import train
+
+    log = train("sac_demos", "manip_env/PandaReach-v0", "ee_delta", seed=0, minutes=0.5, out=tmp_path / "sd",
+                demos=2, bc_minutes=0.05, select_every=200, select_episodes=2, critic_warmup=50)
+    sel = log["selection"]
+    steps = [n for n, _ in sel["curve"]]
+    assert steps[0] == 0 and steps[-1] == log["env_steps"] and len(steps) >= 3
+    assert sel["best_success"] == max(r for _, r in sel["curve"])
+    assert sel["seed"] == SELECT_SEED and abs(SELECT_SEED - EVAL_SEED) >= 10**6
+
+
 def test_demo_sac_actor_waits_for_its_critic():
     """DemoSAC.actor_warmup: the actor's weights stay as behaviour cloning left them for the first
     gradient steps (the critic's move), then they learn."""
@@ -316,6 +383,11 @@ def test_every_method_is_one_registered_module():
     assert all(run.__module__.startswith("manip_env.learning.methods.") for run in METHODS.values())
     with pytest.raises(InvalidOptionError, match="method"):
         TrainSettings("ppo", "manip_env/PandaReach-v0")
+    for bad, match in [({"actor_lr": 0.0}, "actor_lr 0.0"), ({"actor_lr": float("nan")}, "actor_lr nan"),
+                       ({"bc_minutes": -1.0}, "bc_minutes -1.0"), ({"select_every": -5}, "select_every -5"),
+                       ({"select_episodes": 0}, "select_episodes 0")]:
+        with pytest.raises(ManipEnvError, match=match):
+            TrainSettings("sac_demos", "manip_env/PandaReach-v0", **bad)
 
 
 def test_dagger_mixture_executes_the_planners_action_with_probability_beta():

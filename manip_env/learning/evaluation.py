@@ -55,3 +55,54 @@ def sb3_callback(eval_env: gym.Env, every: int, episodes: int, curve: list, t0: 
             return True
 
     return _Curve()
+
+
+SELECT_SEED = 2_000_000  # model-selection episodes: seeds no training reset and no held-out evaluation uses
+
+
+class BestOfEvaluations:
+    """Model selection during RL, as SB3's EvalCallback keeps ``best_model``: the policy's success
+    over ``episodes`` deterministic episodes on seeds SELECT_SEED + i (the same set each time, not
+    the held-out ones), measured by ``evaluate_now`` and every ``every`` env steps by ``callback()``
+    (printed with ``verbose``); ``restore`` puts the best policy seen (the earliest of equals) back
+    into the model."""
+
+    def __init__(self, env: gym.Env, every: int, episodes: int, verbose: int = 0) -> None:
+        if every < 1 or episodes < 1:
+            raise ManipEnvError(f"model selection every {every} steps over {episodes} episodes: both must be >= 1")
+        self.env, self.every, self.episodes, self.verbose = env, every, episodes, verbose
+        self.curve: list[tuple[int, float]] = []  # (env steps, success rate)
+        self.best_rate, self.best_state, self.best_steps = -1.0, None, 0
+
+    def evaluate_now(self, model) -> float:
+        import copy
+
+        rate = evaluate(self.env, lambda o: model.predict(o, deterministic=True)[0], self.episodes, SELECT_SEED)
+        self.curve.append((int(model.num_timesteps), rate))
+        if self.verbose:
+            print(f"model selection: {rate:.0%} of {self.episodes} episodes after {model.num_timesteps} env steps", flush=True)
+        if rate > self.best_rate:
+            self.best_rate, self.best_steps = rate, int(model.num_timesteps)
+            self.best_state = copy.deepcopy(model.policy.state_dict())
+        return rate
+
+    def restore(self, model) -> None:
+        if self.best_state is not None:
+            model.policy.load_state_dict(self.best_state)
+
+    def callback(self):
+        from stable_baselines3.common.callbacks import BaseCallback
+
+        outer = self
+
+        class _Select(BaseCallback):
+            def _on_training_start(self) -> None:
+                self.next_at = self.num_timesteps + outer.every
+
+            def _on_step(self) -> bool:
+                if self.num_timesteps >= self.next_at:
+                    self.next_at += outer.every
+                    self.logger.record("eval/selection_success", outer.evaluate_now(self.model))
+                return True
+
+        return _Select()

@@ -35,6 +35,11 @@ class TrainSettings:
         bc_weight: sac_demos (SAC): the weight of the Q-filtered behaviour-cloning loss.
         q_filter: sac_demos (SAC): the behaviour-cloning loss only where the critic prefers the
             demonstrated action (Nair et al.); False: on every demonstration.
+        actor_lr: sac_demos (SAC): the actor's learning rate once it learns (None: the critic's, 3e-4).
+        bc_minutes: sac_demos: minutes of behaviour cloning before RL.
+        select_every, select_episodes: sac_demos: every ``select_every`` env steps (and before the
+            first and after the last) the policy's success over ``select_episodes`` episodes on
+            seeds of their own; the best policy is the one saved (0: the last one, no evaluations).
         bc_schedule: behaviour cloning's learning rate: 'constant' (1e-3) or 'cosine' (from 1e-3 to
             1e-5 over each cloning phase).
         net_arch: the hidden layers' sizes of the learned actor and critic (None: SB3's, 256 x 2).
@@ -63,6 +68,10 @@ class TrainSettings:
     critic_warmup: int = 2000
     bc_weight: float = 1.0
     q_filter: bool = True
+    actor_lr: float | None = 3e-5
+    bc_minutes: float = 5.0
+    select_every: int = 5000
+    select_episodes: int = 50
     bc_schedule: str = "constant"
     net_arch: tuple[int, ...] | None = None
     verbose: int = 0
@@ -74,6 +83,13 @@ class TrainSettings:
             raise ManipEnvError(f"minutes {self.minutes!r} must be a positive number (the wall-time budget)")
         if not 0.0 <= self.dagger_beta <= 1.0:
             raise ManipEnvError(f"dagger_beta {self.dagger_beta!r} must be a probability in [0, 1]")
+        if self.actor_lr is not None and not (np.isfinite(self.actor_lr) and self.actor_lr > 0):
+            raise ManipEnvError(f"actor_lr {self.actor_lr!r} must be a positive learning rate (or None: the critic's)")
+        if not (np.isfinite(self.bc_minutes) and self.bc_minutes >= 0):
+            raise ManipEnvError(f"bc_minutes {self.bc_minutes!r} must be a number of minutes >= 0")
+        if self.select_every < 0 or self.select_episodes < 1:
+            raise ManipEnvError(f"select_every {self.select_every!r} must be >= 0 env steps (0: no model selection) "
+                                f"and select_episodes {self.select_episodes!r} >= 1")
         if self.net_arch is not None and not (len(self.net_arch) and all(
                 isinstance(n, (int, np.integer)) and not isinstance(n, bool) and n > 0 for n in self.net_arch)):
             raise ManipEnvError(f"net_arch {self.net_arch!r} must be positive layer sizes, e.g. (512, 512, 512)")

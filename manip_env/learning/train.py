@@ -221,6 +221,15 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--no-q-filter", action="store_true",
                     help="sac_demos (sac): the behaviour-cloning loss on every demonstration, not only where the "
                          "critic prefers it")
+    ap.add_argument("--actor-lr", type=cli.positive_float, default=3e-5,
+                    help="sac_demos (sac): the actor's learning rate once it learns (the critic's: 3e-4)")
+    ap.add_argument("--bc-minutes", type=cli.nonnegative_float, default=5.0,
+                    help="sac_demos: minutes of behaviour cloning before RL")
+    ap.add_argument("--select-every", type=cli.nonnegative_int, default=5000, metavar="STEPS",
+                    help="sac_demos: evaluate the policy every STEPS env steps on seeds of its own and save the "
+                         "best (0: save the last)")
+    ap.add_argument("--select-episodes", type=cli.positive_int, default=50,
+                    help="sac_demos: episodes per model-selection evaluation")
     ap.add_argument("--bc-schedule", default="constant", choices=BC_SCHEDULES,
                     help="behaviour cloning's learning rate: constant 1e-3, or cosine from 1e-3 to 1e-5")
     ap.add_argument("--net-arch", type=cli.positive_int, nargs="+", default=None, metavar="N",
@@ -237,6 +246,8 @@ def main(argv: list[str] | None = None) -> None:
                             action_noise=args.action_noise, critic_warmup=args.critic_warmup,
                             bc_weight=args.bc_weight, net_arch=tuple(args.net_arch) if args.net_arch else None,
                             bc_schedule=args.bc_schedule, q_filter=not args.no_q_filter,
+                            actor_lr=args.actor_lr, bc_minutes=args.bc_minutes, select_every=args.select_every,
+                            select_episodes=args.select_episodes,
                             dagger_beta=args.dagger_beta, env_kwargs=env_kwargs,
                             verbose=1))
     print(json.dumps(log, indent=1))
