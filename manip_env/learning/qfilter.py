@@ -10,8 +10,8 @@ pessimistic about the actor: a demonstration is left only where both twin critic
 actor's action above it (the lower of their values of the actor's action above the higher of
 theirs of the demonstration's). Nair et al.'s filter compares single values; an actor cloned from
 the demonstrations and the demonstrations then differ by less than the young critic's error, and
-that filter left 96 % of them within 2,000 actor updates while the success fell from 100 % to
-68 %. SAC's term is divided
+on pick-and-place that filter kept 0-6 % of the demonstrations after 1,000-2,000 actor updates
+while the training episodes' success fell from 100 % to 68 %. SAC's term is divided
 by the batch's mean |Q| (as TD3+BC balances the two: Fujimoto and Gu 2021), so that the
 behaviour-cloning term keeps its weight whatever the scale of the returns; and for its first
 ``actor_warmup`` gradient steps the actor waits while the critic learns the values of the
@@ -34,7 +34,7 @@ class DemoSAC(SAC):
     """SAC + a Q-filtered behaviour-cloning loss on ``set_demonstrations``' transitions.
 
     Logged per training call: ``train/bc_loss`` (on the kept demonstrations) and
-    ``train/q_filter_kept`` (the share of demonstration actions the critic prefers)."""
+    ``train/q_filter_kept`` (the share of demonstrations the Q-filter keeps)."""
 
     bc_weight: float = 1.0
     demo_batch_size: int = 128

@@ -33,8 +33,8 @@ class TrainSettings:
             whether the learner sees the planner's action, and the gradient steps its actor waits
             (sac_demos' actor waits as long).
         bc_weight: sac_demos (SAC): the weight of the Q-filtered behaviour-cloning loss.
-        q_filter: sac_demos (SAC): the behaviour-cloning loss only where the critic prefers the
-            demonstrated action (Nair et al.); False: on every demonstration.
+        q_filter: sac_demos (SAC): the behaviour-cloning loss left out where both critics prefer
+            the actor's own action to the demonstrated one (Nair et al.); False: on every demonstration.
         actor_lr: sac_demos (SAC): the actor's learning rate once it learns (None: the critic's, 3e-4).
         bc_minutes: sac_demos: minutes of behaviour cloning before RL.
         select_every, select_episodes: sac_demos: every ``select_every`` env steps (and before the
@@ -66,9 +66,9 @@ class TrainSettings:
     planner_action_input: bool = False
     action_noise: float = 0.15
     critic_warmup: int = 2000
-    bc_weight: float = 1.0
+    bc_weight: float = 20.0
     q_filter: bool = True
-    actor_lr: float | None = 3e-5
+    actor_lr: float | None = 1e-5
     bc_minutes: float = 5.0
     select_every: int = 5000
     select_episodes: int = 50

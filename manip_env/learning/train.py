@@ -13,10 +13,12 @@ Methods (the learned policy needs no planner at test time except ``residual``):
 - ``dagger``: bc, then rounds of: the learner acts, the planner labels every visited state
   (``PlannerPolicy.expert_action``, which replans from states off its plan), retrain on all labels.
 - ``sac_demos``: SAC + HER whose replay buffer starts with the demonstrations, whose actor starts
-  from behaviour cloning and keeps a behaviour-cloning loss on them where the critic prefers the
-  demonstrated action (the Q-filter; Nair et al. 2018; ``learning.qfilter.DemoSAC``, weight
-  ``--bc-weight``; SAC's term scaled by its mean |Q| as in TD3+BC, the actor still for the first
-  ``--critic-warmup`` gradient steps, exploring with std 0.1, a fixed entropy weight 0.01); with
+  from ``--bc-minutes`` of behaviour cloning and keeps a behaviour-cloning loss on them unless both
+  critics prefer the actor's own action (the Q-filter; Nair et al. 2018; ``learning.qfilter.DemoSAC``,
+  weight ``--bc-weight``; SAC's term scaled by its mean |Q| as in TD3+BC, the actor still for the
+  first ``--critic-warmup`` gradient steps, then at ``--actor-lr``, exploring with a fixed std 0.1,
+  a fixed entropy weight 0.01); the saved policy is the best of evaluations every
+  ``--select-every`` env steps on seeds of their own (the cloned start included); with
   ``--algo tqc`` without the loss and the filter.
 - ``residual``: SAC + HER on ``ResidualPlannerWrapper``: the planner's action plus a learned residual
   that starts at zero (the actor's mean layer zeroed, exploration std 0.05; one warm-up episode)
@@ -215,13 +217,13 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--dagger-beta", type=cli.probability, default=0.0,
                     help="dagger: probability that a step of the first round executes the planner's action "
                          "(halved each round; 0: the learner alone)")
-    ap.add_argument("--bc-weight", type=cli.nonnegative_float, default=1.0,
+    ap.add_argument("--bc-weight", type=cli.nonnegative_float, default=20.0,
                     help="sac_demos (sac): weight of the Q-filtered behaviour-cloning loss on the demonstrations")
     cli.add_camera_arguments(ap)
     ap.add_argument("--no-q-filter", action="store_true",
-                    help="sac_demos (sac): the behaviour-cloning loss on every demonstration, not only where the "
-                         "critic prefers it")
-    ap.add_argument("--actor-lr", type=cli.positive_float, default=3e-5,
+                    help="sac_demos (sac): the behaviour-cloning loss on every demonstration, also where both "
+                         "critics prefer the actor's own action")
+    ap.add_argument("--actor-lr", type=cli.positive_float, default=1e-5,
                     help="sac_demos (sac): the actor's learning rate once it learns (the critic's: 3e-4)")
     ap.add_argument("--bc-minutes", type=cli.nonnegative_float, default=5.0,
                     help="sac_demos: minutes of behaviour cloning before RL")

@@ -88,6 +88,7 @@ def sac_demos(s, env: gym.Env, deadline: float, log: dict):
     if select is not None:
         select.evaluate_now(model)
         select.restore(model)
+        select.env.close()
         log["selection"] = {"seed": SELECT_SEED, "episodes": s.select_episodes, "curve": select.curve,
                             "best_success": select.best_rate, "best_at_env_steps": select.best_steps}
     return model
