@@ -120,6 +120,31 @@ def test_banded_cholesky_solves_as_lapack():
         banded_cholesky_solve(np.array([[0.0, 1.0, 1.0], [1.0, -1.0, 1.0]]), np.ones(3))
 
 
+def test_the_dense_step_kernel_takes_the_numpy_step():
+    """optim.kernels.gauss_newton_step (loops and a Cholesky up to SMALL_DENSE variables, BLAS and
+    LAPACK above) against nlp's numpy step: inactive inequalities, variables at a bound that the
+    gradient pushes outward (fixed) and the step cap included."""
+    from planners.optim import kernels, nlp
+
+    rng = np.random.default_rng(5)
+    for nv in (1, 7, kernels.SMALL_DENSE, kernels.SMALL_DENSE + 1, 28):
+        R = 3 * nv + 2
+        J, r = rng.normal(size=(R, nv)), rng.normal(size=R)
+        kinds = rng.integers(0, 3, R).astype(np.int64)
+        lam = np.where(kinds == 0, 0.0, rng.normal(size=R))
+        lo, hi = -np.ones(nv), np.ones(nv)
+        x = rng.uniform(-1, 1, nv)
+        x[0] = lo[0]  # at a bound
+        for max_step in (10.0, 0.05):
+            options = nlp.SolverOptions(max_step=max_step)
+            merit = nlp._Merit(kinds, options)
+            merit.lam, merit.mu = lam, 3.0
+            step, grad = kernels.gauss_newton_step(J, r, kinds, lam, 3.0, x, lo, hi, 0.01, max_step)
+            ref_step, ref_grad = nlp._step(J, r, merit, x, lo, hi, 0.01, options, False, kinds)
+            np.testing.assert_allclose(grad, ref_grad, rtol=1e-10, atol=1e-12)
+            np.testing.assert_allclose(step, ref_step, rtol=1e-8, atol=1e-10)
+
+
 def test_a_stalled_solve_ends_early_with_the_same_verdict(monkeypatch):
     """stop_stall ends a solve stuck at the penalty cap (an infeasible grasp: squeezing a box that
     lies on the table across its height puts a finger into the table) in fewer evaluations, with

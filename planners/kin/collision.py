@@ -47,7 +47,7 @@ def pair_distances(ks: KinState, s: np.ndarray, a: np.ndarray, b: np.ndarray,
     if N == 0:
         return dist, None
     if backend.compiled():
-        return dist, kernels.pair_jacobians(s, a, b, pa, pb, nrm, M.slice_mode if len(M.modes) > 1 else
+        return dist, kernels.pair_jacobians(s, a, b, pa, pb, nrm, M.slice_mode if len(M.mode_parents) > 1 else
                                             np.zeros(len(ks.p), dtype=np.int64), M.anc_stack, ks.dof_a, ks.dof_o,
                                             M.dof_rot)
     Ja = ks.jac_pos(s, a, pa)

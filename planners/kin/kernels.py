@@ -159,6 +159,34 @@ def link_form(order, parent, rel_R, rel_p, jpos, dof0, ndof, D):
 
 
 @njit(cache=True)
+def slide(rel_R, rel_p, idx, axes, q):
+    """Fold slider joints into their frames' relative poses (in place): frame idx[k] shifts by
+    q[k] along its axis axes[k] (in the frame's pre-joint coordinates)."""
+    for k in range(idx.shape[0]):
+        i = idx[k]
+        for a in range(3):
+            rel_p[i, a] += q[k] * (rel_R[i, a, 0] * axes[k, 0] + rel_R[i, a, 1] * axes[k, 1] + rel_R[i, a, 2] * axes[k, 2])
+
+
+@njit(cache=True)
+def mode_transforms(orders, parents, rel_R, rel_p, switched, jpos, dof0, ndof, D):
+    """Every mode's fixed transforms as ``forward`` takes them (``link_form``'s pre4 [modes, Jn,
+    4, 4] and fix4 [modes, F, 4, 4]); mode mi > 0 re-parents switched[mi - 1] with zero relative
+    transform, on top of the modes before it."""
+    M, F, Jn = orders.shape[0], parents.shape[1], dof0.shape[0]
+    pre4, fix4 = np.empty((M, Jn, 4, 4)), np.empty((M, F, 4, 4))
+    R, p = rel_R.copy(), rel_p.copy()
+    for mi in range(M):
+        if mi:
+            c = switched[mi - 1]
+            R[c] = np.eye(3)
+            p[c] = 0.0
+        out = link_form(orders[mi], parents[mi], R, p, jpos, dof0, ndof, D)
+        pre4[mi], fix4[mi] = out[7], out[8]
+    return pre4, fix4
+
+
+@njit(cache=True)
 def forward(vals, slice_mode, dof_kind, dof_axis, dof_joint, joint_dof0, joint_ndof,
             joint_order, joint_link, pre, frame_link, fix, with_axes):
     """World poses R [S, F, 3, 3], p [S, F, 3] of all frames, and the world axes and origins of

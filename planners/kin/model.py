@@ -135,6 +135,14 @@ class KinematicModel:
         self._layouts: dict = {}  # KOMO._program's layouts, by their objectives (structure: shared)
         self._sized: dict = {}  # _set_sizes' arrays by the shapes' sizes (structure: shared)
         self.anc_stack = np.stack([mo.anc for mo in modes])  # [modes, F, D] which DOFs move each frame
+        self._link_orders = np.stack(self.mode_link_order)  # [modes, F] as kernels.mode_transforms takes them
+        self._parents = np.stack(self.mode_parents).astype(np.int64)
+        self._switched = np.array(self.switched, dtype=np.int64)
+        sliders = [i for i in self.passive_joints
+                   if len(JOINT_DOFS[frames[i].joint]) == 1 and JOINT_DOFS[frames[i].joint][0][0] == "t"]
+        self._passive = (np.array(sliders, dtype=np.int64), np.array([JOINT_DOFS[frames[i].joint][0][1] for i in sliders],
+                                                                      dtype=float).reshape(-1, 3),
+                         [i for i in self.passive_joints if i not in sliders])
 
     def _set_sizes(self, frames: list[FrameData]) -> None:
         """What depends on the shapes' sizes: their coal geometry, bounding radii, box half extents,
@@ -171,36 +179,48 @@ class KinematicModel:
         return out
 
     def _set_values(self, C: Config, frames: list[FrameData], switches: list[tuple[int, str, str]]) -> None:
-        """Joint values and relative poses: the prefix state, and each mode's fixed transforms."""
+        """Joint values, limits and relative poses: the prefix state, and each mode's fixed
+        transforms as ``kernels.forward`` takes them (the link form of every mode, ``modes``, is
+        built from the same poses on first use: the compiled path needs only the transforms)."""
         active = [C._frame_data(name) for name in self.active_names]
         self.q0 = np.concatenate([d.q for d in active]) if active else np.zeros(0)
         self.z0 = np.concatenate([C._frame_data(s).q for s in self.stable_names]) if self.stable_names else np.zeros(0)
+        self.limits = [d.limits for d in active]  # KOMO.bounds reads them (None: unbounded)
         F = self.F
-        rel_R = kernels.quats_to_mats(np.array([d.quat for d in frames], dtype=float).reshape(F, 4))
-        rel_p = np.array([d.pos for d in frames], dtype=float).reshape(F, 3)
-        for i in self.passive_joints:  # folded into the relative pose
-            d = frames[i]
-            dofs = JOINT_DOFS[d.joint]
-            if len(dofs) == 1 and dofs[0][0] == "t":  # a slider (the fingers): a shift along its axis
-                rel_p[i] = rel_p[i] + d.q[0] * (rel_R[i] @ dofs[0][1])
-                continue
-            Rj, pj = joint_transform(d.joint, d.q)
+        rel_R = kernels.quats_to_mats(np.concatenate([d.quat for d in frames]).astype(float, copy=False).reshape(F, 4))
+        rel_p = np.concatenate([d.pos for d in frames]).astype(float).reshape(F, 3)
+        idx, axes, others = self._passive
+        if len(idx):  # sliders (the fingers): a shift along their axis
+            kernels.slide(rel_R, rel_p, idx, axes, np.array([frames[i].q[0] for i in idx], dtype=float))
+        for i in others:  # any other passive joint, folded into the relative pose
+            Rj, pj = joint_transform(frames[i].joint, frames[i].q)
             rel_p[i] = rel_p[i] + rel_R[i] @ pj
             rel_R[i] = rel_R[i] @ Rj
-        modes = []
-        for mi in range(len(self.mode_parents)):
-            if mi:
-                rel_R, rel_p = rel_R.copy(), rel_p.copy()
-                c = self.switched[mi - 1]
-                rel_R[c], rel_p[c] = np.eye(3), np.zeros(3)
-            mode = self._make_mode(mi, rel_R, rel_p)
-            mode.pairs = self.mode_pairs[mi]
-            modes.append(mode)
-        self.modes = modes
+        self._rel = (rel_R, rel_p)
+        self.__dict__.pop("_modes", None)
+        jp, dof0, ndof = self.joint_layout
+        pre4, fix4 = kernels.mode_transforms(self._link_orders, self._parents, rel_R, rel_p, self._switched, jp, dof0,
+                                             ndof, self.D)
         s = self._kernel_structure  # kernels.forward's model: the structure with this Config's transforms
-        one = len(modes) == 1
-        self._kernels = s[:7] + (modes[0].joint_pre[None] if one else np.stack([mo.joint_pre for mo in modes]), s[7],
-                                 modes[0].frame_fix[None] if one else np.stack([mo.frame_fix for mo in modes]))
+        self._kernels = s[:7] + (pre4, s[7], fix4)
+
+    @property
+    def modes(self) -> list[_Mode]:
+        """Each mode's link form (``_Mode``) for the Config's relative poses; built on first use."""
+        modes = self.__dict__.get("_modes")
+        if modes is None:
+            rel_R, rel_p = self._rel
+            modes = []
+            for mi in range(len(self.mode_parents)):
+                if mi:
+                    rel_R, rel_p = rel_R.copy(), rel_p.copy()
+                    c = self.switched[mi - 1]
+                    rel_R[c], rel_p[c] = np.eye(3), np.zeros(3)
+                mode = self._make_mode(mi, rel_R, rel_p)
+                mode.pairs = self.mode_pairs[mi]
+                modes.append(mode)
+            self._modes = modes
+        return modes
 
     def _make_mode(self, mi: int, rel_R: np.ndarray, rel_p: np.ndarray) -> _Mode:
         """Mode mi's link form for these relative poses (the tree's order is structure)."""
@@ -279,7 +299,7 @@ class KinematicModel:
         S, F, Jn = vals.shape[0], self.F, len(self.joint_frames)
         if backend.compiled():
             vals = np.ascontiguousarray(vals, dtype=float)
-            modes = self.slice_mode[:S] if len(self.modes) > 1 else np.zeros(S, dtype=np.int64)
+            modes = self.slice_mode[:S] if len(self.mode_parents) > 1 else np.zeros(S, dtype=np.int64)
             R, p, dof_a, dof_o = kernels.forward(vals, modes, *self._kernel_arrays(), not poses_only)
             if poses_only:
                 return KinState(self, R, p, None, None, vals)

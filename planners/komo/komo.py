@@ -499,9 +499,8 @@ class KOMO:
         """Variable bounds: the active joints' limits in every slice; stable DOFs are unbounded."""
         M = self._compile()
         lims = [np.zeros((0, 2))]
-        for name in M.active_names:
-            d = self.C._frame_data(name)
-            lims.append(d.limits if d.limits is not None else np.tile([-np.inf, np.inf], (len(d.q), 1)))
+        for name, limits in zip(M.active_names, M.limits):
+            lims.append(limits if limits is not None else np.tile([-np.inf, np.inf], (len(self.C._frame_data(name).q), 1)))
         lim = np.concatenate(lims)
         lo, hi = np.empty((self.T, len(lim))), np.empty((self.T, len(lim)))  # every slice's (np.tile: ~7 us)
         lo[:], hi[:] = lim[:, 0], lim[:, 1]
@@ -824,7 +823,11 @@ def _add_blocks(Jd: np.ndarray | None, trip: tuple[list, list, list], row0: int,
 class _Problem:
     def __init__(self, komo: KOMO) -> None:
         self.komo = komo
-        self.kinds, self.bounds = komo._program().kinds_bounds if backend.compiled() else (komo.kinds(), komo.bounds())
+        if backend.compiled():  # the model and program of one solve (they do not change during it)
+            self.model, self.program = komo._compile(), komo._program()
+            self.kinds, self.bounds = self.program.kinds_bounds
+        else:
+            self.kinds, self.bounds = komo.kinds(), komo.bounds()
 
     def evaluate(self, x: np.ndarray):
         return self.komo.evaluate(x)
@@ -833,9 +836,10 @@ class _Problem:
         """Whether ``solve_compiled`` applies: the whole solve is one compiled call (without the
         GIL). It does where the kernels evaluate every objective and the Jacobian is dense or
         banded (no stable DOFs, whose columns every slice shares)."""
-        k = self.komo
-        M, prog = k._compile(), k._program()
-        return backend.compiled() and not prog.numpy and (k.T * M.n + M.m <= DENSE_MAX_VARS or M.m == 0)
+        if not backend.compiled():
+            return False
+        T, M = self.komo.T, self.model
+        return not self.program.numpy and (T * M.n + M.m <= DENSE_MAX_VARS or M.m == 0)
 
     def solve_compiled(self, x: np.ndarray, lo: np.ndarray, hi: np.ndarray, kinds: np.ndarray, opt: np.ndarray):
         """``compiled_solver.solve`` on this problem where it applies (``runs_compiled``):
@@ -843,8 +847,7 @@ class _Problem:
         solves, with its fallbacks)."""
         if not self.runs_compiled():
             return None
-        k = self.komo
-        M, prog = k._compile(), k._program()
+        k, M, prog = self.komo, self.model, self.program
         model, queries = k._kernel_inputs(M, prog)
         n_triplets = -1 if k.T * M.n + M.m <= DENSE_MAX_VARS else prog.n_triplets
         compiled_solver.SOLVING.model = M

@@ -68,18 +68,70 @@ def _capped_and_projected(step, x, lo, hi, max_step):
     return step
 
 
+SMALL_DENSE = 10  # up to this many variables (single configurations) loops beat BLAS and LAPACK calls
+
+
 @njit(cache=True)
 def gauss_newton_step(J, r, kinds, lam, mu, x, lo, hi, damping, max_step):
     """The damped Gauss-Newton step on the augmented Lagrangian, as ``nlp._solve_once`` takes it
     for dense Jacobians: variables at a bound that the gradient pushes outward stay fixed, the step
     is capped at max_step and projected onto the bounds. Returns (step, gradient)."""
     g, w2 = _row_terms(r, kinds, lam, mu)
-    grad = J.T @ g
-    H = (J.T * w2) @ J
+    nv = J.shape[1]
+    if nv > SMALL_DENSE:
+        grad = J.T @ g
+        H = (J.T * w2) @ J
+    else:  # in loops; rows without weight (inactive inequalities) skipped
+        grad, H = np.zeros(nv), np.zeros((nv, nv))
+        for i in range(J.shape[0]):
+            if g[i] == 0.0 and w2[i] == 0.0:
+                continue
+            for a in range(nv):
+                v = J[i, a]
+                if v == 0.0:
+                    continue
+                grad[a] += v * g[i]
+                wv = w2[i] * v
+                for b in range(a, nv):
+                    H[a, b] += wv * J[i, b]
+        for a in range(nv):
+            for b in range(a):
+                H[a, b] = H[b, a]
     rhs, diag = _projected_rhs(grad, x, lo, hi, damping)
-    for j in range(grad.shape[0]):
+    for j in range(nv):
         H[j, j] += diag[j]
-    return _capped_and_projected(np.linalg.solve(H, rhs), x, lo, hi, max_step), grad
+    step = _cholesky_solve(H, rhs) if nv <= SMALL_DENSE else np.linalg.solve(H, rhs)
+    return _capped_and_projected(step, x, lo, hi, max_step), grad
+
+
+@njit(cache=True)
+def _cholesky_solve(H, b):
+    """Solve H x = b for a symmetric positive definite H (overwritten by its Cholesky factor);
+    raises LinAlgError where H is not positive definite, as np.linalg.solve does where singular."""
+    n = H.shape[0]
+    for j in range(n):
+        s = H[j, j]
+        for k in range(j):
+            s -= H[j, k] * H[j, k]
+        if not s > 0.0:
+            raise np.linalg.LinAlgError("the normal matrix is not positive definite")
+        d = np.sqrt(s)
+        H[j, j] = d
+        for i in range(j + 1, n):
+            t = H[i, j]
+            for k in range(j):
+                t -= H[i, k] * H[j, k]
+            H[i, j] = t / d
+    y = b.copy()
+    for i in range(n):  # L y = b
+        for k in range(i):
+            y[i] -= H[i, k] * y[k]
+        y[i] /= H[i, i]
+    for i in range(n - 1, -1, -1):  # L^T x = y
+        for k in range(i + 1, n):
+            y[i] -= H[k, i] * y[k]
+        y[i] /= H[i, i]
+    return y
 
 
 @njit(cache=True)
@@ -185,10 +237,11 @@ def triplets_to_csr(n_rows, rows, cols, vals):
 
 
 @njit(cache=True)
-def residual_summary(r, kinds):
-    """(largest |h|, largest g (at least 0), sum |h|, sum max(0, g), sum of squares) of the
-    residuals r by kind (0 sos, 1 eq, 2 ineq): what a solver's result reports. A NaN residual
-    counts as an infinite violation (numba's max(a, nan) would drop it)."""
+def residual_summary(r, kinds, lam, mu):
+    """(largest |h|, largest g (at least 0), sum |h|, sum max(0, g), sum of squares, the merit
+    with multipliers lam and penalty mu) of the residuals r by kind (0 sos, 1 eq, 2 ineq): what a
+    solver's result reports. A NaN residual counts as an infinite violation (numba's max(a, nan)
+    would drop it)."""
     max_eq = max_ineq = eq = ineq = sos = 0.0
     for i in range(r.shape[0]):
         v = r[i] if r[i] == r[i] else np.inf
@@ -198,4 +251,4 @@ def residual_summary(r, kinds):
             max_eq, eq = max(max_eq, abs(v)), eq + abs(v)
         else:
             max_ineq, ineq = max(max_ineq, v), ineq + max(v, 0.0)
-    return max_eq, max_ineq, eq, ineq, sos
+    return max_eq, max_ineq, eq, ineq, sos, merit(r, kinds, lam, mu)

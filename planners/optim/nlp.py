@@ -13,6 +13,7 @@ for trajectories (solved with ``scipy.linalg.solveh_banded``), or sparse with st
 
 from __future__ import annotations
 
+import functools
 import os
 import threading
 import time
@@ -136,9 +137,20 @@ class Problem(Protocol):
 class _Merit:
     def __init__(self, kinds: np.ndarray, opt: SolverOptions) -> None:
         self.kinds = np.ascontiguousarray(kinds, dtype=np.int64)
-        self.sos, self.eq, self.ineq = kinds == SOS, kinds == EQ, kinds == INEQ
         self.lam = np.zeros(len(kinds))
         self.mu = opt.mu_init
+
+    @functools.cached_property
+    def sos(self) -> np.ndarray:
+        return self.kinds == SOS
+
+    @functools.cached_property
+    def eq(self) -> np.ndarray:
+        return self.kinds == EQ
+
+    @functools.cached_property
+    def ineq(self) -> np.ndarray:
+        return self.kinds == INEQ
 
     def active(self, r: np.ndarray) -> np.ndarray:
         return self.ineq & ((r > 0) | (self.lam > 0))
@@ -245,15 +257,12 @@ def _solve_once(problem: Problem, x0: np.ndarray, options: SolverOptions) -> Sol
     t0 = time.perf_counter()
     bounds = getattr(problem, "bounds", None)
     lo, hi = bounds if bounds is not None else (np.full(len(x0), -np.inf), np.full(len(x0), np.inf))
-    x = np.clip(np.array(x0, dtype=float), lo, hi)
+    x = np.minimum(np.maximum(np.asarray(x0, dtype=float), lo), hi)  # a copy within the bounds
     merit = _Merit(problem.kinds, options)
     kinds = merit.kinds
     compiled = backend.compiled()
     if compiled and hasattr(problem, "solve_compiled"):  # the whole solve compiled, where the problem allows
-        opt = np.array([options.damping, options.stop_tolerance, options.lambda_max, options.stop_inners,
-                        options.stop_evals, options.mu_init, options.mu_inc, options.mu_max, options.max_step,
-                        options.inner_rel_decrease, options.stop_outers, options.stop_stall], dtype=float)
-        out = problem.solve_compiled(x, lo, hi, kinds, opt)
+        out = problem.solve_compiled(x, lo, hi, kinds, _compiled_options(options))
         if out is not None:
             x, r, merit.lam, merit.mu, evals = out
             return _result(merit, r, x, evals, t0)
@@ -339,13 +348,21 @@ def _step(J, r, merit: _Merit, x, lo, hi, damping: float, options: SolverOptions
     return step, grad
 
 
+@functools.lru_cache(maxsize=64)
+def _compiled_options(options: SolverOptions) -> np.ndarray:
+    """The options as ``compiled_solver.solve`` takes them (one array per options: not to be written)."""
+    return np.array([options.damping, options.stop_tolerance, options.lambda_max, options.stop_inners,
+                     options.stop_evals, options.mu_init, options.mu_inc, options.mu_max, options.max_step,
+                     options.inner_rel_decrease, options.stop_outers, options.stop_stall], dtype=float)
+
+
 def _result(merit: _Merit, r: np.ndarray, x: np.ndarray, evals: int, t0: float) -> SolverReturn:
     if backend.compiled():
-        max_eq, max_ineq, eq, ineq, sos = kernels.residual_summary(r, merit.kinds)
+        max_eq, max_ineq, eq, ineq, sos, f = kernels.residual_summary(r, merit.kinds, merit.lam, merit.mu)
     else:
         h, g, s = r[merit.eq], r[merit.ineq], r[merit.sos]
         max_eq, max_ineq = float(np.max(np.abs(h), initial=0.0)), float(np.max(g, initial=0.0))
-        eq, ineq, sos = float(np.abs(h).sum()), float(np.maximum(g, 0).sum()), float(s @ s)
+        eq, ineq, sos, f = float(np.abs(h).sum()), float(np.maximum(g, 0).sum()), float(s @ s), float(merit.value(r))
     return SolverReturn(feasible=bool(max_eq <= FEASIBILITY_TOLERANCE and max_ineq <= FEASIBILITY_TOLERANCE),
-                        eq=eq, ineq=ineq, sos=sos, f=float(merit.value(r)), evals=evals,
+                        eq=eq, ineq=ineq, sos=sos, f=f, evals=evals,
                         time=time.perf_counter() - t0, x=x, max_eq=max_eq, max_ineq=max_ineq)
