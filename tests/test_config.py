@@ -207,8 +207,11 @@ def test_models_of_one_structure_share_it_and_nothing_else(C, monkeypatch):
 
 def test_copy_is_deep_and_equal(C):
     """Config.copy (field by field) equals copy.deepcopy's result, and changing the copy's
-    frames, joints, excludes or arrays in place leaves the original as it was."""
+    frames, joints or excludes leaves the original as it was; the frames' arrays, shared by
+    copies, are read-only (a write in place fails)."""
     import copy
+
+    import pytest
 
     D, E = C.copy(), copy.deepcopy(C, {id(m): m for m in C.mjcf_models})
     assert D.__dict__.keys() == E.__dict__.keys() and D.mjcf_models[0] is C.mjcf_models[0]
@@ -218,7 +221,9 @@ def test_copy_is_deep_and_equal(C):
             assert np.array_equal(w, e) if isinstance(v, np.ndarray) else w == e
     q0, p0 = C.get_joint_state(), C.get_frame("l_gripper").get_position()
     D.set_joint_state(q0 + 0.3)
-    D._frames["l_gripper"].pos += 1.0  # in place: the arrays are not shared
+    with pytest.raises(ValueError, match="read-only"):
+        D._frames["l_gripper"].pos += 1.0
+    D.get_frame("l_gripper").set_relative_position(C._frames["l_gripper"].pos + 1.0)
     D.add_frame("extra").set_shape(ST.sphere, [0.1]).set_contact(1)
     D.collision_excludes.add(frozenset(("extra", "table")))
     assert "extra" not in C._frames and frozenset(("extra", "table")) not in C.collision_excludes

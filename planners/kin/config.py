@@ -42,10 +42,19 @@ class FrameData:
     armature: float = 0.0  # the joint's rotor inertia [kg m^2] (MJCF armature)
     damping: float = 0.0  # the joint's viscous damping [N m s/rad] (MJCF damping)
 
+    def __setattr__(self, name: str, value) -> None:
+        """Arrays are stored as read-only copies: copies of a Config share them (``_copy_frame``),
+        so a frame changes by assigning a new array, and a write in place fails."""
+        if type(value) is np.ndarray:
+            value = value.copy()
+            value.flags.writeable = False
+        object.__setattr__(self, name, value)
+
 
 def _copy_frame(d: FrameData) -> FrameData:
+    """A copy of d that shares its (read-only) arrays; copying them took most of a KOMO problem's set-up."""
     c = FrameData.__new__(FrameData)
-    c.__dict__ = {k: v.copy() if isinstance(v, np.ndarray) else v for k, v in d.__dict__.items()}
+    c.__dict__ = d.__dict__.copy()
     return c
 
 
