@@ -272,9 +272,10 @@ class Config:
         return self.add_mjcf(Path(path))
 
     def copy(self) -> "Config":
-        """A deep copy; the MuJoCo models it was built from are shared (nothing changes them).
-        Frames are copied field by field (``copy.deepcopy`` took ~2 ms for the Panda scene, which
-        every KOMO problem copies); any other attribute goes through ``copy.deepcopy``."""
+        """A copy that changes independently of this one; the MuJoCo models it was built from and
+        the frames' read-only arrays are shared (nothing writes into them). Frames are copied field
+        by field (``copy.deepcopy`` took ~2 ms for the Panda scene, which every KOMO problem copies);
+        any other attribute goes through ``copy.deepcopy``."""
         C = type(self).__new__(type(self))  # a subclass stays one, as with deepcopy
         memo = {id(m): m for m in self.mjcf_models}
         known = {"_frames": lambda fs: {k: _copy_frame(d) for k, d in fs.items()},
