@@ -223,6 +223,7 @@ def test_copy_is_deep_and_equal(C):
     D.set_joint_state(q0 + 0.3)
     with pytest.raises(ValueError, match="read-only"):
         D._frames["l_gripper"].pos += 1.0
+    assert not E._frames["l_gripper"].pos.flags.writeable  # deep copies (and unpickled Configs) too
     D.get_frame("l_gripper").set_relative_position(C._frames["l_gripper"].pos + 1.0)
     D.add_frame("extra").set_shape(ST.sphere, [0.1]).set_contact(1)
     D.collision_excludes.add(frozenset(("extra", "table")))

@@ -50,6 +50,10 @@ class FrameData:
             value.flags.writeable = False
         object.__setattr__(self, name, value)
 
+    def __setstate__(self, state: dict) -> None:  # unpickled and deep-copied frames store theirs read-only too
+        for name, value in state.items():
+            setattr(self, name, value)
+
 
 def _copy_frame(d: FrameData) -> FrameData:
     """A copy of d that shares its (read-only) arrays; copying them took most of a KOMO problem's set-up."""
