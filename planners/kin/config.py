@@ -149,7 +149,7 @@ class Frame:
                     or not np.allclose(inertia_m, inertia_m.T, atol=1e-12) or np.linalg.eigvalsh(inertia_m).min() < -1e-12):
                 raise InvalidArgumentError(f"inertia {np.asarray(inertia).tolist()} of {self.name!r}: expected 3 "
                                            "non-negative principal values or a symmetric positive semi-definite 3x3 [kg m^2]")
-            self._d.inertia = inertia_m.copy()
+            self._d.inertia = inertia_m
         return self
 
     def set_joint(self, joint: JT, limits: Sequence[float] | None = None) -> "Frame":
@@ -176,9 +176,9 @@ class Frame:
             raise InvalidArgumentError(f"joint state of {self.name!r} has {len(d.q)} values, got {q.tolist()}")
         if not np.all(np.isfinite(q)):
             raise InvalidArgumentError(f"joint state {q.tolist()} of {self.name!r} is not finite")
-        d.q = q.copy()
+        d.q = q
         for other in self._C._coupled.get(self.name, []):
-            self._C._frames[other].q = q.copy()
+            self._C._frames[other].q = q
         return self
 
     # getters ---------------------------------------------------------------------------
@@ -335,7 +335,7 @@ class Config:
             raise InvalidArgumentError(f"joint state {q.tolist()} is not finite")
         i = 0
         for d in frames:
-            d.q = q[i:i + len(d.q)].copy()
+            d.q = q[i:i + len(d.q)]
             i += len(d.q)
         return self
 

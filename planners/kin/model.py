@@ -197,7 +197,6 @@ class KinematicModel:
             rel_p[i] = rel_p[i] + rel_R[i] @ pj
             rel_R[i] = rel_R[i] @ Rj
         self._rel = (rel_R, rel_p)
-        self.__dict__.pop("_modes", None)
         jp, dof0, ndof = self.joint_layout
         pre4, fix4 = kernels.mode_transforms(self._link_orders, self._parents, rel_R, rel_p, self._switched, jp, dof0,
                                              ndof, self.D)

@@ -107,7 +107,8 @@ def gauss_newton_step(J, r, kinds, lam, mu, x, lo, hi, damping, max_step):
 @njit(cache=True)
 def _cholesky_solve(H, b):
     """Solve H x = b for a symmetric positive definite H (overwritten by its Cholesky factor);
-    raises LinAlgError where H is not positive definite, as np.linalg.solve does where singular."""
+    raises LinAlgError where H is not positive definite, as np.linalg.solve does where singular.
+    (``banded_cholesky_solve`` on the full band took 2.5 us at 7 variables, this 1.5 us.)"""
     n = H.shape[0]
     for j in range(n):
         s = H[j, j]
