@@ -239,9 +239,20 @@ def _look_at(pos, target) -> list[float]:
     return [round(float(v), 4) for v in (*right, *np.cross(back, right))]
 
 
+_SCENE_XML: dict[SceneSpec, str] = {}  # scene_xml's texts by spec (a build takes ~30 ms)
+
+
 def scene_xml(spec: SceneSpec) -> str:
-    """The MJCF text of a scene."""
-    return build_scene(spec).to_xml_string(precision=8)
+    """The MJCF text of a scene, built once per spec in a process."""
+    try:
+        xml = _SCENE_XML.get(spec)
+    except TypeError:  # a spec holding lists (unhashable): built each time
+        return build_scene(spec).to_xml_string(precision=8)
+    if xml is None:
+        xml = _SCENE_XML[spec] = build_scene(spec).to_xml_string(precision=8)
+        if len(_SCENE_XML) > 64:
+            del _SCENE_XML[next(iter(_SCENE_XML))]
+    return xml
 
 
 NAMED_SCENES: dict[str, SceneSpec] = {

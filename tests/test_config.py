@@ -256,3 +256,46 @@ def test_single_pose_fast_paths_equal_the_batched_code():
             Rb, pb = joint_transform_batch(jt, a[None])
             np.testing.assert_allclose(R, Rb[0], atol=1e-15)
             np.testing.assert_array_equal(p, pb[0])
+
+
+def test_a_file_loaded_again_is_copied_from_its_first_load(tmp_path):
+    """add_file reads a file once per process: a second Config from it has the same frames,
+    excludes and aliases as a fresh compile, changes independently of the first, and a changed
+    file is read again; MJCF text is kept the same way; adding to a non-empty Config compiles
+    (its name clashes are still errors)."""
+    import time
+
+    from planners.kin import config as config_module
+    from planners.kin.mjcf import add_mjcf, load_mjcf
+
+    path = scene_path("panda_single")
+    A, B = Config().add_file(path), Config().add_file(path)
+    fresh = Config()
+    add_mjcf(fresh, load_mjcf(path))
+    assert B.get_frame_names() == fresh.get_frame_names()
+    assert B.collision_excludes == fresh.collision_excludes and B._joint_aliases == fresh._joint_aliases
+    for name, d in fresh._frames.items():
+        for field, v in d.__dict__.items():
+            w = getattr(B._frames[name], field)
+            assert np.array_equal(w, v) if isinstance(v, np.ndarray) else w == v, (name, field)
+    assert B.mjcf_models[0] is A.mjcf_models[0]  # shared, as between copies
+    B.set_joint_state(A.get_joint_state() + 0.2)
+    B.add_frame("extra")
+    assert not A.has_frame("extra") and not np.allclose(A.get_joint_state(), B.get_joint_state())
+
+    f = tmp_path / "one_box.xml"
+    xml = '<mujoco><worldbody><body name="b" pos="0 0 {z}"><geom type="box" size=".1 .1 .1"/></body></worldbody></mujoco>'
+    f.write_text(xml.format(z=1))
+    assert Config().add_file(f).get_frame("b").get_position()[2] == 1.0
+    time.sleep(0.01)
+    f.write_text(xml.format(z=2))  # a new modification time (and the same size)
+    assert Config().add_file(str(f)).get_frame("b").get_position()[2] == 2.0
+    text = xml.format(z=3)
+    T1, T2 = Config().add_mjcf(text), Config().add_mjcf(text)
+    assert T2.get_frame("b").get_position()[2] == 3.0 and ("text", text) in config_module._MJCF_SOURCES
+    T2.get_frame("b").set_position([0.0, 0.0, 4.0])
+    assert T1.get_frame("b").get_position()[2] == 3.0
+    with pytest.raises(InvalidArgumentError, match="clashes"):
+        T1.add_mjcf(text)
+    with pytest.raises(InvalidArgumentError, match="does not exist"):
+        Config().add_file(tmp_path / "missing.xml")

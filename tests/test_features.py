@@ -223,6 +223,43 @@ def test_box_separation_bounds_the_distance():
         assert narrowphase.box_separation(*table, Rb, cb, hb) == pytest.approx(gap, abs=1e-12)
 
 
+def test_boxes_a_separating_axis_holds_apart_are_not_queried():
+    """The collision broad phase drops two boxes that a separating axis holds apart, though their
+    bounding spheres overlap: no pair query for them; residuals as the numpy reference's (coal on
+    every candidate) apart and in contact."""
+    from planners import backend
+    from planners.komo import kernels
+
+    def evaluate(gap):
+        C = C0.copy()
+        C.add_frame("paddle", "l_gripper").set_position([0.0, 0.0, 0.1]).set_shape(ST.box, [0.3, 0.3, 0.01]) \
+            .set_contact(1)
+        R, p = C.eval_frame("paddle")  # a plate as large, parallel, gap [m] off the paddle's face
+        C.add_frame("plate").set_position(p + (0.01 + gap) * R[:, 2]) \
+            .set_quaternion(C.get_frame("paddle").get_quaternion()).set_shape(ST.box, [0.3, 0.3, 0.01]).set_contact(1)
+        komo = KOMO()
+        komo.set_config(C)
+        komo.set_timing(1, 1, 1.0, 0)
+        komo.add_objective([], FS.accumulatedCollisions, [], OT.eq, [1.0])
+        x = C.get_joint_state()
+        M, prog = komo._compile(), komo._program()
+        model, queries = komo._kernel_inputs(M, prog)
+        out = kernels.Out(np.empty(prog.rows), np.zeros((prog.rows, 7)), *(np.empty(0, t) for t in (np.int64, np.int64, float)))
+        w = kernels.evaluate_at(x, 1, 7, model, prog.arrays, prog.n_groups, queries, out)[2]
+        pa, pb = M.index["paddle"], M.index["plate"]
+        queried = any({a, b} == {pa, pb} for a, b in zip(w.a, w.b))
+        r, J = komo.evaluate(x)
+        with backend.numpy_reference():
+            r2, J2 = komo.evaluate(x)
+        np.testing.assert_allclose(r, r2, atol=1e-9)
+        if r[0] == 0:  # (in contact the parallel faces' witness points are not unique: nor is J)
+            np.testing.assert_array_equal(J, J2)
+        return queried, r[0]
+
+    assert evaluate(-0.004) == (True, pytest.approx(0.004, abs=1e-6))  # 4 mm deep: its term
+    assert evaluate(0.02) == (False, 0.0)
+
+
 def test_box_penetration_matches_coal():
     """Overlapping boxes (narrowphase.box_penetration, separating axes): coal's penetration depth,
     witness points on the boxes' surfaces that far apart along the normal from a to b, and a

@@ -115,3 +115,16 @@ def test_contact_check_sees_obstacles_and_the_held_object():
     assert not ContactCheck((beside,)).collides(q)
     held = ObjectSpec("held", "box", (0.36, 0.05, 0.05))  # held at the TCP, reaching 18 cm to either side
     assert ContactCheck((beside,), held).collides(q)
+
+
+def test_scene_xml_is_built_once_per_spec():
+    """scene_xml keeps the text of each spec (a build takes ~30 ms); a spec holding lists (not
+    hashable) is built each time, with the same text."""
+    from manip_env.scene import scene_xml
+
+    spec = SceneSpec(objects=(ObjectSpec("box", size=(0.05, 0.05, 0.05), pos=(0.1, 0.2, 0.68)),))
+    assert scene_xml(spec) is scene_xml(SceneSpec(objects=(ObjectSpec("box", size=(0.05, 0.05, 0.05),
+                                                                        pos=(0.1, 0.2, 0.68)),)))
+    listed = SceneSpec(objects=(ObjectSpec("box", size=[0.05, 0.05, 0.05], pos=[0.1, 0.2, 0.68]),))
+    assert scene_xml(listed) == scene_xml(spec)
+    assert 'name="box"' in scene_xml(spec) and scene_xml(spec) != scene_xml(SceneSpec())

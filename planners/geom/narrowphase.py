@@ -689,7 +689,8 @@ def shape_queries(p, R, slice_mode, q):
     """The pair queries of one evaluation (``q``: PairQueries) and their closed-form answers
     (PairAnswers): the distance queries first, then for each accumulated-collisions objective k
     (slices c_slices[c_ptr[k]:c_ptr[k + 1]], first group c_g0[k]) the candidate pairs closer than
-    its margin by their bounds."""
+    its margin by their bounds (bounding spheres, a sphere against a box, two boxes' separating
+    axes)."""
     m = q.q_s.shape[0]
     n = m  # an upper bound: every pair of every slice of every collision objective
     for s in q.c_slices:
@@ -708,7 +709,11 @@ def shape_queries(p, R, slice_mode, q):
                         q.box_sign[b0:b1], q.box_half[b0:b1], q.box_rad[b0:b1], gap)
             for j in range(p1 - p0):
                 if gap[j] < q.c_margin[k]:
-                    s[m], a[m], b[m] = si, pairs[p0 + j, 0], pairs[p0 + j, 1]
+                    fa, fb = pairs[p0 + j, 0], pairs[p0 + j, 1]
+                    if q.is_box[fa] and q.is_box[fb] and box_separation(
+                            R[si, fa], p[si, fa], q.half[fa], R[si, fb], p[si, fb], q.half[fb]) >= q.c_margin[k]:
+                        continue  # two boxes a separating axis holds that far apart (~10x cheaper than GJK)
+                    s[m], a[m], b[m] = si, fa, fb
                     g[m], const[m], below[m] = q.c_g0[k] + i, q.c_margin[k], q.c_margin[k]
                     m += 1
     s, a, b, g, const, below = s[:m], a[:m], b[:m], g[:m], const[:m], below[:m]

@@ -193,18 +193,31 @@ def forward(vals, slice_mode, dof_kind, dof_axis, dof_joint, joint_dof0, joint_n
     every DOF [S, D, 3] (when ``with_axes``), for values [S, D]; per mode (``slice_mode``) the
     joint order, links and fixed transforms (4x4) as ``KinematicModel`` compiles them."""
     S, D = vals.shape
-    Jn = joint_dof0.shape[0]
     F = frame_link.shape[1]
     R = np.empty((S, F, 3, 3))
     p = np.empty((S, F, 3))
     dof_a = np.zeros((S, D if with_axes else 0, 3))
     dof_o = np.zeros((S, D if with_axes else 0, 3))
+    forward_into(vals, 0, slice_mode, dof_kind, dof_axis, dof_joint, joint_dof0, joint_ndof, joint_order, joint_link,
+                 pre, frame_link, fix, R, p, dof_a, dof_o)
+    return R, p, dof_a, dof_o
+
+
+@njit(cache=True)
+def forward_into(vals, s0, slice_mode, dof_kind, dof_axis, dof_joint, joint_dof0, joint_ndof,
+                 joint_order, joint_link, pre, frame_link, fix, R, p, dof_a, dof_o):
+    """``forward`` into R, p, dof_a, dof_o (no DOF axes where dof_a has no columns) for slices s0
+    and after: the rows before are left as they are."""
+    S, D = vals.shape
+    Jn = joint_dof0.shape[0]
+    F = frame_link.shape[1]
+    with_axes = dof_a.shape[1] > 0
     T = np.empty((Jn + 1, 4, 4))
     Tpre = np.empty((Jn, 4, 4))
     Jt = np.eye(4)
     Jl = np.empty((3, 3))
     T[Jn] = np.eye(4)
-    for s in range(S):
+    for s in range(s0, S):
         mo = slice_mode[s]
         for k in range(Jn):
             ji = joint_order[mo, k]
@@ -242,7 +255,6 @@ def forward(vals, slice_mode, dof_kind, dof_axis, dof_joint, joint_dof0, joint_n
                     _rot_vec(Tpre[ji], np.ascontiguousarray(Jl[:, d - d0]), dof_a[s, d])
                 else:
                     _rot_vec(Tpre[ji], dof_axis[d], dof_a[s, d])
-    return R, p, dof_a, dof_o
 
 
 # --- Jacobians of one slice -----------------------------------------------------------------

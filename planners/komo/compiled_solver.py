@@ -16,7 +16,7 @@ from numba import njit, objmode
 
 from planners.kin.collision import answer_open_pairs
 from planners.kin.model import KinState
-from planners.komo.kernels import Out, State, evaluate, evaluate_at
+from planners.komo.kernels import Out, State, evaluate, evaluate_into, new_state
 from planners.optim.kernels import banded_gauss_newton_step, gauss_newton_step, merit, triplets_to_csr
 from planners.optim.nlp import DAMPING_DOWN, DAMPING_UP, FEASIBILITY_TOLERANCE, STALL_DECREASE, STALL_EVALS, STEP_TRIES
 
@@ -29,14 +29,14 @@ def _answer_with_coal(st: State, w, done) -> None:
 
 
 @njit(cache=True)
-def _evaluate(x, T, n, m, n_groups, o, q, rows, nv, n_triplets):
-    """Residuals and Jacobian at x: dense (n_triplets < 0; empty CSR arrays), or CSR (indptr,
-    indices, data; Jd without rows)."""
+def _evaluate(x, T, n, m, n_groups, o, q, st, s0, out, n_triplets):
+    """Residuals and Jacobian at x into out (``kernels.evaluate_into`` with the State buffers st
+    from slice s0): dense (n_triplets < 0; out.r, out.Jd and empty CSR arrays), or CSR (indptr,
+    indices, data; out.Jd without rows)."""
     dense = n_triplets < 0
-    nt = max(n_triplets, 0)
-    out = Out(np.empty(rows), np.zeros((rows if dense else 0, nv)), np.empty(nt, np.int64), np.empty(nt, np.int64),
-              np.empty(nt))
-    nt, st, w = evaluate_at(x, T, n, m, o, n_groups, q, out)
+    if dense:
+        out.Jd[:] = 0.0
+    nt, w = evaluate_into(x, T, n, m, o, n_groups, q, out, st, s0)
     if nt < 0:  # some pairs need coal
         done = w.done
         with objmode():
@@ -44,8 +44,16 @@ def _evaluate(x, T, n, m, n_groups, o, q, rows, nv, n_triplets):
         nt = evaluate(st, m, o, n, T, n_groups, w, out)
     if dense:
         return out.r, out.Jd, np.zeros(1, np.int64), np.zeros(0, np.int64), np.zeros(0)
-    indptr, indices, data = triplets_to_csr(rows, out.t_rows[:nt], out.t_cols[:nt], out.t_vals[:nt])
+    indptr, indices, data = triplets_to_csr(out.r.shape[0], out.t_rows[:nt], out.t_cols[:nt], out.t_vals[:nt])
     return out.r, out.Jd, indptr, indices, data
+
+
+@njit(cache=True)
+def _new_out(rows, nv, n_triplets):
+    dense = n_triplets < 0
+    nt = max(n_triplets, 0)
+    return Out(np.empty(rows), np.zeros((rows if dense else 0, nv)), np.empty(nt, np.int64), np.empty(nt, np.int64),
+               np.empty(nt))
 
 
 @njit(cache=True)
@@ -69,7 +77,12 @@ def solve(x, lo, hi, kinds, opt, T, n, model, n_groups, objectives, queries, n_t
     stop_stall = int(opt[11])
     rows, nv = kinds.shape[0], x.shape[0]
     lam = np.zeros(rows)
-    r, J, indptr, indices, data = _evaluate(x, T, n, model, n_groups, objectives, queries, rows, nv, n_triplets)
+    # buffers: the evaluation's state (its prefix slice, constant without stable DOFs, computed
+    # once), and two outputs, the accepted point's and the trial's (swapped on acceptance)
+    st = new_state(T, model)
+    s0 = 1 if nv == T * n else 0
+    out, trial = _new_out(rows, nv, n_triplets), _new_out(rows, nv, n_triplets)
+    r, J, indptr, indices, data = _evaluate(x, T, n, model, n_groups, objectives, queries, st, 0, out, n_triplets)
     evals, damping, prev_violation, stall_ref, stall = 1, damping0, np.inf, np.inf, 0
     for _ in range(stop_outers):
         evals_before = evals
@@ -83,12 +96,13 @@ def solve(x, lo, hi, kinds, opt, T, n, model, n_groups, objectives, queries, n_t
                 if evals >= stop_evals or big == 0:
                     break
                 r_new, J_new, ip_new, ix_new, d_new = _evaluate(x + step, T, n, model, n_groups, objectives, queries,
-                                                                rows, nv, n_triplets)
+                                                                st, s0, trial, n_triplets)
                 evals += 1
                 F_new = merit(r_new, kinds, lam, mu)
                 if F_new <= F - 1e-4 * abs(grad @ step) or F_new < F - 1e-12:
                     x, r, J, F = x + step, r_new, J_new, F_new
                     indptr, indices, data = ip_new, ix_new, d_new
+                    out, trial = trial, out
                     accepted = True
                     damping = max(damping * DAMPING_DOWN, 1e-4)
                     break

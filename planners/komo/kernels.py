@@ -20,7 +20,7 @@ from planners.kin.kernels import (
     _mat_to_quat,
     _quat_jac,
     _skew_mul,
-    forward,
+    forward_into,
     pair_jacobians,
 )
 
@@ -396,24 +396,41 @@ def evaluate(st, m, o, n, T, n_groups, w, out):
 
 
 @njit(cache=True)
+def new_state(T, m):
+    """An evaluation's State buffers for T slices (and the prefix) of the model m (Model)."""
+    S, D, F = T + 1, m.dof_kind.shape[0], m.frame_link.shape[1]
+    return State(np.empty((S, D)), np.empty((S, F, 3, 3)), np.empty((S, F, 3)), np.zeros((S, D, 3)),
+                 np.zeros((S, D, 3)))
+
+
+@njit(cache=True)
 def evaluate_at(x, T, n, m, o, n_groups, q, out):
     """One evaluation at the decision variables x: the values of every slice (the prefix m.q0
     first), forward kinematics, the pair queries ``q`` (PairQueries) and, where every query has a
     closed-form answer, all objectives (``evaluate``). Returns (triplet count, State, PairAnswers);
     the count is -1 where some pair queries are left to coal: the caller answers them in place
     (``kin.collision.answer_open_pairs``) and calls ``evaluate``."""
-    D = m.dof_kind.shape[0]
-    vals = np.empty((T + 1, D))
-    vals[0, :n] = m.q0
+    st = new_state(T, m)
+    nt, w = evaluate_into(x, T, n, m, o, n_groups, q, out, st, 0)
+    return nt, st, w
+
+
+@njit(cache=True)
+def evaluate_into(x, T, n, m, o, n_groups, q, out, st, s0):
+    """``evaluate_at`` into the State buffers st (``new_state``), with the values and kinematics of
+    the slices before s0 taken as they are there (s0 = 1: the prefix, constant without stable
+    DOFs, from an earlier evaluation). Returns (triplet count, PairAnswers)."""
+    vals = st.vals
+    if s0 == 0:
+        vals[0, :n] = m.q0
     for t in range(T):
         vals[t + 1, :n] = x[t * n:(t + 1) * n]
-    for t in range(T + 1):
+    for t in range(s0, T + 1):
         vals[t, n:] = x[T * n:]
-    R, p, dof_a, dof_o = forward(vals, m.slice_mode, m.dof_kind, m.dof_axis, m.dof_joint, m.joint_dof0, m.joint_ndof,
-                                 m.joint_order, m.joint_link, m.pre, m.frame_link, m.fix, True)
-    st = State(vals, R, p, dof_a, dof_o)
-    w = shape_queries(p, R, m.slice_mode, q)
+    forward_into(vals, s0, m.slice_mode, m.dof_kind, m.dof_axis, m.dof_joint, m.joint_dof0, m.joint_ndof,
+                 m.joint_order, m.joint_link, m.pre, m.frame_link, m.fix, st.R, st.p, st.dof_a, st.dof_o)
+    w = shape_queries(st.p, st.R, m.slice_mode, q)
     nt = -1
     if np.all(w.done):
         nt = evaluate(st, m, o, n, T, n_groups, w, out)
-    return nt, st, w
+    return nt, w
