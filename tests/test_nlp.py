@@ -1,4 +1,5 @@
 import os
+import time
 
 import numpy as np
 
@@ -198,6 +199,37 @@ def test_starts_solved_in_parallel_give_the_sequential_answer(monkeypatch):
     assert len(parallel) < len(starts)  # none after the first feasible one
     for p, s in zip(parallel, sequential):
         assert p.evals == s.evals and np.array_equal(p.x, s.x)
+
+
+def test_a_stopped_solve_ends_at_its_next_evaluation(monkeypatch):
+    """A solve whose stop flag is set (solve_starts sets it for the starts after a feasible one)
+    ends at its next evaluation, compiled or in nlp's loop; one stopped from another thread while
+    it runs takes fewer evaluations than the whole solve."""
+    import threading
+
+    from planners import ManipulationModelling
+    from planners.komo import komo
+    from planners.optim import nlp
+
+    man = ManipulationModelling(wrist_turns=())  # squeezing the lying box across its height: impossible
+    man.setup_inverse_kinematics(_lying_box_scene())
+    man.grasp_box(1.0, "l_gripper", "box", "l_palm", "z")
+    x0 = man.komo._x.copy() if man.komo.n_vars else None
+    problem = komo._Problem(man.komo)
+    opt = nlp.SolverOptions(stop_stall=0)  # no stall test: the infeasible solve runs long
+    full = nlp._solve_once(problem, x0, opt).evals
+    assert full > 50
+    assert nlp._solve_once(problem, x0, opt, np.ones(1, dtype=np.int64)).evals == 1
+    with monkeypatch.context() as mp:
+        mp.setattr(komo._Problem, "solve_compiled", lambda self, *a: None)
+        assert nlp._solve_once(problem, x0, opt, np.ones(1, dtype=np.int64)).evals == 1
+    stop, out = np.zeros(1, dtype=np.int64), []
+    worker = threading.Thread(target=lambda: out.append(nlp._solve_once(problem, x0, opt, stop)))
+    worker.start()
+    time.sleep(0.002)
+    stop[0] = 1
+    worker.join(timeout=60)
+    assert out and 1 <= out[0].evals < full
 
 
 def test_parallel_starts_work_in_a_forked_process():

@@ -65,11 +65,12 @@ def _step(J, indptr, indices, data, r, kinds, lam, mu, x, lo, hi, damping, max_s
 
 
 @njit(cache=True, nogil=True)
-def solve(x, lo, hi, kinds, opt, T, n, model, n_groups, objectives, queries, n_triplets):
+def solve(x, lo, hi, kinds, opt, T, n, model, n_groups, objectives, queries, n_triplets, stop):
     """Run the solver from x (within its bounds); model, objectives, queries: ``kernels.Model``,
     ``kernels.Objectives``, ``narrowphase.PairQueries``; n_triplets: the most Jacobian entries of
     a banded problem, or -1 for a dense Jacobian. A banded step that cannot be factored raises
-    LinAlgError, as a singular dense one does. opt: damping, stop_tolerance, lambda_max,
+    LinAlgError, as a singular dense one does. stop [1]: set by another thread, the solve ends at
+    its next evaluation (its result is not wanted). opt: damping, stop_tolerance, lambda_max,
     stop_inners, stop_evals, mu_init, mu_inc, mu_max, max_step, inner_rel_decrease, stop_outers, stop_stall.
     Returns (x, r, lam, mu, evals)."""
     damping0, stop_tol, lam_max, stop_inners, stop_evals = opt[0], opt[1], opt[2], int(opt[3]), int(opt[4])
@@ -93,7 +94,7 @@ def solve(x, lo, hi, kinds, opt, T, n, model, n_groups, objectives, queries, n_t
             big = np.max(np.abs(step)) if nv else 0.0
             accepted = False
             for _try in range(STEP_TRIES):
-                if evals >= stop_evals or big == 0:
+                if evals >= stop_evals or big == 0 or stop[0] != 0:
                     break
                 r_new, J_new, ip_new, ix_new, d_new = _evaluate(x + step, T, n, model, n_groups, objectives, queries,
                                                                 st, s0, trial, n_triplets)
@@ -122,7 +123,7 @@ def solve(x, lo, hi, kinds, opt, T, n, model, n_groups, objectives, queries, n_t
                 violation = max(violation, abs(r[i]))
             elif kinds[i] == 2:
                 violation = max(violation, r[i])
-        if violation <= FEASIBILITY_TOLERANCE or evals >= stop_evals:
+        if violation <= FEASIBILITY_TOLERANCE or evals >= stop_evals or stop[0] != 0:
             break
         if evals == evals_before and mu >= mu_max:
             break

@@ -841,7 +841,8 @@ class _Problem:
         T, M = self.komo.T, self.model
         return not self.program.numpy and (T * M.n + M.m <= DENSE_MAX_VARS or M.m == 0)
 
-    def solve_compiled(self, x: np.ndarray, lo: np.ndarray, hi: np.ndarray, kinds: np.ndarray, opt: np.ndarray):
+    def solve_compiled(self, x: np.ndarray, lo: np.ndarray, hi: np.ndarray, kinds: np.ndarray, opt: np.ndarray,
+                       stop: np.ndarray):
         """``compiled_solver.solve`` on this problem where it applies (``runs_compiled``):
         (x, r, lam, mu, evals), else None (also where a step cannot be factored: nlp's loop then
         solves, with its fallbacks)."""
@@ -853,7 +854,7 @@ class _Problem:
         compiled_solver.SOLVING.model = M
         try:
             return compiled_solver.solve(x, lo, hi, kinds, opt, k.T, M.n, model, prog.n_groups, prog.arrays, queries,
-                                         n_triplets)
+                                         n_triplets, stop)
         except np.linalg.LinAlgError:  # a singular step (NaNs) or one the banded Cholesky cannot factor
             return None
         finally:

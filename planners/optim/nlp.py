@@ -202,13 +202,15 @@ def _normal_solve(J, w: np.ndarray, grad: np.ndarray, damping: float | np.ndarra
     return scipy.sparse.linalg.spsolve(H.tocsc(), -grad)
 
 
-def solve(problem: Problem, x0: np.ndarray, options: SolverOptions = SolverOptions()) -> SolverReturn:
+def solve(problem: Problem, x0: np.ndarray, options: SolverOptions = SolverOptions(),
+          stop: np.ndarray | None = None) -> SolverReturn:
     """Minimize the problem from x0 (and restarts, see ``SolverOptions``, in parallel threads as
-    ``solve_starts`` runs them); never raises on infeasibility (``feasible`` says it)."""
+    ``solve_starts`` runs them); never raises on infeasibility (``feasible`` says it). ``stop``:
+    a flag [1] another thread may set to end the solve early (its result is then not wanted)."""
     t0 = time.perf_counter()
-    best = _solve_once(problem, x0, options)
+    best = _solve_once(problem, x0, options, stop)
     evals = best.evals
-    if options.restarts and not best.feasible:
+    if options.restarts and not best.feasible and not (stop is not None and stop[0]):
         rng = np.random.default_rng(0)
         starts = [x0 + rng.normal(0.0, options.restart_noise, len(x0)) for _ in range(options.restarts)]
         for ret in solve_starts(problem, starts, options):
@@ -219,6 +221,7 @@ def solve(problem: Problem, x0: np.ndarray, options: SolverOptions = SolverOptio
     return best
 
 
+_NO_STOP = np.zeros(1, dtype=np.int64)  # the stop flag of solves no one stops (never set)
 _POOL: dict = {}  # the threads of solve_starts by process id (a forked child makes its own), made on first use
 
 
@@ -227,8 +230,9 @@ def solve_starts(problem: Problem, starts: list[np.ndarray], options: SolverOpti
     """Solves from each start (``solve``'s, restarts included, with ``with_restarts``), in order,
     up to and including the first feasible one: the same returns as solving them one after the
     other. Where the whole solve is compiled (``problem.runs_compiled()``: it releases the GIL)
-    they run in parallel threads, one per core (sequentially inside those threads); the ones after
-    the first feasible are not waited for."""
+    they run in parallel threads, one per core (sequentially inside those threads); once one is
+    feasible the later ones are stopped (a running one ends at its next evaluation) and not
+    waited for."""
     fn = solve if with_restarts else _solve_once
     out: list[SolverReturn] = []
     parallel = (len(starts) > 1 and (os.cpu_count() or 1) > 1 and getattr(problem, "runs_compiled", lambda: False)()
@@ -243,17 +247,19 @@ def solve_starts(problem: Problem, starts: list[np.ndarray], options: SolverOpti
     if pool is None:  # a forked process inherits the parent's pool object but none of its threads
         _POOL.clear()
         pool = _POOL[os.getpid()] = ThreadPoolExecutor(os.cpu_count(), thread_name_prefix="nlp-starts")
-    futures = [pool.submit(fn, problem, x, options) for x in starts]
+    stops = [np.zeros(1, dtype=np.int64) for _ in starts]
+    futures = [pool.submit(fn, problem, x, options, stop) for x, stop in zip(starts, stops)]
     for i, f in enumerate(futures):
         out.append(f.result())
         if out[-1].feasible:
-            for later in futures[i + 1:]:
+            for later, stop in zip(futures[i + 1:], stops[i + 1:]):
+                stop[0] = 1
                 later.cancel()
             break
     return out
 
 
-def _solve_once(problem: Problem, x0: np.ndarray, options: SolverOptions) -> SolverReturn:
+def _solve_once(problem: Problem, x0: np.ndarray, options: SolverOptions, stop: np.ndarray | None = None) -> SolverReturn:
     t0 = time.perf_counter()
     bounds = getattr(problem, "bounds", None)
     lo, hi = bounds if bounds is not None else (np.full(len(x0), -np.inf), np.full(len(x0), np.inf))
@@ -261,8 +267,9 @@ def _solve_once(problem: Problem, x0: np.ndarray, options: SolverOptions) -> Sol
     merit = _Merit(problem.kinds, options)
     kinds = merit.kinds
     compiled = backend.compiled()
+    stop = _NO_STOP if stop is None else stop
     if compiled and hasattr(problem, "solve_compiled"):  # the whole solve compiled, where the problem allows
-        out = problem.solve_compiled(x, lo, hi, kinds, _compiled_options(options))
+        out = problem.solve_compiled(x, lo, hi, kinds, _compiled_options(options), stop)
         if out is not None:
             x, r, merit.lam, merit.mu, evals = out
             return _result(merit, r, x, evals, t0)
@@ -281,7 +288,7 @@ def _solve_once(problem: Problem, x0: np.ndarray, options: SolverOptions) -> Sol
             big = np.max(np.abs(step)) if step.size else 0.0
             accepted = False
             for _try in range(STEP_TRIES):
-                if evals >= options.stop_evals or big == 0:
+                if evals >= options.stop_evals or big == 0 or stop[0]:
                     break
                 r_new, J_new = problem.evaluate(x + step)
                 evals += 1
@@ -304,7 +311,7 @@ def _solve_once(problem: Problem, x0: np.ndarray, options: SolverOptions) -> Sol
         violation = max(np.max(np.abs(h), initial=0.0), np.max(g, initial=0.0))
         if TRACE:
             print(f"outer {_outer}: evals {evals} mu {merit.mu:g} violation {violation:.3g} F {F:.5g} damping {damping:.2g}")
-        if violation <= FEASIBILITY_TOLERANCE or evals >= options.stop_evals:
+        if violation <= FEASIBILITY_TOLERANCE or evals >= options.stop_evals or stop[0]:
             break
         if evals == evals_before and merit.mu >= options.mu_max:
             break  # no step is possible any more
