@@ -17,8 +17,18 @@ from numba import njit, objmode
 from planners.kin.collision import answer_open_pairs
 from planners.kin.model import KinState
 from planners.komo.kernels import Out, State, evaluate, evaluate_into, new_state
-from planners.optim.kernels import banded_gauss_newton_step, gauss_newton_step, merit, triplets_to_csr
-from planners.optim.nlp import DAMPING_DOWN, DAMPING_UP, FEASIBILITY_TOLERANCE, STALL_DECREASE, STALL_EVALS, STEP_TRIES
+from planners.optim.kernels import (
+    DAMPING_DOWN,
+    DAMPING_UP,
+    FEASIBILITY_TOLERANCE,
+    STALL_DECREASE,
+    STALL_EVALS,
+    STEP_TRIES,
+    banded_gauss_newton_step,
+    gauss_newton_step,
+    merit,
+    triplets_to_csr,
+)
 
 SOLVING = threading.local()  # .model: the KinematicModel this thread solves (coal answers its open pairs)
 

@@ -11,6 +11,17 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+# The solver's constants (``nlp`` and ``komo.compiled_solver`` read them; here, in a kernel file,
+# a change drops the cached compiled solver, see ``planners.kernel_cache``).
+FEASIBILITY_TOLERANCE = 1e-3  # scaled |h| and g, as DESIGN.md defines feasibility
+# Levenberg-Marquardt damping: down after an accepted step; up after a rejected one, whose step
+# is then solved again (not backtracked along: where the Gauss-Newton model misleads, a line
+# along its direction stays bad; 13-28 % fewer evaluations on bench_planning, the same feasible)
+DAMPING_DOWN, DAMPING_UP, STEP_TRIES = 0.5, 10.0, 6
+# see SolverOptions.stop_stall (4 evaluations, not 2: 5-7 % fewer in the endless cell's
+# infeasible draws, no bench_planning solve that ends feasible cut short)
+STALL_DECREASE, STALL_EVALS = 0.01, 4
+
 
 @njit(cache=True)
 def _row_weight(kind, r, lam, mu):

@@ -29,14 +29,18 @@ import scipy.sparse.linalg
 from planners import backend
 from planners.optim import kernels
 
+# the solver's constants live in optim/kernels.py, whose changes drop the cached compiled solver
+from planners.optim.kernels import (
+    DAMPING_DOWN,
+    DAMPING_UP,
+    FEASIBILITY_TOLERANCE,
+    STALL_DECREASE,
+    STALL_EVALS,
+    STEP_TRIES,
+)
+
 SOS, EQ, INEQ = 0, 1, 2
 TRACE = False  # print one line per outer iteration
-STALL_DECREASE, STALL_EVALS = 0.01, 2  # see SolverOptions.stop_stall
-# Levenberg-Marquardt damping: down after an accepted step; up after a rejected one, whose step
-# is then solved again (not backtracked along: where the Gauss-Newton model misleads, a line
-# along its direction stays bad; 13-28 % fewer evaluations on bench_planning, the same feasible)
-DAMPING_DOWN, DAMPING_UP, STEP_TRIES = 0.5, 10.0, 6
-FEASIBILITY_TOLERANCE = 1e-3  # scaled |h| and g, as DESIGN.md defines feasibility
 
 
 @dataclass(frozen=True)
@@ -55,7 +59,7 @@ class SolverOptions:
         max_step: trust-region cap on a step's largest entry.
         inner_rel_decrease: an inner loop also ends when a step lowers the merit by less than this fraction.
         stop_stall: a solve also ends (infeasible) after this many outer iterations in a row at
-            ``mu_max`` whose inner loop took at most STALL_EVALS (2) evaluations and lowered the
+            ``mu_max`` whose inner loop took at most STALL_EVALS (4) evaluations and lowered the
             largest violation by less than STALL_DECREASE (1 %): stuck at the penalty cap, an
             infeasible local minimum stays one (0: never). Slow progress (many evaluations an
             outer iteration, violation wavering) is not a stall: such motions still converge.
