@@ -853,8 +853,8 @@ class _Problem:
         n_triplets = -1 if k.T * M.n + M.m <= DENSE_MAX_VARS else prog.n_triplets
         compiled_solver.SOLVING.model = M
         try:
-            return compiled_solver.solve(x, lo, hi, kinds, opt, k.T, M.n, model, prog.n_groups, prog.arrays, queries,
-                                         n_triplets, stop)
+            return compiled_solver.solve(x, lo, hi, kinds, opt, k.T, M.n, tuple(model), prog.n_groups, tuple(prog.arrays),
+                                         tuple(queries), n_triplets, stop)
         except np.linalg.LinAlgError:  # a singular step (NaNs) or one the banded Cholesky cannot factor
             return None
         finally:
