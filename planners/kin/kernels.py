@@ -56,11 +56,12 @@ def _rotvec_left_jacobian(v, out):
         a, b = 0.5, 1.0 / 6.0
     else:
         a, b = (1 - np.cos(th)) / th**2, (th - np.sin(th)) / th**3
-    K = np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
-    KK = K @ K
-    for i in range(3):
-        for j in range(3):
-            out[i, j] = (1.0 if i == j else 0.0) + a * K[i, j] + b * KK[i, j]
+    # I + a K + b K^2 with K = [v]x, K^2 = v v^T - |v|^2 I (no temporaries: this runs per DOF and slice)
+    x, y, z = v[0], v[1], v[2]
+    n2 = x * x + y * y + z * z
+    out[0, 0], out[0, 1], out[0, 2] = 1.0 + b * (x * x - n2), -a * z + b * x * y, a * y + b * x * z
+    out[1, 0], out[1, 1], out[1, 2] = a * z + b * x * y, 1.0 + b * (y * y - n2), -a * x + b * y * z
+    out[2, 0], out[2, 1], out[2, 2] = -a * y + b * x * z, a * x + b * y * z, 1.0 + b * (z * z - n2)
 
 
 @njit(cache=True)
@@ -79,9 +80,15 @@ def quats_to_mats(Q):
 @njit(cache=True)
 def _mat_to_quat(R, q):
     m00, m11, m22 = R[0, 0], R[1, 1], R[2, 2]
-    c = np.array([1 + m00 + m11 + m22, 1 + m00 - m11 - m22, 1 - m00 + m11 - m22, 1 - m00 - m11 + m22])
-    i = np.argmax(c)
-    s = np.sqrt(max(c[i], 1e-12)) * 2
+    c0, c1, c2, c3 = 1 + m00 + m11 + m22, 1 + m00 - m11 - m22, 1 - m00 + m11 - m22, 1 - m00 - m11 + m22
+    i, ci = 0, c0  # the first largest, as np.argmax (no array: this runs per feature and slice)
+    if c1 > ci:
+        i, ci = 1, c1
+    if c2 > ci:
+        i, ci = 2, c2
+    if c3 > ci:
+        i, ci = 3, c3
+    s = np.sqrt(max(ci, 1e-12)) * 2
     r21, r12, r02, r20, r10, r01 = R[2, 1], R[1, 2], R[0, 2], R[2, 0], R[1, 0], R[0, 1]
     if i == 0:
         q[0], q[1], q[2], q[3] = s / 4, (r21 - r12) / s, (r02 - r20) / s, (r10 - r01) / s
@@ -216,6 +223,7 @@ def forward_into(vals, s0, slice_mode, dof_kind, dof_axis, dof_joint, joint_dof0
     Tpre = np.empty((Jn, 4, 4))
     Jt = np.eye(4)
     Jl = np.empty((3, 3))
+    Jv = np.empty(3)
     T[Jn] = np.eye(4)
     for s in range(s0, S):
         mo = slice_mode[s]
@@ -233,9 +241,11 @@ def forward_into(vals, s0, slice_mode, dof_kind, dof_axis, dof_joint, joint_dof0
                 elif dof_kind[d] == DOF_R:
                     _rodrigues(dof_axis[d], vals[s, d], Jt)
                 elif dof_kind[d] == DOF_V and (d == d0 or dof_kind[d - 1] != DOF_V):
-                    v = vals[s, d:d + 3]
-                    th = np.sqrt(v[0] ** 2 + v[1] ** 2 + v[2] ** 2)
-                    _rodrigues(v / (1.0 if th < 1e-12 else th), th, Jt)
+                    th = np.sqrt(vals[s, d] ** 2 + vals[s, d + 1] ** 2 + vals[s, d + 2] ** 2)
+                    u = 1.0 if th < 1e-12 else th
+                    for i in range(3):
+                        Jv[i] = vals[s, d + i] / u
+                    _rodrigues(Jv, th, Jt)
             _mul44(Tpre[ji], Jt, T[ji])
         for f in range(F):
             A, B = T[frame_link[mo, f]], fix[mo, f]
@@ -244,15 +254,18 @@ def forward_into(vals, s0, slice_mode, dof_kind, dof_axis, dof_joint, joint_dof0
                     R[s, f, i, j] = A[i, 0] * B[0, j] + A[i, 1] * B[1, j] + A[i, 2] * B[2, j]
                 p[s, f, i] = A[i, 0] * B[0, 3] + A[i, 1] * B[1, 3] + A[i, 2] * B[2, 3] + A[i, 3]
         if with_axes:
-            for d in range(D):
+            for d in range(D):  # (element by element: numba copies the right side of a slice assignment)
                 ji = dof_joint[d]
-                dof_o[s, d] = T[ji, :3, 3]
+                for i in range(3):
+                    dof_o[s, d, i] = T[ji, i, 3]
                 if dof_kind[d] == DOF_V:
                     d0 = d
                     while d0 > joint_dof0[ji] and dof_kind[d0 - 1] == DOF_V:
                         d0 -= 1
                     _rotvec_left_jacobian(vals[s, d0:d0 + 3], Jl)
-                    _rot_vec(Tpre[ji], np.ascontiguousarray(Jl[:, d - d0]), dof_a[s, d])
+                    for i in range(3):
+                        Jv[i] = Jl[i, d - d0]
+                    _rot_vec(Tpre[ji], Jv, dof_a[s, d])
                 else:
                     _rot_vec(Tpre[ji], dof_axis[d], dof_a[s, d])
 

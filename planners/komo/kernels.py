@@ -21,7 +21,6 @@ from planners.kin.kernels import (
     _quat_jac,
     _skew_mul,
     forward_into,
-    pair_jacobians,
 )
 
 
@@ -96,15 +95,17 @@ CAMERA_LOOK_AT, SHAPES = 14, 15
 
 
 @njit(cache=True)
-def _position_rel(s, a, b, R, p, mode, anc, dof_a, dof_o, dof_rot, v_out, J_out):
-    """Position of frame a in frame b's coordinates, and its Jacobian [3, D]."""
+def _position_rel(s, a, b, R, p, mode, anc, dof_a, dof_o, dof_rot, v_out, J_out, S):
+    """Position of frame a in frame b's coordinates, and its Jacobian [3, D]; S: scratch
+    (``new_scratch``; slots 0-3)."""
     D = J_out.shape[1]
-    Ja, Jb, Wb = np.empty((3, D)), np.empty((3, D)), np.empty((3, D))
+    Ja, Jb, Wb, vW = S[0, :3, :D], S[1, :3, :D], S[2, :3, :D], S[3, :3, :D]
     _jac_point(s, a, p[s, a], mode, anc, dof_a, dof_o, dof_rot, Ja)
     _jac_point(s, b, p[s, b], mode, anc, dof_a, dof_o, dof_rot, Jb)
     _jac_rot(s, b, mode, anc, dof_a, dof_rot, Wb)
-    v = p[s, a] - p[s, b]
-    vW = np.empty((3, D))
+    v = S[3, 3, :3]  # (the last row of slot 3: vW takes its first three)
+    for i in range(3):
+        v[i] = p[s, a, i] - p[s, b, i]
     _skew_mul(v, Wb, vW)
     Rb = R[s, b]
     for i in range(3):
@@ -115,21 +116,28 @@ def _position_rel(s, a, b, R, p, mode, anc, dof_a, dof_o, dof_rot, v_out, J_out)
 
 
 @njit(cache=True)
-def _quat_rel(s, a, b, R, mode, anc, dof_a, dof_rot, q_out, J_out):
+def _quat_rel(s, a, b, R, mode, anc, dof_a, dof_rot, q_out, J_out, S):
+    """Quaternion of frame a in frame b's coordinates and its Jacobian [4, D]; S: scratch (slots 0-3)."""
     D = J_out.shape[1]
-    Wa, Wb = np.empty((3, D)), np.empty((3, D))
+    Wa, Wb, Wr, M = S[0, :3, :D], S[1, :3, :D], S[2, :3, :D], S[3, :3, :3]
     _jac_rot(s, a, mode, anc, dof_a, dof_rot, Wa)
     _jac_rot(s, b, mode, anc, dof_a, dof_rot, Wb)
-    RbT = np.ascontiguousarray(R[s, b].T)
-    _mat_to_quat(RbT @ R[s, a], q_out)
-    _quat_jac(q_out, RbT @ (Wa - Wb), J_out)
+    Rb, Ra = R[s, b], R[s, a]
+    for i in range(3):  # M = Rb^T Ra, Wr = Rb^T (Wa - Wb)
+        for j in range(3):
+            M[i, j] = Rb[0, i] * Ra[0, j] + Rb[1, i] * Ra[1, j] + Rb[2, i] * Ra[2, j]
+        for d in range(D):
+            Wr[i, d] = (Rb[0, i] * (Wa[0, d] - Wb[0, d]) + Rb[1, i] * (Wa[1, d] - Wb[1, d])
+                        + Rb[2, i] * (Wa[2, d] - Wb[2, d]))
+    _mat_to_quat(M, q_out)
+    _quat_jac(q_out, Wr, J_out)
 
 
 @njit(cache=True)
-def _vector(s, f, axis, R, mode, anc, dof_a, dof_rot, e_out, J_out):
-    """Axis ``axis`` of frame f in world coordinates and its Jacobian (de = w x e)."""
+def _vector(s, f, axis, R, mode, anc, dof_a, dof_rot, e_out, J_out, S):
+    """Axis ``axis`` of frame f in world coordinates and its Jacobian (de = w x e); S: scratch (slot 0)."""
     D = J_out.shape[1]
-    W = np.empty((3, D))
+    W = S[0, :3, :D]
     _jac_rot(s, f, mode, anc, dof_a, dof_rot, W)
     for i in range(3):
         e_out[i] = R[s, f, i, axis]
@@ -140,56 +148,71 @@ def _vector(s, f, axis, R, mode, anc, dof_a, dof_rot, e_out, J_out):
 
 
 @njit(cache=True)
-def feature(fid, s, f0, f1, ia, ib, cols, lo, hi, R, p, vals, mode, anc, dof_a, dof_o, dof_rot, phi, J, Jprev):
+def new_scratch(D):
+    """The scratch ``feature`` and its helpers work in: 8 slots of [4, max(D, 4)] (helpers use
+    slots 0-3, ``feature`` its own temporaries 4-7), so an evaluation allocates no temporaries."""
+    return np.empty((8, 4, max(D, 4)))
+
+
+@njit(cache=True)
+def feature(fid, s, f0, f1, ia, ib, cols, lo, hi, R, p, vals, mode, anc, dof_a, dof_o, dof_rot, phi, J, Jprev, S):
     """One feature at slice s into phi [dim], J [dim, D] and (AlignYWithDiff only) Jprev, the
-    block of slice s - 1. ia, ib: axes of vector features; cols, lo, hi: qItself/jointLimits."""
+    block of slice s - 1. ia, ib: axes of vector features; cols, lo, hi: qItself/jointLimits;
+    S: scratch (``new_scratch``)."""
     D = J.shape[1]
     if fid == POSITION or fid == POSITION_DIFF:
         _jac_point(s, f0, p[s, f0], mode, anc, dof_a, dof_o, dof_rot, J)
-        phi[:3] = p[s, f0]
+        for i in range(3):
+            phi[i] = p[s, f0, i]
         if fid == POSITION_DIFF:
-            Jb = np.empty((3, D))
+            Jb = S[4, :3, :D]
             _jac_point(s, f1, p[s, f1], mode, anc, dof_a, dof_o, dof_rot, Jb)
-            phi[:3] -= p[s, f1]
-            J[:3] -= Jb
+            for i in range(3):
+                phi[i] -= p[s, f1, i]
+                for d in range(D):
+                    J[i, d] -= Jb[i, d]
     elif fid == POSITION_REL:
-        _position_rel(s, f0, f1, R, p, mode, anc, dof_a, dof_o, dof_rot, phi[:3], J[:3])
+        _position_rel(s, f0, f1, R, p, mode, anc, dof_a, dof_o, dof_rot, phi[:3], J[:3], S)
     elif fid == QUATERNION:
-        W = np.empty((3, D))
+        W = S[4, :3, :D]
         _jac_rot(s, f0, mode, anc, dof_a, dof_rot, W)
         _mat_to_quat(R[s, f0], phi[:4])
         _quat_jac(phi[:4], W, J[:4])
     elif fid == QUATERNION_DIFF:
-        Wa, Wb = np.empty((3, D)), np.empty((3, D))
+        Wa, Wb, Ja = S[4, :3, :D], S[5, :3, :D], S[6, :4, :D]
         _jac_rot(s, f0, mode, anc, dof_a, dof_rot, Wa)
         _jac_rot(s, f1, mode, anc, dof_a, dof_rot, Wb)
-        qa, qb = np.empty(4), np.empty(4)
+        qa, qb = S[7, 0, :4], S[7, 1, :4]
         _mat_to_quat(R[s, f0], qa)
         _mat_to_quat(R[s, f1], qb)
-        if qa @ qb < 0:
-            qb = -qb
-        Ja, Jb = np.empty((4, D)), np.empty((4, D))
+        if qa[0] * qb[0] + qa[1] * qb[1] + qa[2] * qb[2] + qa[3] * qb[3] < 0:
+            for k in range(4):
+                qb[k] = -qb[k]
         _quat_jac(qa, Wa, Ja)
-        _quat_jac(qb, Wb, Jb)
-        phi[:4] = qa - qb
-        J[:4] = Ja - Jb
+        _quat_jac(qb, Wb, J[:4])  # J = Ja - Jb
+        for k in range(4):
+            phi[k] = qa[k] - qb[k]
+            for d in range(D):
+                J[k, d] = Ja[k, d] - J[k, d]
     elif fid == QUATERNION_REL:
-        _quat_rel(s, f0, f1, R, mode, anc, dof_a, dof_rot, phi[:4], J[:4])
+        _quat_rel(s, f0, f1, R, mode, anc, dof_a, dof_rot, phi[:4], J[:4], S)
     elif fid == POSE_REL:
-        _position_rel(s, f0, f1, R, p, mode, anc, dof_a, dof_o, dof_rot, phi[:3], J[:3])
-        _quat_rel(s, f0, f1, R, mode, anc, dof_a, dof_rot, phi[3:7], J[3:7])
+        _position_rel(s, f0, f1, R, p, mode, anc, dof_a, dof_o, dof_rot, phi[:3], J[:3], S)
+        _quat_rel(s, f0, f1, R, mode, anc, dof_a, dof_rot, phi[3:7], J[3:7], S)
     elif fid == VECTOR:
-        _vector(s, f0, ia, R, mode, anc, dof_a, dof_rot, phi[:3], J[:3])
+        _vector(s, f0, ia, R, mode, anc, dof_a, dof_rot, phi[:3], J[:3], S)
     elif fid == VECTOR_DIFF:
-        eb, Jb = np.empty(3), np.empty((3, D))
-        _vector(s, f0, ia, R, mode, anc, dof_a, dof_rot, phi[:3], J[:3])
-        _vector(s, f1, ia, R, mode, anc, dof_a, dof_rot, eb, Jb)
-        phi[:3] -= eb
-        J[:3] -= Jb
+        eb, Jb = S[5, 3, :3], S[5, :3, :D]
+        _vector(s, f0, ia, R, mode, anc, dof_a, dof_rot, phi[:3], J[:3], S)
+        _vector(s, f1, ia, R, mode, anc, dof_a, dof_rot, eb, Jb, S)
+        for i in range(3):
+            phi[i] -= eb[i]
+            for d in range(D):
+                J[i, d] -= Jb[i, d]
     elif fid == SCALAR_PRODUCT:
-        ea, eb, Ja, Jb = np.empty(3), np.empty(3), np.empty((3, D)), np.empty((3, D))
-        _vector(s, f0, ia, R, mode, anc, dof_a, dof_rot, ea, Ja)
-        _vector(s, f1, ib, R, mode, anc, dof_a, dof_rot, eb, Jb)
+        ea, eb, Ja, Jb = S[4, 3, :3], S[5, 3, :3], S[4, :3, :D], S[5, :3, :D]
+        _vector(s, f0, ia, R, mode, anc, dof_a, dof_rot, ea, Ja, S)
+        _vector(s, f1, ib, R, mode, anc, dof_a, dof_rot, eb, Jb, S)
         phi[0] = ea[0] * eb[0] + ea[1] * eb[1] + ea[2] * eb[2]
         for d in range(D):
             J[0, d] = (eb[0] * Ja[0, d] + eb[1] * Ja[1, d] + eb[2] * Ja[2, d]
@@ -206,39 +229,46 @@ def feature(fid, s, f0, f1, ia, ib, cols, lo, hi, R, p, vals, mode, anc, dof_a, 
                 phi[i], phi[k + i] = q - hi[i], lo[i] - q
                 J[i, cols[i]], J[k + i, cols[i]] = 1.0, -1.0
     elif fid == ALIGN_Y_WITH_DIFF:
-        y, Jy = np.empty(3), np.empty((3, D))
-        _vector(s, f0, 1, R, mode, anc, dof_a, dof_rot, y, Jy)
+        y, Jy = S[4, 3, :3], S[4, :3, :D]
+        _vector(s, f0, 1, R, mode, anc, dof_a, dof_rot, y, Jy, S)
         prev = max(s - 1, 0)
-        J1, J0 = np.empty((3, D)), np.empty((3, D))
+        J1, J0 = S[5, :3, :D], S[6, :3, :D]
         _jac_point(s, f1, p[s, f1], mode, anc, dof_a, dof_o, dof_rot, J1)
         _jac_point(prev, f1, p[prev, f1], mode, anc, dof_a, dof_o, dof_rot, J0)
-        v = p[s, f1] - p[prev, f1]
+        v = S[5, 3, :3]
+        for i in range(3):
+            v[i] = p[s, f1, i] - p[prev, f1, i]
         phi[0] = y[1] * v[2] - y[2] * v[1]
         phi[1] = y[2] * v[0] - y[0] * v[2]
         phi[2] = y[0] * v[1] - y[1] * v[0]
-        A, B = np.empty((3, D)), np.empty((3, D))
+        A, B = S[7, :3, :D], S[1, :3, :D]  # (slot 1: no helper runs past here)
         _skew_mul(v, Jy, A)
         _skew_mul(y, J1, B)
-        J[:3] = B - A
+        for i in range(3):
+            for d in range(D):
+                J[i, d] = B[i, d] - A[i, d]
         _skew_mul(y, J0, Jprev[:3])
-        Jprev[:3] = -Jprev[:3]
+        for i in range(3):
+            for d in range(D):
+                Jprev[i, d] = -Jprev[i, d]
     elif fid == PLANAR_MOTION:
-        v, Jv = np.empty(3), np.empty((3, D))
-        _position_rel(s, f0, f1, R, p, mode, anc, dof_a, dof_o, dof_rot, v, Jv)
-        z1, Jz1 = np.empty(3), np.empty((3, D))
-        _vector(s, f1, 2, R, mode, anc, dof_a, dof_rot, z1, Jz1)
+        v, Jv = S[4, 3, :3], S[4, :3, :D]
+        _position_rel(s, f0, f1, R, p, mode, anc, dof_a, dof_o, dof_rot, v, Jv, S)
+        z1, Jz1 = S[5, 3, :3], S[5, :3, :D]
+        _vector(s, f1, 2, R, mode, anc, dof_a, dof_rot, z1, Jz1, S)
         phi[0] = v[2]
-        J[0] = Jv[2]
-        e, Je = np.empty(3), np.empty((3, D))
+        for d in range(D):
+            J[0, d] = Jv[2, d]
+        e, Je = S[6, 3, :3], S[6, :3, :D]
         for ax in range(2):
-            _vector(s, f0, ax, R, mode, anc, dof_a, dof_rot, e, Je)
+            _vector(s, f0, ax, R, mode, anc, dof_a, dof_rot, e, Je, S)
             phi[1 + ax] = e[0] * z1[0] + e[1] * z1[1] + e[2] * z1[2]
             for d in range(D):
                 J[1 + ax, d] = (z1[0] * Je[0, d] + z1[1] * Je[1, d] + z1[2] * Je[2, d]
                                 + e[0] * Jz1[0, d] + e[1] * Jz1[1, d] + e[2] * Jz1[2, d])
     elif fid == CAMERA_LOOK_AT:
-        v, Jv = np.empty(3), np.empty((3, D))
-        _position_rel(s, f1, f0, R, p, mode, anc, dof_a, dof_o, dof_rot, v, Jv)
+        v, Jv = S[4, 3, :3], S[4, :3, :D]
+        _position_rel(s, f1, f0, R, p, mode, anc, dof_a, dof_o, dof_rot, v, Jv, S)
         depth = max(-v[2], 1e-3)
         for i in range(2):
             phi[i] = v[i] / depth
@@ -300,14 +330,18 @@ def evaluate(st, m, o, n, T, n_groups, w, out):
     D = dof_a.shape[1]
     g_phi = np.zeros(n_groups)
     g_J = np.zeros((n_groups, D))
+    S = new_scratch(D)
+    Ja, Jb = S[0, :3, :D], S[1, :3, :D]
     for k in range(w.group.shape[0]):
         if not w.dist[k] < w.below[k]:  # apart by at least the margin (collisions): no term
             continue
         g = w.group[k]
         g_phi[g] += w.const[k] - w.dist[k]
-        pj = pair_jacobians(w.s[k:k + 1], w.a[k:k + 1], w.b[k:k + 1], w.pa[k:k + 1], w.pb[k:k + 1],
-                            w.normal[k:k + 1], slice_mode, anc, dof_a, dof_o, dof_rot)
-        g_J[g] -= pj[0]
+        mode, nrm = slice_mode[w.s[k]], w.normal[k]  # d(dist) = n . (dpb - dpa), as pair_jacobians
+        _jac_point(w.s[k], w.a[k], w.pa[k], mode, anc, dof_a, dof_o, dof_rot, Ja)
+        _jac_point(w.s[k], w.b[k], w.pb[k], mode, anc, dof_a, dof_o, dof_rot, Jb)
+        for d in range(D):
+            g_J[g, d] -= nrm[0] * (Jb[0, d] - Ja[0, d]) + nrm[1] * (Jb[1, d] - Ja[1, d]) + nrm[2] * (Jb[2, d] - Ja[2, d])
     mm = D - n
     dense = Jd.shape[0] > 0
     nt = 0
@@ -343,13 +377,15 @@ def evaluate(st, m, o, n, T, n_groups, w, out):
                 sj = max(s - j, 0)
                 if fid == SHAPES:
                     ph[0] = g_phi[row[O_GROUP0] + i]
-                    Jfd[0] = g_J[row[O_GROUP0] + i]
+                    for d in range(D):
+                        Jfd[0, d] = g_J[row[O_GROUP0] + i, d]
                 else:
                     feature(fid, sj, f0, f1, ia, ib, cols, lo, hi, R, p, vals, slice_mode[sj], anc, dof_a, dof_o,
-                            dof_rot, ph, Jfd, Jpd)
-                if has_tg and order == 0:
-                    ph -= tg
-                acc[:dim] += c * ph
+                            dof_rot, ph, Jfd, Jpd, S)
+                for q in range(dim):  # (element by element: no temporaries)
+                    if has_tg and order == 0:
+                        ph[q] -= tg[q]
+                    acc[q] += c * ph[q]
                 for blk in range(2 if fid == ALIGN_Y_WITH_DIFF else 1):
                     at = sj - blk
                     if at < 1:
