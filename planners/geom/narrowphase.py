@@ -286,14 +286,16 @@ def box_box_distance(Ra, ca, ha, Rb, cb, hb):
             vw += v[i] * w[i]
         if k > 0 and vv - vw <= 1e-12 * vv:  # no progress along v: v is the closest point
             break
-        W[k], Pa[k], Pb[k] = w, sa, sb
+        for i in range(3):  # (element by element: numba copies an array on the right of a slice assignment)
+            W[k, i], Pa[k, i], Pb[k, i] = w[i], sa[i], sb[i]
         k += 1
         k = _closest_on_tetrahedron(W, lam, keep, v, F, lf, kf, vf) if k == 4 else \
             _closest_on_simplex(W, k, lam, keep, v)
         if k < 0:
             return 0.0, sa, sb, False
         for t in range(k):  # keep the points the closest point needs (keep is ascending)
-            W[t], Pa[t], Pb[t] = W[keep[t]], Pa[keep[t]], Pb[keep[t]]
+            for i in range(3):
+                W[t, i], Pa[t, i], Pb[t, i] = W[keep[t], i], Pa[keep[t], i], Pb[keep[t], i]
         d2 = v[0] ** 2 + v[1] ** 2 + v[2] ** 2
         if d2 < 1e-20:
             return 0.0, sa, sb, False
