@@ -122,15 +122,19 @@ def test_banded_cholesky_solves_as_lapack():
 
 
 def test_the_dense_step_kernel_takes_the_numpy_step():
-    """optim.kernels.gauss_newton_step (loops and a Cholesky up to SMALL_DENSE variables, BLAS and
-    LAPACK above) against nlp's numpy step: inactive inequalities, variables at a bound that the
-    gradient pushes outward (fixed) and the step cap included."""
+    """optim.kernels.gauss_newton_step (loops over the nonzeros up to SMALL_DENSE variables or for
+    sparse rows, BLAS for dense ones; a Cholesky up to CHOLESKY_MAX variables, LAPACK above)
+    against nlp's numpy step: inactive inequalities, variables at a bound that the gradient pushes
+    outward (fixed) and the step cap included."""
     from planners.optim import kernels, nlp
 
     rng = np.random.default_rng(5)
-    for nv in (1, 7, kernels.SMALL_DENSE, kernels.SMALL_DENSE + 1, 28):
+    cases = [(nv, False) for nv in (1, 7, kernels.SMALL_DENSE, kernels.SMALL_DENSE + 1, 28, kernels.CHOLESKY_MAX + 2)]
+    for nv, sparse in cases + [(20, True), (kernels.CHOLESKY_MAX + 2, True)]:
         R = 3 * nv + 2
         J, r = rng.normal(size=(R, nv)), rng.normal(size=R)
+        if sparse:  # each row touches 4 columns (a waypoint problem's rows: one slice's joints)
+            J *= np.array([np.isin(np.arange(nv), rng.choice(nv, 4, replace=False)) for _ in range(R)])
         kinds = rng.integers(0, 3, R).astype(np.int64)
         lam = np.where(kinds == 0, 0.0, rng.normal(size=R))
         lo, hi = -np.ones(nv), np.ones(nv)

@@ -80,38 +80,58 @@ def _capped_and_projected(step, x, lo, hi, max_step):
 
 
 SMALL_DENSE = 10  # up to this many variables (single configurations) loops beat BLAS and LAPACK calls
+SPARSE_DENSITY = 0.25  # above SMALL_DENSE, loops over the nonzeros beat BLAS below this share of nonzero entries
+CHOLESKY_MAX = 48  # up to this many variables our Cholesky beats LAPACK's LU (np.linalg.solve; even at ~60)
 
 
 @njit(cache=True)
 def gauss_newton_step(J, r, kinds, lam, mu, x, lo, hi, damping, max_step):
     """The damped Gauss-Newton step on the augmented Lagrangian, as ``nlp._solve_once`` takes it
     for dense Jacobians: variables at a bound that the gradient pushes outward stay fixed, the step
-    is capped at max_step and projected onto the bounds. Returns (step, gradient)."""
+    is capped at max_step and projected onto the bounds. Returns (step, gradient).
+
+    The normal matrix is built in loops over each weighted row's nonzero entries (a waypoint
+    problem's rows touch one slice's joints: 4 of 20 columns in the endless cell's) up to
+    SMALL_DENSE variables or below SPARSE_DENSITY nonzeros, by BLAS otherwise; it is solved by a
+    Cholesky up to CHOLESKY_MAX variables, by LAPACK above."""
     g, w2 = _row_terms(r, kinds, lam, mu)
-    nv = J.shape[1]
-    if nv > SMALL_DENSE:
-        grad = J.T @ g
-        H = (J.T * w2) @ J
-    else:  # in loops; rows without weight (inactive inequalities) skipped
+    R, nv = J.shape
+    sparse = nv <= SMALL_DENSE
+    if not sparse:
+        nnz = 0
+        for i in range(R):
+            if g[i] != 0.0 or w2[i] != 0.0:
+                for a in range(nv):
+                    nnz += J[i, a] != 0.0
+        sparse = nnz < SPARSE_DENSITY * R * nv
+    if sparse:  # rows without weight (inactive inequalities) and zero entries skipped
         grad, H = np.zeros(nv), np.zeros((nv, nv))
-        for i in range(J.shape[0]):
+        cols = np.empty(nv, np.int64)
+        for i in range(R):
             if g[i] == 0.0 and w2[i] == 0.0:
                 continue
+            k = 0
             for a in range(nv):
+                if J[i, a] != 0.0:
+                    cols[k] = a
+                    k += 1
+            for u in range(k):
+                a = cols[u]
                 v = J[i, a]
-                if v == 0.0:
-                    continue
                 grad[a] += v * g[i]
                 wv = w2[i] * v
-                for b in range(a, nv):
-                    H[a, b] += wv * J[i, b]
+                for t in range(u, k):
+                    H[a, cols[t]] += wv * J[i, cols[t]]
         for a in range(nv):
             for b in range(a):
                 H[a, b] = H[b, a]
+    else:
+        grad = J.T @ g
+        H = (J.T * w2) @ J
     rhs, diag = _projected_rhs(grad, x, lo, hi, damping)
     for j in range(nv):
         H[j, j] += diag[j]
-    step = _cholesky_solve(H, rhs) if nv <= SMALL_DENSE else np.linalg.solve(H, rhs)
+    step = _cholesky_solve(H, rhs) if nv <= CHOLESKY_MAX else np.linalg.solve(H, rhs)
     return _capped_and_projected(step, x, lo, hi, max_step), grad
 
 
