@@ -79,12 +79,12 @@ def _step(J, indptr, indices, data, r, kinds, lam, mu, x, lo, hi, damping, max_s
 def solve(x, lo, hi, kinds, opt, T, n, model, n_groups, objectives, queries, n_triplets, stop):
     """Run the solver from x (within its bounds); model, objectives, queries: the fields of a
     ``kernels.Model``, ``kernels.Objectives`` and ``narrowphase.PairQueries`` as plain tuples
-    (numba's dispatcher types those in C, named tuples in Python: ~35 us a call); n_triplets: the most Jacobian entries of
-    a banded problem, or -1 for a dense Jacobian. A banded step that cannot be factored raises
-    LinAlgError, as a singular dense one does. stop [1]: set by another thread, the solve ends at
-    its next evaluation (its result is not wanted). opt: damping, stop_tolerance, lambda_max,
-    stop_inners, stop_evals, mu_init, mu_inc, mu_max, max_step, inner_rel_decrease, stop_outers, stop_stall.
-    Returns (x, r, lam, mu, evals)."""
+    (numba's dispatcher types those in C, named tuples in Python: ~35 us a call); n_triplets:
+    the most Jacobian entries of a banded problem, or -1 for a dense Jacobian. A banded step that
+    cannot be factored raises LinAlgError, as a singular dense one does. stop [1]: set by another
+    thread, the solve ends at its next evaluation (its result is not wanted). opt: damping,
+    stop_tolerance, lambda_max, stop_inners, stop_evals, mu_init, mu_inc, mu_max, max_step,
+    inner_rel_decrease, stop_outers, stop_stall. Returns (x, r, lam, mu, evals)."""
     model, objectives, queries = Model(*model), Objectives(*objectives), PairQueries(*queries)
     damping0, stop_tol, lam_max, stop_inners, stop_evals = opt[0], opt[1], opt[2], int(opt[3]), int(opt[4])
     mu, mu_inc, mu_max, max_step, rel_dec, stop_outers = opt[5], opt[6], opt[7], opt[8], opt[9], int(opt[10])
