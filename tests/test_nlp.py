@@ -1,5 +1,4 @@
 import os
-import time
 
 import numpy as np
 
@@ -230,8 +229,7 @@ def test_a_stopped_solve_ends_at_its_next_evaluation(monkeypatch):
     stop, out = np.zeros(1, dtype=np.int64), []
     worker = threading.Thread(target=lambda: out.append(nlp._solve_once(problem, x0, opt, stop)))
     worker.start()
-    time.sleep(0.002)
-    stop[0] = 1
+    stop[0] = 1  # at once: a whole solve takes ~2 ms, longer than any sleep could be trusted to be
     worker.join(timeout=60)
     assert out and 1 <= out[0].evals < full
 
