@@ -263,7 +263,7 @@ def test_a_file_loaded_again_is_copied_from_its_first_load(tmp_path):
     excludes and aliases as a fresh compile, changes independently of the first, and a changed
     file is read again; MJCF text is kept the same way; adding to a non-empty Config compiles
     (its name clashes are still errors)."""
-    import time
+    import os
 
     from planners.kin import config as config_module
     from planners.kin.mjcf import add_mjcf, load_mjcf
@@ -287,8 +287,9 @@ def test_a_file_loaded_again_is_copied_from_its_first_load(tmp_path):
     xml = '<mujoco><worldbody><body name="b" pos="0 0 {z}"><geom type="box" size=".1 .1 .1"/></body></worldbody></mujoco>'
     f.write_text(xml.format(z=1))
     assert Config().add_file(f).get_frame("b").get_position()[2] == 1.0
-    time.sleep(0.01)
-    f.write_text(xml.format(z=2))  # a new modification time (and the same size)
+    before = f.stat().st_mtime_ns
+    f.write_text(xml.format(z=2))  # the same size; a modification time one second later
+    os.utime(f, ns=(before + 10**9, before + 10**9))
     assert Config().add_file(str(f)).get_frame("b").get_position()[2] == 2.0
     text = xml.format(z=3)
     T1, T2 = Config().add_mjcf(text), Config().add_mjcf(text)
