@@ -302,13 +302,19 @@ def pair_jacobians(s, a, b, pa, pb, nrm, slice_mode, anc, dof_a, dof_o, dof_rot)
     """Jacobians [N, D] of pair distances from their witness points pa, pb and normals (a to b):
     d(dist) = n . (dpb - dpa)."""
     N, D = s.shape[0], dof_a.shape[1]
-    out = np.empty((N, D))
+    out = np.zeros((N, D))
     Ja, Jb = np.empty((3, D)), np.empty((3, D))
     for i in range(N):
-        mode = slice_mode[s[i]]
-        _jac_point(s[i], a[i], pa[i], mode, anc, dof_a, dof_o, dof_rot, Ja)
-        _jac_point(s[i], b[i], pb[i], mode, anc, dof_a, dof_o, dof_rot, Jb)
-        for d in range(D):
-            out[i, d] = (nrm[i, 0] * (Jb[0, d] - Ja[0, d]) + nrm[i, 1] * (Jb[1, d] - Ja[1, d])
-                         + nrm[i, 2] * (Jb[2, d] - Ja[2, d]))
+        add_pair_jacobian(s[i], a[i], b[i], pa[i], pb[i], nrm[i], slice_mode[s[i]], anc, dof_a, dof_o, dof_rot, 1.0,
+                          Ja, Jb, out[i])
     return out
+
+
+@njit(cache=True)
+def add_pair_jacobian(s, a, b, pa, pb, nrm, mode, anc, dof_a, dof_o, dof_rot, scale, Ja, Jb, out):
+    """out [D] += scale * the Jacobian of one pair distance at slice s (``pair_jacobians``); Ja,
+    Jb: scratch [3, D]."""
+    _jac_point(s, a, pa, mode, anc, dof_a, dof_o, dof_rot, Ja)
+    _jac_point(s, b, pb, mode, anc, dof_a, dof_o, dof_rot, Jb)
+    for d in range(out.shape[0]):
+        out[d] += scale * (nrm[0] * (Jb[0, d] - Ja[0, d]) + nrm[1] * (Jb[1, d] - Ja[1, d]) + nrm[2] * (Jb[2, d] - Ja[2, d]))

@@ -20,6 +20,7 @@ from planners.kin.kernels import (
     _mat_to_quat,
     _quat_jac,
     _skew_mul,
+    add_pair_jacobian,
     forward_into,
 )
 
@@ -337,11 +338,8 @@ def evaluate(st, m, o, n, T, n_groups, w, out):
             continue
         g = w.group[k]
         g_phi[g] += w.const[k] - w.dist[k]
-        mode, nrm = slice_mode[w.s[k]], w.normal[k]  # d(dist) = n . (dpb - dpa), as pair_jacobians
-        _jac_point(w.s[k], w.a[k], w.pa[k], mode, anc, dof_a, dof_o, dof_rot, Ja)
-        _jac_point(w.s[k], w.b[k], w.pb[k], mode, anc, dof_a, dof_o, dof_rot, Jb)
-        for d in range(D):
-            g_J[g, d] -= nrm[0] * (Jb[0, d] - Ja[0, d]) + nrm[1] * (Jb[1, d] - Ja[1, d]) + nrm[2] * (Jb[2, d] - Ja[2, d])
+        add_pair_jacobian(w.s[k], w.a[k], w.b[k], w.pa[k], w.pb[k], w.normal[k], slice_mode[w.s[k]], anc, dof_a, dof_o,
+                          dof_rot, -1.0, Ja, Jb, g_J[g])
     mm = D - n
     dense = Jd.shape[0] > 0
     nt = 0
