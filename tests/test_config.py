@@ -205,19 +205,74 @@ def test_models_of_one_structure_share_it_and_nothing_else(C, monkeypatch):
     assert not np.any(off.modes[0].pairs == box) and np.any(M1.modes[0].pairs == box)
 
 
+def test_models_of_one_config_reuse_its_poses_until_a_frame_changes(C, monkeypatch):
+    """A model of the same Config (a chain of problems) reuses the last one's fixed transforms:
+    new joint values are taken, and a moved frame, a finger's value or a joint's limits changed
+    since give what a fresh build gives (frames replace their read-only arrays when they change)."""
+    from planners.kin import model
+
+    D = C.copy()
+    D.add_frame("box").set_position([0.3, 0.2, 0.8]).set_shape(ST.box, [0.05, 0.05, 0.05]).set_contact(1)
+    M1 = KinematicModel(D, 1)
+    lo, hi = D.get_joint_limits()
+    D.set_joint_state((lo + hi) / 2)
+    M2 = KinematicModel(D, 1)
+    assert M2._kernel_arrays() is M1._kernel_arrays()  # the same poses: reused
+    np.testing.assert_array_equal(M2.q0, D.get_joint_state())
+
+    def fresh():
+        monkeypatch.setattr(model, "_STRUCTURES", {})
+        return KinematicModel(D, 1)
+
+    for change in (lambda: D.get_frame("box").set_position([0.1, -0.2, 0.9]),
+                   lambda: D.get_frame("l_gripper").set_relative_position([0.0, 0.0, 0.11]),
+                   lambda: D._frame_data("l_finger1").__setattr__("q", D._frame_data("l_finger1").q + 0.01),
+                   lambda: D._frame_data("panda_link1").__setattr__("limits", np.array([[-1.0, 1.0]]))):
+        before = KinematicModel(D, 1)
+        change()
+        M, ref = KinematicModel(D, 1), fresh()
+        assert M._kernel_arrays() is not before._kernel_arrays()
+        Q = M.q0[None]
+        np.testing.assert_array_equal(M.forward(Q).p, ref.forward(Q).p)
+        np.testing.assert_array_equal(M.joint_limits, ref.joint_limits)
+    assert KinematicModel(D, 1).joint_limits[0].tolist() == [-1.0, 1.0]
+
+
+def test_frame_ids_follow_the_fields_they_stand_for(C):
+    """Equal (name, parent, joint, active, shape, contact) give equal structure ids and equal sizes
+    equal size ids; setting one of those fields gives a new id, a copy keeps its frame's, and
+    pickled frames carry none (they are this process's numbers)."""
+    import pickle
+
+    D = C.copy()
+    D.add_frame("a").set_shape(ST.box, [0.1, 0.1, 0.1])
+    E = D.copy()
+    a, b = D._frame_data("a"), E._frame_data("a")
+    assert a.structure_id() == b.structure_id() and a.size_id() == b.size_id()
+    s0, z0 = a.structure_id(), a.size_id()
+    D.get_frame("a").set_contact(1)
+    assert a.structure_id() != s0 and b.structure_id() == s0 and a.size_id() == z0
+    D.get_frame("a").set_shape(ST.box, [0.2, 0.1, 0.1])
+    assert a.size_id() != z0 and b.size_id() == z0
+    E.get_frame("a").set_contact(1)
+    assert b.structure_id() == a.structure_id()
+    assert "_structure_id" not in pickle.loads(pickle.dumps(a)).__dict__
+
+
 def test_copy_is_deep_and_equal(C):
     """Config.copy (field by field) equals copy.deepcopy's result, and changing the copy's
     frames, joints or excludes leaves the original as it was; the frames' arrays, shared by
     copies, are read-only (a write in place fails)."""
     import copy
+    import dataclasses
 
     import pytest
 
     D, E = C.copy(), copy.deepcopy(C, {id(m): m for m in C.mjcf_models})
     assert D.__dict__.keys() == E.__dict__.keys() and D.mjcf_models[0] is C.mjcf_models[0]
     for name, d in C._frames.items():
-        for field, v in d.__dict__.items():
-            w, e = getattr(D._frames[name], field), getattr(E._frames[name], field)
+        for field in dataclasses.fields(d):  # (not the cached structure and size ids: deep copies drop them)
+            v, w, e = (getattr(x, field.name) for x in (d, D._frames[name], E._frames[name]))
             assert np.array_equal(w, e) if isinstance(v, np.ndarray) else w == e
     q0, p0 = C.get_joint_state(), C.get_frame("l_gripper").get_position()
     D.set_joint_state(q0 + 0.3)

@@ -9,6 +9,7 @@ and optionally a shape (type, size, colour, contact flag, mass). ``add_file`` re
 from __future__ import annotations
 
 import copy as _copy
+import itertools
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Sequence
@@ -49,10 +50,48 @@ class FrameData:
             value = value.copy()
             value.flags.writeable = False
         object.__setattr__(self, name, value)
+        if name in _STRUCTURE_FIELDS:
+            self.__dict__.pop("_structure_id", None)
+        elif name == "size":
+            self.__dict__.pop("_size_id", None)
+
+    def __getstate__(self) -> dict:  # the ids are this process's
+        return {k: v for k, v in self.__dict__.items() if k not in ("_structure_id", "_size_id")}
 
     def __setstate__(self, state: dict) -> None:  # unpickled and deep-copied frames store theirs read-only too
         for name, value in state.items():
             setattr(self, name, value)
+
+    def structure_id(self) -> int:
+        """A number for (name, parent, joint, active, shape, contact), the same for equal ones in
+        this process (kept until one of them is set): kinematic models key their structure on it."""
+        i = self.__dict__.get("_structure_id")
+        if i is None:
+            i = self.__dict__["_structure_id"] = _interned(
+                _STRUCTURE_IDS, (self.name, self.parent, self.joint, self.active, self.shape, self.contact))
+        return i
+
+    def size_id(self) -> int:
+        """As ``structure_id``, for the shape's size."""
+        i = self.__dict__.get("_size_id")
+        if i is None:
+            i = self.__dict__["_size_id"] = _interned(_SIZE_IDS, self.size.tobytes())
+        return i
+
+
+_STRUCTURE_FIELDS = frozenset(("name", "parent", "joint", "active", "shape", "contact"))
+_STRUCTURE_IDS: dict[tuple, int] = {}  # FrameData.structure_id's numbers
+_SIZE_IDS: dict[bytes, int] = {}  # FrameData.size_id's
+_IDS = itertools.count()  # numbers are never reused, so a table may be emptied: equal values then get new ones
+
+
+def _interned(table: dict, key) -> int:
+    i = table.get(key)
+    if i is None:
+        if len(table) >= 4096:
+            table.clear()
+        i = table[key] = next(_IDS)
+    return i
 
 
 _MJCF_SOURCES: dict[tuple, "Config"] = {}  # Configs of MJCF texts and files (by path, mtime, size), as add_mjcf read them

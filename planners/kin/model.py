@@ -4,6 +4,7 @@ from). The numba kernels it mirrors are in ``kin.kernels``."""
 
 from __future__ import annotations
 
+import operator
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Sequence
 
@@ -57,7 +58,7 @@ class KinematicModel:
         # what does not depend on poses, joint values and shape sizes is shared by models of the
         # same structure; what depends on the sizes too, by models of the same structure and sizes
         key = (n_slices, tuple(stable), tuple(switches), frozenset(C.collision_excludes),
-               tuple((d.name, d.parent, d.joint, d.active, d.shape, d.contact) for d in frames))
+               tuple([d.structure_id() for d in frames]))
         structure = _STRUCTURES.get(key)
         if structure is None:
             self._build_structure(C, frames, n_slices, stable, switches)
@@ -134,6 +135,7 @@ class KinematicModel:
             np.stack([mo.frame_link for mo in modes]).astype(np.int64))
         self._layouts: dict = {}  # KOMO._program's layouts, by their objectives (structure: shared)
         self._sized: dict = {}  # _set_sizes' arrays by the shapes' sizes (structure: shared)
+        self._values_memo: list = []  # _set_values' last inputs and outputs (structure: shared)
         self.anc_stack = np.stack([mo.anc for mo in modes])  # [modes, F, D] which DOFs move each frame
         self._link_orders = np.stack(self.mode_link_order)  # [modes, F] as kernels.mode_transforms takes them
         self._parents = np.stack(self.mode_parents).astype(np.int64)
@@ -148,7 +150,7 @@ class KinematicModel:
         """What depends on the shapes' sizes: their coal geometry, bounding radii, box half extents,
         capsules, the narrow phase's arrays and the box columns of the collision pairs (built once
         per structure and sizes)."""
-        key = b"".join(frames[i].size.tobytes() for i in self.shaped)
+        key = tuple([frames[i].size_id() for i in self.shaped])
         sized = self._sized.get(key)
         if sized is None:
             sized = self._sized[key] = self._build_sizes(frames)
@@ -185,10 +187,20 @@ class KinematicModel:
         active = [C._frame_data(name) for name in self.active_names]
         self.q0 = np.concatenate([d.q for d in active]) if active else np.zeros(0)
         self.z0 = np.concatenate([C._frame_data(s).q for s in self.stable_names]) if self.stable_names else np.zeros(0)
-        self.limits = [d.limits for d in active]  # KOMO.bounds reads them (None: unbounded)
+        # the poses as the frames hold them: read-only arrays, replaced (not written) when a frame
+        # changes, so the same arrays are the same values (a chain of problems on one Config)
+        inputs = ([d.pos for d in frames], [d.quat for d in frames], [frames[i].q for i in self.passive_joints],
+                  [d.limits for d in active])
+        memo = self._values_memo  # [inputs, outputs] of the last model of this structure
+        if memo and all(all(map(operator.is_, a, b)) for a, b in zip(memo[0], inputs)):
+            self._rel, self._kernels, self.joint_limits = memo[1]
+            return
+        # the active DOFs' limits [n, 2] (KOMO.bounds reads them; -inf, inf where a joint has none)
+        self.joint_limits = np.concatenate([np.zeros((0, 2))] + [
+            lim if lim is not None else np.tile([-np.inf, np.inf], (len(d.q), 1)) for d, lim in zip(active, inputs[3])])
         F = self.F
-        rel_R = kernels.quats_to_mats(np.concatenate([d.quat for d in frames]).astype(float, copy=False).reshape(F, 4))
-        rel_p = np.concatenate([d.pos for d in frames]).astype(float).reshape(F, 3)
+        rel_R = kernels.quats_to_mats(np.concatenate(inputs[1]).astype(float, copy=False).reshape(F, 4))
+        rel_p = np.concatenate(inputs[0]).astype(float).reshape(F, 3)
         idx, axes, others = self._passive
         if len(idx):  # sliders (the fingers): a shift along their axis
             kernels.slide(rel_R, rel_p, idx, axes, np.array([frames[i].q[0] for i in idx], dtype=float))
@@ -202,6 +214,7 @@ class KinematicModel:
                                              ndof, self.D)
         s = self._kernel_structure  # kernels.forward's model: the structure with this Config's transforms
         self._kernels = s[:7] + (pre4, s[7], fix4)
+        memo[:] = [inputs, (self._rel, self._kernels, self.joint_limits)]
 
     @property
     def modes(self) -> list[_Mode]:

@@ -66,6 +66,17 @@ class Objective:
     data: dict = field(default_factory=dict)
     source: tuple = ()  # (ManipulationModelling method or None, file, line) of the call that added it
 
+    def __post_init__(self) -> None:
+        """What the program reads of it, gathered once: its part of the layout key (besides its
+        frames' indices) and its values (scale row by row or its diagonal, joint limits or None)."""
+        c, sc = self.data.get("cols"), self.scale
+        object.__setattr__(self, "layout_part", (
+            self.feature, FEATURES[self.feature].kernel, self.type, self.order, self.dim, self.rows,
+            self.slices.tobytes(), sc.shape, self.target is None, None if c is None else c.tobytes()))
+        row = sc.ravel() if sc.ndim == 2 or sc.size == self.dim else np.full(self.dim, sc[0])
+        limits = None if c is None else tuple(self.data.get(k, np.zeros(len(c))) for k in ("lo", "hi"))
+        object.__setattr__(self, "value_parts", (row, limits))
+
 
 _KOMO_FILE = os.path.normcase(__file__)
 _MANIPULATION_FILE = os.path.join(os.path.dirname(_KOMO_FILE), "manipulation.py")
@@ -498,10 +509,7 @@ class KOMO:
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """Variable bounds: the active joints' limits in every slice; stable DOFs are unbounded."""
         M = self._compile()
-        lims = [np.zeros((0, 2))]
-        for name, limits in zip(M.active_names, M.limits):
-            lims.append(limits if limits is not None else np.tile([-np.inf, np.inf], (len(self.C._frame_data(name).q), 1)))
-        lim = np.concatenate(lims)
+        lim = M.joint_limits
         lo, hi = np.empty((self.T, len(lim))), np.empty((self.T, len(lim)))  # every slice's (np.tile: ~7 us)
         lo[:], hi[:] = lim[:, 0], lim[:, 1]
         lo, hi = lo.reshape(-1), hi.reshape(-1)
@@ -601,9 +609,7 @@ class KOMO:
 
     def _layout_key(self, obj: Objective, M: KinematicModel) -> tuple:
         """What an objective's part of the program layout depends on, besides the model's structure."""
-        c = obj.data.get("cols")
-        return (obj.feature, FEATURES[obj.feature].kernel, self._frame_indices(obj, M), obj.type, obj.order, obj.dim, obj.rows,
-                obj.slices.tobytes(), obj.scale.shape, obj.target is None, None if c is None else c.tobytes())
+        return obj.layout_part, self._frame_indices(obj, M)
 
     def _layout(self, M: KinematicModel) -> "_Program":
         """The program without values (scales, targets, limits, margins, bounds and the model's pair
@@ -671,14 +677,14 @@ class KOMO:
         o_float, sc, tg, lo, hi = [], [], [], [], []
         for i in layout.compiled:
             obj = self.objectives[i]
-            scale, data = obj.scale, obj.data
             o_float.append(1.0 / tau**obj.order)
-            sc.append(scale.ravel() if scale.ndim == 2 or scale.size == obj.dim else np.full(obj.dim, scale[0]))
+            row, limits = obj.value_parts
+            sc.append(row)
             if obj.target is not None:
                 tg.append(obj.target)
-            if "cols" in data:  # limits aligned with the joint columns (zeros where a feature has none)
-                lo.append(data.get("lo", np.zeros(len(data["cols"]))))
-                hi.append(data.get("hi", np.zeros(len(data["cols"]))))
+            if limits is not None:  # limits aligned with the joint columns (zeros where a feature has none)
+                lo.append(limits[0])
+                hi.append(limits[1])
         prog = object.__new__(_Program)  # a shallow copy (copy.copy of a dataclass costs ~10 us)
         prog.__dict__.update(layout.__dict__)
         prog.arrays = layout.arrays._replace(o_float=np.array(o_float), sc_flat=_cat(sc, float), tg_flat=_cat(tg, float),
