@@ -140,9 +140,9 @@ def test_closed_form_distances_match_coal():
     np.testing.assert_allclose(d[done], d2, atol=1e-8)
     np.testing.assert_allclose(n[done][d2 > 1e-4], n2[d2 > 1e-4], atol=1e-5)
     np.testing.assert_allclose(np.einsum("ni,ni->n", pb - pa, n)[done], d[done], atol=1e-9)  # a to b along n
-    scratch = np.empty((6, 3))  # the distance alone (validity checks): the same answers
+    scratch = narrowphase.new_pair_scratch()  # the distance alone (validity checks): the same answers
     for i in range(0, len(s), 7):
-        gap, gap_done = narrowphase.pair_gap(ks.p, ks.R, s[i], a[i], b[i], *M.narrow_phase_arrays(), scratch)
+        gap, gap_done = narrowphase.pair_gap(ks.p, ks.R, s[i], a[i], b[i], *M.narrow_phase_arrays(), *scratch)
         assert gap_done == done[i] and (not done[i] or abs(gap - d[i]) < 1e-12)
 
 

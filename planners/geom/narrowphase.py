@@ -269,9 +269,35 @@ def box_box_distance(Ra, ca, ha, Rb, cb, hb):
     """Distance between two disjoint boxes by GJK on their Minkowski difference, with the closest
     points on a and b; ``ok`` False when they touch or overlap (or GJK degenerates): the caller
     then needs a penetration depth (coal)."""
-    W, Pa, Pb = np.empty((4, 3)), np.empty((4, 3)), np.empty((4, 3))
-    lam, keep, v, sa, sb, w = np.zeros(4), np.zeros(4, np.int64), ca - cb, np.empty(3), np.empty(3), np.empty(3)
-    F, lf, kf, vf, minus_v = np.empty((3, 3)), np.zeros(3), np.zeros(3, np.int64), np.empty(3), np.empty(3)
+    S, K = new_pair_scratch()
+    pa, pb = np.zeros(3), np.zeros(3)
+    d, ok = _box_box_distance(Ra, ca, ha, Rb, cb, hb, S, K, pa, pb)
+    return d, pa, pb, ok
+
+
+# the rows of the pair scratch (``new_pair_scratch``) each query uses: GJK's simplex, its points on
+# a and b and a face (0-14) and its vectors (15-22); the separating-axis depths (23-30); a
+# segment's breaks against a box (31); pair_distance's own (32-44); pair_gap's answer (45-47)
+PAIR_SCRATCH_ROWS = 48
+
+
+@njit(cache=True)
+def new_pair_scratch():
+    """The scratch of the pair queries: floats [PAIR_SCRATCH_ROWS, 8] and indices [2, 4] (a query
+    allocates no arrays)."""
+    return np.empty((PAIR_SCRATCH_ROWS, 8)), np.zeros((2, 4), np.int64)
+
+
+@njit(cache=True, error_model="numpy")
+def _box_box_distance(Ra, ca, ha, Rb, cb, hb, S, K, pa, pb):
+    """``box_box_distance`` into pa, pb [3] in the scratch S, K: (distance, ok)."""
+    W, Pa, Pb, F = S[0:4, :3], S[4:8, :3], S[8:12, :3], S[12:15, :3]
+    v, sa, sb, w, minus_v, vf, lam, lf = S[15, :3], S[16, :3], S[17, :3], S[18, :3], S[19, :3], S[20, :3], \
+        S[21, :4], S[22, :3]
+    keep, kf = K[0], K[1, :3]
+    lam[:], keep[:], lf[:], kf[:] = 0.0, 0, 0.0, 0
+    for i in range(3):
+        v[i] = ca[i] - cb[i]
     k = 0
     best = np.inf
     for _ in range(64):
@@ -292,23 +318,32 @@ def box_box_distance(Ra, ca, ha, Rb, cb, hb):
         k = _closest_on_tetrahedron(W, lam, keep, v, F, lf, kf, vf) if k == 4 else \
             _closest_on_simplex(W, k, lam, keep, v)
         if k < 0:
-            return 0.0, sa, sb, False
+            break
         for t in range(k):  # keep the points the closest point needs (keep is ascending)
             for i in range(3):
                 W[t, i], Pa[t, i], Pb[t, i] = W[keep[t], i], Pa[keep[t], i], Pb[keep[t], i]
         d2 = v[0] ** 2 + v[1] ** 2 + v[2] ** 2
         if d2 < 1e-20:
-            return 0.0, sa, sb, False
+            k = -1
+            break
         if d2 >= best:  # no further decrease
             break
         best = d2
-    pa, pb = np.zeros(3), np.zeros(3)
+    if k < 0:  # touching or overlapping
+        for i in range(3):
+            pa[i], pb[i] = sa[i], sb[i]
+        return 0.0, False
+    for i in range(3):
+        pa[i] = pb[i] = 0.0
     for t in range(k):
         for i in range(3):
             pa[i] += lam[t] * Pa[t, i]
             pb[i] += lam[t] * Pb[t, i]
     d = np.sqrt(v[0] ** 2 + v[1] ** 2 + v[2] ** 2)
-    return d, pa, pb, bool(np.isfinite(d) and np.all(np.isfinite(pa)) and np.all(np.isfinite(pb)))
+    ok = np.isfinite(d)
+    for i in range(3):
+        ok = ok and np.isfinite(pa[i]) and np.isfinite(pb[i])
+    return d, ok
 
 
 @njit(cache=True)
@@ -320,9 +355,22 @@ def box_penetration(Ra, ca, ha, Rb, cb, hb):
     where a face or edge of b is parallel) and its projection onto that face; along a face of b the
     same the other way; along two edges: their closest points. A negative depth: the axis of
     least overlap separates the boxes (points undefined)."""
-    d = cb - ca
+    S = new_pair_scratch()[0]
+    pa, pb, n = np.zeros(3), np.zeros(3), np.zeros(3)
+    depth = _box_penetration(Ra, ca, ha, Rb, cb, hb, S, pa, pb, n)
+    return depth, pa, pb, n
+
+
+@njit(cache=True)
+def _box_penetration(Ra, ca, ha, Rb, cb, hb, S, pa, pb, n):
+    """``box_penetration`` into pa, pb, n [3] (zeros where the depth is negative) in the scratch S
+    (rows 23-30): the depth."""
+    d, axis, ea, eb, da, db, p1, p2 = S[23, :3], S[24, :3], S[25, :3], S[26, :3], S[27, :3], S[28, :3], \
+        S[29, :3], S[30, :3]
+    for i in range(3):
+        d[i] = cb[i] - ca[i]
+        n[i] = pa[i] = pb[i] = 0.0
     best, best_k = np.inf, -1
-    axis, n = np.empty(3), np.zeros(3)
     for k in range(15):
         for i in range(3):
             if k < 3:
@@ -350,25 +398,29 @@ def box_penetration(Ra, ca, ha, Rb, cb, hb):
             best, best_k = overlap, k
             for i in range(3):
                 n[i] = sign * axis[i] / norm
-    pa, pb = np.zeros(3), np.zeros(3)
     if best < 0 or best_k < 0:
-        return best, pa, pb, n
+        return best
     if best_k < 3:  # b's deepest feature into a's face
         _feature_centre(Rb, cb, hb, -n[0], -n[1], -n[2], pb)
-        pa[:] = pb + best * n
+        for i in range(3):
+            pa[i] = pb[i] + best * n[i]
     elif best_k < 6:
         _feature_centre(Ra, ca, ha, n[0], n[1], n[2], pa)
-        pb[:] = pa - best * n
+        for i in range(3):
+            pb[i] = pa[i] - best * n[i]
     else:  # the edge of a furthest along n against the edge of b furthest against it
         i, j = (best_k - 6) // 3, (best_k - 6) % 3
-        ea, eb = np.empty(3), np.empty(3)
         _edge_centre(Ra, ca, ha, i, n[0], n[1], n[2], ea)
         _edge_centre(Rb, cb, hb, j, -n[0], -n[1], -n[2], eb)
-        da, db = 2 * ha[i] * Ra[:, i], 2 * hb[j] * Rb[:, j]
-        u, v = _closest_on_segments(ea - 0.5 * da, da, eb - 0.5 * db, db)
-        pa[:] = ea + (u - 0.5) * da
-        pb[:] = eb + (v - 0.5) * db
-    return best, pa, pb, n
+        fa, fb = 2 * ha[i], 2 * hb[j]
+        for k in range(3):
+            da[k], db[k] = fa * Ra[k, i], fb * Rb[k, j]
+            p1[k], p2[k] = ea[k] - 0.5 * da[k], eb[k] - 0.5 * db[k]
+        u, v = _closest_on_segments(p1, da, p2, db)
+        for k in range(3):
+            pa[k] = ea[k] + (u - 0.5) * da[k]
+            pb[k] = eb[k] + (v - 0.5) * db[k]
+    return best
 
 
 @njit(cache=True, inline="always")
@@ -416,13 +468,13 @@ def _rotate(R, v, out, transpose):
 def _closest_on_segments(p1, d1, p2, d2):
     """Parameters (s, t) in [0, 1] of the closest points of segments p1 + s d1 and p2 + t d2
     (Ericson, Real-Time Collision Detection 5.1.9)."""
-    r = p1 - p2
-    a, e, f = _dot3(d1, d1), _dot3(d2, d2), _dot3(d2, r)
+    r0, r1, r2 = p1[0] - p2[0], p1[1] - p2[1], p1[2] - p2[2]
+    a, e, f = _dot3(d1, d1), _dot3(d2, d2), d2[0] * r0 + d2[1] * r1 + d2[2] * r2
     if a <= 1e-18 and e <= 1e-18:
         return 0.0, 0.0
     if a <= 1e-18:
         return 0.0, min(max(f / e, 0.0), 1.0)
-    c = _dot3(d1, r)
+    c = d1[0] * r0 + d1[1] * r1 + d1[2] * r2
     if e <= 1e-18:
         return min(max(-c / a, 0.0), 1.0), 0.0
     b = _dot3(d1, d2)
@@ -436,15 +488,14 @@ def _closest_on_segments(p1, d1, p2, d2):
     return s, t
 
 
-@njit(cache=True)
-def _point_box(x, half):
-    """Closest point of the box [-half, half] to x (local coordinates), and its distance."""
-    q = np.empty(3)
+@njit(cache=True, inline="always")
+def _point_box(x, half, q):
+    """Closest point q of the box [-half, half] to x (local coordinates); returns its distance."""
     d2 = 0.0
     for j in range(3):
         q[j] = min(max(x[j], -half[j]), half[j])
         d2 += (x[j] - q[j]) ** 2
-    return q, np.sqrt(d2)
+    return np.sqrt(d2)
 
 
 @njit(cache=True, inline="always")
@@ -464,7 +515,12 @@ def _segment_box(A, B, half):
     exactly: the squared distance is a convex piecewise quadratic in the segment's parameter,
     with breaks where a coordinate crosses a face plane; each piece's minimum in closed form (a
     flat stretch: its lowest parameter). Returns (t, d)."""
-    ts = np.empty(8)
+    return _segment_box_into(A, B, half, np.empty(8))
+
+
+@njit(cache=True)
+def _segment_box_into(A, B, half, ts):
+    """``_segment_box`` with its breaks in ts [8]."""
     ts[0], ts[1] = 0.0, 1.0
     k = 2
     for j in range(3):
@@ -514,9 +570,21 @@ def segment_box_penetration(A, B, half):
     (depth, the segment's deepest point, its projection onto the box surface, unit normal from
     the box towards the segment); the depth is exact over the 6 axes (the box's faces, its edges
     crossed with the segment). A negative depth: that axis separates them (points undefined)."""
-    u = B - A
+    S = new_pair_scratch()[0]
+    x, q, n = np.zeros(3), np.zeros(3), np.zeros(3)
+    depth = _segment_box_penetration(A, B, half, S, x, q, n)
+    return depth, x, q, n
+
+
+@njit(cache=True)
+def _segment_box_penetration(A, B, half, S, x, q, n):
+    """``segment_box_penetration`` into x, q, n [3] (zeros where the depth is negative) in the
+    scratch S (rows 23-26): the depth."""
+    u, axis, e, d = S[23, :3], S[24, :3], S[25, :3], S[26, :3]
+    for i in range(3):
+        u[i] = B[i] - A[i]
+        n[i] = x[i] = q[i] = 0.0
     best, best_k = np.inf, -1
-    axis, n = np.empty(3), np.zeros(3)
     for k in range(6):
         if k < 3:
             axis[:] = 0.0
@@ -535,26 +603,27 @@ def segment_box_penetration(A, B, half):
         overlap, sign = (up, 1.0) if up <= down else (down, -1.0)
         if overlap / norm < best:
             best, best_k = overlap / norm, k
-            n[:] = sign * axis / norm
-    x, q = np.zeros(3), np.zeros(3)
+            for i in range(3):
+                n[i] = sign * axis[i] / norm
     if best < 0 or best_k < 0:
-        return best, x, q, n
+        return best
     if best_k < 3:  # the segment's deepest point into that face (its middle where it lies parallel)
         da, db = _dot3(n, A), _dot3(n, B)
-        x[:] = A if da < db - 1e-12 else (B if db < da - 1e-12 else 0.5 * (A + B))
-        q[:] = x + best * n
+        for i in range(3):
+            x[i] = A[i] if da < db - 1e-12 else (B[i] if db < da - 1e-12 else 0.5 * (A[i] + B[i]))
+            q[i] = x[i] + best * n[i]
     else:  # the box edge along e_j furthest along n against the segment
         j = best_k - 3
-        e = np.empty(3)
         for i in range(3):
             e[i] = 0.0 if i == j else (half[i] if n[i] >= 0 else -half[i])
+            d[i] = 0.0
         e[j] = -half[j]
-        d = np.zeros(3)
         d[j] = 2 * half[j]
         s, t = _closest_on_segments(A, u, e, d)
-        x[:] = A + s * u
-        q[:] = e + t * d
-    return best, x, q, n
+        for i in range(3):
+            x[i] = A[i] + s * u[i]
+            q[i] = e[i] + t * d[i]
+    return best
 
 
 @njit(cache=True, inline="always")
@@ -577,72 +646,82 @@ def _segment_in_box(p, R, si, c, bx, capsule, A, B, rel):
 
 
 @njit(cache=True)
-def pair_distance(p, R, si, fa, fb, is_capsule, is_box, capsule, half, inflate, pa, pb, nrm):
+def pair_distance(p, R, si, fa, fb, is_capsule, is_box, capsule, half, inflate, pa, pb, nrm, S, K):
     """One pair of ``narrow_phase``: (signed distance, done); the witness points and the normal
-    from a to b into pa, pb, nrm [3] where done."""
+    from a to b into pa, pb, nrm [3] where done. S, K: scratch (``new_pair_scratch``)."""
     if is_capsule[fa] and is_capsule[fb]:
-        p1, da, p2, db = np.empty(3), np.empty(3), np.empty(3), np.empty(3)
+        p1, da, p2, db, ca, cb, n = S[32, :3], S[33, :3], S[34, :3], S[35, :3], S[36, :3], S[37, :3], S[38, :3]
         _capsule_segment(p, R, si, fa, capsule, p1, da)
         _capsule_segment(p, R, si, fb, capsule, p2, db)
         u, v = _closest_on_segments(p1, da, p2, db)
-        ca, cb = p1 + u * da, p2 + v * db
-        gap = cb - ca
-        L = np.sqrt(_dot3(gap, gap))
+        for i in range(3):
+            ca[i], cb[i] = p1[i] + u * da[i], p2[i] + v * db[i]
+            n[i] = cb[i] - ca[i]
+        L = np.sqrt(_dot3(n, n))
         if L < 1e-9:
             return 0.0, False
-        n = gap / L
-        pa[:], pb[:], nrm[:] = ca + capsule[fa, 1] * n, cb - capsule[fb, 1] * n, n
+        for i in range(3):
+            n[i] = n[i] / L
+            pa[i], pb[i], nrm[i] = ca[i] + capsule[fa, 1] * n[i], cb[i] - capsule[fb, 1] * n[i], n[i]
         return L - capsule[fa, 1] - capsule[fb, 1], True
     if (is_capsule[fa] and is_box[fb]) or (is_box[fa] and is_capsule[fb]):
         c, bx = (fa, fb) if is_capsule[fa] else (fb, fa)
         Rb, pbx = R[si, bx], p[si, bx]
-        A, B, rel = np.empty(3), np.empty(3), np.empty(3)
+        A, B, rel, inner, x, q, n_local = S[32, :3], S[33, :3], S[34, :3], S[35, :3], S[36, :3], S[37, :3], S[38, :3]
+        n_box, xw, qw = S[39, :3], S[40, :3], S[41, :3]
         _segment_in_box(p, R, si, c, bx, capsule, A, B, rel)
-        inner = half[bx] - inflate[bx]
-        t, L = _segment_box(A, B, inner)
+        for i in range(3):
+            inner[i] = half[bx, i] - inflate[bx]
+        t, L = _segment_box_into(A, B, inner, S[31])
         if L >= 1e-9:
-            x = A + t * (B - A)
-            q = _point_box(x, inner)[0]
-            n_local = (x - q) / L
+            for i in range(3):
+                x[i] = A[i] + t * (B[i] - A[i])
+            _point_box(x, inner, q)
+            for i in range(3):
+                n_local[i] = (x[i] - q[i]) / L
         else:  # the segment enters the core: the separating-axis depth
-            depth, x, q, n_local = segment_box_penetration(A, B, inner)
+            depth = _segment_box_penetration(A, B, inner, S, x, q, n_local)
             if depth < 0:  # touching only
                 return 0.0, False
             L = -depth
-        n_box, xw, qw = np.empty(3), np.empty(3), np.empty(3)
         _rotate(Rb, n_local, n_box, False)  # world normal from the box towards the capsule
         _rotate(Rb, x, xw, False)
         _rotate(Rb, q, qw, False)
-        xw += pbx
-        qw += pbx
-        on_c, on_b = xw - capsule[c, 1] * n_box, qw + inflate[bx] * n_box
-        if c == fa:
-            pa[:], pb[:], nrm[:] = on_c, on_b, -n_box
-        else:
-            pa[:], pb[:], nrm[:] = on_b, on_c, n_box
-        return L - capsule[c, 1] - inflate[bx], True
+        rc, rb = capsule[c, 1], inflate[bx]
+        for i in range(3):
+            on_c, on_b = (xw[i] + pbx[i]) - rc * n_box[i], (qw[i] + pbx[i]) + rb * n_box[i]
+            if c == fa:
+                pa[i], pb[i], nrm[i] = on_c, on_b, -n_box[i]
+            else:
+                pa[i], pb[i], nrm[i] = on_b, on_c, n_box[i]
+        return L - rc - rb, True
     if is_box[fa] and is_box[fb]:
         ra, rb = inflate[fa], inflate[fb]
-        L, ca, cb, ok = box_box_distance(R[si, fa], p[si, fa], half[fa] - ra, R[si, fb], p[si, fb], half[fb] - rb)
+        ha, hb, ca, cb, n = S[42, :3], S[43, :3], S[36, :3], S[37, :3], S[38, :3]
+        for i in range(3):
+            ha[i], hb[i] = half[fa, i] - ra, half[fb, i] - rb
+        L, ok = _box_box_distance(R[si, fa], p[si, fa], ha, R[si, fb], p[si, fb], hb, S, K, ca, cb)
         if ok and L >= 1e-9:
-            n = (cb - ca) / L
+            for i in range(3):
+                n[i] = (cb[i] - ca[i]) / L
         else:  # touching or overlapping cores: the separating-axis depth
-            depth, ca, cb, n = box_penetration(R[si, fa], p[si, fa], half[fa] - ra, R[si, fb], p[si, fb], half[fb] - rb)
+            depth = _box_penetration(R[si, fa], p[si, fa], ha, R[si, fb], p[si, fb], hb, S, ca, cb, n)
             if depth < 0:  # apart after all (GJK degenerate): coal
                 return 0.0, False
             L = -depth
-        pa[:], pb[:], nrm[:] = ca + ra * n, cb - rb * n, n
+        for i in range(3):
+            pa[i], pb[i], nrm[i] = ca[i] + ra * n[i], cb[i] - rb * n[i], n[i]
         return L - ra - rb, True
     return 0.0, False
 
 
 @njit(cache=True)
-def pair_gap(p, R, si, fa, fb, is_capsule, is_box, capsule, half, inflate, scratch):
+def pair_gap(p, R, si, fa, fb, is_capsule, is_box, capsule, half, inflate, S, K):
     """``pair_distance``'s signed distance alone, without witness points (validity checks):
-    (distance, done); scratch [6, 3]. Capsules and spheres apart from a capsule or a box in closed
-    form here; the rest as ``pair_distance`` answers it."""
+    (distance, done); S, K: scratch (``new_pair_scratch``). Capsules and spheres apart from a
+    capsule or a box in closed form here; the rest as ``pair_distance`` answers it."""
     if is_capsule[fa] and is_capsule[fb]:
-        p1, d1, p2, d2 = scratch[0], scratch[1], scratch[2], scratch[3]
+        p1, d1, p2, d2 = S[32, :3], S[33, :3], S[34, :3], S[35, :3]
         _capsule_segment(p, R, si, fa, capsule, p1, d1)
         _capsule_segment(p, R, si, fb, capsule, p2, d2)
         u, v = _closest_on_segments(p1, d1, p2, d2)
@@ -653,14 +732,15 @@ def pair_gap(p, R, si, fa, fb, is_capsule, is_box, capsule, half, inflate, scrat
             return np.sqrt(L2) - capsule[fa, 1] - capsule[fb, 1], True
     elif (is_capsule[fa] and is_box[fb]) or (is_box[fa] and is_capsule[fb]):
         c, bx = (fa, fb) if is_capsule[fa] else (fb, fa)
-        A, B, rel, inner = scratch[0], scratch[1], scratch[2], scratch[3]
+        A, B, rel, inner = S[32, :3], S[33, :3], S[34, :3], S[35, :3]
         _segment_in_box(p, R, si, c, bx, capsule, A, B, rel)
         for k in range(3):
             inner[k] = half[bx, k] - inflate[bx]
-        L = _segment_box(A, B, inner)[1]
+        L = _segment_box_into(A, B, inner, S[31])[1]
         if L >= 1e-9:
             return L - capsule[c, 1] - inflate[bx], True
-    return pair_distance(p, R, si, fa, fb, is_capsule, is_box, capsule, half, inflate, scratch[3], scratch[4], scratch[5])
+    return pair_distance(p, R, si, fa, fb, is_capsule, is_box, capsule, half, inflate, S[45, :3], S[46, :3], S[47, :3],
+                         S, K)
 
 
 @njit(cache=True)
@@ -675,9 +755,10 @@ def narrow_phase(p, R, s, a, b, is_capsule, is_box, capsule, half, inflate, belo
     dist = np.zeros(N)
     pa, pb, nrm = np.zeros((N, 3)), np.zeros((N, 3)), np.zeros((N, 3))
     done = np.zeros(N, dtype=np.bool_)
+    S, K = new_pair_scratch()
     for i in range(N):
         dist[i], done[i] = pair_distance(p, R, s[i], a[i], b[i], is_capsule, is_box, capsule, half, inflate,
-                                         pa[i], pb[i], nrm[i])
+                                         pa[i], pb[i], nrm[i], S, K)
         if not done[i]:
             dist[i] = 0.0
             pa[i], pb[i], nrm[i] = 0.0, 0.0, 0.0

@@ -18,7 +18,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from planners.geom.narrowphase import box_separation, pair_gap, sphere_box_gap, sphere_gap
+from planners.geom.narrowphase import box_separation, new_pair_scratch, pair_gap, sphere_box_gap, sphere_gap
 from planners.kin.kernels import forward
 
 
@@ -69,7 +69,7 @@ def _pair_clearances(R, p, r, pairs, n_pairs, margin, sc, box_of, L, opened, scr
             gap = L[k] = max(gap, box_separation(R[r, ia], p[r, ia], half[ia], R[r, ib], p[r, ib], half[ib]))
             if gap >= margin:
                 continue
-        dist, done = pair_gap(p, R, r, ia, ib, *sc.shapes, scratch)
+        dist, done = pair_gap(p, R, r, ia, ib, *sc.shapes, scratch[0], scratch[1])
         if done:
             L[k] = dist
         else:  # not answered in closed form: the cores touch or intersect, or no closed form
@@ -105,7 +105,7 @@ def clearances(Q, margin, sc):
     B = Q.shape[0]
     P = sc.a.shape[0]
     R, p, _, _ = forward(Q, np.zeros(B, np.int64), *sc.kinematics, False)
-    box_of, every, scratch = _box_column_of(P, sc.boxes[0]), np.arange(P), np.empty((6, 3))
+    box_of, every, scratch = _box_column_of(P, sc.boxes[0]), np.arange(P), new_pair_scratch()
     L, opened, ok = np.empty((B, P)), np.zeros((B, P), dtype=np.bool_), np.empty(B, dtype=np.bool_)
     for r in range(B):
         free = _pair_clearances(R, p, r, every, P, margin, sc, box_of, L[r], opened[r], scratch, margin)
@@ -149,7 +149,7 @@ def certify_edges(QA, QB, reach, pair_reach, step, coarse, certify_travel, margi
     E, n = QA.shape
     P = pair_reach.shape[0]
     D = QB - QA
-    box_of, every, scratch = _box_column_of(P, sc.boxes[0]), np.arange(P), np.empty((6, 3))
+    box_of, every, scratch = _box_column_of(P, sc.boxes[0]), np.arange(P), new_pair_scratch()
     opened = np.zeros(P, dtype=np.bool_)
     q = np.empty((1, n))
     zero = np.zeros(1, np.int64)
