@@ -110,7 +110,12 @@ def box_separation(Ra, ca, ha, Rb, cb, hb):
     """The largest gap between the two boxes' projections onto the 15 separating axes (each
     box's faces, their edges' cross products): a lower bound of their distance, exact where a
     face separates them; <= 0 where they overlap on every axis."""
-    C, t = np.empty((3, 3)), np.empty(3)  # b's axes and the centres' offset in a's frame
+    return _box_separation(Ra, ca, ha, Rb, cb, hb, np.empty((3, 3)), np.empty(3))
+
+
+@njit(cache=True)
+def _box_separation(Ra, ca, ha, Rb, cb, hb, C, t):
+    """``box_separation`` with b's axes and the centres' offset in a's frame into C [3, 3], t [3]."""
     for i in range(3):
         t[i] = Ra[0, i] * (cb[0] - ca[0]) + Ra[1, i] * (cb[1] - ca[1]) + Ra[2, i] * (cb[2] - ca[2])
         for j in range(3):
@@ -752,11 +757,16 @@ def narrow_phase(p, R, s, a, b, is_capsule, is_box, capsule, half, inflate, belo
     else the separating-axis depth). ``done[i]`` is False for the pairs left to coal (other
     shapes, capsules whose segments cross: penetration depths)."""
     N = s.shape[0]
-    dist = np.zeros(N)
-    pa, pb, nrm = np.zeros((N, 3)), np.zeros((N, 3)), np.zeros((N, 3))
-    done = np.zeros(N, dtype=np.bool_)
-    S, K = new_pair_scratch()
-    for i in range(N):
+    dist, pa, pb, nrm, done = np.zeros(N), np.zeros((N, 3)), np.zeros((N, 3)), np.zeros((N, 3)), np.zeros(N, np.bool_)
+    narrow_phase_into(p, R, s, a, b, is_capsule, is_box, capsule, half, inflate, below, dist, pa, pb, nrm, done,
+                      *new_pair_scratch())
+    return dist, pa, pb, nrm, done
+
+
+@njit(cache=True)
+def narrow_phase_into(p, R, s, a, b, is_capsule, is_box, capsule, half, inflate, below, dist, pa, pb, nrm, done, S, K):
+    """``narrow_phase`` into dist, pa, pb, nrm, done (their first len(s) rows), in the scratch S, K."""
+    for i in range(s.shape[0]):
         dist[i], done[i] = pair_distance(p, R, s[i], a[i], b[i], is_capsule, is_box, capsule, half, inflate,
                                          pa[i], pb[i], nrm[i], S, K)
         if not done[i]:
@@ -764,7 +774,40 @@ def narrow_phase(p, R, s, a, b, is_capsule, is_box, capsule, half, inflate, belo
             pa[i], pb[i], nrm[i] = 0.0, 0.0, 0.0
         elif not dist[i] < below[i]:  # as pair_witnesses: no witness for pairs not closer than below
             pa[i], pb[i], nrm[i] = 0.0, 0.0, 0.0
-    return dist, pa, pb, nrm, done
+
+
+class PairWork(NamedTuple):
+    """The buffers of one evaluation's pair queries (``new_pair_work``): the queries (as
+    PairAnswers' first fields), their answers, the lower bounds of one slice's pairs and the pair
+    scratch."""
+
+    s: np.ndarray
+    a: np.ndarray
+    b: np.ndarray
+    group: np.ndarray
+    const: np.ndarray
+    below: np.ndarray
+    dist: np.ndarray
+    pa: np.ndarray
+    pb: np.ndarray
+    normal: np.ndarray
+    done: np.ndarray
+    gap: np.ndarray
+    S: np.ndarray
+    K: np.ndarray
+
+
+@njit(cache=True)
+def new_pair_work(slice_mode, q):
+    """``shape_queries_into``'s buffers for the queries q (PairQueries) on slices of these modes:
+    room for every distance query and every pair of every slice of every collision objective."""
+    n = q.q_s.shape[0]
+    for s in q.c_slices:
+        n += q.pair_ptr[slice_mode[s] + 1] - q.pair_ptr[slice_mode[s]]
+    S, K = new_pair_scratch()
+    return PairWork(np.empty(n, np.int64), np.empty(n, np.int64), np.empty(n, np.int64), np.empty(n, np.int64),
+                    np.empty(n), np.empty(n), np.empty(n), np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3)),
+                    np.empty(n, np.bool_), np.empty(q.pairs.shape[0]), S, K)
 
 
 @njit(cache=True)
@@ -774,15 +817,18 @@ def shape_queries(p, R, slice_mode, q):
     (slices c_slices[c_ptr[k]:c_ptr[k + 1]], first group c_g0[k]) the candidate pairs closer than
     its margin by their bounds (bounding spheres, a sphere against a box, two boxes' separating
     axes)."""
+    return shape_queries_into(p, R, slice_mode, q, new_pair_work(slice_mode, q))
+
+
+@njit(cache=True)
+def shape_queries_into(p, R, slice_mode, q, wk):
+    """``shape_queries`` in the buffers wk (``new_pair_work``): the answers are views of them,
+    valid until its next use."""
+    s, a, b, g, const, below, gap = wk.s, wk.a, wk.b, wk.group, wk.const, wk.below, wk.gap
     m = q.q_s.shape[0]
-    n = m  # an upper bound: every pair of every slice of every collision objective
-    for s in q.c_slices:
-        n += q.pair_ptr[slice_mode[s] + 1] - q.pair_ptr[slice_mode[s]]
-    s, a, b, g = np.empty(n, np.int64), np.empty(n, np.int64), np.empty(n, np.int64), np.empty(n, np.int64)
-    const, below = np.empty(n), np.empty(n)
-    s[:m], a[:m], b[:m], g[:m], const[:m], below[:m] = q.q_s, q.q_a, q.q_b, q.q_g, q.q_c, q.q_below
+    for i in range(m):  # (element by element: no copies)
+        s[i], a[i], b[i], g[i], const[i], below[i] = q.q_s[i], q.q_a[i], q.q_b[i], q.q_g[i], q.q_c[i], q.q_below[i]
     pairs = q.pairs
-    gap = np.empty(pairs.shape[0])
     for k in range(q.c_ptr.shape[0] - 1):
         for i in range(q.c_ptr[k + 1] - q.c_ptr[k]):
             si = q.c_slices[q.c_ptr[k] + i]
@@ -793,12 +839,15 @@ def shape_queries(p, R, slice_mode, q):
             for j in range(p1 - p0):
                 if gap[j] < q.c_margin[k]:
                     fa, fb = pairs[p0 + j, 0], pairs[p0 + j, 1]
-                    if q.is_box[fa] and q.is_box[fb] and box_separation(
-                            R[si, fa], p[si, fa], q.half[fa], R[si, fb], p[si, fb], q.half[fb]) >= q.c_margin[k]:
+                    if q.is_box[fa] and q.is_box[fb] and _box_separation(
+                            R[si, fa], p[si, fa], q.half[fa], R[si, fb], p[si, fb], q.half[fb], wk.S[0:3, :3],
+                            wk.S[3, :3]) >= q.c_margin[k]:
                         continue  # two boxes a separating axis holds that far apart (~10x cheaper than GJK)
                     s[m], a[m], b[m] = si, fa, fb
                     g[m], const[m], below[m] = q.c_g0[k] + i, q.c_margin[k], q.c_margin[k]
                     m += 1
     s, a, b, g, const, below = s[:m], a[:m], b[:m], g[:m], const[:m], below[:m]
-    d, pa, pb, nrm, done = narrow_phase(p, R, s, a, b, q.is_capsule, q.is_box, q.capsule, q.half, q.inflate, below)
+    d, pa, pb, nrm, done = wk.dist[:m], wk.pa[:m], wk.pb[:m], wk.normal[:m], wk.done[:m]
+    narrow_phase_into(p, R, s, a, b, q.is_capsule, q.is_box, q.capsule, q.half, q.inflate, below, d, pa, pb, nrm, done,
+                      wk.S, wk.K)
     return PairAnswers(s, a, b, g, const, below, d, pa, pb, nrm, done)

@@ -206,25 +206,31 @@ def forward(vals, slice_mode, dof_kind, dof_axis, dof_joint, joint_dof0, joint_n
     dof_a = np.zeros((S, D if with_axes else 0, 3))
     dof_o = np.zeros((S, D if with_axes else 0, 3))
     forward_into(vals, 0, slice_mode, dof_kind, dof_axis, dof_joint, joint_dof0, joint_ndof, joint_order, joint_link,
-                 pre, frame_link, fix, R, p, dof_a, dof_o)
+                 pre, frame_link, fix, R, p, dof_a, dof_o, new_forward_scratch(joint_dof0.shape[0]))
     return R, p, dof_a, dof_o
 
 
 @njit(cache=True)
+def new_forward_scratch(Jn):
+    """``forward_into``'s scratch for Jn joints: their transforms (and the world's) [Jn + 1, 4, 4],
+    those before their joint [Jn, 4, 4], one joint's own [4, 4], a rotation-vector Jacobian [3, 3]
+    and a vector [3]."""
+    return np.empty((Jn + 1, 4, 4)), np.empty((Jn, 4, 4)), np.empty((4, 4)), np.empty((3, 3)), np.empty(3)
+
+
+@njit(cache=True)
 def forward_into(vals, s0, slice_mode, dof_kind, dof_axis, dof_joint, joint_dof0, joint_ndof,
-                 joint_order, joint_link, pre, frame_link, fix, R, p, dof_a, dof_o):
+                 joint_order, joint_link, pre, frame_link, fix, R, p, dof_a, dof_o, scratch):
     """``forward`` into R, p, dof_a, dof_o (no DOF axes where dof_a has no columns) for slices s0
-    and after: the rows before are left as they are."""
+    and after: the rows before are left as they are. scratch: ``new_forward_scratch``."""
     S, D = vals.shape
     Jn = joint_dof0.shape[0]
     F = frame_link.shape[1]
     with_axes = dof_a.shape[1] > 0
-    T = np.empty((Jn + 1, 4, 4))
-    Tpre = np.empty((Jn, 4, 4))
-    Jt = np.eye(4)
-    Jl = np.empty((3, 3))
-    Jv = np.empty(3)
-    T[Jn] = np.eye(4)
+    T, Tpre, Jt, Jl, Jv = scratch
+    for i in range(4):
+        for j in range(4):
+            T[Jn, i, j] = Jt[i, j] = 1.0 if i == j else 0.0
     for s in range(s0, S):
         mo = slice_mode[s]
         for k in range(Jn):

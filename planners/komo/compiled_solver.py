@@ -40,10 +40,10 @@ def _answer_with_coal(st: State, w, done) -> None:
 
 
 @njit(cache=True)
-def _evaluate(x, T, n, m, n_groups, o, q, st, s0, out, n_triplets):
+def _evaluate(x, T, n, m, n_groups, o, q, st, s0, out, n_triplets, no_csr):
     """Residuals and Jacobian at x into out (``kernels.evaluate_into`` with the State buffers st
-    from slice s0): dense (n_triplets < 0; out.r, out.Jd and empty CSR arrays), or CSR (indptr,
-    indices, data; out.Jd without rows)."""
+    from slice s0): dense (n_triplets < 0; out.r, out.Jd and the empty CSR arrays no_csr), or CSR
+    (indptr, indices, data; out.Jd without rows)."""
     dense = n_triplets < 0
     if dense:
         out.Jd[:] = 0.0
@@ -54,7 +54,7 @@ def _evaluate(x, T, n, m, n_groups, o, q, st, s0, out, n_triplets):
             _answer_with_coal(st, w, done)
         nt = evaluate(st, m, o, n, T, n_groups, w, out)
     if dense:
-        return out.r, out.Jd, np.zeros(1, np.int64), np.zeros(0, np.int64), np.zeros(0)
+        return out.r, out.Jd, no_csr[0], no_csr[1], no_csr[2]
     indptr, indices, data = triplets_to_csr(out.r.shape[0], out.t_rows[:nt], out.t_cols[:nt], out.t_vals[:nt])
     return out.r, out.Jd, indptr, indices, data
 
@@ -93,10 +93,12 @@ def solve(x, lo, hi, kinds, opt, T, n, model, n_groups, objectives, queries, n_t
     lam = np.zeros(rows)
     # buffers: the evaluation's state (its prefix slice, constant without stable DOFs, computed
     # once), and two outputs, the accepted point's and the trial's (swapped on acceptance)
-    st = new_state(T, model)
+    st = new_state(T, model, objectives, n_groups, queries)
     s0 = 1 if nv == T * n else 0
     out, trial = _new_out(rows, nv, n_triplets), _new_out(rows, nv, n_triplets)
-    r, J, indptr, indices, data = _evaluate(x, T, n, model, n_groups, objectives, queries, st, 0, out, n_triplets)
+    no_csr = (np.zeros(1, np.int64), np.zeros(0, np.int64), np.zeros(0))
+    r, J, indptr, indices, data = _evaluate(x, T, n, model, n_groups, objectives, queries, st, 0, out, n_triplets,
+                                            no_csr)
     evals, damping, prev_violation, stall_ref, stall = 1, damping0, np.inf, np.inf, 0
     for _ in range(stop_outers):
         evals_before = evals
@@ -110,7 +112,7 @@ def solve(x, lo, hi, kinds, opt, T, n, model, n_groups, objectives, queries, n_t
                 if evals >= stop_evals or big == 0 or stop[0] != 0:
                     break
                 r_new, J_new, ip_new, ix_new, d_new = _evaluate(x + step, T, n, model, n_groups, objectives, queries,
-                                                                st, s0, trial, n_triplets)
+                                                                st, s0, trial, n_triplets, no_csr)
                 evals += 1
                 F_new = merit(r_new, kinds, lam, mu)
                 if F_new <= F - 1e-4 * abs(grad @ step) or F_new < F - 1e-12:

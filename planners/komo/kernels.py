@@ -13,7 +13,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from planners.geom.narrowphase import shape_queries
+from planners.geom.narrowphase import new_pair_work, shape_queries_into
 from planners.kin.kernels import (
     _jac_point,
     _jac_rot,
@@ -22,6 +22,7 @@ from planners.kin.kernels import (
     _skew_mul,
     add_pair_jacobian,
     forward_into,
+    new_forward_scratch,
 )
 
 
@@ -66,13 +67,17 @@ O_COLUMNS = 18
 
 class State(NamedTuple):
     """The kinematic state of an evaluation: joint values per slice, frame rotations and
-    positions, and the DOFs' axes and origins (``kin.kernels.forward``)."""
+    positions, and the DOFs' axes and origins (``kin.kernels.forward``); and the buffers the
+    evaluation works in (forward kinematics, pair queries, objectives: ``new_state``)."""
 
     vals: np.ndarray
     R: np.ndarray
     p: np.ndarray
     dof_a: np.ndarray
     dof_o: np.ndarray
+    fk: tuple  # kin.kernels.new_forward_scratch
+    pairs: tuple  # narrowphase.PairWork
+    work: tuple  # evaluate's (new_evaluate_work)
 
 
 class Out(NamedTuple):
@@ -329,9 +334,9 @@ def evaluate(st, m, o, n, T, n_groups, w, out):
     r, Jd, t_rows, t_cols, t_vals = out.r, out.Jd, out.t_rows, out.t_cols, out.t_vals
     o_int = o.o_int
     D = dof_a.shape[1]
-    g_phi = np.zeros(n_groups)
-    g_J = np.zeros((n_groups, D))
-    S = new_scratch(D)
+    g_phi, g_J, S, phi, Jf, Jp, acc, B = st.work
+    g_phi[:] = 0.0
+    g_J[:] = 0.0
     Ja, Jb = S[0, :3, :D], S[1, :3, :D]
     for k in range(w.group.shape[0]):
         if not w.dist[k] < w.below[k]:  # apart by at least the margin (collisions): no term
@@ -343,13 +348,7 @@ def evaluate(st, m, o, n, T, n_groups, w, out):
     mm = D - n
     dense = Jd.shape[0] > 0
     nt = 0
-    coef = np.array([[1.0, 0.0, 0.0], [1.0, -1.0, 0.0], [1.0, -2.0, 1.0]])
-    dmax = max(7, np.max(o_int[:, O_DIM])) if o_int.shape[0] else 7
-    phi = np.empty(dmax)
-    Jf = np.empty((dmax, D))
-    Jp = np.empty((dmax, D))
-    acc = np.empty(dmax)
-    B = np.empty((max(dmax, np.max(o_int[:, O_ROWS]) if o_int.shape[0] else 1), D))
+    coef = _COEF
     for oi in range(o_int.shape[0]):
         row = o_int[oi]
         fid, f0, f1, ia, ib = row[O_FEATURE], row[O_FRAME0], row[O_FRAME1], row[O_AXIS_A], row[O_AXIS_B]
@@ -429,12 +428,28 @@ def evaluate(st, m, o, n, T, n_groups, w, out):
     return nt
 
 
+_COEF = np.array([[1.0, 0.0, 0.0], [1.0, -1.0, 0.0], [1.0, -2.0, 1.0]])  # finite differences of order 0, 1, 2
+
+
 @njit(cache=True)
-def new_state(T, m):
-    """An evaluation's State buffers for T slices (and the prefix) of the model m (Model)."""
+def new_evaluate_work(D, o, n_groups):
+    """``evaluate``'s buffers for D DOFs and the objectives o: the shape groups' values [n_groups]
+    and Jacobians [n_groups, D], the feature scratch (``new_scratch``), one feature's value, its
+    Jacobian and that of the slice before, the finite difference and the scaled Jacobian."""
+    dmax = max(7, np.max(o.o_int[:, O_DIM])) if o.o_int.shape[0] else 7
+    rmax = max(dmax, np.max(o.o_int[:, O_ROWS]) if o.o_int.shape[0] else 1)
+    return (np.zeros(n_groups), np.zeros((n_groups, D)), new_scratch(D), np.empty(dmax), np.empty((dmax, D)),
+            np.empty((dmax, D)), np.empty(dmax), np.empty((rmax, D)))
+
+
+@njit(cache=True)
+def new_state(T, m, o, n_groups, q):
+    """An evaluation's State buffers for T slices (and the prefix) of the model m (Model), the
+    objectives o (Objectives, n_groups shape groups) and their pair queries q (PairQueries)."""
     S, D, F = T + 1, m.dof_kind.shape[0], m.frame_link.shape[1]
     return State(np.empty((S, D)), np.empty((S, F, 3, 3)), np.empty((S, F, 3)), np.zeros((S, D, 3)),
-                 np.zeros((S, D, 3)))
+                 np.zeros((S, D, 3)), new_forward_scratch(m.joint_dof0.shape[0]), new_pair_work(m.slice_mode, q),
+                 new_evaluate_work(D, o, n_groups))
 
 
 @njit(cache=True)
@@ -444,7 +459,7 @@ def evaluate_at(x, T, n, m, o, n_groups, q, out):
     closed-form answer, all objectives (``evaluate``). Returns (triplet count, State, PairAnswers);
     the count is -1 where some pair queries are left to coal: the caller answers them in place
     (``kin.collision.answer_open_pairs``) and calls ``evaluate``."""
-    st = new_state(T, m)
+    st = new_state(T, m, o, n_groups, q)
     nt, w = evaluate_into(x, T, n, m, o, n_groups, q, out, st, 0)
     return nt, st, w
 
@@ -462,8 +477,8 @@ def evaluate_into(x, T, n, m, o, n_groups, q, out, st, s0):
     for t in range(s0, T + 1):
         vals[t, n:] = x[T * n:]
     forward_into(vals, s0, m.slice_mode, m.dof_kind, m.dof_axis, m.dof_joint, m.joint_dof0, m.joint_ndof,
-                 m.joint_order, m.joint_link, m.pre, m.frame_link, m.fix, st.R, st.p, st.dof_a, st.dof_o)
-    w = shape_queries(st.p, st.R, m.slice_mode, q)
+                 m.joint_order, m.joint_link, m.pre, m.frame_link, m.fix, st.R, st.p, st.dof_a, st.dof_o, st.fk)
+    w = shape_queries_into(st.p, st.R, m.slice_mode, q, st.pairs)
     nt = -1
     if np.all(w.done):
         nt = evaluate(st, m, o, n, T, n_groups, w, out)
