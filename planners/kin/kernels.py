@@ -18,10 +18,11 @@ DOF_T, DOF_R, DOF_V = 0, 1, 2  # translation, hinge rotation, rotation-vector co
 @njit(cache=True, inline="always")
 def _skew_mul(v, J, out):
     """out = skew(v) @ J for J [3, D] (that is, v x each column)."""
+    v0, v1, v2 = v[0], v[1], v[2]  # (held in registers: out may alias v)
     for d in range(J.shape[1]):
-        out[0, d] = v[1] * J[2, d] - v[2] * J[1, d]
-        out[1, d] = v[2] * J[0, d] - v[0] * J[2, d]
-        out[2, d] = v[0] * J[1, d] - v[1] * J[0, d]
+        out[0, d] = v1 * J[2, d] - v2 * J[1, d]
+        out[1, d] = v2 * J[0, d] - v0 * J[2, d]
+        out[2, d] = v0 * J[1, d] - v1 * J[0, d]
 
 
 @njit(cache=True, inline="always")

@@ -113,12 +113,17 @@ def _position_rel(s, a, b, R, p, mode, anc, dof_a, dof_o, dof_rot, v_out, J_out,
     for i in range(3):
         v[i] = p[s, a, i] - p[s, b, i]
     _skew_mul(v, Wb, vW)
-    Rb = R[s, b]
-    for i in range(3):
-        v_out[i] = Rb[0, i] * v[0] + Rb[1, i] * v[1] + Rb[2, i] * v[2]
-        for d in range(D):
-            J_out[i, d] = (Rb[0, i] * (Ja[0, d] - Jb[0, d] + vW[0, d]) + Rb[1, i] * (Ja[1, d] - Jb[1, d] + vW[1, d])
-                           + Rb[2, i] * (Ja[2, d] - Jb[2, d] + vW[2, d]))
+    r00, r01, r02 = R[s, b, 0, 0], R[s, b, 0, 1], R[s, b, 0, 2]  # (held in registers: J_out may alias the inputs)
+    r10, r11, r12 = R[s, b, 1, 0], R[s, b, 1, 1], R[s, b, 1, 2]
+    r20, r21, r22 = R[s, b, 2, 0], R[s, b, 2, 1], R[s, b, 2, 2]
+    v_out[0] = r00 * v[0] + r10 * v[1] + r20 * v[2]
+    v_out[1] = r01 * v[0] + r11 * v[1] + r21 * v[2]
+    v_out[2] = r02 * v[0] + r12 * v[1] + r22 * v[2]
+    for d in range(D):
+        t0, t1, t2 = Ja[0, d] - Jb[0, d] + vW[0, d], Ja[1, d] - Jb[1, d] + vW[1, d], Ja[2, d] - Jb[2, d] + vW[2, d]
+        J_out[0, d] = r00 * t0 + r10 * t1 + r20 * t2
+        J_out[1, d] = r01 * t0 + r11 * t1 + r21 * t2
+        J_out[2, d] = r02 * t0 + r12 * t1 + r22 * t2
 
 
 @njit(cache=True)
@@ -129,12 +134,16 @@ def _quat_rel(s, a, b, R, mode, anc, dof_a, dof_rot, q_out, J_out, S):
     _jac_rot(s, a, mode, anc, dof_a, dof_rot, Wa)
     _jac_rot(s, b, mode, anc, dof_a, dof_rot, Wb)
     Rb, Ra = R[s, b], R[s, a]
-    for i in range(3):  # M = Rb^T Ra, Wr = Rb^T (Wa - Wb)
+    for i in range(3):  # M = Rb^T Ra
         for j in range(3):
             M[i, j] = Rb[0, i] * Ra[0, j] + Rb[1, i] * Ra[1, j] + Rb[2, i] * Ra[2, j]
-        for d in range(D):
-            Wr[i, d] = (Rb[0, i] * (Wa[0, d] - Wb[0, d]) + Rb[1, i] * (Wa[1, d] - Wb[1, d])
-                        + Rb[2, i] * (Wa[2, d] - Wb[2, d]))
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = Rb[0, 0], Rb[0, 1], Rb[0, 2], Rb[1, 0], Rb[1, 1], Rb[1, 2], \
+        Rb[2, 0], Rb[2, 1], Rb[2, 2]
+    for d in range(D):  # Wr = Rb^T (Wa - Wb)
+        t0, t1, t2 = Wa[0, d] - Wb[0, d], Wa[1, d] - Wb[1, d], Wa[2, d] - Wb[2, d]
+        Wr[0, d] = r00 * t0 + r10 * t1 + r20 * t2
+        Wr[1, d] = r01 * t0 + r11 * t1 + r21 * t2
+        Wr[2, d] = r02 * t0 + r12 * t1 + r22 * t2
     _mat_to_quat(M, q_out)
     _quat_jac(q_out, Wr, J_out)
 
@@ -220,9 +229,9 @@ def feature(fid, s, f0, f1, ia, ib, cols, lo, hi, R, p, vals, mode, anc, dof_a, 
         _vector(s, f0, ia, R, mode, anc, dof_a, dof_rot, ea, Ja, S)
         _vector(s, f1, ib, R, mode, anc, dof_a, dof_rot, eb, Jb, S)
         phi[0] = ea[0] * eb[0] + ea[1] * eb[1] + ea[2] * eb[2]
+        a0, a1, a2, b0, b1, b2 = ea[0], ea[1], ea[2], eb[0], eb[1], eb[2]
         for d in range(D):
-            J[0, d] = (eb[0] * Ja[0, d] + eb[1] * Ja[1, d] + eb[2] * Ja[2, d]
-                       + ea[0] * Jb[0, d] + ea[1] * Jb[1, d] + ea[2] * Jb[2, d])
+            J[0, d] = b0 * Ja[0, d] + b1 * Ja[1, d] + b2 * Ja[2, d] + a0 * Jb[0, d] + a1 * Jb[1, d] + a2 * Jb[2, d]
     elif fid == Q_ITSELF or fid == JOINT_LIMITS:
         k = cols.shape[0]
         J[:] = 0.0
