@@ -28,6 +28,7 @@ from planners.optim.kernels import (
     banded_gauss_newton_step,
     gauss_newton_step,
     merit,
+    residual_summary,
     triplets_to_csr,
 )
 
@@ -84,7 +85,8 @@ def solve(x, lo, hi, kinds, opt, T, n, model, n_groups, objectives, queries, n_t
     cannot be factored raises LinAlgError, as a singular dense one does. stop [1]: set by another
     thread, the solve ends at its next evaluation (its result is not wanted). opt: damping,
     stop_tolerance, lambda_max, stop_inners, stop_evals, mu_init, mu_inc, mu_max, max_step,
-    inner_rel_decrease, stop_outers, stop_stall. Returns (x, r, lam, mu, evals)."""
+    inner_rel_decrease, stop_outers, stop_stall. Returns (x, r, lam, mu, evals, the residuals' summary
+    as ``optim.kernels.residual_summary`` gives it)."""
     model, objectives, queries = Model(*model), Objectives(*objectives), PairQueries(*queries)
     damping0, stop_tol, lam_max, stop_inners, stop_evals = opt[0], opt[1], opt[2], int(opt[3]), int(opt[4])
     mu, mu_inc, mu_max, max_step, rel_dec, stop_outers = opt[5], opt[6], opt[7], opt[8], opt[9], int(opt[10])
@@ -158,4 +160,4 @@ def solve(x, lo, hi, kinds, opt, T, n, model, n_groups, objectives, queries, n_t
             mu = min(mu * mu_inc, mu_max)
         prev_violation = violation
         damping = max(damping, damping0 * 0.1)
-    return x, r, lam, mu, evals
+    return x, r, lam, mu, evals, residual_summary(r, kinds, lam, mu)

@@ -275,8 +275,8 @@ def _solve_once(problem: Problem, x0: np.ndarray, options: SolverOptions, stop: 
     if compiled and hasattr(problem, "solve_compiled"):  # the whole solve compiled, where the problem allows
         out = problem.solve_compiled(x, lo, hi, kinds, _compiled_options(options), stop)
         if out is not None:
-            x, r, merit.lam, merit.mu, evals = out
-            return _result(merit, r, x, evals, t0)
+            x, r, merit.lam, merit.mu, evals, summary = out
+            return _result(merit, r, x, evals, t0, summary)
     r, J = problem.evaluate(x)
     evals = 1
     damping = options.damping
@@ -367,8 +367,12 @@ def _compiled_options(options: SolverOptions) -> np.ndarray:
                      options.inner_rel_decrease, options.stop_outers, options.stop_stall], dtype=float)
 
 
-def _result(merit: _Merit, r: np.ndarray, x: np.ndarray, evals: int, t0: float) -> SolverReturn:
-    if backend.compiled():
+def _result(merit: _Merit, r: np.ndarray, x: np.ndarray, evals: int, t0: float, summary: tuple | None = None) -> SolverReturn:
+    """The solver's return at x (residuals r); ``summary``: ``kernels.residual_summary``'s, where the
+    compiled solve computed it."""
+    if summary is not None:
+        max_eq, max_ineq, eq, ineq, sos, f = summary
+    elif backend.compiled():
         max_eq, max_ineq, eq, ineq, sos, f = kernels.residual_summary(r, merit.kinds, merit.lam, merit.mu)
     else:
         h, g, s = r[merit.eq], r[merit.ineq], r[merit.sos]
