@@ -113,7 +113,10 @@ def _source_key(source) -> tuple | None:
 
 
 def _copy_frame(d: FrameData) -> FrameData:
-    """A copy of d that shares its (read-only) arrays; copying them took most of a KOMO problem's set-up."""
+    """A copy of d that shares its (read-only) arrays; copying them took most of a KOMO problem's
+    set-up. Its structure and size ids are taken first, so that copies of copies have them."""
+    d.structure_id()
+    d.size_id()
     c = FrameData.__new__(FrameData)
     c.__dict__ = d.__dict__.copy()
     return c
