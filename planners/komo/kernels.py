@@ -358,6 +358,7 @@ def evaluate(st, m, o, n, T, n_groups, w, out):
     dense = Jd.shape[0] > 0
     nt = 0
     coef = _COEF
+    held, held_s, held_f0, held_f1, held_ia, held_ib = -1, -1, -1, -1, -1, -1  # the feature phi, Jf hold
     for oi in range(o_int.shape[0]):
         row = o_int[oi]
         fid, f0, f1, ia, ib = row[O_FEATURE], row[O_FRAME0], row[O_FRAME1], row[O_AXIS_A], row[O_AXIS_B]
@@ -385,13 +386,18 @@ def evaluate(st, m, o, n, T, n_groups, w, out):
                     ph[0] = g_phi[row[O_GROUP0] + i]
                     for d in range(D):
                         Jfd[0, d] = g_J[row[O_GROUP0] + i, d]
-                else:
+                    held = -1
+                elif not (fid == held and sj == held_s and f0 == held_f0 and f1 == held_f1 and ia == held_ia
+                          and ib == held_ib):
                     feature(fid, sj, f0, f1, ia, ib, cols, lo, hi, R, p, vals, slice_mode[sj], anc, dof_a, dof_o,
                             dof_rot, ph, Jfd, Jpd, S)
-                for q in range(dim):  # (element by element: no temporaries)
-                    if has_tg and order == 0:
-                        ph[q] -= tg[q]
-                    acc[q] += c * ph[q]
+                    # the same feature at the same slice for the next objective (a grasp's or a
+                    # placement's equality and inequalities on one relative position) is not
+                    # computed again; joint features read the objective's own columns
+                    held = -1 if fid == Q_ITSELF or fid == JOINT_LIMITS else fid
+                    held_s, held_f0, held_f1, held_ia, held_ib = sj, f0, f1, ia, ib
+                for q in range(dim):  # (element by element: no temporaries; phi stays as computed)
+                    acc[q] += c * (ph[q] - tg[q] if has_tg and order == 0 else ph[q])
                 for blk in range(2 if fid == ALIGN_Y_WITH_DIFF else 1):
                     at = sj - blk
                     if at < 1:
