@@ -112,6 +112,39 @@ def test_kernels_match_numpy_reference(slices):
     np.testing.assert_allclose(J1[~on_shapes], J2[~on_shapes], atol=1e-9)
 
 
+def test_a_feature_shared_by_consecutive_objectives_matches_numpy_reference():
+    """Consecutive objectives on one feature, frames and slice (a grasp's equality and
+    inequalities on one relative position) share its computation in the kernels: each still gets
+    its own scale, target and rows, as the numpy code computes them, also after a shape feature and
+    a joint feature between repeats."""
+    from planners import backend
+
+    komo = KOMO()
+    komo.set_config(C0)
+    komo.set_timing(1, 1, 1.0, 0)
+    rel = (FS.positionRel, ["l_gripper", "box"])
+    komo.add_objective([1.0], *rel, OT.eq, [[1.0, 0.0, 0.0]], [0.1, 0.0, 0.0])
+    komo.add_objective([1.0], *rel, OT.ineq, [[0.0, 1.0, 0.0], [0.0, 0.0, -1.0]], [0.0, 0.02, 0.03])
+    komo.add_objective([1.0], *rel, OT.ineq, [[0.0, -1.0, 0.0], [0.0, 0.0, 1.0]])
+    komo.add_objective([], FS.accumulatedCollisions, [], OT.eq)
+    komo.add_objective([1.0], *rel, OT.sos, [2.0], [0.0, 0.1, 0.2])
+    komo.add_objective([1.0], FS.qItself, [], OT.sos, [[1.0] * 7, [0.5] * 7])
+    komo.add_objective([1.0], *rel, OT.eq, [3.0])
+    komo.add_objective([1.0], FS.scalarProductXZ, ["l_gripper", "box"], OT.eq)
+    komo.add_objective([1.0], FS.scalarProductXZ, ["l_gripper", "box"], OT.ineq, [2.0], [0.5])
+    rng = np.random.default_rng(3)
+    lo, hi = C0.get_joint_limits()
+    for _ in range(3):
+        x = rng.uniform(lo, hi) * 0.6
+        r1, J1 = komo.evaluate(x)
+        with backend.numpy_reference():
+            r2, J2 = komo.evaluate(x)
+        keep = np.concatenate([np.full(o.rows, o.feature != FS.accumulatedCollisions) for o in komo.objectives])
+        np.testing.assert_allclose(r1, r2, atol=1e-12)
+        np.testing.assert_allclose(J1[keep], J2[keep], atol=1e-12)  # (collisions: witness points may differ)
+        assert np.abs(J1[keep]).max() > 0.1
+
+
 SHAPE_FEATURES = (FS.distance, FS.negDistance, FS.accumulatedCollisions)
 
 
