@@ -135,7 +135,7 @@ class KinematicModel:
             np.stack([mo.frame_link for mo in modes]).astype(np.int64))
         self._layouts: dict = {}  # KOMO._program's layouts, by their objectives (structure: shared)
         self._sized: dict = {}  # _set_sizes' arrays by the shapes' sizes (structure: shared)
-        self._values_memo: list = []  # _set_values' last inputs and outputs (structure: shared)
+        self._values_memo: list = [None]  # _set_values' last (inputs, outputs) (structure: shared)
         self.anc_stack = np.stack([mo.anc for mo in modes])  # [modes, F, D] which DOFs move each frame
         self._link_orders = np.stack(self.mode_link_order)  # [modes, F] as kernels.mode_transforms takes them
         self._parents = np.stack(self.mode_parents).astype(np.int64)
@@ -191,9 +191,9 @@ class KinematicModel:
         # changes, so the same arrays are the same values (a chain of problems on one Config)
         inputs = ([d.pos for d in frames], [d.quat for d in frames], [frames[i].q for i in self.passive_joints],
                   [d.limits for d in active])
-        memo = self._values_memo  # [inputs, outputs] of the last model of this structure
-        if memo and all(all(map(operator.is_, a, b)) for a, b in zip(memo[0], inputs)):
-            self._rel, self._kernels, self.joint_limits = memo[1]
+        last = self._values_memo[0]  # (inputs, outputs) of the last model of this structure (one read: threads)
+        if last is not None and all(all(map(operator.is_, a, b)) for a, b in zip(last[0], inputs)):
+            self._rel, self._kernels, self.joint_limits = last[1]
             return
         # the active DOFs' limits [n, 2] (KOMO.bounds reads them; -inf, inf where a joint has none)
         self.joint_limits = np.concatenate([np.zeros((0, 2))] + [
@@ -214,7 +214,7 @@ class KinematicModel:
                                              ndof, self.D)
         s = self._kernel_structure  # kernels.forward's model: the structure with this Config's transforms
         self._kernels = s[:7] + (pre4, s[7], fix4)
-        memo[:] = [inputs, (self._rel, self._kernels, self.joint_limits)]
+        self._values_memo[0] = (inputs, (self._rel, self._kernels, self.joint_limits))
 
     @property
     def modes(self) -> list[_Mode]:
