@@ -282,7 +282,8 @@ def box_box_distance(Ra, ca, ha, Rb, cb, hb):
 
 # the rows of the pair scratch (``new_pair_scratch``) each query uses: GJK's simplex, its points on
 # a and b and a face (0-14) and its vectors (15-22); the separating-axis depths (23-30); a
-# segment's breaks against a box (31); pair_distance's own (32-44); pair_gap's answer (45-47)
+# segment's breaks against a box (31); pair_distance's own (32-43); pair_gap's answer (45-47). The
+# broad phase's box test (shape_queries_into) borrows rows 0-3 before the queries run.
 PAIR_SCRATCH_ROWS = 48
 
 
