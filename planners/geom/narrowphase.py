@@ -369,8 +369,8 @@ def box_penetration(Ra, ca, ha, Rb, cb, hb):
 
 @njit(cache=True)
 def _box_penetration(Ra, ca, ha, Rb, cb, hb, S, pa, pb, n):
-    """``box_penetration`` into pa, pb, n [3] (zeros where the depth is negative) in the scratch S
-    (rows 23-30): the depth."""
+    """``box_penetration`` into pa, pb, n [3] (pa, pb zeros where the depth is negative) in the
+    scratch S (rows 23-30): the depth."""
     d, axis, ea, eb, da, db, p1, p2 = S[23, :3], S[24, :3], S[25, :3], S[26, :3], S[27, :3], S[28, :3], \
         S[29, :3], S[30, :3]
     for i in range(3):
@@ -584,8 +584,8 @@ def segment_box_penetration(A, B, half):
 
 @njit(cache=True)
 def _segment_box_penetration(A, B, half, S, x, q, n):
-    """``segment_box_penetration`` into x, q, n [3] (zeros where the depth is negative) in the
-    scratch S (rows 23-26): the depth."""
+    """``segment_box_penetration`` into x, q, n [3] (x, q zeros where the depth is negative) in
+    the scratch S (rows 23-26): the depth."""
     u, axis, e, d = S[23, :3], S[24, :3], S[25, :3], S[26, :3]
     for i in range(3):
         u[i] = B[i] - A[i]
@@ -778,21 +778,11 @@ def narrow_phase_into(p, R, s, a, b, is_capsule, is_box, capsule, half, inflate,
 
 
 class PairWork(NamedTuple):
-    """The buffers of one evaluation's pair queries (``new_pair_work``): the queries (as
-    PairAnswers' first fields), their answers, the lower bounds of one slice's pairs and the pair
-    scratch."""
+    """The buffers of one evaluation's pair queries (``new_pair_work``): room for every query and
+    its answer (PairAnswers, of which an evaluation's answers are the first rows), the lower
+    bounds of one slice's pairs and the pair scratch."""
 
-    s: np.ndarray
-    a: np.ndarray
-    b: np.ndarray
-    group: np.ndarray
-    const: np.ndarray
-    below: np.ndarray
-    dist: np.ndarray
-    pa: np.ndarray
-    pb: np.ndarray
-    normal: np.ndarray
-    done: np.ndarray
+    room: tuple  # PairAnswers
     gap: np.ndarray
     S: np.ndarray
     K: np.ndarray
@@ -806,9 +796,10 @@ def new_pair_work(slice_mode, q):
     for s in q.c_slices:
         n += q.pair_ptr[slice_mode[s] + 1] - q.pair_ptr[slice_mode[s]]
     S, K = new_pair_scratch()
-    return PairWork(np.empty(n, np.int64), np.empty(n, np.int64), np.empty(n, np.int64), np.empty(n, np.int64),
-                    np.empty(n), np.empty(n), np.empty(n), np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3)),
-                    np.empty(n, np.bool_), np.empty(q.pairs.shape[0]), S, K)
+    room = PairAnswers(np.empty(n, np.int64), np.empty(n, np.int64), np.empty(n, np.int64), np.empty(n, np.int64),
+                       np.empty(n), np.empty(n), np.empty(n), np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3)),
+                       np.empty(n, np.bool_))
+    return PairWork(room, np.empty(q.pairs.shape[0]), S, K)
 
 
 @njit(cache=True)
@@ -825,7 +816,8 @@ def shape_queries(p, R, slice_mode, q):
 def shape_queries_into(p, R, slice_mode, q, wk):
     """``shape_queries`` in the buffers wk (``new_pair_work``): the answers are views of them,
     valid until its next use."""
-    s, a, b, g, const, below, gap = wk.s, wk.a, wk.b, wk.group, wk.const, wk.below, wk.gap
+    room, gap = wk.room, wk.gap
+    s, a, b, g, const, below = room.s, room.a, room.b, room.group, room.const, room.below
     m = q.q_s.shape[0]
     for i in range(m):  # (element by element: no copies)
         s[i], a[i], b[i], g[i], const[i], below[i] = q.q_s[i], q.q_a[i], q.q_b[i], q.q_g[i], q.q_c[i], q.q_below[i]
@@ -848,7 +840,7 @@ def shape_queries_into(p, R, slice_mode, q, wk):
                     g[m], const[m], below[m] = q.c_g0[k] + i, q.c_margin[k], q.c_margin[k]
                     m += 1
     s, a, b, g, const, below = s[:m], a[:m], b[:m], g[:m], const[:m], below[:m]
-    d, pa, pb, nrm, done = wk.dist[:m], wk.pa[:m], wk.pb[:m], wk.normal[:m], wk.done[:m]
+    d, pa, pb, nrm, done = room.dist[:m], room.pa[:m], room.pb[:m], room.normal[:m], room.done[:m]
     narrow_phase_into(p, R, s, a, b, q.is_capsule, q.is_box, q.capsule, q.half, q.inflate, below, d, pa, pb, nrm, done,
                       wk.S, wk.K)
     return PairAnswers(s, a, b, g, const, below, d, pa, pb, nrm, done)

@@ -62,6 +62,7 @@ def _evaluate(x, T, n, m, n_groups, o, q, st, s0, out, n_triplets, no_csr):
 
 @njit(cache=True)
 def _new_out(rows, nv, n_triplets):
+    """An evaluation's output buffers: the dense Jacobian (n_triplets < 0) or room for n_triplets entries."""
     dense = n_triplets < 0
     nt = max(n_triplets, 0)
     return Out(np.empty(rows), np.zeros((rows if dense else 0, nv)), np.empty(nt, np.int64), np.empty(nt, np.int64),
