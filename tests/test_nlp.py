@@ -226,12 +226,20 @@ def test_a_stopped_solve_ends_at_its_next_evaluation(monkeypatch):
     with monkeypatch.context() as mp:
         mp.setattr(komo._Problem, "solve_compiled", lambda self, *a: None)
         assert nlp._solve_once(problem, x0, opt, np.ones(1, dtype=np.int64)).evals == 1
-    stop, out = np.zeros(1, dtype=np.int64), []
-    worker = threading.Thread(target=lambda: out.append(nlp._solve_once(problem, x0, opt, stop)))
-    worker.start()
-    stop[0] = 1  # at once: a whole solve takes ~2 ms, longer than any sleep could be trusted to be
-    worker.join(timeout=60)
-    assert out and 1 <= out[0].evals < full
+    # From another thread: set at once, as a whole solve takes ~2 ms, shorter than any sleep could be
+    # trusted to be; on a loaded machine the worker may finish before the flag is set, so up to 20 tries.
+    evals = []
+    for _ in range(20):
+        stop, out = np.zeros(1, dtype=np.int64), []
+        worker = threading.Thread(target=lambda: out.append(nlp._solve_once(problem, x0, opt, stop)))
+        worker.start()
+        stop[0] = 1
+        worker.join(timeout=60)
+        assert out and 1 <= out[0].evals <= full
+        evals.append(out[0].evals)
+        if evals[-1] < full:
+            break
+    assert min(evals) < full, evals
 
 
 def test_parallel_starts_work_in_a_forked_process():
