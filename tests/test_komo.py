@@ -132,6 +132,21 @@ def test_the_cached_problem_follows_the_objectives(C):
     np.testing.assert_allclose(k.get_frame("l_gripper", 1.0).position, [0.1, 0.4, 0.9], atol=2e-3)
 
 
+def test_a_second_fixed_end_replaces_the_first(C):
+    """The fixed end is held by the variables' bounds, so fixing it again (as a re-planned motion
+    does) rebuilds the cached problem: the solve ends at the new end, not the first one."""
+    k = komo(C, 1, 10, 2)
+    k.add_control_objective([], 2, 1e-1)
+    q0 = C.get_joint_state()
+    k.fix_end(q0 + 0.2)
+    k.solve()
+    np.testing.assert_allclose(k.get_path()[-1], q0 + 0.2)
+    k.fix_end(q0 - 0.1)
+    k.solve()
+    np.testing.assert_allclose(k.get_path()[-1], q0 - 0.1)
+    assert k.ret.feasible
+
+
 def _evaluate_as_numpy_does(k: KOMO, x: np.ndarray) -> np.ndarray:
     """The compiled residuals at x, after checking them and the Jacobian against the numpy reference's."""
     from planners import backend

@@ -528,6 +528,7 @@ class KOMO:
             raise InvalidArgumentError(f"end configuration has {q.size} values; the problem has {M.n} DOFs")
         self.fixed_end = q.copy()
         self._x[(self.T - 1) * M.n:self.T * M.n] = q
+        M.__dict__.pop("_program", None)  # its bounds hold the end (its key says only whether there is one)
 
     def _eval_slices(self, obj: Objective) -> np.ndarray:
         if self.fixed_end is not None and obj.order == 0:
@@ -703,12 +704,18 @@ class KOMO:
         return self.get_path()
 
     def _problem(self) -> "_Problem":
-        """The problem the solver takes; raises where it has no decision variables."""
+        """The problem the solver takes (kept with the model while the program stays: its retries
+        and restarts take the same); raises where it has no decision variables."""
         M = self._compile()
         if self.T * M.n + M.m == 0:
             raise NoDecisionVariablesError("the problem has no decision variables: the Config has no active "
                                            "joints and no stable frame DOFs were added")
-        return _Problem(self)
+        if not backend.compiled():
+            return _Problem(self)
+        problem = M.__dict__.get("_solver_problem")
+        if problem is None or problem.program is not self._program():
+            problem = M._solver_problem = _Problem(self)
+        return problem
 
     def solve_from(self, starts: Sequence[np.ndarray], options: SolverOptions = SolverOptions()) -> bool:
         """Solve from each start (decision vectors; each as ``solve``, restarts included), in
@@ -829,10 +836,19 @@ def _add_blocks(Jd: np.ndarray | None, trip: tuple[list, list, list], row0: int,
 class _Problem:
     def __init__(self, komo: KOMO) -> None:
         self.komo = komo
+        self.whole = False
         if backend.compiled():  # the model and program of one solve (they do not change during it)
-            self.model, self.program = komo._compile(), komo._program()
-            self.kinds, self.bounds = self.program.kinds_bounds
+            M, prog = self.model, self.program = komo._compile(), komo._program()
+            self.kinds, self.bounds = prog.kinds_bounds
+            # compiled_solver.solve's arguments after the start, bounds, kinds and options
+            self.whole = not prog.numpy and (komo.T * M.n + M.m <= DENSE_MAX_VARS or M.m == 0)
+            if self.whole:
+                model, queries = komo._kernel_inputs(M, prog)
+                n_triplets = -1 if komo.T * M.n + M.m <= DENSE_MAX_VARS else prog.n_triplets
+                self.kernel_args = (komo.T, M.n, tuple(model), prog.n_groups, tuple(prog.arrays), tuple(queries),
+                                    n_triplets)
         else:
+            self.program = None
             self.kinds, self.bounds = komo.kinds(), komo.bounds()
 
     def evaluate(self, x: np.ndarray):
@@ -842,10 +858,7 @@ class _Problem:
         """Whether ``solve_compiled`` applies: the whole solve is one compiled call (without the
         GIL). It does where the kernels evaluate every objective and the Jacobian is dense or
         banded (no stable DOFs, whose columns every slice shares)."""
-        if not backend.compiled():
-            return False
-        T, M = self.komo.T, self.model
-        return not self.program.numpy and (T * M.n + M.m <= DENSE_MAX_VARS or M.m == 0)
+        return self.whole and backend.compiled()
 
     def solve_compiled(self, x: np.ndarray, lo: np.ndarray, hi: np.ndarray, kinds: np.ndarray, opt: np.ndarray,
                        stop: np.ndarray):
@@ -854,13 +867,9 @@ class _Problem:
         solves, with its fallbacks)."""
         if not self.runs_compiled():
             return None
-        k, M, prog = self.komo, self.model, self.program
-        model, queries = k._kernel_inputs(M, prog)
-        n_triplets = -1 if k.T * M.n + M.m <= DENSE_MAX_VARS else prog.n_triplets
-        compiled_solver.SOLVING.model = M
+        compiled_solver.SOLVING.model = self.model
         try:
-            return compiled_solver.solve(x, lo, hi, kinds, opt, k.T, M.n, tuple(model), prog.n_groups, tuple(prog.arrays),
-                                         tuple(queries), n_triplets, stop)
+            return compiled_solver.solve(x, lo, hi, kinds, opt, *self.kernel_args, stop)
         except np.linalg.LinAlgError:  # a singular step (NaNs) or one the banded Cholesky cannot factor
             return None
         finally:
