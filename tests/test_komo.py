@@ -133,8 +133,8 @@ def test_the_cached_problem_follows_the_objectives(C):
 
 
 def test_a_second_fixed_end_replaces_the_first(C):
-    """The fixed end is held by the variables' bounds, so fixing it again (as a re-planned motion
-    does) rebuilds the cached problem: the solve ends at the new end, not the first one."""
+    """The fixed end is held by the variables' bounds, so fixing it again (re-planning the same
+    motion to another end) rebuilds the cached problem: the solve ends at the new end, not the first."""
     k = komo(C, 1, 10, 2)
     k.add_control_objective([], 2, 1e-1)
     q0 = C.get_joint_state()
