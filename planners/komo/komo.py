@@ -704,18 +704,12 @@ class KOMO:
         return self.get_path()
 
     def _problem(self) -> "_Problem":
-        """The problem the solver takes (kept with the model while the program stays: its retries
-        and restarts take the same); raises where it has no decision variables."""
+        """The problem the solver takes; raises where it has no decision variables."""
         M = self._compile()
         if self.T * M.n + M.m == 0:
             raise NoDecisionVariablesError("the problem has no decision variables: the Config has no active "
                                            "joints and no stable frame DOFs were added")
-        if not backend.compiled():
-            return _Problem(self)
-        problem = M.__dict__.get("_solver_problem")
-        if problem is None or problem.program is not self._program():
-            problem = M._solver_problem = _Problem(self)
-        return problem
+        return _Problem(self)
 
     def solve_from(self, starts: Sequence[np.ndarray], options: SolverOptions = SolverOptions()) -> bool:
         """Solve from each start (decision vectors; each as ``solve``, restarts included), in
@@ -840,15 +834,14 @@ class _Problem:
         if backend.compiled():  # the model and program of one solve (they do not change during it)
             M, prog = self.model, self.program = komo._compile(), komo._program()
             self.kinds, self.bounds = prog.kinds_bounds
-            # compiled_solver.solve's arguments after the start, bounds, kinds and options
-            self.whole = not prog.numpy and (komo.T * M.n + M.m <= DENSE_MAX_VARS or M.m == 0)
-            if self.whole:
+            dense = komo.T * M.n + M.m <= DENSE_MAX_VARS
+            self.whole = not prog.numpy and (dense or M.m == 0)
+            if self.whole:  # compiled_solver.solve's arguments after the start, bounds, kinds, options: every start's
                 model, queries = komo._kernel_inputs(M, prog)
-                n_triplets = -1 if komo.T * M.n + M.m <= DENSE_MAX_VARS else prog.n_triplets
+                n_triplets = -1 if dense else prog.n_triplets
                 self.kernel_args = (komo.T, M.n, tuple(model), prog.n_groups, tuple(prog.arrays), tuple(queries),
                                     n_triplets)
         else:
-            self.program = None
             self.kinds, self.bounds = komo.kinds(), komo.bounds()
 
     def evaluate(self, x: np.ndarray):

@@ -339,7 +339,7 @@ class ManipulationModelling:
         k = self.komo
         x0 = k._x.copy() if k.n_vars else None  # n_vars builds the model and its start
         grasp = x0 is not None and bool(self.wrist_turns) and bool(self._grippers)
-        inside = self._inside_limits(x0, k._problem().bounds) if grasp else None
+        inside = self._inside_limits(x0) if grasp else None
         if inside is not None:
             k._x = inside.copy()
         path = k.solve(self.options)
@@ -367,10 +367,10 @@ class ManipulationModelling:
         x[wrist:T * n:n] = np.clip(x[wrist:T * n:n] + turn, lo[wrist], hi[wrist])
         return x
 
-    def _inside_limits(self, x0: np.ndarray, bounds: tuple[np.ndarray, np.ndarray]) -> np.ndarray | None:
-        """x0 with every joint at least LIMIT_CLEARANCE inside its bounds (the solver's: a fixed
-        end stays), or None where it is already."""
-        lo, hi = bounds
+    def _inside_limits(self, x0: np.ndarray) -> np.ndarray | None:
+        """x0 with every joint at least LIMIT_CLEARANCE inside its limits (a fixed end stays), or
+        None where it is already."""
+        lo, hi = self.komo._program().kinds_bounds[1]  # the variables' bounds, as the solver takes them
         m = np.minimum(self.LIMIT_CLEARANCE, (hi - lo) / 2)
         inside = np.minimum(np.maximum(x0, lo + m), hi - m)
         return None if (inside == x0).all() else inside
