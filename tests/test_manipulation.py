@@ -291,6 +291,44 @@ def test_a_start_near_the_joint_limits_starts_inside_them(monkeypatch):
     assert cell(ManipulationModelling.LIMIT_CLEARANCE) == [True] * 6 and len(retried) <= 1
 
 
+def test_a_start_stuck_on_an_alignment_goes_on_from_a_wrist_turn(monkeypatch):
+    """The top-box cell's 'yx' grasp starts from the 'xz' grasp, whose gripper axes lie exactly
+    along the box's where the new grasp wants them across: a scalar product at +-1, whose
+    gradient vanishes. The solver sees the stuck rows and goes on from the better wrist-turned
+    start: all six first solves feasible (none retried); with the turns withheld from the first
+    solve, a later grasp ('zx') fails its first solve and needs the retries."""
+    from planners.komo.komo import KOMO
+
+    retried, starts = [], []
+    solve, solve_from = KOMO.solve, KOMO.solve_from
+    monkeypatch.setattr(KOMO, "solve_from", lambda self, *a, **kw: (retried.append(1), solve_from(self, *a, **kw))[1])
+
+    def cell(with_shifts: bool) -> list[bool]:
+        C = Config()
+        C.add_file(scene_path("panda_single"))
+        C.add_frame(BOX).set_position([-0.25, 0.1, 1.0]).set_shape(ST.ssBox, size=[0.06, 0.06, 0.06, 0.005]).set_contact(1)
+        C.add_frame("capsule").set_shape(ST.capsule, [0.2, 0.02]).set_position([0.25, 0.1, 1.0]).set_contact(1)
+        out = []
+        retried.clear()
+        starts.clear()
+        for orientation in ["xy", "xz", "yx", "yz", "zx", "zy"]:
+            man = ManipulationModelling()
+            man.setup_inverse_kinematics(C)
+            man.grasp_top_box(1.0, GRIPPER, BOX, orientation)
+            q = man.solve()
+            out.append(man.feasible)
+            starts.append(man.ret.start)
+            if man.feasible:
+                independent_check(C, q[0], squeeze=False)
+                C.set_joint_state(q[0])
+        return out
+
+    assert cell(True) == [True] * 6 and not retried
+    assert starts[:3] == [0, 0, starts[2]] and starts[2] > 0  # from home nothing is stuck
+    monkeypatch.setattr(KOMO, "solve", lambda self, options, shifts=None: solve(self, options))
+    assert cell(False) == [True] * 6 and retried and not any(starts)
+
+
 def test_the_infeasibility_report_names_the_call_units_and_unscaled_values(C, capsys):
     man = ManipulationModelling("far")
     man.setup_inverse_kinematics(C)

@@ -55,8 +55,9 @@ def test_compiled_solver_takes_the_python_solvers_steps(monkeypatch):
     """compiled_solver.solve (the whole solve in one kernel call, coal answering from object mode)
     takes the steps of nlp's Python loop: the same evaluations and the same solution, on a box
     grasp beside a cylinder post (cylinders need coal), on pick-and-place waypoints (dense
-    Jacobians) and on a 50-slice motion past the post (a banded one: our banded Cholesky against
-    LAPACK's, equal to rounding)."""
+    Jacobians), on a 50-slice motion past the post (a banded one: our banded Cholesky against
+    LAPACK's, equal to rounding) and on a top-box grasp whose start is stuck on two alignments
+    (both go on from the same wrist-turned start)."""
     from manip_env import scene_path
     from planners import ST, Config, ManipulationModelling
     from planners.komo import komo
@@ -70,6 +71,15 @@ def test_compiled_solver_takes_the_python_solvers_steps(monkeypatch):
                 lambda m: (m.setup_pick_and_place_waypoints(C, "l_gripper", "box"), m.grasp_box(1.0, "l_gripper", "box", "l_palm", "y"),
                            m.place_box(2.0, "box", "table", "l_palm", "z")),
                 lambda m: (m.setup_point_to_point_motion(C, qb), m.retract([0.0, 0.2], "l_gripper"))]
+    stuck = Config()  # the top-box cell's state before its 'yx' grasp: a start stuck on two alignments
+    stuck.add_file(scene_path("panda_single"))
+    stuck.add_frame("box").set_position([-0.25, 0.1, 1.0]).set_shape(ST.ssBox, size=[0.06, 0.06, 0.06, 0.005]).set_contact(1)
+    for orientation in ["xy", "xz"]:
+        m = ManipulationModelling()
+        m.setup_inverse_kinematics(stuck)
+        m.grasp_top_box(1.0, "l_gripper", "box", orientation)
+        stuck.set_joint_state(m.solve()[0])
+    problems.append(lambda m: (m.setup_inverse_kinematics(stuck), m.grasp_top_box(1.0, "l_gripper", "box", "yx")))
     coal_calls = []
     answer = komo.compiled_solver.answer_open_pairs
     compiled_solves = []
@@ -86,13 +96,16 @@ def test_compiled_solver_takes_the_python_solvers_steps(monkeypatch):
                 mp.setattr(komo._Problem, "solve_compiled", lambda self, *a: None)
             mp.setattr(komo.compiled_solver, "answer_open_pairs", lambda *a: coal_calls.append(compiled) or answer(*a))
             man.solve()
-        return man.ret.evals, man.komo._x.copy(), man.feasible
+        return man.ret.evals, man.komo._x.copy(), man.feasible, man.ret.start
 
+    sizes = []
     for build in problems:
-        (ev_c, x_c, f_c), (ev_p, x_p, f_p) = solve(build, True), solve(build, False)
-        assert ev_c == ev_p and f_c == f_p
+        (ev_c, x_c, f_c, s_c), (ev_p, x_p, f_p, s_p) = solve(build, True), solve(build, False)
+        assert ev_c == ev_p and f_c == f_p and s_c == s_p
         np.testing.assert_allclose(x_c, x_p, atol=1e-8)
-    assert len(x_c) == 350 and compiled_solves and all(out is not None for out in compiled_solves)
+        sizes.append(len(x_c))
+    assert s_c > 0 and f_c  # the stuck start went on from a wrist turn, feasible
+    assert 350 in sizes and compiled_solves and all(out is not None for out in compiled_solves)
     assert any(coal_calls)  # the object-mode path ran
 
 

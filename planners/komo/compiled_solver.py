@@ -21,6 +21,7 @@ from planners.komo.kernels import Model, Objectives, Out, State, evaluate, evalu
 from planners.optim.kernels import (
     DAMPING_DOWN,
     DAMPING_UP,
+    ESCAPE_SHARE,
     FEASIBILITY_TOLERANCE,
     STALL_DECREASE,
     STALL_EVALS,
@@ -29,6 +30,7 @@ from planners.optim.kernels import (
     gauss_newton_step,
     merit,
     residual_summary,
+    stuck_penalty,
     triplets_to_csr,
 )
 
@@ -78,7 +80,7 @@ def _step(J, indptr, indices, data, r, kinds, lam, mu, x, lo, hi, damping, max_s
 
 
 @njit(cache=True, nogil=True)
-def solve(x, lo, hi, kinds, opt, T, n, model, n_groups, objectives, queries, n_triplets, stop):
+def solve(x, lo, hi, kinds, opt, T, n, model, n_groups, objectives, queries, n_triplets, stop, shift_vars, shifts):
     """Run the solver from x (within its bounds); model, objectives, queries: the fields of a
     ``kernels.Model``, ``kernels.Objectives`` and ``narrowphase.PairQueries`` as plain tuples
     (numba's dispatcher types those in C, named tuples in Python: ~35 us a call); n_triplets:
@@ -86,8 +88,12 @@ def solve(x, lo, hi, kinds, opt, T, n, model, n_groups, objectives, queries, n_t
     cannot be factored raises LinAlgError, as a singular dense one does. stop [1]: set by another
     thread, the solve ends at its next evaluation (its result is not wanted). opt: damping,
     stop_tolerance, lambda_max, stop_inners, stop_evals, mu_init, mu_inc, mu_max, max_step,
-    inner_rel_decrease, stop_outers, stop_stall. Returns (x, r, lam, mu, evals, the residuals' summary
-    as ``optim.kernels.residual_summary`` gives it)."""
+    inner_rel_decrease, stop_outers, stop_stall. shift_vars, shifts [k]: other starts, x with the
+    variables shift_vars all shifted by each of shifts (those that stay within the bounds),
+    evaluated where x is stuck on an equality (``optim.kernels.stuck_penalty``): the solve goes on
+    from the one of lowest merit if that is below x's by ESCAPE_SHARE of the stuck rows' penalty.
+    Returns (x, r, lam, mu, evals, the residuals' summary as ``optim.kernels.residual_summary``
+    gives it, the start it went on from: 0 for x, i for the shift shifts[i - 1])."""
     model, objectives, queries = Model(*model), Objectives(*objectives), PairQueries(*queries)
     damping0, stop_tol, lam_max, stop_inners, stop_evals = opt[0], opt[1], opt[2], int(opt[3]), int(opt[4])
     mu, mu_inc, mu_max, max_step, rel_dec, stop_outers = opt[5], opt[6], opt[7], opt[8], opt[9], int(opt[10])
@@ -102,7 +108,25 @@ def solve(x, lo, hi, kinds, opt, T, n, model, n_groups, objectives, queries, n_t
     no_csr = (np.zeros(1, np.int64), np.zeros(0, np.int64), np.zeros(0))
     r, J, indptr, indices, data = _evaluate(x, T, n, model, n_groups, objectives, queries, st, 0, out, n_triplets,
                                             no_csr)
-    evals, damping, prev_violation, stall_ref, stall = 1, damping0, np.inf, np.inf, 0
+    evals, damping, prev_violation, stall_ref, stall, start = 1, damping0, np.inf, np.inf, 0, 0
+    stuck = stuck_penalty(r, J, indptr, indices, data, kinds, mu, n_triplets < 0) if shifts.shape[0] else 0.0
+    if stuck > 0.0:
+        F, given = merit(r, kinds, lam, mu), x
+        F = F - ESCAPE_SHARE * stuck  # what a shifted start must reach
+        for a in range(shifts.shape[0]):
+            xa, inside = given.copy(), True
+            for v in shift_vars:
+                xa[v] += shifts[a]
+                inside = inside and lo[v] <= xa[v] <= hi[v]
+            if not inside or stop[0] != 0:
+                continue
+            r_a, J_a, ip_a, ix_a, d_a = _evaluate(xa, T, n, model, n_groups, objectives, queries, st, s0, trial,
+                                                  n_triplets, no_csr)
+            evals += 1
+            F_a = merit(r_a, kinds, lam, mu)
+            if F_a <= F:
+                x, r, J, F, indptr, indices, data = xa, r_a, J_a, F_a, ip_a, ix_a, d_a
+                out, trial, start = trial, out, a + 1
     for _ in range(stop_outers):
         evals_before = evals
         F = merit(r, kinds, lam, mu)
@@ -161,4 +185,4 @@ def solve(x, lo, hi, kinds, opt, T, n, model, n_groups, objectives, queries, n_t
             mu = min(mu * mu_inc, mu_max)
         prev_violation = violation
         damping = max(damping, damping0 * 0.1)
-    return x, r, lam, mu, evals, residual_summary(r, kinds, lam, mu)
+    return x, r, lam, mu, evals, residual_summary(r, kinds, lam, mu), start

@@ -66,6 +66,11 @@ class ManipulationModelling:
     # there (that cell: 2/6, rai 6/6); as a retry after such a failure this start found all six,
     # as the first start it saves the failed solve (the cell's median 1.75 -> 0.87 ms). The start
     # as given is the last retry.
+    # The same turns serve a start stuck on an alignment (the last grasp's gripper axes exactly
+    # along the box's where this grasp wants them across: a scalar product at +-1 has no
+    # gradient): the first solve goes on from the turned start of lowest merit where it escapes
+    # (``nlp.solve``'s shifts; evaluated only where a stuck row is seen). In the tutorial's top-box
+    # cell every first solve is then feasible (87 evaluations for the six, 164 before).
     WRIST_TURNS = (np.pi / 2, -np.pi / 2)
     RETRY_EVALS = 60
     RETRY_LAMBDA_MAX = 100.0
@@ -333,22 +338,30 @@ class ManipulationModelling:
     def solve(self, verbose: int = 0) -> np.ndarray:
         """Solve; returns the path [slices x DOFs] (also on failure: check ``feasible``). A grasp
         problem whose start has a joint within ``LIMIT_CLEARANCE`` of a limit starts with every
-        joint that far inside; an infeasible one is solved again from wrist-turned starts
-        (``WRIST_TURNS``) and from the start as given, in parallel threads (the first feasible in
-        that order is kept: as if one after the other); ``wrist_turns=()`` turns both off."""
+        joint that far inside; where that start is stuck on a grasp constraint (an alignment at a
+        stationary point, see ``nlp.solve``) the solve goes on from the best of it and the
+        wrist-turned starts (``WRIST_TURNS``); an infeasible one is solved again from the
+        wrist-turned starts and from the start as given, in parallel threads (the first feasible
+        in that order is kept: as if one after the other); ``wrist_turns=()`` turns all three off."""
         k = self.komo
         x0 = k._x.copy() if k.n_vars else None  # n_vars builds the model and its start
         grasp = x0 is not None and bool(self.wrist_turns) and bool(self._grippers)
         inside = self._inside_limits(x0) if grasp else None
         if inside is not None:
             k._x = inside.copy()
-        path = k.solve(self.options)
+        wrist = self._wrist_dof() if grasp else None
+        turns, shifts = np.array(self.wrist_turns), None
+        if wrist is not None:  # the wrist's variable in every slice, turned by each of the turns
+            n = k._compile().n
+            shifts = (np.arange(wrist, k.T * n, n), turns)
+        path = k.solve(self.options, shifts)
         if grasp and not k.ret.feasible:  # the retries in parallel; the first feasible in their order wins
-            wrist = self._wrist_dof()
             lo, hi = k.C.get_joint_limits()
             retry = dataclasses.replace(self.options, stop_evals=min(self.options.stop_evals, self.RETRY_EVALS),
                                         lambda_max=min(self.options.lambda_max, self.RETRY_LAMBDA_MAX))
             base = x0 if inside is None else inside
+            if k.ret.start:  # it went on from a turned start: the retries turn that one (back to base, too)
+                base = self._wrist_turned(base, wrist, turns[k.ret.start - 1], lo, hi)
             starts = [] if wrist is None else [self._wrist_turned(base, wrist, t, lo, hi) for t in self.wrist_turns]
             if k.solve_from(starts + ([] if inside is None else [x0]), retry):
                 path = k.get_path()  # else the first solve's answer stays
@@ -376,14 +389,13 @@ class ManipulationModelling:
         return None if (inside == x0).all() else inside
 
     def _wrist_dof(self) -> int | None:
-        """Index of the joint that turns the (first) grasp's gripper, if it has one."""
+        """Index of the joint DOF that turns the (first) grasp's gripper (the last one above it), if any."""
         if not self.wrist_turns or not self._grippers:
             return None
-        C = self.komo.C
-        above = C._ancestors(self._grippers[0])
-        names = C.get_joint_names()
-        hits = [i for i, j in enumerate(names) if j in above]
-        return hits[-1] if hits else None
+        M = self.komo._compile()
+        g = self.komo.C._joint_aliases.get(self._grippers[0], self._grippers[0])
+        moving = np.flatnonzero(M.anc_stack[0, M.index[g], :M.n])  # the DOFs that move it
+        return int(moving[-1]) if moving.size else None
 
     @property
     def feasible(self) -> bool:

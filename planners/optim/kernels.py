@@ -21,6 +21,33 @@ DAMPING_DOWN, DAMPING_UP, STEP_TRIES = 0.5, 10.0, 6
 # see SolverOptions.stop_stall (4 evaluations, not 2: 5-7 % fewer in the endless cell's
 # infeasible draws, no bench_planning solve that ends feasible cut short)
 STALL_DECREASE, STALL_EVALS = 0.01, 4
+# A start is stuck on an equality whose scaled residual is above DEAD_RESIDUAL while no entry of its
+# Jacobian row reaches DEAD_SLOPE times it: a stationary point of that constraint (a scalar product
+# of two unit vectors at +-1, whose gradient vanishes), which a Gauss-Newton step cannot leave.
+# Another start counts as an escape where its merit is below the stuck one's by at least ESCAPE_SHARE
+# of the stuck rows' penalty (a start a little better for other reasons keeps the solve where it was:
+# in the tutorial's obstacle cell such a turn led 2 of 7 later placements into infeasible starts).
+DEAD_RESIDUAL, DEAD_SLOPE, ESCAPE_SHARE = 0.5, 1e-2, 0.25
+
+
+@njit(cache=True)
+def stuck_penalty(r, J, indptr, indices, data, kinds, mu, dense):
+    """The penalty mu r^2 of the equality rows that are stuck (see DEAD_RESIDUAL), 0 where none is,
+    for the dense Jacobian J or, where ``dense`` is False, the CSR one (indptr, indices, data)."""
+    penalty = 0.0
+    for i in range(r.shape[0]):
+        if kinds[i] != 1 or not abs(r[i]) > DEAD_RESIDUAL:
+            continue
+        slope = 0.0
+        if dense:
+            for j in range(J.shape[1]):
+                slope = max(slope, abs(J[i, j]))
+        else:
+            for k in range(indptr[i], indptr[i + 1]):
+                slope = max(slope, abs(data[k]))
+        if slope < DEAD_SLOPE * abs(r[i]):
+            penalty += mu * r[i] * r[i]
+    return penalty
 
 
 @njit(cache=True)

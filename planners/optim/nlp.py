@@ -33,6 +33,9 @@ from planners.optim import kernels
 from planners.optim.kernels import (
     DAMPING_DOWN,
     DAMPING_UP,
+    DEAD_RESIDUAL,
+    DEAD_SLOPE,
+    ESCAPE_SHARE,
     FEASIBILITY_TOLERANCE,
     STALL_DECREASE,
     STALL_EVALS,
@@ -125,6 +128,7 @@ class SolverReturn:
     x: np.ndarray = field(default_factory=lambda: np.zeros(0), repr=False)
     max_eq: float = 0.0
     max_ineq: float = 0.0
+    start: int = 0  # the start the solve went on from: 0 the one given, i its shift i - 1 (see ``solve``)
 
     def __str__(self) -> str:
         return (f"{{feasible: {self.feasible}, eq: {self.eq:.4g}, ineq: {self.ineq:.4g}, sos: {self.sos:.4g}, "
@@ -207,12 +211,17 @@ def _normal_solve(J, w: np.ndarray, grad: np.ndarray, damping: float | np.ndarra
 
 
 def solve(problem: Problem, x0: np.ndarray, options: SolverOptions = SolverOptions(),
-          stop: np.ndarray | None = None) -> SolverReturn:
+          stop: np.ndarray | None = None, shifts: tuple[np.ndarray, np.ndarray] | None = None) -> SolverReturn:
     """Minimize the problem from x0 (and restarts, see ``SolverOptions``, in parallel threads as
     ``solve_starts`` runs them); never raises on infeasibility (``feasible`` says it). ``stop``:
-    a flag [1] another thread may set to end the solve early (its result is then not wanted)."""
+    a flag [1] another thread may set to end the solve early (its result is then not wanted).
+    ``shifts``: (variables, offsets), other starts: x0 with those variables all shifted by each
+    offset (those within the bounds), tried only where x0 is stuck on an equality (a row with a
+    residual above DEAD_RESIDUAL and a vanishing Jacobian row, ``kernels.stuck_penalty``): the
+    solve then goes on from the one of lowest merit where that is below x0's by ESCAPE_SHARE of
+    the stuck rows' penalty (their evaluations count; ``SolverReturn.start`` says which)."""
     t0 = time.perf_counter()
-    best = _solve_once(problem, x0, options, stop)
+    best = _solve_once(problem, x0, options, stop, shifts)
     evals = best.evals
     if options.restarts and not best.feasible and not (stop is not None and stop[0]):
         rng = np.random.default_rng(0)
@@ -226,6 +235,7 @@ def solve(problem: Problem, x0: np.ndarray, options: SolverOptions = SolverOptio
 
 
 _NO_STOP = np.zeros(1, dtype=np.int64)  # the stop flag of solves no one stops (never set)
+_NO_SHIFTS = (np.zeros(0, dtype=np.int64), np.zeros(0))  # solve_compiled's shifts where there are none
 _POOL: dict = {}  # the threads of solve_starts by process id (a forked child makes its own), made on first use
 
 
@@ -263,22 +273,40 @@ def solve_starts(problem: Problem, starts: list[np.ndarray], options: SolverOpti
     return out
 
 
-def _solve_once(problem: Problem, x0: np.ndarray, options: SolverOptions, stop: np.ndarray | None = None) -> SolverReturn:
+def _solve_once(problem: Problem, x0: np.ndarray, options: SolverOptions, stop: np.ndarray | None = None,
+                shifts: tuple[np.ndarray, np.ndarray] | None = None) -> SolverReturn:
     t0 = time.perf_counter()
     bounds = getattr(problem, "bounds", None)
     lo, hi = bounds if bounds is not None else (np.full(len(x0), -np.inf), np.full(len(x0), np.inf))
     x = np.minimum(np.maximum(np.asarray(x0, dtype=float), lo), hi)  # a copy within the bounds
+    shift_vars, offsets = _NO_SHIFTS if shifts is None else (np.asarray(shifts[0], dtype=np.int64),
+                                                             np.asarray(shifts[1], dtype=float))
     merit = _Merit(problem.kinds, options)
     kinds = merit.kinds
     compiled = backend.compiled()
     stop = _NO_STOP if stop is None else stop
     if compiled and hasattr(problem, "solve_compiled"):  # the whole solve compiled, where the problem allows
-        out = problem.solve_compiled(x, lo, hi, kinds, _compiled_options(options), stop)
+        out = problem.solve_compiled(x, lo, hi, kinds, _compiled_options(options), stop, shift_vars, offsets)
         if out is not None:
-            x, r, merit.lam, merit.mu, evals, summary = out
-            return _result(merit, r, x, evals, t0, summary)
+            x, r, merit.lam, merit.mu, evals, summary, start = out
+            ret = _result(merit, r, x, evals, t0, summary)
+            ret.start = start
+            return ret
     r, J = problem.evaluate(x)
-    evals = 1
+    evals, start = 1, 0
+    stuck = _stuck_penalty(r, J, kinds, merit.mu) if len(offsets) else 0.0
+    if stuck > 0.0:  # go on from the shifted start of lowest merit, if it escapes (as compiled_solver)
+        F, given = merit.value(r) - ESCAPE_SHARE * stuck, x
+        for a, offset in enumerate(offsets):
+            xa = given.copy()
+            xa[shift_vars] += offset
+            if np.any(xa[shift_vars] < lo[shift_vars]) or np.any(xa[shift_vars] > hi[shift_vars]) or stop[0]:
+                continue
+            r_a, J_a = problem.evaluate(xa)
+            evals += 1
+            F_a = merit.value(r_a)
+            if F_a <= F:
+                x, r, J, F, start = xa, r_a, J_a, F_a, a + 1
     damping = options.damping
     prev_violation = stall_ref = np.inf
     stall = 0
@@ -334,7 +362,20 @@ def _solve_once(problem: Problem, x0: np.ndarray, options: SolverOptions, stop: 
             merit.mu = min(merit.mu * options.mu_inc, options.mu_max)
         prev_violation = violation
         damping = max(damping, options.damping * 0.1)
-    return _result(merit, r, x, evals, t0)
+    ret = _result(merit, r, x, evals, t0)
+    ret.start = start
+    return ret
+
+
+def _stuck_penalty(r: np.ndarray, J, kinds: np.ndarray, mu: float) -> float:
+    """``kernels.stuck_penalty``, here in numpy."""
+    rows = np.flatnonzero((kinds == EQ) & (np.abs(r) > DEAD_RESIDUAL))
+    if not rows.size:
+        return 0.0
+    Jr = abs(J.tocsr()[rows] if scipy.sparse.issparse(J) else J[rows])
+    slope = np.asarray(Jr.max(axis=1).todense()).ravel() if scipy.sparse.issparse(Jr) else Jr.max(axis=1, initial=0.0)
+    rs = r[rows][slope < DEAD_SLOPE * np.abs(r[rows])]
+    return float(mu * (rs @ rs))
 
 
 def _step(J, r, merit: _Merit, x, lo, hi, damping: float, options: SolverOptions, compiled: bool, kinds):
