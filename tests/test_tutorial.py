@@ -47,7 +47,7 @@ def test_a_slowly_converging_push_motion_is_not_taken_for_a_stall():
 
 
 # the feasible counts of `python scripts/tutorial.py` (seed 0), held a little below today's
-# (6, 30, 10, 9, 20, 20, 7, 7, 7, 3, 3, 3, 22, 20 + 1 without the retract, 21): a cell that falls fails
+# (6, 30, 10, 9, 20, 20, 7, 7, 7, 3, 3, 3, 22, 19 + 2 without the retract, 21): a cell that falls fails
 FLOORS = {"grasp_top_box": 6, "grasp_box": 28, "grasp_cylinder": 9, "pick_and_place_waypoints": 8,
           "p2p: grasp IK": 19, "point_to_point_motion": 19, "obstacle pnp: waypoints": 6,
           "obstacle pnp: motion to grasp": 6, "obstacle pnp: motion to place": 6, "endless pnp: waypoints": 2,
