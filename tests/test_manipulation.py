@@ -303,7 +303,7 @@ def test_a_start_stuck_on_an_alignment_goes_on_from_a_wrist_turn(monkeypatch):
     solve, solve_from = KOMO.solve, KOMO.solve_from
     monkeypatch.setattr(KOMO, "solve_from", lambda self, *a, **kw: (retried.append(1), solve_from(self, *a, **kw))[1])
 
-    def cell(with_shifts: bool) -> list[bool]:
+    def cell() -> list[bool]:
         C = Config()
         C.add_file(scene_path("panda_single"))
         C.add_frame(BOX).set_position([-0.25, 0.1, 1.0]).set_shape(ST.ssBox, size=[0.06, 0.06, 0.06, 0.005]).set_contact(1)
@@ -323,10 +323,10 @@ def test_a_start_stuck_on_an_alignment_goes_on_from_a_wrist_turn(monkeypatch):
                 C.set_joint_state(q[0])
         return out
 
-    assert cell(True) == [True] * 6 and not retried
-    assert starts[:3] == [0, 0, starts[2]] and starts[2] > 0  # from home nothing is stuck
-    monkeypatch.setattr(KOMO, "solve", lambda self, options, shifts=None: solve(self, options))
-    assert cell(False) == [True] * 6 and retried and not any(starts)
+    assert cell() == [True] * 6 and not retried
+    assert starts[0] == starts[1] == 0 and starts[2] > 0  # from home nothing is stuck
+    monkeypatch.setattr(KOMO, "solve", lambda self, options, shifts=None: solve(self, options))  # no shifts
+    assert cell() == [True] * 6 and retried and not any(starts)
 
 
 def test_the_infeasibility_report_names_the_call_units_and_unscaled_values(C, capsys):
