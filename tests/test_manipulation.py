@@ -259,6 +259,27 @@ def test_wrist_turn_retries_of_an_impossible_grasp_stay_short(monkeypatch):
     assert man.ret.evals == evals[0]
 
 
+def top_box_cell(clearance: float = ManipulationModelling.LIMIT_CLEARANCE) -> list[ManipulationModelling]:
+    """The tutorial's top-box cell: the six orientations in turn, each from the last feasible
+    grasp (checked in MuJoCo); the solved problems."""
+    C = Config()
+    C.add_file(scene_path("panda_single"))
+    C.add_frame(BOX).set_position([-0.25, 0.1, 1.0]).set_shape(ST.ssBox, size=[0.06, 0.06, 0.06, 0.005]).set_contact(1)
+    C.add_frame("capsule").set_shape(ST.capsule, [0.2, 0.02]).set_position([0.25, 0.1, 1.0]).set_contact(1)
+    out = []
+    for orientation in ["xy", "xz", "yx", "yz", "zx", "zy"]:
+        man = ManipulationModelling()
+        man.LIMIT_CLEARANCE = clearance
+        man.setup_inverse_kinematics(C)
+        man.grasp_top_box(1.0, GRIPPER, BOX, orientation)
+        q = man.solve()
+        out.append(man)
+        if man.feasible:
+            independent_check(C, q[0], squeeze=False)
+            C.set_joint_state(q[0])
+    return out
+
+
 def test_a_start_near_the_joint_limits_starts_inside_them(monkeypatch):
     """The tutorial's top-box cell: each of the six orientations from the last grasp. From some of
     those starts the solver runs into the joint bounds and stays (2 of 6 without the start moved
@@ -270,22 +291,8 @@ def test_a_start_near_the_joint_limits_starts_inside_them(monkeypatch):
     monkeypatch.setattr(KOMO, "solve_from", lambda self, *a, **kw: (retried.append(1), solve_from(self, *a, **kw))[1])
 
     def cell(clearance: float) -> list[bool]:
-        C = Config()
-        C.add_file(scene_path("panda_single"))
-        C.add_frame(BOX).set_position([-0.25, 0.1, 1.0]).set_shape(ST.ssBox, size=[0.06, 0.06, 0.06, 0.005]).set_contact(1)
-        C.add_frame("capsule").set_shape(ST.capsule, [0.2, 0.02]).set_position([0.25, 0.1, 1.0]).set_contact(1)
-        out = []
         retried.clear()
-        for orientation in ["xy", "xz", "yx", "yz", "zx", "zy"]:
-            man = ManipulationModelling()
-            man.LIMIT_CLEARANCE = clearance
-            man.setup_inverse_kinematics(C)
-            man.grasp_top_box(1.0, GRIPPER, BOX, orientation)
-            q = man.solve()
-            out.append(man.feasible)
-            if man.feasible:
-                C.set_joint_state(q[0])
-        return out
+        return [man.feasible for man in top_box_cell(clearance)]
 
     assert sum(cell(0.0)) <= 3  # 0 clearance moves no start
     assert cell(ManipulationModelling.LIMIT_CLEARANCE) == [True] * 6 and len(retried) <= 1
@@ -299,34 +306,17 @@ def test_a_start_stuck_on_an_alignment_goes_on_from_a_wrist_turn(monkeypatch):
     solve, a later grasp ('zx') fails its first solve and needs the retries."""
     from planners.komo.komo import KOMO
 
-    retried, starts = [], []
+    retried = []
     solve, solve_from = KOMO.solve, KOMO.solve_from
     monkeypatch.setattr(KOMO, "solve_from", lambda self, *a, **kw: (retried.append(1), solve_from(self, *a, **kw))[1])
 
-    def cell() -> list[bool]:
-        C = Config()
-        C.add_file(scene_path("panda_single"))
-        C.add_frame(BOX).set_position([-0.25, 0.1, 1.0]).set_shape(ST.ssBox, size=[0.06, 0.06, 0.06, 0.005]).set_contact(1)
-        C.add_frame("capsule").set_shape(ST.capsule, [0.2, 0.02]).set_position([0.25, 0.1, 1.0]).set_contact(1)
-        out = []
-        retried.clear()
-        starts.clear()
-        for orientation in ["xy", "xz", "yx", "yz", "zx", "zy"]:
-            man = ManipulationModelling()
-            man.setup_inverse_kinematics(C)
-            man.grasp_top_box(1.0, GRIPPER, BOX, orientation)
-            q = man.solve()
-            out.append(man.feasible)
-            starts.append(man.ret.start)
-            if man.feasible:
-                independent_check(C, q[0], squeeze=False)
-                C.set_joint_state(q[0])
-        return out
-
-    assert cell() == [True] * 6 and not retried
+    mans = top_box_cell()
+    starts = [man.ret.start for man in mans]
+    assert all(man.feasible for man in mans) and not retried
     assert starts[0] == starts[1] == 0 and starts[2] > 0  # from home nothing is stuck
     monkeypatch.setattr(KOMO, "solve", lambda self, options, shifts=None: solve(self, options))  # no shifts
-    assert cell() == [True] * 6 and retried and not any(starts)
+    mans = top_box_cell()
+    assert all(man.feasible for man in mans) and retried and not any(man.ret.start for man in mans)
 
 
 def test_the_infeasibility_report_names_the_call_units_and_unscaled_values(C, capsys):

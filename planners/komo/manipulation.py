@@ -350,10 +350,10 @@ class ManipulationModelling:
         if inside is not None:
             k._x = inside.copy()
         wrist = self._wrist_dof() if grasp else None
-        turns, shifts = np.array(self.wrist_turns), None
+        shifts = None
         if wrist is not None:  # the wrist's variable in every slice, turned by each of the turns
             n = k._compile().n
-            shifts = (np.arange(wrist, k.T * n, n), turns)
+            shifts = (np.arange(wrist, k.T * n, n), np.array(self.wrist_turns))
         path = k.solve(self.options, shifts)
         if grasp and not k.ret.feasible:  # the retries in parallel; the first feasible in their order wins
             lo, hi = k.C.get_joint_limits()
@@ -361,7 +361,7 @@ class ManipulationModelling:
                                         lambda_max=min(self.options.lambda_max, self.RETRY_LAMBDA_MAX))
             base = x0 if inside is None else inside
             if k.ret.start:  # it went on from a turned start: the retries turn that one (back to base, too)
-                base = self._wrist_turned(base, wrist, turns[k.ret.start - 1], lo, hi)
+                base = self._wrist_turned(base, wrist, self.wrist_turns[k.ret.start - 1], lo, hi)
             starts = [] if wrist is None else [self._wrist_turned(base, wrist, t, lo, hi) for t in self.wrist_turns]
             if k.solve_from(starts + ([] if inside is None else [x0]), retry):
                 path = k.get_path()  # else the first solve's answer stays

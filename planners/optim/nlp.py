@@ -289,9 +289,7 @@ def _solve_once(problem: Problem, x0: np.ndarray, options: SolverOptions, stop: 
         out = problem.solve_compiled(x, lo, hi, kinds, _compiled_options(options), stop, shift_vars, offsets)
         if out is not None:
             x, r, merit.lam, merit.mu, evals, summary, start = out
-            ret = _result(merit, r, x, evals, t0, summary)
-            ret.start = start
-            return ret
+            return _result(merit, r, x, evals, t0, summary, start)
     r, J = problem.evaluate(x)
     evals, start = 1, 0
     stuck = _stuck_penalty(r, J, kinds, merit.mu) if len(offsets) else 0.0
@@ -362,9 +360,7 @@ def _solve_once(problem: Problem, x0: np.ndarray, options: SolverOptions, stop: 
             merit.mu = min(merit.mu * options.mu_inc, options.mu_max)
         prev_violation = violation
         damping = max(damping, options.damping * 0.1)
-    ret = _result(merit, r, x, evals, t0)
-    ret.start = start
-    return ret
+    return _result(merit, r, x, evals, t0, start=start)
 
 
 def _stuck_penalty(r: np.ndarray, J, kinds: np.ndarray, mu: float) -> float:
@@ -408,9 +404,10 @@ def _compiled_options(options: SolverOptions) -> np.ndarray:
                      options.inner_rel_decrease, options.stop_outers, options.stop_stall], dtype=float)
 
 
-def _result(merit: _Merit, r: np.ndarray, x: np.ndarray, evals: int, t0: float, summary: tuple | None = None) -> SolverReturn:
+def _result(merit: _Merit, r: np.ndarray, x: np.ndarray, evals: int, t0: float, summary: tuple | None = None,
+            start: int = 0) -> SolverReturn:
     """The solver's return at x (residuals r); ``summary``: ``kernels.residual_summary``'s, where the
-    compiled solve computed it."""
+    compiled solve computed it; ``start``: the start it went on from (``SolverReturn.start``)."""
     if summary is not None:
         max_eq, max_ineq, eq, ineq, sos, f = summary
     elif backend.compiled():
@@ -421,4 +418,4 @@ def _result(merit: _Merit, r: np.ndarray, x: np.ndarray, evals: int, t0: float, 
         eq, ineq, sos, f = float(np.abs(h).sum()), float(np.maximum(g, 0).sum()), float(s @ s), float(merit.value(r))
     return SolverReturn(feasible=bool(max_eq <= FEASIBILITY_TOLERANCE and max_ineq <= FEASIBILITY_TOLERANCE),
                         eq=eq, ineq=ineq, sos=sos, f=f, evals=evals,
-                        time=time.perf_counter() - t0, x=x, max_eq=max_eq, max_ineq=max_ineq)
+                        time=time.perf_counter() - t0, x=x, max_eq=max_eq, max_ineq=max_ineq, start=start)
