@@ -72,27 +72,28 @@ def sphere_gap(p, si, ia, ib, radius):
 
 
 @njit(cache=True, inline="always")
-def sphere_box_gap(p, R, si, ia, ib, f, sign, half, rad):
-    """The gap between box f (half extents ``half``; f is ia or ib, ``sign`` +1 for ia) and the
-    other shape's bounding sphere (radius ``rad``) at slice si."""
+def sphere_box_gap(p, R, si, ia, ib, f, sign, half, u, rad):
+    """The gap between box f (half extents ``half[u]``; f is ia or ib, ``sign`` +1 for ia) and the
+    other shape's bounding sphere (radius ``rad``) at slice si. (half and u, not the row half[u]:
+    a view costs two atomic reference counts.)"""
     d0 = sign * (p[si, ib, 0] - p[si, ia, 0])
     d1 = sign * (p[si, ib, 1] - p[si, ia, 1])
     d2 = sign * (p[si, ib, 2] - p[si, ia, 2])
     out2 = 0.0
     for j in range(3):
-        e = max(abs(d0 * R[si, f, 0, j] + d1 * R[si, f, 1, j] + d2 * R[si, f, 2, j]) - half[j], 0.0)
+        e = max(abs(d0 * R[si, f, 0, j] + d1 * R[si, f, 1, j] + d2 * R[si, f, 2, j]) - half[u, j], 0.0)
         out2 += e * e
     return np.sqrt(out2) - rad
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _slice_gaps(p, R, si, a, b, radius, box_col, box_frame, box_sign, box_half, box_rad, gap):
     """gap [P]: lower bounds of the pair distances at slice si (see ``sphere_box_gaps``)."""
     for k in range(a.shape[0]):
         gap[k] = sphere_gap(p, si, a[k], b[k], radius)
     for u in range(box_col.shape[0]):
         k = box_col[u]
-        gap[k] = max(gap[k], sphere_box_gap(p, R, si, a[k], b[k], box_frame[u], box_sign[u], box_half[u], box_rad[u]))
+        gap[k] = max(gap[k], sphere_box_gap(p, R, si, a[k], b[k], box_frame[u], box_sign[u], box_half, u, box_rad[u]))
 
 
 @njit(cache=True)
@@ -113,7 +114,7 @@ def box_separation(Ra, ca, ha, Rb, cb, hb):
     return _box_separation(Ra, ca, ha, Rb, cb, hb, np.empty((3, 3)), np.empty(3))
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _box_separation(Ra, ca, ha, Rb, cb, hb, C, t):
     """``box_separation`` with b's axes and the centres' offset in a's frame into C [3, 3], t [3]."""
     for i in range(3):
@@ -176,7 +177,7 @@ def _dot_to_origin(W, i, j, k):
     return -((W[j, 0] - W[i, 0]) * W[k, 0] + (W[j, 1] - W[i, 1]) * W[k, 1] + (W[j, 2] - W[i, 2]) * W[k, 2])
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def _closest_on_simplex(W, k, lam, keep, v):
     """Closest point v to the origin of the simplex W[:k] (k = 1..3 points): its barycentric
     coordinates into lam and the indices of the points it needs into keep; returns their count."""
@@ -234,7 +235,7 @@ def _face_side_origin(A, B, C):
     return -((u1 * w2 - u2 * w1) * A[0] + (u2 * w0 - u0 * w2) * A[1] + (u0 * w1 - u1 * w0) * A[2])
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def _closest_on_tetrahedron(W, lam, keep, v, F, lf, kf, vf):
     """Closest point to the origin of the tetrahedron W [4, 3]: -1 when it contains the origin,
     else as ``_closest_on_simplex`` (scratch F [3, 3], lf, kf, vf). A flat tetrahedron (a large
@@ -250,12 +251,13 @@ def _closest_on_tetrahedron(W, lam, keep, v, F, lf, kf, vf):
         if not flat and _face_side_origin(W[i], W[j], W[h]) * _face_side(W[i], W[j], W[h], W[m]) >= 0:
             continue  # the origin is on the tetrahedron's side of this face
         inside = False
-        F[0], F[1], F[2] = W[i], W[j], W[h]
+        for c in range(3):  # (element by element: a row assignment copies through a temporary)
+            F[0, c], F[1, c], F[2, c] = W[i, c], W[j, c], W[h, c]
         k = _closest_on_simplex(F, 3, lf, kf, vf)
         d2 = vf[0] ** 2 + vf[1] ** 2 + vf[2] ** 2
         if d2 < best:
             best, k_best = d2, k
-            v[:] = vf
+            v[0], v[1], v[2] = vf[0], vf[1], vf[2]
             for t in range(k):
                 lam[t] = lf[t]
                 keep[t] = (i, j, h)[kf[t]]
@@ -294,7 +296,7 @@ def new_pair_scratch():
     return np.empty((PAIR_SCRATCH_ROWS, 8)), np.zeros((2, 4), np.int64)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def _box_box_distance(Ra, ca, ha, Rb, cb, hb, S, K, pa, pb):
     """``box_box_distance`` into pa, pb [3] in the scratch S, K: (distance, ok)."""
     W, Pa, Pb, F = S[0:4, :3], S[4:8, :3], S[8:12, :3], S[12:15, :3]
@@ -367,7 +369,7 @@ def box_penetration(Ra, ca, ha, Rb, cb, hb):
     return depth, pa, pb, n
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _box_penetration(Ra, ca, ha, Rb, cb, hb, S, pa, pb, n):
     """``box_penetration`` into pa, pb, n [3] (pa, pb zeros where the depth is negative) in the
     scratch S (rows 23-30): the depth."""
@@ -470,7 +472,7 @@ def _rotate(R, v, out, transpose):
             R[i, 0] * v[0] + R[i, 1] * v[1] + R[i, 2] * v[2]
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _closest_on_segments(p1, d1, p2, d2):
     """Parameters (s, t) in [0, 1] of the closest points of segments p1 + s d1 and p2 + t d2
     (Ericson, Real-Time Collision Detection 5.1.9)."""
@@ -524,7 +526,7 @@ def _segment_box(A, B, half):
     return _segment_box_into(A, B, half, np.empty(8))
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _segment_box_into(A, B, half, ts):
     """``_segment_box`` with its breaks in ts [8]."""
     ts[0], ts[1] = 0.0, 1.0
@@ -582,7 +584,7 @@ def segment_box_penetration(A, B, half):
     return depth, x, q, n
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _segment_box_penetration(A, B, half, S, x, q, n):
     """``segment_box_penetration`` into x, q, n [3] (x, q zeros where the depth is negative) in
     the scratch S (rows 23-26): the depth."""
@@ -651,7 +653,7 @@ def _segment_in_box(p, R, si, c, bx, capsule, A, B, rel):
     _rotate(R[si, bx], rel, B, True)
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def pair_distance(p, R, si, fa, fb, is_capsule, is_box, capsule, half, inflate, pa, pb, nrm, S, K):
     """One pair of ``narrow_phase``: (signed distance, done); the witness points and the normal
     from a to b into pa, pb, nrm [3] where done. S, K: scratch (``new_pair_scratch``)."""
@@ -721,7 +723,7 @@ def pair_distance(p, R, si, fa, fb, is_capsule, is_box, capsule, half, inflate, 
     return 0.0, False
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def pair_gap(p, R, si, fa, fb, is_capsule, is_box, capsule, half, inflate, S, K):
     """``pair_distance``'s signed distance alone, without witness points (validity checks):
     (distance, done); S, K: scratch (``new_pair_scratch``). Capsules and spheres apart from a
@@ -764,7 +766,7 @@ def narrow_phase(p, R, s, a, b, is_capsule, is_box, capsule, half, inflate, belo
     return dist, pa, pb, nrm, done
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def narrow_phase_into(p, R, s, a, b, is_capsule, is_box, capsule, half, inflate, below, dist, pa, pb, nrm, done, S, K):
     """``narrow_phase`` into dist, pa, pb, nrm, done (their first len(s) rows), in the scratch S, K."""
     for i in range(s.shape[0]):
@@ -816,6 +818,21 @@ def shape_queries(p, R, slice_mode, q):
 def shape_queries_into(p, R, slice_mode, q, wk):
     """``shape_queries`` in the buffers wk (``new_pair_work``): the answers are views of them,
     valid until its next use."""
+    return pair_answers(wk, queries_into(p, R, slice_mode, q, wk))
+
+
+@njit(cache=True)
+def pair_answers(wk, m):
+    """The first m answers in the buffers wk (PairWork) as PairAnswers (views)."""
+    room = wk.room
+    return PairAnswers(room.s[:m], room.a[:m], room.b[:m], room.group[:m], room.const[:m], room.below[:m],
+                       room.dist[:m], room.pa[:m], room.pb[:m], room.normal[:m], room.done[:m])
+
+
+@njit(cache=True, _nrt=False)
+def queries_into(p, R, slice_mode, q, wk):
+    """``shape_queries_into``'s queries and answers in the first rows of wk.room; returns their count.
+    (Compiled without reference counts, as the kernels that neither allocate nor return arrays.)"""
     room, gap = wk.room, wk.gap
     s, a, b, g, const, below = room.s, room.a, room.b, room.group, room.const, room.below
     m = q.q_s.shape[0]
@@ -839,8 +856,6 @@ def shape_queries_into(p, R, slice_mode, q, wk):
                     s[m], a[m], b[m] = si, fa, fb
                     g[m], const[m], below[m] = q.c_g0[k] + i, q.c_margin[k], q.c_margin[k]
                     m += 1
-    s, a, b, g, const, below = s[:m], a[:m], b[:m], g[:m], const[:m], below[:m]
-    d, pa, pb, nrm, done = room.dist[:m], room.pa[:m], room.pb[:m], room.normal[:m], room.done[:m]
-    narrow_phase_into(p, R, s, a, b, q.is_capsule, q.is_box, q.capsule, q.half, q.inflate, below, d, pa, pb, nrm, done,
-                      wk.S, wk.K)
-    return PairAnswers(s, a, b, g, const, below, d, pa, pb, nrm, done)
+    narrow_phase_into(p, R, s[:m], a[:m], b[:m], q.is_capsule, q.is_box, q.capsule, q.half, q.inflate, below[:m],
+                      room.dist[:m], room.pa[:m], room.pb[:m], room.normal[:m], room.done[:m], wk.S, wk.K)
+    return m

@@ -50,7 +50,7 @@ def _rodrigues(axis, angle, R):
     R[2, 0], R[2, 1], R[2, 2] = C * x * z - s * y, C * y * z + s * x, c + C * z * z
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _rotvec_left_jacobian(v, out):
     th = np.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
     if th < 1e-6:
@@ -78,7 +78,7 @@ def quats_to_mats(Q):
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _mat_to_quat(R, q):
     m00, m11, m22 = R[0, 0], R[1, 1], R[2, 2]
     c0, c1, c2, c3 = 1 + m00 + m11 + m22, 1 + m00 - m11 - m22, 1 - m00 + m11 - m22, 1 - m00 - m11 + m22
@@ -105,7 +105,7 @@ def _mat_to_quat(R, q):
         q[k] = q[k] * sign / nrm
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _quat_jac(q, W, out):
     """out [4, D] = d q for angular-velocity Jacobian W [3, D]: dq = 1/2 [0, w] * q."""
     w, x, y, z = q[0], q[1], q[2], q[3]
@@ -219,11 +219,12 @@ def new_forward_scratch(Jn):
     return np.empty((Jn + 1, 4, 4)), np.empty((Jn, 4, 4)), np.empty((4, 4)), np.empty((3, 3)), np.empty(3)
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def forward_into(vals, s0, slice_mode, dof_kind, dof_axis, dof_joint, joint_dof0, joint_ndof,
                  joint_order, joint_link, pre, frame_link, fix, R, p, dof_a, dof_o, scratch):
     """``forward`` into R, p, dof_a, dof_o (no DOF axes where dof_a has no columns) for slices s0
-    and after: the rows before are left as they are. scratch: ``new_forward_scratch``."""
+    and after: the rows before are left as they are. scratch: ``new_forward_scratch``. (Indexed
+    element by element, no views: each view costs two atomic reference counts.)"""
     S, D = vals.shape
     Jn = joint_dof0.shape[0]
     F = frame_link.shape[1]
@@ -236,7 +237,11 @@ def forward_into(vals, s0, slice_mode, dof_kind, dof_axis, dof_joint, joint_dof0
         mo = slice_mode[s]
         for k in range(Jn):
             ji = joint_order[mo, k]
-            _mul44(T[joint_link[mo, ji]], pre[mo, ji], Tpre[ji])
+            lk = joint_link[mo, ji]
+            for i in range(4):  # Tpre[ji] = T[lk] @ pre[mo, ji]
+                for j in range(4):
+                    Tpre[ji, i, j] = (T[lk, i, 0] * pre[mo, ji, 0, j] + T[lk, i, 1] * pre[mo, ji, 1, j]
+                                      + T[lk, i, 2] * pre[mo, ji, 2, j] + T[lk, i, 3] * pre[mo, ji, 3, j])
             for i in range(3):  # the joint's own transform: translations, then the rotation
                 for j in range(4):
                     Jt[i, j] = 1.0 if i == j else 0.0
@@ -246,22 +251,27 @@ def forward_into(vals, s0, slice_mode, dof_kind, dof_axis, dof_joint, joint_dof0
                     for i in range(3):
                         Jt[i, 3] += vals[s, d] * dof_axis[d, i]
                 elif dof_kind[d] == DOF_R:
-                    _rodrigues(dof_axis[d], vals[s, d], Jt)
+                    Jv[0], Jv[1], Jv[2] = dof_axis[d, 0], dof_axis[d, 1], dof_axis[d, 2]
+                    _rodrigues(Jv, vals[s, d], Jt)
                 elif dof_kind[d] == DOF_V and (d == d0 or dof_kind[d - 1] != DOF_V):
                     th = np.sqrt(vals[s, d] ** 2 + vals[s, d + 1] ** 2 + vals[s, d + 2] ** 2)
                     u = 1.0 if th < 1e-12 else th
                     for i in range(3):
                         Jv[i] = vals[s, d + i] / u
                     _rodrigues(Jv, th, Jt)
-            _mul44(Tpre[ji], Jt, T[ji])
+            for i in range(4):  # T[ji] = Tpre[ji] @ Jt
+                for j in range(4):
+                    T[ji, i, j] = (Tpre[ji, i, 0] * Jt[0, j] + Tpre[ji, i, 1] * Jt[1, j] + Tpre[ji, i, 2] * Jt[2, j]
+                                   + Tpre[ji, i, 3] * Jt[3, j])
         for f in range(F):
-            A, B = T[frame_link[mo, f]], fix[mo, f]
+            a = frame_link[mo, f]
             for i in range(3):
+                a0, a1, a2 = T[a, i, 0], T[a, i, 1], T[a, i, 2]
                 for j in range(3):
-                    R[s, f, i, j] = A[i, 0] * B[0, j] + A[i, 1] * B[1, j] + A[i, 2] * B[2, j]
-                p[s, f, i] = A[i, 0] * B[0, 3] + A[i, 1] * B[1, 3] + A[i, 2] * B[2, 3] + A[i, 3]
+                    R[s, f, i, j] = a0 * fix[mo, f, 0, j] + a1 * fix[mo, f, 1, j] + a2 * fix[mo, f, 2, j]
+                p[s, f, i] = a0 * fix[mo, f, 0, 3] + a1 * fix[mo, f, 1, 3] + a2 * fix[mo, f, 2, 3] + T[a, i, 3]
         if with_axes:
-            for d in range(D):  # (element by element: numba copies the right side of a slice assignment)
+            for d in range(D):
                 ji = dof_joint[d]
                 for i in range(3):
                     dof_o[s, d, i] = T[ji, i, 3]
@@ -269,32 +279,34 @@ def forward_into(vals, s0, slice_mode, dof_kind, dof_axis, dof_joint, joint_dof0
                     d0 = d
                     while d0 > joint_dof0[ji] and dof_kind[d0 - 1] == DOF_V:
                         d0 -= 1
-                    _rotvec_left_jacobian(vals[s, d0:d0 + 3], Jl)
                     for i in range(3):
-                        Jv[i] = Jl[i, d - d0]
-                    _rot_vec(Tpre[ji], Jv, dof_a[s, d])
+                        Jv[i] = vals[s, d0 + i]
+                    _rotvec_left_jacobian(Jv, Jl)
+                    v0, v1, v2 = Jl[0, d - d0], Jl[1, d - d0], Jl[2, d - d0]
                 else:
-                    _rot_vec(Tpre[ji], dof_axis[d], dof_a[s, d])
+                    v0, v1, v2 = dof_axis[d, 0], dof_axis[d, 1], dof_axis[d, 2]
+                for i in range(3):
+                    dof_a[s, d, i] = Tpre[ji, i, 0] * v0 + Tpre[ji, i, 1] * v1 + Tpre[ji, i, 2] * v2
 
 
 # --- Jacobians of one slice -----------------------------------------------------------------
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _jac_point(s, f, x, mode, anc, dof_a, dof_o, dof_rot, out):
     """out [3, D]: Jacobian of the world point x fixed on frame f at slice s."""
     for d in range(out.shape[1]):
         if not anc[mode, f, d]:
             out[0, d] = out[1, d] = out[2, d] = 0.0
         elif dof_rot[d]:
-            a, o = dof_a[s, d], dof_o[s, d]
-            r0, r1, r2 = x[0] - o[0], x[1] - o[1], x[2] - o[2]
-            out[0, d] = a[1] * r2 - a[2] * r1
-            out[1, d] = a[2] * r0 - a[0] * r2
-            out[2, d] = a[0] * r1 - a[1] * r0
+            a0, a1, a2 = dof_a[s, d, 0], dof_a[s, d, 1], dof_a[s, d, 2]
+            r0, r1, r2 = x[0] - dof_o[s, d, 0], x[1] - dof_o[s, d, 1], x[2] - dof_o[s, d, 2]
+            out[0, d] = a1 * r2 - a2 * r1
+            out[1, d] = a2 * r0 - a0 * r2
+            out[2, d] = a0 * r1 - a1 * r0
         else:
             out[0, d], out[1, d], out[2, d] = dof_a[s, d, 0], dof_a[s, d, 1], dof_a[s, d, 2]
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _jac_rot(s, f, mode, anc, dof_a, dof_rot, out):
     """out [3, D]: angular-velocity Jacobian of frame f at slice s."""
     for d in range(out.shape[1]):
@@ -317,7 +329,7 @@ def pair_jacobians(s, a, b, pa, pb, nrm, slice_mode, anc, dof_a, dof_o, dof_rot)
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def add_pair_jacobian(s, a, b, pa, pb, nrm, mode, anc, dof_a, dof_o, dof_rot, scale, Ja, Jb, out):
     """out [D] += scale * the Jacobian of one pair distance at slice s (``pair_jacobians``); Ja,
     Jb: scratch [3, D]."""

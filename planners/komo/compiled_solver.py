@@ -14,7 +14,7 @@ import threading
 import numpy as np
 from numba import njit, objmode
 
-from planners.geom.narrowphase import PairQueries
+from planners.geom.narrowphase import PairQueries, pair_answers
 from planners.kin.collision import answer_open_pairs
 from planners.kin.model import KinState
 from planners.komo.kernels import Model, Objectives, Out, State, evaluate, evaluate_into, new_state
@@ -50,8 +50,9 @@ def _evaluate(x, T, n, m, n_groups, o, q, st, s0, out, n_triplets, no_csr):
     dense = n_triplets < 0
     if dense:
         out.Jd[:] = 0.0
-    nt, w = evaluate_into(x, T, n, m, o, n_groups, q, out, st, s0)
+    nt, k = evaluate_into(x, T, n, m, o, n_groups, q, out, st, s0)
     if nt < 0:  # some pairs need coal
+        w = pair_answers(st.pairs, k)
         done = w.done
         with objmode():
             _answer_with_coal(st, w, done)
@@ -71,7 +72,7 @@ def _new_out(rows, nv, n_triplets):
                np.empty(nt))
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _step(J, indptr, indices, data, r, kinds, lam, mu, x, lo, hi, damping, max_step, n_triplets):
     """The damped Gauss-Newton step and gradient: dense (n_triplets < 0) or banded (CSR)."""
     if n_triplets < 0:

@@ -13,7 +13,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from planners.geom.narrowphase import new_pair_work, shape_queries_into
+from planners.geom.narrowphase import PairAnswers, new_pair_work, pair_answers, queries_into
 from planners.kin.kernels import (
     _jac_point,
     _jac_rot,
@@ -100,7 +100,7 @@ VECTOR, VECTOR_DIFF, SCALAR_PRODUCT, Q_ITSELF, JOINT_LIMITS, ALIGN_Y_WITH_DIFF, 
 CAMERA_LOOK_AT, SHAPES = 14, 15
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _position_rel(s, a, b, R, p, mode, anc, dof_a, dof_o, dof_rot, v_out, J_out, S):
     """Position of frame a in frame b's coordinates, and its Jacobian [3, D]; S: scratch
     (``new_scratch``; slots 0-3)."""
@@ -126,7 +126,7 @@ def _position_rel(s, a, b, R, p, mode, anc, dof_a, dof_o, dof_rot, v_out, J_out,
         J_out[2, d] = r02 * t0 + r12 * t1 + r22 * t2
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _quat_rel(s, a, b, R, mode, anc, dof_a, dof_rot, q_out, J_out, S):
     """Quaternion of frame a in frame b's coordinates and its Jacobian [4, D]; S: scratch (slots 0-3)."""
     D = J_out.shape[1]
@@ -148,7 +148,7 @@ def _quat_rel(s, a, b, R, mode, anc, dof_a, dof_rot, q_out, J_out, S):
     _quat_jac(q_out, Wr, J_out)
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _vector(s, f, axis, R, mode, anc, dof_a, dof_rot, e_out, J_out, S):
     """Axis ``axis`` of frame f in world coordinates and its Jacobian (de = w x e); S: scratch (slot 0)."""
     D = J_out.shape[1]
@@ -169,7 +169,7 @@ def new_scratch(D):
     return np.empty((8, 4, max(D, 4)))
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def feature(fid, s, f0, f1, ia, ib, cols, lo, hi, R, p, vals, mode, anc, dof_a, dof_o, dof_rot, phi, J, Jprev, S):
     """One feature at slice s into phi [dim], J [dim, D] and (AlignYWithDiff only) Jprev, the
     block of slice s - 1. ia, ib: axes of vector features; cols, lo, hi: qItself/jointLimits;
@@ -291,7 +291,7 @@ def feature(fid, s, f0, f1, ia, ib, cols, lo, hi, R, p, vals, mode, anc, dof_a, 
                 J[i, d] = Jv[i, d] / depth + v[i] / depth**2 * Jv[2, d]
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _joint_rows(fid, order, has_tg, ns, slices, cols, lo, hi, sc, tg, inv, row0, vals, n, T, coef, r, Jd, dense,
                 t_rows, t_cols, t_vals, nt):
     """``evaluate`` of a qItself or jointLimits objective with a diagonal scale: each row reads
@@ -329,7 +329,7 @@ def _joint_rows(fid, order, has_tg, ns, slices, cols, lo, hi, sc, tg, inv, row0,
 
 
 # --- the objectives of a problem ------------------------------------------------------------
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def evaluate(st, m, o, n, T, n_groups, w, out):
     """Residuals of the compiled objectives ``o`` (Objectives) into out.r, their Jacobian into
     out.Jd (dense [rows, vars]) or, where out.Jd has no rows, as triplets; returns the triplet count.
@@ -475,26 +475,35 @@ def evaluate_at(x, T, n, m, o, n_groups, q, out):
     the count is -1 where some pair queries are left to coal: the caller answers them in place
     (``kin.collision.answer_open_pairs``) and calls ``evaluate``."""
     st = new_state(T, m, o, n_groups, q)
-    nt, w = evaluate_into(x, T, n, m, o, n_groups, q, out, st, 0)
-    return nt, st, w
+    nt, k = evaluate_into(x, T, n, m, o, n_groups, q, out, st, 0)
+    return nt, st, pair_answers(st.pairs, k)
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def evaluate_into(x, T, n, m, o, n_groups, q, out, st, s0):
     """``evaluate_at`` into the State buffers st (``new_state``), with the values and kinematics of
     the slices before s0 taken as they are there (s0 = 1: the prefix, constant without stable
-    DOFs, from an earlier evaluation). Returns (triplet count, PairAnswers)."""
+    DOFs, from an earlier evaluation). Returns (triplet count, the count of pair answers in
+    st.pairs: ``pair_answers``)."""
     vals = st.vals
-    if s0 == 0:
-        vals[0, :n] = m.q0
+    D = vals.shape[1]
+    for d in range(n if s0 == 0 else 0):  # (element by element: a slice assignment may copy)
+        vals[0, d] = m.q0[d]
     for t in range(T):
-        vals[t + 1, :n] = x[t * n:(t + 1) * n]
+        for d in range(n):
+            vals[t + 1, d] = x[t * n + d]
     for t in range(s0, T + 1):
-        vals[t, n:] = x[T * n:]
+        for d in range(D - n):
+            vals[t, n + d] = x[T * n + d]
     forward_into(vals, s0, m.slice_mode, m.dof_kind, m.dof_axis, m.dof_joint, m.joint_dof0, m.joint_ndof,
                  m.joint_order, m.joint_link, m.pre, m.frame_link, m.fix, st.R, st.p, st.dof_a, st.dof_o, st.fk)
-    w = shape_queries_into(st.p, st.R, m.slice_mode, q, st.pairs)
+    k = queries_into(st.p, st.R, m.slice_mode, q, st.pairs)
+    room = st.pairs.room
     nt = -1
-    if np.all(w.done):
+    if np.all(room.done[:k]):
+        # (the answers' views made here, not by pair_answers: a kernel compiled without reference
+        # counts compiles what it calls without them, and pair_answers returns its views)
+        w = PairAnswers(room.s[:k], room.a[:k], room.b[:k], room.group[:k], room.const[:k], room.below[:k],
+                        room.dist[:k], room.pa[:k], room.pb[:k], room.normal[:k], room.done[:k])
         nt = evaluate(st, m, o, n, T, n_groups, w, out)
-    return nt, w
+    return nt, k

@@ -61,7 +61,7 @@ def _pair_clearances(R, p, r, pairs, n_pairs, margin, sc, box_of, L, opened, scr
         gap = sphere_gap(p, r, ia, ib, sc.radius)
         u = box_of[k]
         if u >= 0:  # a sphere against an oriented box
-            gap = max(gap, sphere_box_gap(p, R, r, ia, ib, box_frame[u], box_sign[u], box_half[u], box_rad[u]))
+            gap = max(gap, sphere_box_gap(p, R, r, ia, ib, box_frame[u], box_sign[u], box_half, u, box_rad[u]))
         L[k] = gap
         if gap >= exact_below:
             continue

@@ -30,7 +30,7 @@ STALL_DECREASE, STALL_EVALS = 0.01, 4
 DEAD_RESIDUAL, DEAD_SLOPE, ESCAPE_SHARE = 0.5, 1e-2, 0.25
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def stuck_penalty(r, J, indptr, indices, data, kinds, mu, dense):
     """The penalty mu r^2 of the equality rows that are stuck (see DEAD_RESIDUAL), 0 where none is,
     for the dense Jacobian J or, where ``dense`` is False, the CSR one (indptr, indices, data)."""
@@ -50,7 +50,7 @@ def stuck_penalty(r, J, indptr, indices, data, kinds, mu, dense):
     return penalty
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _row_weight(kind, r, lam, mu):
     """(w, b) of one row in the augmented Lagrangian sum w r^2 + b r (kinds: 0 sos, 1 eq, 2 ineq)."""
     if kind == 0:
@@ -60,7 +60,7 @@ def _row_weight(kind, r, lam, mu):
     return 0.0, 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def merit(r, kinds, lam, mu):
     """The augmented Lagrangian: sum of squares, plus mu h^2 + lambda h over equalities and active
     inequalities (positive, or with a positive multiplier)."""
@@ -295,7 +295,7 @@ def triplets_to_csr(n_rows, rows, cols, vals):
     return indptr, indices, data
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def residual_summary(r, kinds, lam, mu):
     """(largest |h|, largest g (at least 0), sum |h|, sum max(0, g), sum of squares, the merit
     with multipliers lam and penalty mu) of the residuals r by kind (0 sos, 1 eq, 2 ineq): what a
