@@ -3,6 +3,8 @@ collision pairs (bounding spheres and boxes), and signed distances with witness 
 form where the shapes allow (capsules and spheres as segments, capsules against boxes, GJK for
 two boxes). What they do not cover (cylinders, meshes, penetrating boxes) is left to coal by
 the callers. Tests compare them to coal.
+Kernels that neither allocate nor return arrays are compiled without numba's reference counts
+(``_nrt=False``, docs/architecture.md): they take views, write into their callers' buffers and return numbers.
 """
 
 from __future__ import annotations

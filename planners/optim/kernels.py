@@ -4,6 +4,8 @@ They compute exactly what the numpy code in ``optim.nlp`` computes (the tests co
 rounding), one slice at a time in loops instead of batched numpy calls: for the small problems
 of planning (one to a few hundred slices) numpy's per-call overhead, not arithmetic, was the cost.
 Kernels are compiled on first use and cached on disk (``planners.kernel_cache``).
+Kernels that neither allocate nor return arrays are compiled without numba's reference counts
+(``_nrt=False``, docs/architecture.md): they take views, write into their callers' buffers and return numbers.
 """
 
 from __future__ import annotations
