@@ -28,20 +28,6 @@ def _skew_mul(v, J, out):
 
 
 @njit(cache=True, inline="always")
-def _mul44(A, B, out):
-    for i in range(4):
-        for j in range(4):
-            out[i, j] = A[i, 0] * B[0, j] + A[i, 1] * B[1, j] + A[i, 2] * B[2, j] + A[i, 3] * B[3, j]
-
-
-@njit(cache=True, inline="always")
-def _rot_vec(T, v, out):
-    """out = T[:3, :3] @ v."""
-    for i in range(3):
-        out[i] = T[i, 0] * v[0] + T[i, 1] * v[1] + T[i, 2] * v[2]
-
-
-@njit(cache=True, inline="always")
 def _rodrigues(axis, angle, R):
     """R = rotation by angle about the unit axis: c I + s [axis]x + (1 - c) axis axis^T."""
     s, c = np.sin(angle), np.cos(angle)
