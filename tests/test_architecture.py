@@ -142,3 +142,45 @@ def test_kernel_cache_is_dropped_when_any_kernel_file_changes(tmp_path):
         (tmp_path / "b/kernels.py").write_text("x = 2\n")  # only b changes: a's cache goes too
         assert kernel_cache.check(tmp_path, files)
     assert not any(f.exists() for f in cached)
+
+
+def _kernels() -> dict[str, tuple[ast.FunctionDef, set[str]]]:
+    """Every njit function of the kernel files by name -> (its definition, its decorator's options)."""
+    from planners.kernel_cache import KERNEL_FILES
+
+    out = {}
+    for rel in KERNEL_FILES:
+        for node in ast.parse((ROOT / rel).read_text()).body:
+            if isinstance(node, ast.FunctionDef):
+                for d in node.decorator_list:
+                    if isinstance(d, ast.Call) and ast.unparse(d.func) == "njit":
+                        out[node.name] = (node, {ast.unparse(k) for k in d.keywords})
+    return out
+
+
+def test_kernels_without_reference_counts_call_and_return_no_arrays():
+    """A kernel compiled without reference counts (``_nrt=False``, docs/architecture.md) compiles
+    what it calls without them too: a callee that returned a view or a new array would hand its
+    caller a reference never counted. So such a kernel calls only kernels compiled without them or
+    inlined helpers, and returns no array: no array parameter and no slice."""
+    kernels = _kernels()
+    bare = {name for name, (_, opts) in kernels.items() if "_nrt=False" in opts}
+    inlined = {name for name, (_, opts) in kernels.items() if "inline='always'" in opts}
+    assert len(bare) >= 20, sorted(bare)  # the evaluation's kernels are among them
+    problems = []
+    for name in sorted(bare):
+        node = kernels[name][0]
+        arrays = {v.value.id for v in ast.walk(node)  # the parameters it indexes or takes a shape of
+                  if isinstance(v, (ast.Subscript, ast.Attribute)) and isinstance(v.value, ast.Name)
+                  and (isinstance(v, ast.Subscript) or v.attr == "shape")} & {a.arg for a in node.args.args}
+        for sub in ast.walk(node):
+            if isinstance(sub, ast.Call) and isinstance(sub.func, ast.Name) and sub.func.id in kernels \
+                    and sub.func.id not in bare | inlined:
+                problems.append(f"{name} calls {sub.func.id}, compiled with reference counts")
+            if isinstance(sub, ast.Return) and sub.value is not None:
+                values = sub.value.elts if isinstance(sub.value, ast.Tuple) else [sub.value]
+                for v in values:
+                    if (isinstance(v, ast.Name) and v.id in arrays) or \
+                            (isinstance(v, ast.Subscript) and isinstance(v.slice, (ast.Slice, ast.Tuple))):
+                        problems.append(f"{name} returns {ast.unparse(v)}")
+    assert not problems, problems
