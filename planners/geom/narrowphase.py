@@ -823,9 +823,10 @@ def shape_queries_into(p, R, slice_mode, q, wk):
     return pair_answers(wk, queries_into(p, R, slice_mode, q, wk))
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def pair_answers(wk, m):
-    """The first m answers in the buffers wk (PairWork) as PairAnswers (views)."""
+    """The first m answers in the buffers wk (PairWork) as PairAnswers (views). Inlined, so a
+    kernel compiled without reference counts may take them too (they are then its own views)."""
     room = wk.room
     return PairAnswers(room.s[:m], room.a[:m], room.b[:m], room.group[:m], room.const[:m], room.below[:m],
                        room.dist[:m], room.pa[:m], room.pb[:m], room.normal[:m], room.done[:m])

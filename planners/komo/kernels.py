@@ -15,7 +15,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from planners.geom.narrowphase import PairAnswers, new_pair_work, pair_answers, queries_into
+from planners.geom.narrowphase import new_pair_work, pair_answers, queries_into
 from planners.kin.kernels import (
     _jac_point,
     _jac_rot,
@@ -489,8 +489,9 @@ def evaluate_into(x, T, n, m, o, n_groups, q, out, st, s0):
     st.pairs: ``pair_answers``)."""
     vals = st.vals
     D = vals.shape[1]
-    for d in range(n if s0 == 0 else 0):  # (element by element: a slice assignment may copy)
-        vals[0, d] = m.q0[d]
+    if s0 == 0:  # (element by element: a slice assignment may copy)
+        for d in range(n):
+            vals[0, d] = m.q0[d]
     for t in range(T):
         for d in range(n):
             vals[t + 1, d] = x[t * n + d]
@@ -500,12 +501,8 @@ def evaluate_into(x, T, n, m, o, n_groups, q, out, st, s0):
     forward_into(vals, s0, m.slice_mode, m.dof_kind, m.dof_axis, m.dof_joint, m.joint_dof0, m.joint_ndof,
                  m.joint_order, m.joint_link, m.pre, m.frame_link, m.fix, st.R, st.p, st.dof_a, st.dof_o, st.fk)
     k = queries_into(st.p, st.R, m.slice_mode, q, st.pairs)
-    room = st.pairs.room
+    w = pair_answers(st.pairs, k)
     nt = -1
-    if np.all(room.done[:k]):
-        # (the answers' views made here, not by pair_answers: a kernel compiled without reference
-        # counts compiles what it calls without them, and pair_answers returns its views)
-        w = PairAnswers(room.s[:k], room.a[:k], room.b[:k], room.group[:k], room.const[:k], room.below[:k],
-                        room.dist[:k], room.pa[:k], room.pb[:k], room.normal[:k], room.done[:k])
+    if np.all(w.done):
         nt = evaluate(st, m, o, n, T, n_groups, w, out)
     return nt, k
