@@ -207,8 +207,9 @@ def test_models_of_one_structure_share_it_and_nothing_else(C, monkeypatch):
 
 def test_models_of_one_config_reuse_its_poses_until_a_frame_changes(C, monkeypatch):
     """A model of the same Config (a chain of problems) reuses the last one's fixed transforms:
-    new joint values are taken, and a moved frame, a finger's value or a joint's limits changed
-    since give what a fresh build gives (frames replace their read-only arrays when they change)."""
+    new joint values are taken, and a moved or turned frame, a finger's value or a joint's limits
+    changed since give what a fresh build gives, bit for bit (frames replace their read-only
+    arrays when they change; a few moved frames are recomputed alone)."""
     from planners.kin import model
 
     D = C.copy()
@@ -225,6 +226,7 @@ def test_models_of_one_config_reuse_its_poses_until_a_frame_changes(C, monkeypat
         return KinematicModel(D, 1)
 
     for change in (lambda: D.get_frame("box").set_position([0.1, -0.2, 0.9]),
+                   lambda: D.get_frame("box").set_quaternion([0.9, 0.1, -0.3, 0.2]),  # not normalized
                    lambda: D.get_frame("l_gripper").set_relative_position([0.0, 0.0, 0.11]),
                    lambda: D._frame_data("l_finger1").__setattr__("q", D._frame_data("l_finger1").q + 0.01),
                    lambda: D._frame_data("panda_link1").__setattr__("limits", np.array([[-1.0, 1.0]]))):
@@ -235,6 +237,8 @@ def test_models_of_one_config_reuse_its_poses_until_a_frame_changes(C, monkeypat
         Q = M.q0[None]
         np.testing.assert_array_equal(M.forward(Q).p, ref.forward(Q).p)
         np.testing.assert_array_equal(M.joint_limits, ref.joint_limits)
+        for a, b in zip(M._kernel_arrays() + M._rel, ref._kernel_arrays() + ref._rel):  # a few frames moved: only
+            np.testing.assert_array_equal(a, b)  # theirs are recomputed, to the same bits
     assert KinematicModel(D, 1).joint_limits[0].tolist() == [-1.0, 1.0]
 
 

@@ -11,7 +11,7 @@ from typing import TYPE_CHECKING, Sequence
 import numpy as np
 
 from planners import backend
-from planners.geom.rotations import cross, rotvec_left_jacobian
+from planners.geom.rotations import cross, quat_to_mat, rotvec_left_jacobian
 from planners.geom.shapes import ST, collision_shape
 from planners.kin import kernels
 from planners.kin.collision import box_columns
@@ -145,6 +145,7 @@ class KinematicModel:
         self._passive = (np.array(sliders, dtype=np.int64), np.array([JOINT_DOFS[frames[i].joint][0][1] for i in sliders],
                                                                       dtype=float).reshape(-1, 3),
                          [i for i in self.passive_joints if i not in sliders])
+        self._passive_set = frozenset(self.passive_joints)
 
     def _set_sizes(self, frames: list[FrameData]) -> None:
         """What depends on the shapes' sizes: their coal geometry, bounding radii, box half extents,
@@ -192,9 +193,23 @@ class KinematicModel:
         inputs = ([d.pos for d in frames], [d.quat for d in frames], [frames[i].q for i in self.passive_joints],
                   [d.limits for d in active])
         last = self._values_memo[0]  # (inputs, outputs) of the last model of this structure (one read: threads)
-        if last is not None and all(all(map(operator.is_, a, b)) for a, b in zip(last[0], inputs)):
-            self._rel, self._kernels, self.joint_limits = last[1]
-            return
+        if (last is not None and all(map(operator.is_, last[0][2], inputs[2]))
+                and all(map(operator.is_, last[0][3], inputs[3]))):
+            changed = [i for i, (a, b, c, d) in enumerate(zip(last[0][0], inputs[0], last[0][1], inputs[1]))
+                       if a is not b or c is not d]
+            if not changed:
+                self._rel, self._kernels, self.joint_limits = last[1]
+                return
+            if len(changed) <= self.F // 4 and not self._passive_set.intersection(changed):
+                # a few frames moved (the objects of a new problem in the same scene): the last
+                # model's relative poses with theirs replaced, as the full path below computes them
+                (rel_R, rel_p), _, self.joint_limits = last[1]
+                rel_R, rel_p = rel_R.copy(), rel_p.copy()
+                for i in changed:
+                    rel_R[i] = quat_to_mat(inputs[1][i])
+                    rel_p[i] = inputs[0][i]
+                self._set_transforms(rel_R, rel_p, inputs)
+                return
         # the active DOFs' limits [n, 2] (KOMO.bounds reads them; -inf, inf where a joint has none)
         self.joint_limits = np.concatenate([np.zeros((0, 2))] + [
             lim if lim is not None else np.tile([-np.inf, np.inf], (len(d.q), 1)) for d, lim in zip(active, inputs[3])])
@@ -203,11 +218,16 @@ class KinematicModel:
         rel_p = np.concatenate(inputs[0]).astype(float).reshape(F, 3)
         idx, axes, others = self._passive
         if len(idx):  # sliders (the fingers): a shift along their axis
-            kernels.slide(rel_R, rel_p, idx, axes, np.array([frames[i].q[0] for i in idx], dtype=float))
+            kernels.slide(rel_R, rel_p, idx, axes, np.array([frames[i].q[0] for i in idx.tolist()], dtype=float))
         for i in others:  # any other passive joint, folded into the relative pose
             Rj, pj = joint_transform(frames[i].joint, frames[i].q)
             rel_p[i] = rel_p[i] + rel_R[i] @ pj
             rel_R[i] = rel_R[i] @ Rj
+        self._set_transforms(rel_R, rel_p, inputs)
+
+    def _set_transforms(self, rel_R: np.ndarray, rel_p: np.ndarray, inputs: tuple) -> None:
+        """Each mode's fixed transforms from the relative poses (passive joints folded in); the
+        model's values are then remembered with their inputs for the next model of this structure."""
         self._rel = (rel_R, rel_p)
         jp, dof0, ndof = self.joint_layout
         pre4, fix4 = kernels.mode_transforms(self._link_orders, self._parents, rel_R, rel_p, self._switched, jp, dof0,

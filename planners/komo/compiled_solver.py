@@ -107,8 +107,9 @@ def solve(x, lo, hi, kinds, opt, T, n, model, n_groups, objectives, queries, n_t
     s0 = 1 if nv == T * n else 0
     out, trial = _new_out(rows, nv, n_triplets), _new_out(rows, nv, n_triplets)
     no_csr = (np.zeros(1, np.int64), np.zeros(0, np.int64), np.zeros(0))
-    r, J, indptr, indices, data = _evaluate(x, T, n, model, n_groups, objectives, queries, st, 0, out, n_triplets,
-                                            no_csr)
+    # the first evaluation from slice 0 (the prefix too); np.int64: a literal 0 would compile a second copy of it
+    r, J, indptr, indices, data = _evaluate(x, T, n, model, n_groups, objectives, queries, st, np.int64(0), out,
+                                            n_triplets, no_csr)
     evals, damping, prev_violation, stall_ref, stall, start = 1, damping0, np.inf, np.inf, 0, 0
     stuck = stuck_penalty(r, J, indptr, indices, data, kinds, mu, n_triplets < 0) if shifts.shape[0] else 0.0
     if stuck > 0.0:
