@@ -42,24 +42,45 @@ def _answer_with_coal(st: State, w, done) -> None:
                       w.dist, w.pa, w.pb, w.normal, done)
 
 
-@njit(cache=True)
-def _evaluate(x, T, n, m, n_groups, o, q, st, s0, out, n_triplets, no_csr):
-    """Residuals and Jacobian at x into out (``kernels.evaluate_into`` with the State buffers st
-    from slice s0): dense (n_triplets < 0; out.r, out.Jd and the empty CSR arrays no_csr), or CSR
-    (indptr, indices, data; out.Jd without rows)."""
-    dense = n_triplets < 0
+@njit(cache=True, _nrt=False)
+def _evaluate_into(x, T, n, m, n_groups, o, q, st, s0, out, dense):
+    """``kernels.evaluate_into`` into out (its dense Jacobian zeroed first where dense): (the
+    triplets' count, negative where pairs need coal; the pair queries' count). Without reference
+    counts: the evaluation of the solver's loop costs no count per array it touches."""
     if dense:
-        out.Jd[:] = 0.0
-    nt, k = evaluate_into(x, T, n, m, o, n_groups, q, out, st, s0)
+        Jd = out.Jd
+        for i in range(Jd.shape[0]):
+            for j in range(Jd.shape[1]):
+                Jd[i, j] = 0.0
+    return evaluate_into(x, T, n, m, o, n_groups, q, out, st, s0)
+
+
+@njit(cache=True)
+def _finish(T, n, m, n_groups, o, st, out, n_triplets, nt, k, no_csr):
+    """The rest of an evaluation after ``_evaluate_into``: the pairs coal answers (nt < 0; then
+    the residuals and Jacobian again), and the CSR arrays of a banded problem (n_triplets >= 0):
+    (indptr, indices, data; no_csr's for a dense one)."""
     if nt < 0:  # some pairs need coal
         w = pair_answers(st.pairs, k)
         done = w.done
         with objmode():
             _answer_with_coal(st, w, done)
         nt = evaluate(st, m, o, n, T, n_groups, w, out)
-    if dense:
+    if n_triplets < 0:
+        return no_csr[0], no_csr[1], no_csr[2]
+    return triplets_to_csr(out.r.shape[0], out.t_rows[:nt], out.t_cols[:nt], out.t_vals[:nt])
+
+
+@njit(cache=True, inline="always")
+def _evaluate(x, T, n, m, n_groups, o, q, st, s0, out, n_triplets, no_csr):
+    """Residuals and Jacobian at x into out (``kernels.evaluate_into`` with the State buffers st
+    from slice s0): dense (n_triplets < 0; out.r, out.Jd and the empty CSR arrays no_csr), or CSR
+    (indptr, indices, data; out.Jd without rows). Inlined: a dense evaluation that needs no coal
+    is one call without reference counts."""
+    nt, k = _evaluate_into(x, T, n, m, n_groups, o, q, st, s0, out, n_triplets < 0)
+    if nt >= 0 and n_triplets < 0:
         return out.r, out.Jd, no_csr[0], no_csr[1], no_csr[2]
-    indptr, indices, data = triplets_to_csr(out.r.shape[0], out.t_rows[:nt], out.t_cols[:nt], out.t_vals[:nt])
+    indptr, indices, data = _finish(T, n, m, n_groups, o, st, out, n_triplets, nt, k, no_csr)
     return out.r, out.Jd, indptr, indices, data
 
 
