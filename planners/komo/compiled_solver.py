@@ -71,19 +71,6 @@ def _finish(T, n, m, n_groups, o, st, out, n_triplets, nt, k, no_csr):
     return triplets_to_csr(out.r.shape[0], out.t_rows[:nt], out.t_cols[:nt], out.t_vals[:nt])
 
 
-@njit(cache=True, inline="always")
-def _evaluate(x, T, n, m, n_groups, o, q, st, s0, out, n_triplets, no_csr):
-    """Residuals and Jacobian at x into out (``kernels.evaluate_into`` with the State buffers st
-    from slice s0): dense (n_triplets < 0; out.r, out.Jd and the empty CSR arrays no_csr), or CSR
-    (indptr, indices, data; out.Jd without rows). Inlined: a dense evaluation that needs no coal
-    is one call without reference counts."""
-    nt, k = _evaluate_into(x, T, n, m, n_groups, o, q, st, s0, out, n_triplets < 0)
-    if nt >= 0 and n_triplets < 0:
-        return out.r, out.Jd, no_csr[0], no_csr[1], no_csr[2]
-    indptr, indices, data = _finish(T, n, m, n_groups, o, st, out, n_triplets, nt, k, no_csr)
-    return out.r, out.Jd, indptr, indices, data
-
-
 @njit(cache=True)
 def _new_out(rows, nv, n_triplets):
     """An evaluation's output buffers: the dense Jacobian (n_triplets < 0) or room for n_triplets entries."""
@@ -128,9 +115,14 @@ def solve(x, lo, hi, kinds, opt, T, n, model, n_groups, objectives, queries, n_t
     s0 = 1 if nv == T * n else 0
     out, trial = _new_out(rows, nv, n_triplets), _new_out(rows, nv, n_triplets)
     no_csr = (np.zeros(1, np.int64), np.zeros(0, np.int64), np.zeros(0))
-    # the first evaluation from slice 0 (the prefix too); np.int64: a literal 0 would compile a second copy of it
-    r, J, indptr, indices, data = _evaluate(x, T, n, model, n_groups, objectives, queries, st, np.int64(0), out,
-                                            n_triplets, no_csr)
+    # each evaluation: _evaluate_into (no reference counts), then _finish only for coal or CSR; written
+    # out at each call, as a helper (inlined or not) would count every array of its ~90 arguments.
+    # The first from slice 0 (the prefix too); np.int64: a literal 0 would compile a second copy of it
+    dense = n_triplets < 0
+    nt, k = _evaluate_into(x, T, n, model, n_groups, objectives, queries, st, np.int64(0), out, dense)
+    indptr, indices, data = no_csr if nt >= 0 and dense else _finish(T, n, model, n_groups, objectives, st, out,
+                                                                     n_triplets, nt, k, no_csr)
+    r, J = out.r, out.Jd
     evals, damping, prev_violation, stall_ref, stall, start = 1, damping0, np.inf, np.inf, 0, 0
     stuck = stuck_penalty(r, J, indptr, indices, data, kinds, mu, n_triplets < 0) if shifts.shape[0] else 0.0
     if stuck > 0.0:
@@ -143,8 +135,10 @@ def solve(x, lo, hi, kinds, opt, T, n, model, n_groups, objectives, queries, n_t
                 inside = inside and lo[v] <= xa[v] <= hi[v]
             if not inside or stop[0] != 0:
                 continue
-            r_a, J_a, ip_a, ix_a, d_a = _evaluate(xa, T, n, model, n_groups, objectives, queries, st, s0, trial,
-                                                  n_triplets, no_csr)
+            nt, k = _evaluate_into(xa, T, n, model, n_groups, objectives, queries, st, s0, trial, dense)
+            ip_a, ix_a, d_a = no_csr if nt >= 0 and dense else _finish(T, n, model, n_groups, objectives, st, trial,
+                                                                       n_triplets, nt, k, no_csr)
+            r_a, J_a = trial.r, trial.Jd
             evals += 1
             F_a = merit(r_a, kinds, lam, mu)
             if F_a <= F:
@@ -161,12 +155,15 @@ def solve(x, lo, hi, kinds, opt, T, n, model, n_groups, objectives, queries, n_t
             for _try in range(STEP_TRIES):
                 if evals >= stop_evals or big == 0 or stop[0] != 0:
                     break
-                r_new, J_new, ip_new, ix_new, d_new = _evaluate(x + step, T, n, model, n_groups, objectives, queries,
-                                                                st, s0, trial, n_triplets, no_csr)
+                x_new = x + step
+                nt, k = _evaluate_into(x_new, T, n, model, n_groups, objectives, queries, st, s0, trial, dense)
+                ip_new, ix_new, d_new = no_csr if nt >= 0 and dense else _finish(
+                    T, n, model, n_groups, objectives, st, trial, n_triplets, nt, k, no_csr)
+                r_new, J_new = trial.r, trial.Jd
                 evals += 1
                 F_new = merit(r_new, kinds, lam, mu)
                 if F_new <= F - 1e-4 * abs(grad @ step) or F_new < F - 1e-12:
-                    x, r, J, F = x + step, r_new, J_new, F_new
+                    x, r, J, F = x_new, r_new, J_new, F_new
                     indptr, indices, data = ip_new, ix_new, d_new
                     out, trial = trial, out
                     accepted = True
