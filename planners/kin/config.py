@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import copy as _copy
 import itertools
+import operator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Sequence
@@ -83,6 +84,26 @@ _STRUCTURE_FIELDS = frozenset(("name", "parent", "joint", "active", "shape", "co
 _STRUCTURE_IDS: dict[tuple, int] = {}  # FrameData.structure_id's numbers
 _SIZE_IDS: dict[bytes, int] = {}  # FrameData.size_id's
 _IDS = itertools.count()  # numbers are never reused, so a table may be emptied: equal values then get new ones
+
+
+_STRUCTURE_ID, _SIZE_ID = operator.attrgetter("_structure_id"), operator.attrgetter("_size_id")
+
+
+def structure_ids(frames: Sequence[FrameData]) -> tuple[int, ...]:
+    """The frames' ``structure_id()``: read in one C-level pass where every frame holds its id
+    (as copies and frames seen before do), computed where one does not."""
+    try:
+        return tuple(map(_STRUCTURE_ID, frames))
+    except AttributeError:
+        return tuple([d.structure_id() for d in frames])
+
+
+def size_ids(frames: Sequence[FrameData]) -> tuple[int, ...]:
+    """The frames' ``size_id()``, as ``structure_ids``."""
+    try:
+        return tuple(map(_SIZE_ID, frames))
+    except AttributeError:
+        return tuple([d.size_id() for d in frames])
 
 
 def _interned(table: dict, key) -> int:

@@ -4,6 +4,7 @@ from). The numba kernels it mirrors are in ``kin.kernels``."""
 
 from __future__ import annotations
 
+import itertools
 import operator
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Sequence
@@ -15,11 +16,13 @@ from planners.geom.rotations import cross, quat_to_mat, rotvec_left_jacobian
 from planners.geom.shapes import ST, collision_shape
 from planners.kin import kernels
 from planners.kin.collision import box_columns
+from planners.kin.config import size_ids, structure_ids
 from planners.kin.joints import JOINT_DOFS, JT, _joint_group_transform, joint_transform
 
 if TYPE_CHECKING:  # annotations only
     from planners.kin.config import Config, FrameData
 
+_POS, _QUAT, _Q, _LIMITS = (operator.attrgetter(a) for a in ("pos", "quat", "q", "limits"))  # C-level reads
 _STRUCTURES: dict[tuple, dict] = {}  # KinematicModel structures by Config structure (oldest dropped first)
 
 
@@ -58,7 +61,7 @@ class KinematicModel:
         # what does not depend on poses, joint values and shape sizes is shared by models of the
         # same structure; what depends on the sizes too, by models of the same structure and sizes
         key = (n_slices, tuple(stable), tuple(switches), frozenset(C.collision_excludes),
-               tuple([d.structure_id() for d in frames]))
+               structure_ids(frames))
         structure = _STRUCTURES.get(key)
         if structure is None:
             self._build_structure(C, frames, n_slices, stable, switches)
@@ -151,7 +154,7 @@ class KinematicModel:
         """What depends on the shapes' sizes: their coal geometry, bounding radii, box half extents,
         capsules, the narrow phase's arrays and the box columns of the collision pairs (built once
         per structure and sizes)."""
-        key = tuple([frames[i].size_id() for i in self.shaped])
+        key = size_ids(list(map(frames.__getitem__, self.shaped)))
         sized = self._sized.get(key)
         if sized is None:
             sized = self._sized[key] = self._build_sizes(frames)
@@ -185,18 +188,19 @@ class KinematicModel:
         """Joint values, limits and relative poses: the prefix state, and each mode's fixed
         transforms as ``kernels.forward`` takes them (the link form of every mode, ``modes``, is
         built from the same poses on first use: the compiled path needs only the transforms)."""
-        active = [C._frame_data(name) for name in self.active_names]
-        self.q0 = np.concatenate([d.q for d in active]) if active else np.zeros(0)
+        active = list(map(C._frames.__getitem__, self.active_names))  # the frames' own names (structure)
+        self.q0 = np.concatenate(list(map(_Q, active))) if active else np.zeros(0)
         self.z0 = np.concatenate([C._frame_data(s).q for s in self.stable_names]) if self.stable_names else np.zeros(0)
         # the poses as the frames hold them: read-only arrays, replaced (not written) when a frame
         # changes, so the same arrays are the same values (a chain of problems on one Config)
-        inputs = ([d.pos for d in frames], [d.quat for d in frames], [frames[i].q for i in self.passive_joints],
-                  [d.limits for d in active])
+        inputs = (list(map(_POS, frames)), list(map(_QUAT, frames)), [frames[i].q for i in self.passive_joints],
+                  list(map(_LIMITS, active)))
         last = self._values_memo[0]  # (inputs, outputs) of the last model of this structure (one read: threads)
         if (last is not None and all(map(operator.is_, last[0][2], inputs[2]))
                 and all(map(operator.is_, last[0][3], inputs[3]))):
-            changed = [i for i, (a, b, c, d) in enumerate(zip(last[0][0], inputs[0], last[0][1], inputs[1]))
-                       if a is not b or c is not d]
+            moved = map(operator.or_, map(operator.is_not, last[0][0], inputs[0]),
+                        map(operator.is_not, last[0][1], inputs[1]))
+            changed = list(itertools.compress(range(self.F), moved))  # the frames whose pose arrays differ
             if not changed:
                 self._rel, self._kernels, self.joint_limits = last[1]
                 return
