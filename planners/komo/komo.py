@@ -473,7 +473,8 @@ class KOMO:
         """The model's indices of an objective's frames (qItself names joints: zeros)."""
         if obj.feature == FS.qItself:
             return (0,) * len(obj.frames)
-        return tuple(M.index[self.C._joint_aliases.get(f, f)] for f in obj.frames)
+        index, aliases = M.index, self.C._joint_aliases
+        return tuple([index[aliases.get(f, f)] for f in obj.frames])
 
     def _objectives_key(self) -> tuple:
         """What the cached problem depends on besides the model: the objectives themselves (held,
@@ -510,9 +511,12 @@ class KOMO:
         """Variable bounds: the active joints' limits in every slice; stable DOFs are unbounded."""
         M = self._compile()
         lim = M.joint_limits
-        lo, hi = np.empty((self.T, len(lim))), np.empty((self.T, len(lim)))  # every slice's (np.tile: ~7 us)
-        lo[:], hi[:] = lim[:, 0], lim[:, 1]
-        lo, hi = lo.reshape(-1), hi.reshape(-1)
+        if self.T == 1:  # a single configuration: the limits' columns (copies)
+            lo, hi = lim[:, 0].copy(), lim[:, 1].copy()
+        else:  # every slice's (np.tile: ~7 us)
+            lo, hi = np.empty((self.T, len(lim))), np.empty((self.T, len(lim)))
+            lo[:], hi[:] = lim[:, 0], lim[:, 1]
+            lo, hi = lo.reshape(-1), hi.reshape(-1)
         if self.fixed_end is not None:
             lo[-M.n:] = hi[-M.n:] = self.fixed_end
         if M.m:
@@ -598,7 +602,7 @@ class KOMO:
         cached = M.__dict__.get("_program")
         if cached is not None and self._same_key(cached[0], key):
             return cached[1]
-        layout_key = (self.fixed_end is None, tuple(self._layout_key(obj, M) for obj in self.objectives))
+        layout_key = (self.fixed_end is None, tuple([self._layout_key(obj, M) for obj in self.objectives]))
         layout = M._layouts.get(layout_key)
         if layout is None:
             layout = M._layouts[layout_key] = self._layout(M)
@@ -688,8 +692,9 @@ class KOMO:
                 hi.append(limits[1])
         prog = object.__new__(_Program)  # a shallow copy (copy.copy of a dataclass costs ~10 us)
         prog.__dict__.update(layout.__dict__)
-        prog.arrays = layout.arrays._replace(o_float=np.array(o_float), sc_flat=_cat(sc, float), tg_flat=_cat(tg, float),
-                                             lo_flat=_cat(lo, float), hi_flat=_cat(hi, float))
+        a = layout.arrays  # (NamedTuple._replace takes longer than building it anew)
+        prog.arrays = kernels.Objectives(a.o_int, np.array(o_float), a.sl_flat, _cat(sc, float), _cat(tg, float),
+                                         a.cols_flat, _cat(lo, float), _cat(hi, float))
         c = layout.collisions
         prog.collisions = c[:3] + (np.array([self.objectives[i].data.get("margin", 0.0) for i in c[3]], dtype=float),)
         prog.kinds_bounds = (layout.kinds_bounds[0], self.bounds())
