@@ -287,7 +287,7 @@ def box_box_distance(Ra, ca, ha, Rb, cb, hb):
 # the rows of the pair scratch (``new_pair_scratch``) each query uses: GJK's simplex, its points on
 # a and b and a face (0-14) and its vectors (15-22); the separating-axis depths (23-30); a
 # segment's breaks against a box (31); pair_distance's own (32-43); pair_gap's answer (45-47). The
-# broad phase's box test (shape_queries_into) borrows rows 0-3 before the queries run.
+# broad phase's box test (queries_into) borrows rows 0-3 before the queries run.
 PAIR_SCRATCH_ROWS = 48
 
 
@@ -794,7 +794,7 @@ class PairWork(NamedTuple):
 
 @njit(cache=True)
 def new_pair_work(slice_mode, q):
-    """``shape_queries_into``'s buffers for the queries q (PairQueries) on slices of these modes:
+    """``queries_into``'s buffers for the queries q (PairQueries) on slices of these modes:
     room for every distance query and every pair of every slice of every collision objective."""
     n = q.q_s.shape[0]
     for s in q.c_slices:
@@ -813,13 +813,7 @@ def shape_queries(p, R, slice_mode, q):
     (slices c_slices[c_ptr[k]:c_ptr[k + 1]], first group c_g0[k]) the candidate pairs closer than
     its margin by their bounds (bounding spheres, a sphere against a box, two boxes' separating
     axes)."""
-    return shape_queries_into(p, R, slice_mode, q, new_pair_work(slice_mode, q))
-
-
-@njit(cache=True)
-def shape_queries_into(p, R, slice_mode, q, wk):
-    """``shape_queries`` in the buffers wk (``new_pair_work``): the answers are views of them,
-    valid until its next use."""
+    wk = new_pair_work(slice_mode, q)
     return pair_answers(wk, queries_into(p, R, slice_mode, q, wk))
 
 
@@ -834,8 +828,9 @@ def pair_answers(wk, m):
 
 @njit(cache=True, _nrt=False)
 def queries_into(p, R, slice_mode, q, wk):
-    """``shape_queries_into``'s queries and answers in the first rows of wk.room; returns their count.
-    (Compiled without reference counts, as the kernels that neither allocate nor return arrays.)"""
+    """``shape_queries``'s queries and answers in the first rows of the buffers wk (``new_pair_work``);
+    returns their count (``pair_answers`` makes their views, valid until wk's next use). Compiled
+    without reference counts, as the kernels that neither allocate nor return arrays."""
     room, gap = wk.room, wk.gap
     s, a, b, g, const, below = room.s, room.a, room.b, room.group, room.const, room.below
     m = q.q_s.shape[0]

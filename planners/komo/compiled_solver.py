@@ -1,8 +1,8 @@
 """``nlp``'s augmented-Lagrangian solver compiled whole for KOMO problems: the same outer and
 inner iterations, damping and multiplier updates as ``nlp._solve_once``, with the evaluation
-(``kernels.evaluate_at``) inside the loop, so a solve is one call: small problems with a dense
-Jacobian (single configurations, waypoints), and trajectories whose normal matrix is banded
-(a CSR Jacobian, a banded Cholesky). Pairs without a closed-form distance (cylinders, crossing
+(``kernels.evaluate_into``, compiled without reference counts) inside the loop, so a solve is
+one call: small problems with a dense Jacobian (single configurations, waypoints), and
+trajectories whose normal matrix is banded (a CSR Jacobian, a banded Cholesky). Pairs without a closed-form distance (cylinders, crossing
 capsules) are answered by coal from inside the loop (numba's object mode, for the model in
 ``SOLVING.model``).
 """
