@@ -12,12 +12,16 @@ import contextlib
 import threading
 from typing import Iterator
 
-_STATE = threading.local()
+class _State(threading.local):
+    compiled = True  # every thread's default (a class attribute: reading it raises nothing)
+
+
+_STATE = _State()
 
 
 def compiled() -> bool:
     """Whether this thread evaluates with the numba kernels."""
-    return getattr(_STATE, "compiled", True)
+    return _STATE.compiled
 
 
 @contextlib.contextmanager

@@ -332,3 +332,29 @@ def test_the_infeasibility_report_names_the_call_units_and_unscaled_values(C, ca
     assert {r["source"].split("()")[0] for r in rows} >= {"grasp_box", "setup_inverse_kinematics"}
     printed = capsys.readouterr().out
     assert "added by" in printed and "unscaled" in printed and " m " in printed
+
+
+def test_the_start_moved_inside_the_limits_is_the_same_compiled_and_in_numpy(C):
+    """``_inside_limits``'s compiled kernel moves a start exactly as its numpy lines do: joints
+    beyond, on and near their limits, a fixed end (lower = upper) and bounds closer than twice
+    the clearance; None where every joint is already inside."""
+    from planners import backend
+
+    man = ManipulationModelling()
+    man.setup_point_to_point_motion(C, np.zeros(7))
+    man.komo.fix_end(np.full(7, 0.1))
+    lo, hi = man.komo._program().kinds_bounds[1]
+    rng = np.random.default_rng(0)
+    for trial in range(50):
+        x0 = rng.uniform(lo - 0.1, hi + 0.1)
+        x0[rng.random(len(x0)) < 0.2] = lo[0]  # on a limit (the first joint's) or outside others
+        if trial % 3 == 0:
+            x0 = np.clip(x0, lo + 0.2, hi - 0.2)
+        man.LIMIT_CLEARANCE = [0.05, 2.0][trial % 2]  # 2 rad: wider than half of every joint's range
+        compiled = man._inside_limits(x0)
+        with backend.numpy_reference():
+            reference = man._inside_limits(x0)
+        assert (compiled is None) == (reference is None)
+        if compiled is not None:
+            assert np.array_equal(compiled, reference) and not np.array_equal(compiled, x0)
+    assert np.array_equal(lo[-7:], hi[-7:]) and np.isfinite(lo).all()  # a fixed end among the bounds

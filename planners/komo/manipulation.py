@@ -11,12 +11,14 @@ from typing import Sequence
 
 import numpy as np
 
+from planners import backend
 from planners.errors import InvalidArgumentError, UnknownNameError
 from planners.geom.shapes import ST
 from planners.kin.config import Config
 from planners.kin.joints import JT
 from planners.komo.features import FS
 from planners.komo.komo import KOMO, OT
+from planners.optim import kernels as optim_kernels
 from planners.optim.nlp import FEASIBILITY_TOLERANCE, SolverOptions, SolverReturn
 
 TOP_GRASPS = {
@@ -384,6 +386,9 @@ class ManipulationModelling:
         """x0 with every joint at least LIMIT_CLEARANCE inside its limits (a fixed end stays), or
         None where it is already."""
         lo, hi = self.komo._program().kinds_bounds[1]  # the variables' bounds, as the solver takes them
+        if backend.compiled():  # one call where the numpy lines below are six (each costs in a cold cache)
+            inside, moved = optim_kernels.inside_bounds(x0, lo, hi, self.LIMIT_CLEARANCE)
+            return inside if moved else None
         m = np.minimum(self.LIMIT_CLEARANCE, (hi - lo) / 2)
         inside = np.minimum(np.maximum(x0, lo + m), hi - m)
         return None if (inside == x0).all() else inside
@@ -394,7 +399,7 @@ class ManipulationModelling:
             return None
         M = self.komo._compile()
         g = self.komo.C._joint_aliases.get(self._grippers[0], self._grippers[0])
-        moving = np.flatnonzero(M.anc_stack[0, M.index[g], :M.n])  # the DOFs that move it
+        moving = M.anc_stack[0, M.index[g], :M.n].nonzero()[0]  # the DOFs that move it (a 1-D row)
         return int(moving[-1]) if moving.size else None
 
     @property

@@ -297,6 +297,20 @@ def triplets_to_csr(n_rows, rows, cols, vals):
     return indptr, indices, data
 
 
+@njit(cache=True)
+def inside_bounds(x, lo, hi, clearance):
+    """(x moved at least ``clearance`` inside [lo, hi], or to their middle where they are closer;
+    whether that moved it): ``ManipulationModelling``'s start inside the joint limits, element by
+    element as its numpy lines compute it."""
+    out = np.empty_like(x)
+    moved = False
+    for i in range(x.shape[0]):
+        m = min(clearance, (hi[i] - lo[i]) / 2)
+        out[i] = min(max(x[i], lo[i] + m), hi[i] - m)
+        moved |= out[i] != x[i]
+    return out, moved
+
+
 @njit(cache=True, _nrt=False)
 def residual_summary(r, kinds, lam, mu):
     """(largest |h|, largest g (at least 0), sum |h|, sum max(0, g), sum of squares, the merit
