@@ -220,6 +220,11 @@ def test_models_of_one_config_reuse_its_poses_until_a_frame_changes(C, monkeypat
     M2 = KinematicModel(D, 1)
     assert M2._kernel_arrays() is M1._kernel_arrays()  # the same poses: reused
     np.testing.assert_array_equal(M2.q0, D.get_joint_state())
+    assert KinematicModel(D.copy(), 1).q0 is M2.q0  # the same joint values too (a copy shares them)
+    D.get_frame("panda_joint2").set_joint_state([0.3])
+    M3 = KinematicModel(D, 1)
+    assert M3.q0[1] == 0.3 and KinematicModel(D, 1).q0 is M3.q0
+    np.testing.assert_array_equal(M3.q0, D.get_joint_state())
 
     def fresh():
         monkeypatch.setattr(model, "_STRUCTURES", {})

@@ -68,9 +68,7 @@ class KinematicModel:
             structure = _STRUCTURES[key] = {k: v for k, v in self.__dict__.items()}
             if len(_STRUCTURES) > 64:
                 del _STRUCTURES[next(iter(_STRUCTURES))]
-        else:
-            self.__dict__.update(structure)
-        self._set_sizes(frames)
+        self.__dict__ = self._sized_structure(structure, frames).copy()  # (a dict's copy: no inserts, no resizes)
         self._set_values(C, frames, switches)
 
     def _build_structure(self, C: Config, frames: list[FrameData], n_slices: int, stable: Sequence[str],
@@ -137,7 +135,7 @@ class KinematicModel:
             np.stack([mo.joint_order for mo in modes]).astype(np.int64), np.stack([mo.joint_link for mo in modes]).astype(np.int64),
             np.stack([mo.frame_link for mo in modes]).astype(np.int64))
         self._layouts: dict = {}  # KOMO._program's layouts, by their objectives (structure: shared)
-        self._sized: dict = {}  # _set_sizes' arrays by the shapes' sizes (structure: shared)
+        self._sized: dict = {}  # _sized_structure's dicts by the shapes' sizes (structure: shared)
         self._values_memo: list = [None]  # _set_values' last (inputs, outputs) (structure: shared)
         self.anc_stack = np.stack([mo.anc for mo in modes])  # [modes, F, D] which DOFs move each frame
         self._link_orders = np.stack(self.mode_link_order)  # [modes, F] as kernels.mode_transforms takes them
@@ -150,17 +148,18 @@ class KinematicModel:
                          [i for i in self.passive_joints if i not in sliders])
         self._passive_set = frozenset(self.passive_joints)
 
-    def _set_sizes(self, frames: list[FrameData]) -> None:
-        """What depends on the shapes' sizes: their coal geometry, bounding radii, box half extents,
-        capsules, the narrow phase's arrays and the box columns of the collision pairs (built once
-        per structure and sizes)."""
-        key = size_ids(list(map(frames.__getitem__, self.shaped)))
-        sized = self._sized.get(key)
-        if sized is None:
-            sized = self._sized[key] = self._build_sizes(frames)
-            if len(self._sized) > 64:
-                del self._sized[next(iter(self._sized))]
-        self.__dict__.update(sized)
+    def _sized_structure(self, structure: dict, frames: list[FrameData]) -> dict:
+        """The structure with what depends on the shapes' sizes: their coal geometry, bounding radii,
+        box half extents, capsules, the narrow phase's arrays and the box columns of the collision
+        pairs (built once per structure and sizes)."""
+        sized, key = structure["_sized"], size_ids(list(map(frames.__getitem__, structure["shaped"])))
+        out = sized.get(key)
+        if out is None:
+            self.__dict__ = dict(structure)  # what _build_sizes reads
+            out = sized[key] = {**structure, **self._build_sizes(frames)}
+            if len(sized) > 64:
+                del sized[next(iter(sized))]
+        return out
 
     def _build_sizes(self, frames: list[FrameData]) -> dict:
         F = self.F
@@ -189,25 +188,30 @@ class KinematicModel:
         transforms as ``kernels.forward`` takes them (the link form of every mode, ``modes``, is
         built from the same poses on first use: the compiled path needs only the transforms)."""
         active = list(map(C._frames.__getitem__, self.active_names))  # the frames' own names (structure)
-        self.q0 = np.concatenate(list(map(_Q, active))) if active else np.zeros(0)
         self.z0 = np.concatenate([C._frame_data(s).q for s in self.stable_names]) if self.stable_names else np.zeros(0)
-        # the poses as the frames hold them: read-only arrays, replaced (not written) when a frame
-        # changes, so the same arrays are the same values (a chain of problems on one Config)
+        # the poses and joint values as the frames hold them: read-only arrays, replaced (not
+        # written) when a frame changes, so the same arrays are the same values (a chain of
+        # problems on one Config, or Configs of one scene)
+        qs = list(map(_Q, active))
         inputs = (list(map(_POS, frames)), list(map(_QUAT, frames)), [frames[i].q for i in self.passive_joints],
-                  list(map(_LIMITS, active)))
+                  list(map(_LIMITS, active)), qs)
         last = self._values_memo[0]  # (inputs, outputs) of the last model of this structure (one read: threads)
+        same_q = last is not None and all(map(operator.is_, last[0][4], qs))
+        self.q0 = last[1][3] if same_q else np.concatenate(qs) if active else np.zeros(0)
         if (last is not None and all(map(operator.is_, last[0][2], inputs[2]))
                 and all(map(operator.is_, last[0][3], inputs[3]))):
             moved = map(operator.or_, map(operator.is_not, last[0][0], inputs[0]),
                         map(operator.is_not, last[0][1], inputs[1]))
             changed = list(itertools.compress(range(self.F), moved))  # the frames whose pose arrays differ
             if not changed:
-                self._rel, self._kernels, self.joint_limits = last[1]
+                self._rel, self._kernels, self.joint_limits = last[1][:3]
+                if not same_q:  # the memo's other values, with these joint values
+                    self._values_memo[0] = (inputs, last[1][:3] + (self.q0,))
                 return
             if len(changed) <= self.F // 4 and not self._passive_set.intersection(changed):
                 # a few frames moved (the objects of a new problem in the same scene): the last
                 # model's relative poses with theirs replaced, as the full path below computes them
-                (rel_R, rel_p), _, self.joint_limits = last[1]
+                (rel_R, rel_p), _, self.joint_limits = last[1][:3]
                 rel_R, rel_p = rel_R.copy(), rel_p.copy()
                 for i in changed:
                     rel_R[i] = quat_to_mat(inputs[1][i])
@@ -238,7 +242,7 @@ class KinematicModel:
                                              ndof, self.D)
         s = self._kernel_structure  # kernels.forward's model: the structure with this Config's transforms
         self._kernels = s[:7] + (pre4, s[7], fix4)
-        self._values_memo[0] = (inputs, (self._rel, self._kernels, self.joint_limits))
+        self._values_memo[0] = (inputs, (self._rel, self._kernels, self.joint_limits, self.q0))
 
     @property
     def modes(self) -> list[_Mode]:

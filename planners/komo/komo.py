@@ -355,7 +355,7 @@ class KOMO:
             if self._x is not None and len(self._x) >= nq:  # keep the path, take new stable DOFs' values
                 self._x = np.concatenate([self._x[:nq], self._x[nq:nq + M.m], M.z0[len(self._x) - nq:]])
             if self._x is None or len(self._x) != nq + M.m:
-                self._x = np.concatenate([M.q0] * self.T + [M.z0])  # (np.tile: ~7 us)
+                self._x = M.q0.copy() if self.T == 1 and not M.m else np.concatenate([M.q0] * self.T + [M.z0])
         return self._model
 
     @property
@@ -673,16 +673,18 @@ class KOMO:
         distance_queries = tuple(np.concatenate(x).astype(t) for x, t in zip(zip(*queries), [np.int64] * 4 + [float] * 2))
         kinds = np.repeat(*np.array(kind_counts, dtype=np.int64).reshape(-1, 2).T)  # as KOMO.kinds
         return _Program(arrays, n_triplets, numpy, numpy_row0, row0, collisions, distance_queries, n_groups,
-                        None, (kinds, None), compiled)
+                        None, (kinds, None), compiled, (off_sc, off_tg, off_cols), {})
 
     def _with_values(self, layout: "_Program") -> "_Program":
         """The layout with these objectives' scales, targets, joint limits and margins, the bounds
         and the model's collision pairs (the layout is shared by models whose shapes differ in size)."""
         tau = self.tau
-        o_float, sc, tg, lo, hi = [], [], [], [], []
+        o_float = layout.inverse_taus.get(tau)
+        if o_float is None:
+            o_float = layout.inverse_taus[tau] = np.array([1.0 / tau**self.objectives[i].order for i in layout.compiled])
+        sc, tg, lo, hi = [], [], [], []
         for i in layout.compiled:
             obj = self.objectives[i]
-            o_float.append(1.0 / tau**obj.order)
             row, limits = obj.value_parts
             sc.append(row)
             if obj.target is not None:
@@ -691,10 +693,13 @@ class KOMO:
                 lo.append(limits[0])
                 hi.append(limits[1])
         prog = object.__new__(_Program)  # a shallow copy (copy.copy of a dataclass costs ~10 us)
-        prog.__dict__.update(layout.__dict__)
+        prog.__dict__ = layout.__dict__.copy()
+        # scales, targets, lower and upper limits: views of one buffer (one concatenation, not four)
+        n_sc, n_tg, n_lim = layout.value_sizes
+        b = np.concatenate(sc + tg + lo + hi) if sc or tg or lo else np.zeros(0)
         a = layout.arrays  # (NamedTuple._replace takes longer than building it anew)
-        prog.arrays = kernels.Objectives(a.o_int, np.array(o_float), a.sl_flat, _cat(sc, float), _cat(tg, float),
-                                         a.cols_flat, _cat(lo, float), _cat(hi, float))
+        prog.arrays = kernels.Objectives(a.o_int, o_float, a.sl_flat, b[:n_sc], b[n_sc:n_sc + n_tg], a.cols_flat,
+                                         b[n_sc + n_tg:n_sc + n_tg + n_lim], b[n_sc + n_tg + n_lim:])
         c = layout.collisions
         prog.collisions = c[:3] + (np.array([self.objectives[i].data.get("margin", 0.0) for i in c[3]], dtype=float),)
         prog.kinds_bounds = (layout.kinds_bounds[0], self.bounds())
@@ -799,6 +804,8 @@ class _Program:
     pair_arrays: tuple  # collision pairs and their box columns per mode, as narrowphase.shape_queries takes them
     kinds_bounds: tuple  # the solver's row kinds and variable bounds
     compiled: list[int]  # the objectives the kernels evaluate, in their order
+    value_sizes: tuple  # the lengths of the scales, targets and limits (each of lower and upper) concatenated
+    inverse_taus: dict  # 1 / tau^order of each objective in ``compiled`` by tau (read-only)
 
 
 def _cat(parts: list, dtype) -> np.ndarray:
