@@ -344,17 +344,22 @@ def test_the_start_moved_inside_the_limits_is_the_same_compiled_and_in_numpy(C):
     man.setup_point_to_point_motion(C, np.zeros(7))
     man.komo.fix_end(np.full(7, 0.1))
     lo, hi = man.komo._program().kinds_bounds[1]
+    assert np.array_equal(lo[-7:], hi[-7:]) and np.isfinite(lo).all()  # a fixed end among the bounds
     rng = np.random.default_rng(0)
-    for trial in range(50):
+    unmoved = 0
+    for trial in range(60):
         x0 = rng.uniform(lo - 0.1, hi + 0.1)
         x0[rng.random(len(x0)) < 0.2] = lo[0]  # on a limit (the first joint's) or outside others
-        if trial % 3 == 0:
+        if trial % 3 == 0:  # every joint 0.2 rad inside, the end where it is held
             x0 = np.clip(x0, lo + 0.2, hi - 0.2)
+            x0[-7:] = lo[-7:]
         man.LIMIT_CLEARANCE = [0.05, 2.0][trial % 2]  # 2 rad: wider than half of every joint's range
         compiled = man._inside_limits(x0)
         with backend.numpy_reference():
             reference = man._inside_limits(x0)
         assert (compiled is None) == (reference is None)
-        if compiled is not None:
+        if compiled is None:
+            unmoved += 1
+        else:
             assert np.array_equal(compiled, reference) and not np.array_equal(compiled, x0)
-    assert np.array_equal(lo[-7:], hi[-7:]) and np.isfinite(lo).all()  # a fixed end among the bounds
+    assert unmoved == 10  # the starts already 0.2 rad inside, with the clearance of 0.05
