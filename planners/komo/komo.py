@@ -355,7 +355,8 @@ class KOMO:
             if self._x is not None and len(self._x) >= nq:  # keep the path, take new stable DOFs' values
                 self._x = np.concatenate([self._x[:nq], self._x[nq:nq + M.m], M.z0[len(self._x) - nq:]])
             if self._x is None or len(self._x) != nq + M.m:
-                self._x = M.q0.copy() if self.T == 1 and not M.m else np.concatenate([M.q0] * self.T + [M.z0])
+                x = _per_slice(M.q0, self.T)
+                self._x = np.concatenate([x, M.z0]) if M.m else x
         return self._model
 
     @property
@@ -511,12 +512,7 @@ class KOMO:
         """Variable bounds: the active joints' limits in every slice; stable DOFs are unbounded."""
         M = self._compile()
         lim = M.joint_limits
-        if self.T == 1:  # a single configuration: the limits' columns (copies)
-            lo, hi = lim[:, 0].copy(), lim[:, 1].copy()
-        else:  # every slice's (np.tile: ~7 us)
-            lo, hi = np.empty((self.T, len(lim))), np.empty((self.T, len(lim)))
-            lo[:], hi[:] = lim[:, 0], lim[:, 1]
-            lo, hi = lo.reshape(-1), hi.reshape(-1)
+        lo, hi = _per_slice(lim[:, 0], self.T), _per_slice(lim[:, 1], self.T)
         if self.fixed_end is not None:
             lo[-M.n:] = hi[-M.n:] = self.fixed_end
         if M.m:
@@ -696,7 +692,7 @@ class KOMO:
         prog.__dict__ = layout.__dict__.copy()
         # scales, targets, lower and upper limits: views of one buffer (one concatenation, not four)
         n_sc, n_tg, n_lim = layout.value_sizes
-        b = np.concatenate(sc + tg + lo + hi) if sc or tg or lo else np.zeros(0)
+        b = np.concatenate(sc + tg + lo + hi) if sc else np.zeros(0)  # (every compiled objective has scales)
         a = layout.arrays  # (NamedTuple._replace takes longer than building it anew)
         prog.arrays = kernels.Objectives(a.o_int, o_float, a.sl_flat, b[:n_sc], b[n_sc:n_sc + n_tg], a.cols_flat,
                                          b[n_sc + n_tg:n_sc + n_tg + n_lim], b[n_sc + n_tg + n_lim:])
@@ -806,6 +802,16 @@ class _Program:
     compiled: list[int]  # the objectives the kernels evaluate, in their order
     value_sizes: tuple  # the lengths of the scales, targets and limits (each of lower and upper) concatenated
     inverse_taus: dict  # 1 / tau^order of each objective in ``compiled`` by tau (read-only)
+
+
+def _per_slice(row: np.ndarray, T: int) -> np.ndarray:
+    """row repeated for T slices, flat (a new array; np.tile takes ~7 us, more than a small
+    problem's own work)."""
+    if T == 1:
+        return row.copy()
+    out = np.empty((T, len(row)))
+    out[:] = row
+    return out.reshape(-1)
 
 
 def _cat(parts: list, dtype) -> np.ndarray:
