@@ -172,7 +172,8 @@ class KinematicModel:
             elif self.shape_is_capsule[i]:
                 capsule[i] = frames[i].size[0] / 2, frames[i].size[1]
         out = dict(shapes=shapes, shape_radius=radius, shape_half=half, capsule=capsule,
-                   _box_column_cache={})  # collision.box_columns, per pair list
+                   _box_column_cache={},  # collision.box_columns, per pair list
+                   _solver_pack=[])  # the compiled solver's packing of this structure and sizes (komo makes it)
         self.__dict__.update(out)
         boxes = [box_columns(self, pairs) for pairs in self.mode_pairs]
         out["pair_arrays"] = (  # every mode's collision pairs and box columns, as narrowphase.shape_queries takes them

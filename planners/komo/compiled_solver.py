@@ -88,11 +88,92 @@ def _step(J, indptr, indices, data, r, kinds, lam, mu, x, lo, hi, damping, max_s
     return banded_gauss_newton_step(indptr, indices, data, r, kinds, lam, mu, x, lo, hi, damping, max_step)
 
 
+def pack(ints: list, floats: list, bools: list) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """int64, float64 and bool arrays (of at most 4 dimensions) in one buffer of each type, as
+    ``_view*`` read them back: the int buffer starts with the count of arrays and, for each in
+    the order ints, floats, bools, its offset into its buffer and its shape padded with ones to
+    4 dimensions. A call unboxes one array per buffer (each array costs ~0.4 us in a cold cache)."""
+    arrays = [*ints, *floats, *bools]
+    head = 1 + 5 * len(arrays)
+    directory, offsets = [len(arrays)], [head, 0, 0]
+    for kind, group in enumerate((ints, floats, bools)):
+        for a in group:
+            directory += [offsets[kind], *a.shape, *(1,) * (4 - a.ndim)]
+            offsets[kind] += a.size
+    return (np.concatenate([np.array(directory, dtype=np.int64)] + [a.ravel() for a in ints]).astype(np.int64),
+            np.concatenate([np.zeros(0)] + [a.ravel() for a in floats]).astype(float),
+            np.concatenate([np.zeros(0, dtype=bool)] + [a.ravel() for a in bools]).astype(bool))
+
+
+@njit(cache=True, inline="always")
+def _view1(buf, d, k):
+    """Array k of a ``pack`` (d: its int buffer) in buf, 1-D (a view)."""
+    e = 1 + 5 * k
+    return buf[d[e]:d[e] + d[e + 1]]
+
+
+@njit(cache=True, inline="always")
+def _view2(buf, d, k):
+    e = 1 + 5 * k
+    return buf[d[e]:d[e] + d[e + 1] * d[e + 2]].reshape((d[e + 1], d[e + 2]))
+
+
+@njit(cache=True, inline="always")
+def _view3(buf, d, k):
+    e = 1 + 5 * k
+    return buf[d[e]:d[e] + d[e + 1] * d[e + 2] * d[e + 3]].reshape((d[e + 1], d[e + 2], d[e + 3]))
+
+
+def pack_structure(model: Model, queries: PairQueries) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """What a model's structure and shape sizes fix of ``solve``'s inputs, as ``pack`` (the
+    order ``_unpack`` reads)."""
+    m, q = model, queries
+    return pack([m.slice_mode, m.dof_kind, m.dof_joint, m.joint_dof0, m.joint_ndof, m.joint_order, m.joint_link,
+                 m.frame_link, q.pair_ptr, q.pairs, q.box_ptr, q.box_col, q.box_frame],
+                [m.dof_axis, q.radius, q.box_sign, q.box_half, q.box_rad, q.capsule, q.half, q.inflate],
+                [m.anc, m.dof_rot, q.is_capsule, q.is_box])
+
+
+def pack_layout(objectives: Objectives, distance_queries: tuple, collisions: tuple,
+                value_sizes: tuple) -> tuple[np.ndarray, np.ndarray]:
+    """What a program's layout fixes of ``solve``'s inputs, as ``pack``: the objective table, slices
+    and joint columns, the distance queries (``PairQueries``' q_*), the accumulated collisions'
+    slices, offsets and first groups, and the lengths of the scales, targets and limits."""
+    o, q = objectives, distance_queries
+    ints, floats, _ = pack([o.o_int, o.sl_flat, o.cols_flat, *q[:4], *collisions[:3],
+                            np.array(value_sizes, dtype=np.int64)], list(q[4:6]), [])
+    return ints, floats
+
+
+@njit(cache=True, inline="always")
+def _unpack(si, sf, sb, li, lf, q0, pre, fix, o_float, values, c_margin):
+    """``kernels.Model``, ``kernels.Objectives`` and ``narrowphase.PairQueries`` from the packed
+    structure (si, sf, sb: ``pack_structure``), layout (li, lf: ``pack_layout``) and the values."""
+    model = Model(q0, _view1(si, si, 0), _view1(si, si, 1), _view2(sf, si, 13), _view1(si, si, 2), _view1(si, si, 3),
+                  _view1(si, si, 4), _view2(si, si, 5), _view2(si, si, 6), pre, _view2(si, si, 7), fix,
+                  _view3(sb, si, 21), _view1(sb, si, 22))
+    sizes = _view1(li, li, 10)
+    n_sc, n_tg, n_lim = sizes[0], sizes[1], sizes[2]
+    objectives = Objectives(_view2(li, li, 0), o_float, _view1(li, li, 1), values[:n_sc], values[n_sc:n_sc + n_tg],
+                            _view1(li, li, 2), values[n_sc + n_tg:n_sc + n_tg + n_lim], values[n_sc + n_tg + n_lim:])
+    queries = PairQueries(_view1(li, li, 3), _view1(li, li, 4), _view1(li, li, 5), _view1(li, li, 6),
+                          _view1(lf, li, 11), _view1(lf, li, 12), _view1(li, li, 7), _view1(li, li, 8),
+                          _view1(li, li, 9), c_margin, _view1(sf, si, 14), _view1(si, si, 8), _view2(si, si, 9),
+                          _view1(si, si, 10), _view1(si, si, 11), _view1(si, si, 12), _view1(sf, si, 15),
+                          _view2(sf, si, 16), _view1(sf, si, 17), _view1(sb, si, 23), _view1(sb, si, 24),
+                          _view2(sf, si, 18), _view2(sf, si, 19), _view1(sf, si, 20))
+    return model, objectives, queries
+
+
 @njit(cache=True, nogil=True)
-def solve(x, lo, hi, kinds, opt, T, n, model, n_groups, objectives, queries, n_triplets, stop, shift_vars, shifts):
-    """Run the solver from x (within its bounds); model, objectives, queries: the fields of a
-    ``kernels.Model``, ``kernels.Objectives`` and ``narrowphase.PairQueries`` as plain tuples
-    (numba's dispatcher types those in C, named tuples in Python: ~35 us a call); n_triplets:
+def solve(x, lo, hi, kinds, opt, T, n, n_groups, n_triplets, si, sf, sb, li, lf, q0, pre, fix, o_float, values,
+          c_margin, stop, shift_vars, shifts):
+    """Run the solver from x (within its bounds); si, sf, sb: the model's structure packed
+    (``pack_structure``), li, lf: the program's layout (``pack_layout``), then the values: the
+    prefix state q0, the fixed transforms pre and fix (``kernels.Model``'s), the objectives'
+    1 / tau^order, their scales, targets and limits in one buffer, and the collision margins
+    (one array per buffer: the dispatcher types and unboxes each array of a call, and ~55
+    arrays cost ~25 us a call in a cold cache, ~20 packed ones ~10); n_triplets:
     the most Jacobian entries of a banded problem, or -1 for a dense Jacobian. A banded step that
     cannot be factored raises LinAlgError, as a singular dense one does. stop [1]: set by another
     thread, the solve ends at its next evaluation (its result is not wanted). opt: damping,
@@ -103,7 +184,7 @@ def solve(x, lo, hi, kinds, opt, T, n, model, n_groups, objectives, queries, n_t
     from the one of lowest merit if that is below x's by ESCAPE_SHARE of the stuck rows' penalty.
     Returns (x, r, lam, mu, evals, the residuals' summary as ``optim.kernels.residual_summary``
     gives it, the start it went on from: 0 for x, i for the shift shifts[i - 1])."""
-    model, objectives, queries = Model(*model), Objectives(*objectives), PairQueries(*queries)
+    model, objectives, queries = _unpack(si, sf, sb, li, lf, q0, pre, fix, o_float, values, c_margin)
     damping0, stop_tol, lam_max, stop_inners, stop_evals = opt[0], opt[1], opt[2], int(opt[3]), int(opt[4])
     mu, mu_inc, mu_max, max_step, rel_dec, stop_outers = opt[5], opt[6], opt[7], opt[8], opt[9], int(opt[10])
     stop_stall = int(opt[11])

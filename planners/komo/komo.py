@@ -583,7 +583,7 @@ class KOMO:
     @staticmethod
     def _kernel_inputs(M: KinematicModel, prog: "_Program") -> tuple[tuple, tuple]:
         """The model (prefix state, slice modes, kinematics, DOF masks) and the pair-query inputs
-        as ``kernels.evaluate_at`` and ``compiled_solver.solve`` take them."""
+        as ``kernels.evaluate_at`` takes them (``compiled_solver.solve`` takes them packed)."""
         model = kernels.Model(M.q0, M.slice_mode, *M._kernel_arrays(), M.anc_stack, M.dof_rot)
         queries = PairQueries(*prog.distance_queries, *prog.collisions, M.shape_radius, *prog.pair_arrays,
                                            *M.narrow_phase_arrays())
@@ -668,8 +668,10 @@ class KOMO:
         queries = [(np.zeros(0, dtype=np.int64),) * 4 + (np.zeros(0),) * 2] + queries
         distance_queries = tuple(np.concatenate(x).astype(t) for x, t in zip(zip(*queries), [np.int64] * 4 + [float] * 2))
         kinds = np.repeat(*np.array(kind_counts, dtype=np.int64).reshape(-1, 2).T)  # as KOMO.kinds
+        sizes = (off_sc, off_tg, off_cols)
         return _Program(arrays, n_triplets, numpy, numpy_row0, row0, collisions, distance_queries, n_groups,
-                        None, (kinds, None), compiled, (off_sc, off_tg, off_cols), {})
+                        None, (kinds, None), compiled, sizes, {},
+                        compiled_solver.pack_layout(arrays, distance_queries, collisions, sizes))
 
     def _with_values(self, layout: "_Program") -> "_Program":
         """The layout with these objectives' scales, targets, joint limits and margins, the bounds
@@ -694,6 +696,7 @@ class KOMO:
         n_sc, n_tg, n_lim = layout.value_sizes
         b = np.concatenate(sc + tg + lo + hi) if sc else np.zeros(0)  # (every compiled objective has scales)
         a = layout.arrays  # (NamedTuple._replace takes longer than building it anew)
+        prog.values = b
         prog.arrays = kernels.Objectives(a.o_int, o_float, a.sl_flat, b[:n_sc], b[n_sc:n_sc + n_tg], a.cols_flat,
                                          b[n_sc + n_tg:n_sc + n_tg + n_lim], b[n_sc + n_tg + n_lim:])
         c = layout.collisions
@@ -802,6 +805,8 @@ class _Program:
     compiled: list[int]  # the objectives the kernels evaluate, in their order
     value_sizes: tuple  # the lengths of the scales, targets and limits (each of lower and upper) concatenated
     inverse_taus: dict  # 1 / tau^order of each objective in ``compiled`` by tau (read-only)
+    packed: tuple  # the layout as compiled_solver.solve takes it (``compiled_solver.pack_layout``)
+    values: np.ndarray | None = None  # the scales, targets and limits concatenated (arrays' are views of it)
 
 
 def _per_slice(row: np.ndarray, T: int) -> np.ndarray:
@@ -858,10 +863,12 @@ class _Problem:
             dense = komo.T * M.n + M.m <= DENSE_MAX_VARS
             self.whole = not prog.numpy and (dense or M.m == 0)
             if self.whole:  # compiled_solver.solve's arguments after the start, bounds, kinds, options: every start's
-                model, queries = komo._kernel_inputs(M, prog)
-                n_triplets = -1 if dense else prog.n_triplets
-                self.kernel_args = (komo.T, M.n, tuple(model), prog.n_groups, tuple(prog.arrays), tuple(queries),
-                                    n_triplets)
+                packed = M._solver_pack  # the structure's, shared by its models (made on first use)
+                if not packed:
+                    packed.append(compiled_solver.pack_structure(*komo._kernel_inputs(M, prog)))
+                pre, fix = M._kernels[7], M._kernels[9]  # (Model.pre, Model.fix)
+                self.kernel_args = (komo.T, M.n, prog.n_groups, -1 if dense else prog.n_triplets, *packed[0],
+                                    *prog.packed, M.q0, pre, fix, prog.arrays.o_float, prog.values, prog.collisions[3])
         else:
             self.kinds, self.bounds = komo.kinds(), komo.bounds()
 
