@@ -242,8 +242,10 @@ def test_models_of_one_config_reuse_its_poses_until_a_frame_changes(C, monkeypat
         Q = M.q0[None]
         np.testing.assert_array_equal(M.forward(Q).p, ref.forward(Q).p)
         np.testing.assert_array_equal(M.joint_limits, ref.joint_limits)
-        for a, b in zip(M._kernel_arrays() + M._rel, ref._kernel_arrays() + ref._rel):  # a few frames moved: only
-            np.testing.assert_array_equal(a, b)  # theirs are recomputed, to the same bits
+        # a few frames moved: only theirs are recomputed (the transforms by the kernel, the relative
+        # poses in numpy), to the same bits
+        for a, b in zip(M._kernel_arrays() + M._relative(), ref._kernel_arrays() + ref._relative()):
+            np.testing.assert_array_equal(a, b)
     assert KinematicModel(D, 1).joint_limits[0].tolist() == [-1.0, 1.0]
 
 

@@ -165,13 +165,22 @@ def slide(rel_R, rel_p, idx, axes, q):
 
 
 @njit(cache=True)
-def mode_transforms(orders, parents, rel_R, rel_p, switched, jpos, dof0, ndof, D):
+def mode_transforms(orders, parents, rel_R, rel_p, switched, jpos, dof0, ndof, D, moved, moved_poses):
     """Every mode's fixed transforms as ``forward`` takes them (``link_form``'s pre4 [modes, Jn,
     4, 4] and fix4 [modes, F, 4, 4]); mode mi > 0 re-parents switched[mi - 1] with zero relative
-    transform, on top of the modes before it."""
+    transform, on top of the modes before it. The frames ``moved`` [k] have the relative poses
+    ``moved_poses`` [k, 7] (quaternion, position) in place of rel_R's and rel_p's rows."""
     M, F, Jn = orders.shape[0], parents.shape[1], dof0.shape[0]
     pre4, fix4 = np.empty((M, Jn, 4, 4)), np.empty((M, F, 4, 4))
     R, p = rel_R.copy(), rel_p.copy()
+    for k in range(moved.shape[0]):  # (geom.rotations.quat_to_mat's arithmetic, term by term: the same bits)
+        i, q = moved[k], moved_poses[k]
+        n = np.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+        w, x, y, z = q[0] / n, q[1] / n, q[2] / n, q[3] / n
+        R[i, 0, 0], R[i, 0, 1], R[i, 0, 2] = 1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)
+        R[i, 1, 0], R[i, 1, 1], R[i, 1, 2] = 2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)
+        R[i, 2, 0], R[i, 2, 1], R[i, 2, 2] = 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
+        p[i, 0], p[i, 1], p[i, 2] = q[4], q[5], q[6]
     for mi in range(M):
         if mi:
             c = switched[mi - 1]

@@ -24,6 +24,7 @@ if TYPE_CHECKING:  # annotations only
 
 _POS, _QUAT, _Q, _LIMITS = (operator.attrgetter(a) for a in ("pos", "quat", "q", "limits"))  # C-level reads
 _STRUCTURES: dict[tuple, dict] = {}  # KinematicModel structures by Config structure (oldest dropped first)
+_NOT_MOVED = (np.zeros(0, dtype=np.int64), np.zeros((0, 7)))  # KinematicModel._moved where no rows are replaced
 
 
 @dataclass
@@ -206,18 +207,18 @@ class KinematicModel:
             changed = list(itertools.compress(range(self.F), moved))  # the frames whose pose arrays differ
             if not changed:
                 self._rel, self._kernels, self.joint_limits = last[1][:3]
+                self._base_rel, self._moved = self._rel, _NOT_MOVED
                 if not same_q:  # the memo's other values, with these joint values
                     self._values_memo[0] = (inputs, last[1][:3] + (self.q0,))
                 return
             if len(changed) <= self.F // 4 and not self._passive_set.intersection(changed):
-                # a few frames moved (the objects of a new problem in the same scene): the last
-                # model's relative poses with theirs replaced, as the full path below computes them
-                (rel_R, rel_p), _, self.joint_limits = last[1][:3]
-                rel_R, rel_p = rel_R.copy(), rel_p.copy()
-                for i in changed:
-                    rel_R[i] = quat_to_mat(inputs[1][i])
-                    rel_p[i] = inputs[0][i]
-                self._set_transforms(rel_R, rel_p, inputs)
+                # a few frames moved (the objects of a new problem in the same scene): the memo's
+                # relative poses with theirs replaced, as the full path below computes them; kept
+                # as the replaced rows, which the compiled solve applies (``_relative`` and
+                # ``_kernel_arrays`` on first use), and the memo stays the model they replace rows of
+                self._base_rel, _, self.joint_limits = last[1][:3]
+                self._moved = (np.array(changed, dtype=np.int64),
+                               np.array([[*inputs[1][i], *inputs[0][i]] for i in changed], dtype=float))
                 return
         # the active DOFs' limits [n, 2] (KOMO.bounds reads them; -inf, inf where a joint has none)
         self.joint_limits = np.concatenate([np.zeros((0, 2))] + [
@@ -237,20 +238,36 @@ class KinematicModel:
     def _set_transforms(self, rel_R: np.ndarray, rel_p: np.ndarray, inputs: tuple) -> None:
         """Each mode's fixed transforms from the relative poses (passive joints folded in); the
         model's values are then remembered with their inputs for the next model of this structure."""
-        self._rel = (rel_R, rel_p)
-        jp, dof0, ndof = self.joint_layout
-        pre4, fix4 = kernels.mode_transforms(self._link_orders, self._parents, rel_R, rel_p, self._switched, jp, dof0,
-                                             ndof, self.D)
-        s = self._kernel_structure  # kernels.forward's model: the structure with this Config's transforms
-        self._kernels = s[:7] + (pre4, s[7], fix4)
+        self._rel = self._base_rel = (rel_R, rel_p)
+        self._moved = _NOT_MOVED
+        self._kernels = self._transforms()
         self._values_memo[0] = (inputs, (self._rel, self._kernels, self.joint_limits, self.q0))
+
+    def _transforms(self) -> tuple:
+        """``kernels.forward``'s model: the structure with the fixed transforms of every mode."""
+        jp, dof0, ndof = self.joint_layout
+        pre4, fix4 = kernels.mode_transforms(self._link_orders, self._parents, *self._base_rel, self._switched, jp,
+                                             dof0, ndof, self.D, *self._moved)
+        s = self._kernel_structure
+        return s[:7] + (pre4, s[7], fix4)
+
+    def _relative(self) -> tuple[np.ndarray, np.ndarray]:
+        """The relative poses of every frame (passive joints folded in), rows of moved frames replaced."""
+        rel = self.__dict__.get("_rel")
+        if rel is None:
+            (rel_R, rel_p), (moved, poses) = self._base_rel, self._moved
+            rel_R, rel_p = rel_R.copy(), rel_p.copy()
+            for i, pose in zip(moved.tolist(), poses):
+                rel_R[i], rel_p[i] = quat_to_mat(pose[:4]), pose[4:]
+            rel = self._rel = (rel_R, rel_p)
+        return rel
 
     @property
     def modes(self) -> list[_Mode]:
         """Each mode's link form (``_Mode``) for the Config's relative poses; built on first use."""
         modes = self.__dict__.get("_modes")
         if modes is None:
-            rel_R, rel_p = self._rel
+            rel_R, rel_p = self._relative()
             modes = []
             for mi in range(len(self.mode_parents)):
                 if mi:
@@ -379,7 +396,10 @@ class KinematicModel:
 
     def _kernel_arrays(self) -> tuple:
         """The model as ``kernels.forward`` takes it (after the values and slice modes)."""
-        return self._kernels
+        k = self.__dict__.get("_kernels")
+        if k is None:
+            k = self._kernels = self._transforms()
+        return k
 
     def narrow_phase_arrays(self) -> tuple:
         """Shapes as ``narrowphase.narrow_phase`` takes them: capsule-like (capsules, spheres and markers

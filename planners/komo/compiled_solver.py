@@ -16,6 +16,7 @@ from numba import njit, objmode
 
 from planners.geom.narrowphase import PairQueries, pair_answers
 from planners.kin.collision import answer_open_pairs
+from planners.kin.kernels import mode_transforms
 from planners.kin.model import KinState
 from planners.komo.kernels import Model, Objectives, Out, State, evaluate, evaluate_into, new_state
 from planners.optim.kernels import (
@@ -124,12 +125,13 @@ def _view3(buf, d, k):
     return buf[d[e]:d[e] + d[e + 1] * d[e + 2] * d[e + 3]].reshape((d[e + 1], d[e + 2], d[e + 3]))
 
 
-def pack_structure(model: Model, queries: PairQueries) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def pack_structure(model: Model, queries: PairQueries, modes: tuple) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """What a model's structure and shape sizes fix of ``solve``'s inputs, as ``pack`` (the
-    order ``_unpack`` reads)."""
+    order ``_unpack`` reads); modes: the link orders, parents, switched frames and joint
+    positions that ``kin.kernels.mode_transforms`` takes."""
     m, q = model, queries
     return pack([m.slice_mode, m.dof_kind, m.dof_joint, m.joint_dof0, m.joint_ndof, m.joint_order, m.joint_link,
-                 m.frame_link, q.pair_ptr, q.pairs, q.box_ptr, q.box_col, q.box_frame],
+                 m.frame_link, q.pair_ptr, q.pairs, q.box_ptr, q.box_col, q.box_frame, *modes],
                 [m.dof_axis, q.radius, q.box_sign, q.box_half, q.box_rad, q.capsule, q.half, q.inflate],
                 [m.anc, m.dof_rot, q.is_capsule, q.is_box])
 
@@ -146,34 +148,39 @@ def pack_layout(objectives: Objectives, distance_queries: tuple, collisions: tup
 
 
 @njit(cache=True, inline="always")
-def _unpack(si, sf, sb, li, lf, q0, pre, fix, o_float, values, c_margin):
+def _unpack(si, sf, sb, li, lf, q0, rel_R, rel_p, moved, moved_poses, o_float, values, c_margin):
     """``kernels.Model``, ``kernels.Objectives`` and ``narrowphase.PairQueries`` from the packed
-    structure (si, sf, sb: ``pack_structure``), layout (li, lf: ``pack_layout``) and the values."""
-    model = Model(q0, _view1(si, si, 0), _view1(si, si, 1), _view2(sf, si, 13), _view1(si, si, 2), _view1(si, si, 3),
-                  _view1(si, si, 4), _view2(si, si, 5), _view2(si, si, 6), pre, _view2(si, si, 7), fix,
-                  _view3(sb, si, 21), _view1(sb, si, 22))
+    structure (si, sf, sb: ``pack_structure``), layout (li, lf: ``pack_layout``) and the values
+    (the fixed transforms from the relative poses, as ``KinematicModel._transforms``)."""
+    dof_kind, joint_dof0, joint_ndof = _view1(si, si, 1), _view1(si, si, 3), _view1(si, si, 4)
+    pre, fix = mode_transforms(_view2(si, si, 13), _view2(si, si, 14), rel_R, rel_p, _view1(si, si, 15),
+                               _view1(si, si, 16), joint_dof0, joint_ndof, dof_kind.shape[0], moved, moved_poses)
+    model = Model(q0, _view1(si, si, 0), dof_kind, _view2(sf, si, 17), _view1(si, si, 2), joint_dof0, joint_ndof,
+                  _view2(si, si, 5), _view2(si, si, 6), pre, _view2(si, si, 7), fix, _view3(sb, si, 25),
+                  _view1(sb, si, 26))
     sizes = _view1(li, li, 10)
     n_sc, n_tg, n_lim = sizes[0], sizes[1], sizes[2]
     objectives = Objectives(_view2(li, li, 0), o_float, _view1(li, li, 1), values[:n_sc], values[n_sc:n_sc + n_tg],
                             _view1(li, li, 2), values[n_sc + n_tg:n_sc + n_tg + n_lim], values[n_sc + n_tg + n_lim:])
     queries = PairQueries(_view1(li, li, 3), _view1(li, li, 4), _view1(li, li, 5), _view1(li, li, 6),
                           _view1(lf, li, 11), _view1(lf, li, 12), _view1(li, li, 7), _view1(li, li, 8),
-                          _view1(li, li, 9), c_margin, _view1(sf, si, 14), _view1(si, si, 8), _view2(si, si, 9),
-                          _view1(si, si, 10), _view1(si, si, 11), _view1(si, si, 12), _view1(sf, si, 15),
-                          _view2(sf, si, 16), _view1(sf, si, 17), _view1(sb, si, 23), _view1(sb, si, 24),
-                          _view2(sf, si, 18), _view2(sf, si, 19), _view1(sf, si, 20))
+                          _view1(li, li, 9), c_margin, _view1(sf, si, 18), _view1(si, si, 8), _view2(si, si, 9),
+                          _view1(si, si, 10), _view1(si, si, 11), _view1(si, si, 12), _view1(sf, si, 19),
+                          _view2(sf, si, 20), _view1(sf, si, 21), _view1(sb, si, 27), _view1(sb, si, 28),
+                          _view2(sf, si, 22), _view2(sf, si, 23), _view1(sf, si, 24))
     return model, objectives, queries
 
 
 @njit(cache=True, nogil=True)
-def solve(x, lo, hi, kinds, opt, T, n, n_groups, n_triplets, si, sf, sb, li, lf, q0, pre, fix, o_float, values,
-          c_margin, stop, shift_vars, shifts):
+def solve(x, lo, hi, kinds, opt, T, n, n_groups, n_triplets, si, sf, sb, li, lf, q0, rel_R, rel_p, moved, moved_poses,
+          o_float, values, c_margin, stop, shift_vars, shifts):
     """Run the solver from x (within its bounds); si, sf, sb: the model's structure packed
     (``pack_structure``), li, lf: the program's layout (``pack_layout``), then the values: the
-    prefix state q0, the fixed transforms pre and fix (``kernels.Model``'s), the objectives'
-    1 / tau^order, their scales, targets and limits in one buffer, and the collision margins
-    (one array per buffer: the dispatcher types and unboxes each array of a call, and ~55
-    arrays cost ~25 us a call in a cold cache, ~20 packed ones ~10); n_triplets:
+    prefix state q0, the frames' relative poses with the rows of moved frames (``KinematicModel``'s
+    ``_base_rel`` and ``_moved``: the fixed transforms are computed here, one call less from
+    Python), the objectives' 1 / tau^order, their scales, targets and limits in one buffer, and
+    the collision margins (one array per buffer: the dispatcher types and unboxes each array of a
+    call, and ~55 arrays cost ~25 us a call in a cold cache, ~20 packed ones ~10); n_triplets:
     the most Jacobian entries of a banded problem, or -1 for a dense Jacobian. A banded step that
     cannot be factored raises LinAlgError, as a singular dense one does. stop [1]: set by another
     thread, the solve ends at its next evaluation (its result is not wanted). opt: damping,
@@ -184,7 +191,8 @@ def solve(x, lo, hi, kinds, opt, T, n, n_groups, n_triplets, si, sf, sb, li, lf,
     from the one of lowest merit if that is below x's by ESCAPE_SHARE of the stuck rows' penalty.
     Returns (x, r, lam, mu, evals, the residuals' summary as ``optim.kernels.residual_summary``
     gives it, the start it went on from: 0 for x, i for the shift shifts[i - 1])."""
-    model, objectives, queries = _unpack(si, sf, sb, li, lf, q0, pre, fix, o_float, values, c_margin)
+    model, objectives, queries = _unpack(si, sf, sb, li, lf, q0, rel_R, rel_p, moved, moved_poses, o_float, values,
+                                         c_margin)
     damping0, stop_tol, lam_max, stop_inners, stop_evals = opt[0], opt[1], opt[2], int(opt[3]), int(opt[4])
     mu, mu_inc, mu_max, max_step, rel_dec, stop_outers = opt[5], opt[6], opt[7], opt[8], opt[9], int(opt[10])
     stop_stall = int(opt[11])

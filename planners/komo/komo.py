@@ -865,10 +865,11 @@ class _Problem:
             if self.whole:  # compiled_solver.solve's arguments after the start, bounds, kinds, options: every start's
                 packed = M._solver_pack  # the structure's, shared by its models (made on first use)
                 if not packed:
-                    packed.append(compiled_solver.pack_structure(*komo._kernel_inputs(M, prog)))
-                pre, fix = M._kernels[7], M._kernels[9]  # (Model.pre, Model.fix)
+                    modes = (M._link_orders, M._parents, M._switched, M.joint_layout[0])
+                    packed.append(compiled_solver.pack_structure(*komo._kernel_inputs(M, prog), modes))
                 self.kernel_args = (komo.T, M.n, prog.n_groups, -1 if dense else prog.n_triplets, *packed[0],
-                                    *prog.packed, M.q0, pre, fix, prog.arrays.o_float, prog.values, prog.collisions[3])
+                                    *prog.packed, M.q0, *M._base_rel, *M._moved, prog.arrays.o_float, prog.values,
+                                    prog.collisions[3])
         else:
             self.kinds, self.bounds = komo.kinds(), komo.bounds()
 
