@@ -314,7 +314,8 @@ def test_a_start_stuck_on_an_alignment_goes_on_from_a_wrist_turn(monkeypatch):
     starts = [man.ret.start for man in mans]
     assert all(man.feasible for man in mans) and not retried
     assert starts[0] == starts[1] == 0 and starts[2] > 0  # from home nothing is stuck
-    monkeypatch.setattr(KOMO, "solve", lambda self, options, shifts=None: solve(self, options))  # no shifts
+    monkeypatch.setattr(KOMO, "solve", lambda self, options, shifts=None, clearance=0.0:
+                        solve(self, options, clearance=clearance))  # no shifts
     mans = top_box_cell()
     assert all(man.feasible for man in mans) and retried and not any(man.ret.start for man in mans)
 

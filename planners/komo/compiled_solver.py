@@ -29,6 +29,7 @@ from planners.optim.kernels import (
     STEP_TRIES,
     banded_gauss_newton_step,
     gauss_newton_step,
+    inside_bounds,
     merit,
     residual_summary,
     stuck_penalty,
@@ -172,9 +173,10 @@ def _unpack(si, sf, sb, li, lf, q0, rel_R, rel_p, moved, moved_poses, o_float, v
 
 
 @njit(cache=True, nogil=True)
-def solve(x, lo, hi, kinds, opt, T, n, n_groups, n_triplets, si, sf, sb, li, lf, q0, rel_R, rel_p, moved, moved_poses,
-          o_float, values, c_margin, stop, shift_vars, shifts):
-    """Run the solver from x (within its bounds); si, sf, sb: the model's structure packed
+def solve(x0, lo, hi, kinds, opt, T, n, n_groups, n_triplets, si, sf, sb, li, lf, q0, rel_R, rel_p, moved, moved_poses,
+          o_float, values, c_margin, stop, shift_vars, shifts, clearance):
+    """Run the solver from x0 moved at least ``clearance`` inside its bounds (``nlp.inside``; 0:
+    clipped to them); si, sf, sb: the model's structure packed
     (``pack_structure``), li, lf: the program's layout (``pack_layout``), then the values: the
     prefix state q0, the frames' relative poses with the rows of moved frames (``KinematicModel``'s
     ``_base_rel`` and ``_moved``: the fixed transforms are computed here, one call less from
@@ -196,6 +198,7 @@ def solve(x, lo, hi, kinds, opt, T, n, n_groups, n_triplets, si, sf, sb, li, lf,
     damping0, stop_tol, lam_max, stop_inners, stop_evals = opt[0], opt[1], opt[2], int(opt[3]), int(opt[4])
     mu, mu_inc, mu_max, max_step, rel_dec, stop_outers = opt[5], opt[6], opt[7], opt[8], opt[9], int(opt[10])
     stop_stall = int(opt[11])
+    x = inside_bounds(x0, lo, hi, clearance)[0]
     rows, nv = kinds.shape[0], x.shape[0]
     lam = np.zeros(rows)
     # buffers: the evaluation's state (its prefix slice, constant without stable DOFs, computed

@@ -707,11 +707,12 @@ class KOMO:
 
     # --- solving -----------------------------------------------------------------------
     def solve(self, options: SolverOptions = SolverOptions(),
-              shifts: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+              shifts: tuple[np.ndarray, np.ndarray] | None = None, clearance: float = 0.0) -> np.ndarray:
         """Optimize; returns the path [slices x DOFs] and sets ``ret`` (never raises on infeasibility).
         ``shifts``: (variables, offsets), other starts tried where the start is stuck on an
-        equality (see ``nlp.solve``)."""
-        self.ret = solve(self._problem(), self._x, options, shifts=shifts)
+        equality; ``clearance``: the start is first moved that far inside the joint limits (see
+        ``nlp.solve``)."""
+        self.ret = solve(self._problem(), self._x, options, shifts=shifts, clearance=clearance)
         self._x = self.ret.x.copy()
         return self.get_path()
 
@@ -883,7 +884,7 @@ class _Problem:
         return self.whole and backend.compiled()
 
     def solve_compiled(self, x: np.ndarray, lo: np.ndarray, hi: np.ndarray, kinds: np.ndarray, opt: np.ndarray,
-                       stop: np.ndarray, shift_vars: np.ndarray, shifts: np.ndarray):
+                       stop: np.ndarray, shift_vars: np.ndarray, shifts: np.ndarray, clearance: float = 0.0):
         """``compiled_solver.solve`` on this problem where it applies (``runs_compiled``):
         (x, r, lam, mu, evals), else None (also where a step cannot be factored: nlp's loop then
         solves, with its fallbacks)."""
@@ -891,7 +892,8 @@ class _Problem:
             return None
         compiled_solver.SOLVING.model = self.model
         try:
-            return compiled_solver.solve(x, lo, hi, kinds, opt, *self.kernel_args, stop, shift_vars, shifts)
+            return compiled_solver.solve(x, lo, hi, kinds, opt, *self.kernel_args, stop, shift_vars, shifts,
+                                         float(clearance))
         except np.linalg.LinAlgError:  # a singular step (NaNs) or one the banded Cholesky cannot factor
             return None
         finally:

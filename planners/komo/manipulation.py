@@ -11,14 +11,13 @@ from typing import Sequence
 
 import numpy as np
 
-from planners import backend
 from planners.errors import InvalidArgumentError, UnknownNameError
 from planners.geom.shapes import ST
 from planners.kin.config import Config
 from planners.kin.joints import JT
 from planners.komo.features import FS
 from planners.komo.komo import KOMO, OT
-from planners.optim import kernels as optim_kernels
+from planners.optim import nlp
 from planners.optim.nlp import FEASIBILITY_TOLERANCE, SolverOptions, SolverReturn
 
 TOP_GRASPS = {
@@ -348,16 +347,14 @@ class ManipulationModelling:
         k = self.komo
         x0 = k._x.copy() if k.n_vars else None  # n_vars builds the model and its start
         grasp = x0 is not None and bool(self.wrist_turns) and bool(self._grippers)
-        inside = self._inside_limits(x0) if grasp else None
-        if inside is not None:
-            k._x = inside.copy()
         wrist = self._wrist_dof() if grasp else None
         shifts = None
         if wrist is not None:  # the wrist's variable in every slice, turned by each of the turns
             n = k._compile().n
             shifts = (np.arange(wrist, k.T * n, n), np.array(self.wrist_turns))
-        path = k.solve(self.options, shifts)
+        path = k.solve(self.options, shifts, self.LIMIT_CLEARANCE if grasp else 0.0)  # (the solver moves the start)
         if grasp and not k.ret.feasible:  # the retries in parallel; the first feasible in their order wins
+            inside = self._inside_limits(x0)
             lo, hi = k.C.get_joint_limits()
             retry = dataclasses.replace(self.options, stop_evals=min(self.options.stop_evals, self.RETRY_EVALS),
                                         lambda_max=min(self.options.lambda_max, self.RETRY_LAMBDA_MAX))
@@ -383,14 +380,9 @@ class ManipulationModelling:
         return x
 
     def _inside_limits(self, x0: np.ndarray) -> np.ndarray | None:
-        """x0 with every joint at least LIMIT_CLEARANCE inside its limits (a fixed end stays), or
-        None where it is already."""
-        lo, hi = self.komo._program().kinds_bounds[1]  # the variables' bounds, as the solver takes them
-        if backend.compiled():  # one call where the numpy lines below are six (each costs in a cold cache)
-            inside, moved = optim_kernels.inside_bounds(x0, lo, hi, self.LIMIT_CLEARANCE)
-            return inside if moved else None
-        m = np.minimum(self.LIMIT_CLEARANCE, (hi - lo) / 2)
-        inside = np.minimum(np.maximum(x0, lo + m), hi - m)
+        """x0 with every joint at least LIMIT_CLEARANCE inside its limits (a fixed end stays), as
+        the solve started, or None where it is already."""
+        inside = nlp.inside(x0, *self.komo.bounds(), self.LIMIT_CLEARANCE)
         return None if (inside == x0).all() else inside
 
     def _wrist_dof(self) -> int | None:

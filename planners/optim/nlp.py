@@ -211,9 +211,12 @@ def _normal_solve(J, w: np.ndarray, grad: np.ndarray, damping: float | np.ndarra
 
 
 def solve(problem: Problem, x0: np.ndarray, options: SolverOptions = SolverOptions(),
-          stop: np.ndarray | None = None, shifts: tuple[np.ndarray, np.ndarray] | None = None) -> SolverReturn:
+          stop: np.ndarray | None = None, shifts: tuple[np.ndarray, np.ndarray] | None = None,
+          clearance: float = 0.0) -> SolverReturn:
     """Minimize the problem from x0 (and restarts, see ``SolverOptions``, in parallel threads as
-    ``solve_starts`` runs them); never raises on infeasibility (``feasible`` says it). ``stop``:
+    ``solve_starts`` runs them); never raises on infeasibility (``feasible`` says it). x0 is
+    first moved at least ``clearance`` inside the variable bounds, or to their middle where they
+    are closer (``inside``; 0: clipped to them), and the restarts are drawn around that start. ``stop``:
     a flag [1] another thread may set to end the solve early (its result is then not wanted).
     ``shifts``: (variables, offsets), other starts: x0 with those variables all shifted by each
     offset (those within the bounds), tried only where x0 is stuck on an equality (a row with a
@@ -221,9 +224,11 @@ def solve(problem: Problem, x0: np.ndarray, options: SolverOptions = SolverOptio
     solve then goes on from the one of lowest merit where that is below x0's by ESCAPE_SHARE of
     the stuck rows' penalty (their evaluations count; ``SolverReturn.start`` says which)."""
     t0 = time.perf_counter()
-    best = _solve_once(problem, x0, options, stop, shifts)
+    best = _solve_once(problem, x0, options, stop, shifts, clearance)
     evals = best.evals
     if options.restarts and not best.feasible and not (stop is not None and stop[0]):
+        if clearance:
+            x0 = inside(x0, *_bounds(problem, len(x0)), clearance)
         rng = np.random.default_rng(0)
         starts = [x0 + rng.normal(0.0, options.restart_noise, len(x0)) for _ in range(options.restarts)]
         for ret in solve_starts(problem, starts, options):
@@ -273,23 +278,42 @@ def solve_starts(problem: Problem, starts: list[np.ndarray], options: SolverOpti
     return out
 
 
-def _solve_once(problem: Problem, x0: np.ndarray, options: SolverOptions, stop: np.ndarray | None = None,
-                shifts: tuple[np.ndarray, np.ndarray] | None = None) -> SolverReturn:
-    t0 = time.perf_counter()
+def _bounds(problem: Problem, n: int) -> tuple[np.ndarray, np.ndarray]:
     bounds = getattr(problem, "bounds", None)
-    lo, hi = bounds if bounds is not None else (np.full(len(x0), -np.inf), np.full(len(x0), np.inf))
-    x = np.minimum(np.maximum(np.asarray(x0, dtype=float), lo), hi)  # a copy within the bounds
+    return bounds if bounds is not None else (np.full(n, -np.inf), np.full(n, np.inf))
+
+
+def inside(x0: np.ndarray, lo: np.ndarray, hi: np.ndarray, clearance: float) -> np.ndarray:
+    """x0 moved at least ``clearance`` inside the bounds [lo, hi], or to their middle where they
+    are closer (a fixed variable, lo = hi, stays); 0: clipped to them. A copy."""
+    x0 = np.asarray(x0, dtype=float)
+    if backend.compiled():  # one call where the numpy lines are four (each costs in a cold cache)
+        return kernels.inside_bounds(x0, lo, hi, clearance)[0]
+    if not clearance:
+        return np.minimum(np.maximum(x0, lo), hi)
+    m = np.minimum(clearance, (hi - lo) / 2)
+    return np.minimum(np.maximum(x0, lo + m), hi - m)
+
+
+def _solve_once(problem: Problem, x0: np.ndarray, options: SolverOptions, stop: np.ndarray | None = None,
+                shifts: tuple[np.ndarray, np.ndarray] | None = None, clearance: float = 0.0) -> SolverReturn:
+    t0 = time.perf_counter()
+    x0 = np.asarray(x0, dtype=float)
+    lo, hi = _bounds(problem, len(x0))
     shift_vars, offsets = _NO_SHIFTS if shifts is None else (np.asarray(shifts[0], dtype=np.int64),
                                                              np.asarray(shifts[1], dtype=float))
-    merit = _Merit(problem.kinds, options)
-    kinds = merit.kinds
     compiled = backend.compiled()
     stop = _NO_STOP if stop is None else stop
     if compiled and hasattr(problem, "solve_compiled"):  # the whole solve compiled, where the problem allows
-        out = problem.solve_compiled(x, lo, hi, kinds, _compiled_options(options), stop, shift_vars, offsets)
+        kinds = np.ascontiguousarray(problem.kinds, dtype=np.int64)  # (the kernel moves x0 inside the bounds)
+        out = problem.solve_compiled(x0, lo, hi, kinds, _compiled_options(options), stop, shift_vars, offsets,
+                                     clearance)
         if out is not None:
-            x, r, merit.lam, merit.mu, evals, summary, start = out
-            return _result(merit, r, x, evals, t0, summary, start)
+            x, r, _, _, evals, summary, start = out
+            return _result(None, r, x, evals, t0, summary, start)
+    x = inside(x0, lo, hi, clearance)
+    merit = _Merit(problem.kinds, options)
+    kinds = merit.kinds
     r, J = problem.evaluate(x)
     evals, start = 1, 0
     stuck = _stuck_penalty(r, J, kinds, merit.mu) if len(offsets) else 0.0
@@ -404,10 +428,10 @@ def _compiled_options(options: SolverOptions) -> np.ndarray:
                      options.inner_rel_decrease, options.stop_outers, options.stop_stall], dtype=float)
 
 
-def _result(merit: _Merit, r: np.ndarray, x: np.ndarray, evals: int, t0: float, summary: tuple | None = None,
+def _result(merit: _Merit | None, r: np.ndarray, x: np.ndarray, evals: int, t0: float, summary: tuple | None = None,
             start: int = 0) -> SolverReturn:
     """The solver's return at x (residuals r); ``summary``: ``kernels.residual_summary``'s, where the
-    compiled solve computed it; ``start``: the start it went on from (``SolverReturn.start``)."""
+    compiled solve computed it (no merit then); ``start``: the start it went on from (``SolverReturn.start``)."""
     if summary is not None:
         max_eq, max_ineq, eq, ineq, sos, f = summary
     elif backend.compiled():
