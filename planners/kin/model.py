@@ -138,6 +138,7 @@ class KinematicModel:
         self._layouts: dict = {}  # KOMO._program's layouts, by their objectives (structure: shared)
         self._sized: dict = {}  # _sized_structure's dicts by the shapes' sizes (structure: shared)
         self._values_memo: list = [None]  # _set_values' last (inputs, outputs) (structure: shared)
+        self._bounds_memo: list = [None]  # KOMO's last (joint limits, variable bounds) without a fixed end (shared)
         self.anc_stack = np.stack([mo.anc for mo in modes])  # [modes, F, D] which DOFs move each frame
         self._link_orders = np.stack(self.mode_link_order)  # [modes, F] as kernels.mode_transforms takes them
         self._parents = np.stack(self.mode_parents).astype(np.int64)
@@ -217,8 +218,8 @@ class KinematicModel:
                 # as the replaced rows, which the compiled solve applies (``_relative`` and
                 # ``_kernel_arrays`` on first use), and the memo stays the model they replace rows of
                 self._base_rel, _, self.joint_limits = last[1][:3]
-                self._moved = (np.array(changed, dtype=np.int64),
-                               np.array([[*inputs[1][i], *inputs[0][i]] for i in changed], dtype=float))
+                poses = [a for i in changed for a in (inputs[1][i], inputs[0][i])]
+                self._moved = (np.array(changed, dtype=np.int64), np.concatenate(poses, dtype=float).reshape(-1, 7))
                 return
         # the active DOFs' limits [n, 2] (KOMO.bounds reads them; -inf, inf where a joint has none)
         self.joint_limits = np.concatenate([np.zeros((0, 2))] + [

@@ -519,6 +519,20 @@ class KOMO:
             lo, hi = np.concatenate([lo, np.full(M.m, -np.inf)]), np.concatenate([hi, np.full(M.m, np.inf)])
         return lo, hi
 
+    def _solver_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """``bounds()`` as the solver takes them (not to be written): without a fixed end, those of
+        the last model of this structure while its joint limits are the same array (as the models of
+        one scene's Configs share them)."""
+        M = self._compile()
+        if self.fixed_end is not None:
+            return self.bounds()
+        last = M._bounds_memo[0]
+        if last is not None and last[0] is M.joint_limits:
+            return last[1]
+        bounds = self.bounds()
+        M._bounds_memo[0] = (M.joint_limits, bounds)
+        return bounds
+
     def fix_end(self, q: Sequence[float]) -> None:
         """Hold the last slice at q: a boundary condition like the prefix. Order-0 objectives are
         not evaluated there (it is constant); finite differences reaching into it are."""
@@ -701,7 +715,7 @@ class KOMO:
                                          b[n_sc + n_tg:n_sc + n_tg + n_lim], b[n_sc + n_tg + n_lim:])
         c = layout.collisions
         prog.collisions = c[:3] + (np.array([self.objectives[i].data.get("margin", 0.0) for i in c[3]], dtype=float),)
-        prog.kinds_bounds = (layout.kinds_bounds[0], self.bounds())
+        prog.kinds_bounds = (layout.kinds_bounds[0], self._solver_bounds())
         prog.pair_arrays = self._compile().pair_arrays  # their box columns depend on the shapes' sizes
         return prog
 
