@@ -191,8 +191,9 @@ def solve(x0, lo, hi, kinds, opt, T, n, n_groups, n_triplets, si, sf, sb, li, lf
     variables shift_vars all shifted by each of shifts (those that stay within the bounds),
     evaluated where x is stuck on an equality (``optim.kernels.stuck_penalty``): the solve goes on
     from the one of lowest merit if that is below x's by ESCAPE_SHARE of the stuck rows' penalty.
-    Returns (x, r, lam, mu, evals, the residuals' summary as ``optim.kernels.residual_summary``
-    gives it, the start it went on from: 0 for x, i for the shift shifts[i - 1])."""
+    Returns (x, evals, the residuals' summary as ``optim.kernels.residual_summary`` gives it, the
+    start it went on from: 0 for x, i for the shift shifts[i - 1]): one array (boxing each returned
+    array costs a Python call)."""
     model, objectives, queries = _unpack(si, sf, sb, li, lf, q0, rel_R, rel_p, moved, moved_poses, o_float, values,
                                          c_margin)
     damping0, stop_tol, lam_max, stop_inners, stop_evals = opt[0], opt[1], opt[2], int(opt[3]), int(opt[4])
@@ -297,4 +298,4 @@ def solve(x0, lo, hi, kinds, opt, T, n, n_groups, n_triplets, si, sf, sb, li, lf
             mu = min(mu * mu_inc, mu_max)
         prev_violation = violation
         damping = max(damping, damping0 * 0.1)
-    return x, r, lam, mu, evals, residual_summary(r, kinds, lam, mu), start
+    return x, evals, residual_summary(r, kinds, lam, mu), start

@@ -9,6 +9,7 @@ the DOFs of stable frames (``add_frame_dof``), shared by all slices.
 
 from __future__ import annotations
 
+import operator
 import os
 import sys
 from dataclasses import dataclass, field
@@ -683,8 +684,10 @@ class KOMO:
         distance_queries = tuple(np.concatenate(x).astype(t) for x, t in zip(zip(*queries), [np.int64] * 4 + [float] * 2))
         kinds = np.repeat(*np.array(kind_counts, dtype=np.int64).reshape(-1, 2).T)  # as KOMO.kinds
         sizes = (off_sc, off_tg, off_cols)
+        value_order = ([i for i in compiled if self.objectives[i].target is not None],
+                       [k for k, i in enumerate(compiled) if self.objectives[i].value_parts[1] is not None])
         return _Program(arrays, n_triplets, numpy, numpy_row0, row0, collisions, distance_queries, n_groups,
-                        None, (kinds, None), compiled, sizes, {},
+                        None, (kinds, None), compiled, sizes, value_order, {},
                         compiled_solver.pack_layout(arrays, distance_queries, collisions, sizes))
 
     def _with_values(self, layout: "_Program") -> "_Program":
@@ -694,16 +697,14 @@ class KOMO:
         o_float = layout.inverse_taus.get(tau)
         if o_float is None:
             o_float = layout.inverse_taus[tau] = np.array([1.0 / tau**self.objectives[i].order for i in layout.compiled])
-        sc, tg, lo, hi = [], [], [], []
-        for i in layout.compiled:
-            obj = self.objectives[i]
-            row, limits = obj.value_parts
-            sc.append(row)
-            if obj.target is not None:
-                tg.append(obj.target)
-            if limits is not None:  # limits aligned with the joint columns (zeros where a feature has none)
-                lo.append(limits[0])
-                hi.append(limits[1])
+        # the scales of every compiled objective, the targets, lower and upper joint limits (aligned
+        # with the joint columns) of those that have them: gathered in C-level maps, not a loop
+        objectives = self.objectives.__getitem__
+        with_target, with_limits = layout.value_order
+        parts = list(map(_VALUE_PARTS, map(objectives, layout.compiled)))
+        limits = list(map(_SECOND, map(parts.__getitem__, with_limits)))
+        sc, tg = list(map(_FIRST, parts)), list(map(_TARGET, map(objectives, with_target)))
+        lo, hi = list(map(_FIRST, limits)), list(map(_SECOND, limits))
         prog = object.__new__(_Program)  # a shallow copy (copy.copy of a dataclass costs ~10 us)
         prog.__dict__ = layout.__dict__.copy()
         # scales, targets, lower and upper limits: views of one buffer (one concatenation, not four)
@@ -819,9 +820,14 @@ class _Program:
     kinds_bounds: tuple  # the solver's row kinds and variable bounds
     compiled: list[int]  # the objectives the kernels evaluate, in their order
     value_sizes: tuple  # the lengths of the scales, targets and limits (each of lower and upper) concatenated
+    value_order: tuple  # the objectives with targets, and the positions in ``compiled`` of those with limits
     inverse_taus: dict  # 1 / tau^order of each objective in ``compiled`` by tau (read-only)
     packed: tuple  # the layout as compiled_solver.solve takes it (``compiled_solver.pack_layout``)
     values: np.ndarray | None = None  # the scales, targets and limits concatenated (arrays' are views of it)
+
+
+_VALUE_PARTS, _TARGET = operator.attrgetter("value_parts"), operator.attrgetter("target")
+_FIRST, _SECOND = operator.itemgetter(0), operator.itemgetter(1)
 
 
 def _per_slice(row: np.ndarray, T: int) -> np.ndarray:
@@ -900,7 +906,7 @@ class _Problem:
     def solve_compiled(self, x: np.ndarray, lo: np.ndarray, hi: np.ndarray, kinds: np.ndarray, opt: np.ndarray,
                        stop: np.ndarray, shift_vars: np.ndarray, shifts: np.ndarray, clearance: float = 0.0):
         """``compiled_solver.solve`` on this problem where it applies (``runs_compiled``):
-        (x, r, lam, mu, evals), else None (also where a step cannot be factored: nlp's loop then
+        (x, evals, summary, start), else None (also where a step cannot be factored: nlp's loop then
         solves, with its fallbacks)."""
         if not self.runs_compiled():
             return None

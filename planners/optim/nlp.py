@@ -309,8 +309,8 @@ def _solve_once(problem: Problem, x0: np.ndarray, options: SolverOptions, stop: 
         out = problem.solve_compiled(x0, lo, hi, kinds, _compiled_options(options), stop, shift_vars, offsets,
                                      clearance)
         if out is not None:
-            x, r, _, _, evals, summary, start = out
-            return _result(None, r, x, evals, t0, summary, start)
+            x, evals, summary, start = out
+            return _result(None, None, x, evals, t0, summary, start)
     x = inside(x0, lo, hi, clearance)
     merit = _Merit(problem.kinds, options)
     kinds = merit.kinds
@@ -428,10 +428,11 @@ def _compiled_options(options: SolverOptions) -> np.ndarray:
                      options.inner_rel_decrease, options.stop_outers, options.stop_stall], dtype=float)
 
 
-def _result(merit: _Merit | None, r: np.ndarray, x: np.ndarray, evals: int, t0: float, summary: tuple | None = None,
-            start: int = 0) -> SolverReturn:
+def _result(merit: _Merit | None, r: np.ndarray | None, x: np.ndarray, evals: int, t0: float,
+            summary: tuple | None = None, start: int = 0) -> SolverReturn:
     """The solver's return at x (residuals r); ``summary``: ``kernels.residual_summary``'s, where the
-    compiled solve computed it (no merit then); ``start``: the start it went on from (``SolverReturn.start``)."""
+    compiled solve computed it (no merit and residuals then); ``start``: the start it went on from
+    (``SolverReturn.start``)."""
     if summary is not None:
         max_eq, max_ineq, eq, ineq, sos, f = summary
     elif backend.compiled():
