@@ -12,6 +12,7 @@ import contextlib
 import threading
 from typing import Iterator
 
+
 class _State(threading.local):
     compiled = True  # every thread's default (a class attribute: reading it raises nothing)
 

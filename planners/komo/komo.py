@@ -520,11 +520,10 @@ class KOMO:
             lo, hi = np.concatenate([lo, np.full(M.m, -np.inf)]), np.concatenate([hi, np.full(M.m, np.inf)])
         return lo, hi
 
-    def _solver_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+    def _solver_bounds(self, M: KinematicModel) -> tuple[np.ndarray, np.ndarray]:
         """``bounds()`` as the solver takes them (not to be written): without a fixed end, those of
         the last model of this structure while its joint limits are the same array (as the models of
         one scene's Configs share them)."""
-        M = self._compile()
         if self.fixed_end is not None:
             return self.bounds()
         last = M._bounds_memo[0]
@@ -613,19 +612,24 @@ class KOMO:
         cached = M.__dict__.get("_program")
         if cached is not None and self._same_key(cached[0], key):
             return cached[1]
-        layout_key = (self.fixed_end is None, tuple([self._layout_key(obj, M) for obj in self.objectives]))
+        layout_key = self._layout_key(M)
         layout = M._layouts.get(layout_key)
         if layout is None:
             layout = M._layouts[layout_key] = self._layout(M)
             if len(M._layouts) > 64:
                 del M._layouts[next(iter(M._layouts))]
-        prog = self._with_values(layout)
+        prog = self._with_values(layout, M)
         M._program = (key, prog)
         return prog
 
-    def _layout_key(self, obj: Objective, M: KinematicModel) -> tuple:
-        """What an objective's part of the program layout depends on, besides the model's structure."""
-        return obj.layout_part, self._frame_indices(obj, M)
+    def _layout_key(self, M: KinematicModel) -> tuple:
+        """What the program's layout depends on besides the model's structure: whether the end is
+        fixed, and each objective's layout part and frame indices (``_frame_indices``'s, in C-level maps)."""
+        index, aliases = M.index.__getitem__, self.C._joint_aliases.get
+        return self.fixed_end is None, tuple([
+            (o.layout_part,
+             (0,) * len(o.frames) if o.feature is FS.qItself else tuple(map(index, map(aliases, o.frames, o.frames))))
+            for o in self.objectives])
 
     def _layout(self, M: KinematicModel) -> "_Program":
         """The program without values (scales, targets, limits, margins, bounds and the model's pair
@@ -690,7 +694,7 @@ class KOMO:
                         None, (kinds, None), compiled, sizes, value_order, {},
                         compiled_solver.pack_layout(arrays, distance_queries, collisions, sizes))
 
-    def _with_values(self, layout: "_Program") -> "_Program":
+    def _with_values(self, layout: "_Program", M: KinematicModel) -> "_Program":
         """The layout with these objectives' scales, targets, joint limits and margins, the bounds
         and the model's collision pairs (the layout is shared by models whose shapes differ in size)."""
         tau = self.tau
@@ -716,8 +720,8 @@ class KOMO:
                                          b[n_sc + n_tg:n_sc + n_tg + n_lim], b[n_sc + n_tg + n_lim:])
         c = layout.collisions
         prog.collisions = c[:3] + (np.array([self.objectives[i].data.get("margin", 0.0) for i in c[3]], dtype=float),)
-        prog.kinds_bounds = (layout.kinds_bounds[0], self._solver_bounds())
-        prog.pair_arrays = self._compile().pair_arrays  # their box columns depend on the shapes' sizes
+        prog.kinds_bounds = (layout.kinds_bounds[0], self._solver_bounds(M))
+        prog.pair_arrays = M.pair_arrays  # their box columns depend on the shapes' sizes
         return prog
 
     # --- solving -----------------------------------------------------------------------
