@@ -159,6 +159,7 @@ class KOMO:
     def __init__(self) -> None:
         self.C = Config()
         self.K, self.S, self.duration, self.k_order = 1.0, 1, 1.0, 1
+        self.T = 1  # slices: round(K * S), set with them (read many times a solve)
         self.objectives: list[Objective] = []
         self.stable: list[str] = []
         self.switches: list[tuple[int, str, str]] = []
@@ -185,12 +186,9 @@ class KOMO:
         if k_order not in (0, 1, 2):
             raise InvalidArgumentError(f"k_order {k_order}: expected 0, 1 or 2")
         self.K, self.S, self.duration, self.k_order = float(phases), int(slices_per_phase), float(duration_per_phase), k_order
+        self.T = int(round(self.K * self.S))
         self._invalidate(keep_path=False)
         return self
-
-    @property
-    def T(self) -> int:
-        return int(round(self.K * self.S))
 
     @property
     def tau(self) -> float:

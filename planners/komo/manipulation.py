@@ -391,8 +391,11 @@ class ManipulationModelling:
             return None
         M = self.komo._compile()
         g = self.komo.C._joint_aliases.get(self._grippers[0], self._grippers[0])
-        moving = M.anc_stack[0, M.index[g], :M.n].nonzero()[0]  # the DOFs that move it (a 1-D row)
-        return int(moving[-1]) if moving.size else None
+        wrist = M._wrist_dofs.get(g, -1)  # (per structure)
+        if wrist == -1:
+            moving = M.anc_stack[0, M.index[g], :M.n].nonzero()[0]  # the DOFs that move it (a 1-D row)
+            wrist = M._wrist_dofs[g] = int(moving[-1]) if moving.size else None
+        return wrist
 
     @property
     def feasible(self) -> bool:
