@@ -197,3 +197,35 @@ def test_problems_whose_shapes_differ_in_size_share_the_layout_not_the_sizes(C):
         programs.append(k._program())
     assert programs[0].arrays.o_int is programs[1].arrays.o_int  # one layout
     assert dists[0][0] == 0 and dists[1][0] > 0  # the big box collides with the hand, the small one not
+
+
+def test_the_compiled_solves_packed_inputs_unpack_to_the_kernels_model_objectives_and_queries(C):
+    """``compiled_solver.solve`` takes the model's structure and the program's layout packed in a
+    few buffers and the values apart; unpacked (with the fixed transforms computed from the
+    relative poses and the moved frames' rows) they are, field by field and bit for bit, what
+    ``KOMO._kernel_inputs`` builds for the other kernels: for a two-mode problem (a switch) with a
+    distance objective, accumulated collisions and joint limits, after the box moved (a replaced row)."""
+    from planners.komo import compiled_solver
+
+    D = C.copy()
+    D.add_frame("post").set_position([0.3, -0.2, 0.8]).set_shape(ST.capsule, [0.2, 0.03]).set_contact(1)
+    for step in range(2):
+        if step:
+            D.get_frame("box").set_position([-0.2, 0.15, 0.95]).set_quaternion([0.9, 0.1, 0.0, 0.3])
+        k = komo(D, K=2.0, S=2)
+        k.add_objective([1.0, 2.0], FS.negDistance, ["l_palm", "post"], OT.ineq, [1.0], [-0.05])
+        k.add_objective([], FS.accumulatedCollisions, [], OT.eq, [1e1])
+        k.add_objective([], FS.jointLimits, [], OT.ineq, [1.0])
+        k.add_objective([2.0], FS.positionDiff, ["l_gripper", "box"], OT.eq, [1e1])
+        k.add_rigid_switch(1.0, ["l_gripper", "box"])
+        problem = k._problem()
+        assert problem.whole
+        T, n, n_groups, n_triplets, *packed = problem.kernel_args
+        unpacked = compiled_solver._unpack(*packed)
+        M, prog = problem.model, problem.program
+        assert len(M._moved[0]) == step  # the moved box: one replaced row
+        model, queries = k._kernel_inputs(M, prog)
+        for got, want in zip(unpacked, (model, prog.arrays, queries)):
+            assert got._fields == want._fields
+            for field, a, b in zip(want._fields, got, want):
+                assert a.dtype == b.dtype and np.array_equal(a, b), field

@@ -176,13 +176,13 @@ def _unpack(si, sf, sb, li, lf, q0, rel_R, rel_p, moved, moved_poses, o_float, v
 def solve(x0, lo, hi, kinds, opt, T, n, n_groups, n_triplets, si, sf, sb, li, lf, q0, rel_R, rel_p, moved, moved_poses,
           o_float, values, c_margin, stop, shift_vars, shifts, clearance):
     """Run the solver from x0 moved at least ``clearance`` inside its bounds (``nlp.inside``; 0:
-    clipped to them); si, sf, sb: the model's structure packed
-    (``pack_structure``), li, lf: the program's layout (``pack_layout``), then the values: the
+    clipped to them); si, sf, sb: the model's structure packed (``pack_structure``), li, lf: the
+    program's layout (``pack_layout``), then the values: the
     prefix state q0, the frames' relative poses with the rows of moved frames (``KinematicModel``'s
     ``_base_rel`` and ``_moved``: the fixed transforms are computed here, one call less from
     Python), the objectives' 1 / tau^order, their scales, targets and limits in one buffer, and
-    the collision margins (one array per buffer: the dispatcher types and unboxes each array of a
-    call, and ~55 arrays cost ~25 us a call in a cold cache, ~20 packed ones ~10); n_triplets:
+    the collision margins (few arrays: the dispatcher types and unboxes each array of a call, and
+    after a MuJoCo check a call of 54 arrays took ~31 us, one of 16 ~14); n_triplets:
     the most Jacobian entries of a banded problem, or -1 for a dense Jacobian. A banded step that
     cannot be factored raises LinAlgError, as a singular dense one does. stop [1]: set by another
     thread, the solve ends at its next evaluation (its result is not wanted). opt: damping,
