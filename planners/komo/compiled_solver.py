@@ -2,9 +2,9 @@
 inner iterations, damping and multiplier updates as ``nlp._solve_once``, with the evaluation
 (``kernels.evaluate_into``, compiled without reference counts) inside the loop, so a solve is
 one call: small problems with a dense Jacobian (single configurations, waypoints), and
-trajectories whose normal matrix is banded (a CSR Jacobian, a banded Cholesky). Pairs without a closed-form distance (cylinders, crossing
-capsules) are answered by coal from inside the loop (numba's object mode, for the model in
-``SOLVING.model``).
+trajectories whose normal matrix is banded (a CSR Jacobian, a banded Cholesky). Pairs without a
+closed-form distance (cylinders, crossing capsules) are answered by coal from inside the loop
+(numba's object mode, for the model in ``SOLVING.model``).
 """
 
 from __future__ import annotations
@@ -177,12 +177,12 @@ def solve(x0, lo, hi, kinds, opt, T, n, n_groups, n_triplets, si, sf, sb, li, lf
           o_float, values, c_margin, stop, shift_vars, shifts, clearance):
     """Run the solver from x0 moved at least ``clearance`` inside its bounds (``nlp.inside``; 0:
     clipped to them); si, sf, sb: the model's structure packed (``pack_structure``), li, lf: the
-    program's layout (``pack_layout``), then the values: the
-    prefix state q0, the frames' relative poses with the rows of moved frames (``KinematicModel``'s
-    ``_base_rel`` and ``_moved``: the fixed transforms are computed here, one call less from
-    Python), the objectives' 1 / tau^order, their scales, targets and limits in one buffer, and
-    the collision margins (few arrays: the dispatcher types and unboxes each array of a call, and
-    after a MuJoCo check a call of 54 arrays took ~31 us, one of 16 ~14); n_triplets:
+    program's layout (``pack_layout``), then the values: the prefix state q0, the frames' relative
+    poses with the rows of moved frames (``KinematicModel``'s ``_base_rel`` and ``_moved``: the
+    fixed transforms are computed here, one call less from Python), the objectives' 1 / tau^order,
+    their scales, targets and limits in one buffer, and the collision margins (few arrays: the
+    dispatcher types and unboxes each array of a call, and after a MuJoCo check a call of 54
+    arrays took ~31 us, one of 16 ~14); n_triplets:
     the most Jacobian entries of a banded problem, or -1 for a dense Jacobian. A banded step that
     cannot be factored raises LinAlgError, as a singular dense one does. stop [1]: set by another
     thread, the solve ends at its next evaluation (its result is not wanted). opt: damping,
@@ -199,7 +199,7 @@ def solve(x0, lo, hi, kinds, opt, T, n, n_groups, n_triplets, si, sf, sb, li, lf
     damping0, stop_tol, lam_max, stop_inners, stop_evals = opt[0], opt[1], opt[2], int(opt[3]), int(opt[4])
     mu, mu_inc, mu_max, max_step, rel_dec, stop_outers = opt[5], opt[6], opt[7], opt[8], opt[9], int(opt[10])
     stop_stall = int(opt[11])
-    x = inside_bounds(x0, lo, hi, clearance)[0]
+    x = inside_bounds(x0, lo, hi, clearance)
     rows, nv = kinds.shape[0], x.shape[0]
     lam = np.zeros(rows)
     # buffers: the evaluation's state (its prefix slice, constant without stable DOFs, computed

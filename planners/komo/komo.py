@@ -469,12 +469,12 @@ class KOMO:
             out.append((phi, blocks))
         return out
 
-    def _frame_indices(self, obj: Objective, M: KinematicModel) -> tuple[int, ...]:
-        """The model's indices of an objective's frames (qItself names joints: zeros)."""
-        if obj.feature == FS.qItself:
-            return (0,) * len(obj.frames)
-        index, aliases = M.index, self.C._joint_aliases
-        return tuple([index[aliases.get(f, f)] for f in obj.frames])
+    def _frame_indices(self, M: KinematicModel) -> list[tuple[int, ...]]:
+        """The model's indices of each objective's frames (qItself names joints: zeros), read in
+        C-level maps (no call per objective)."""
+        index, aliases = M.index.__getitem__, self.C._joint_aliases.get
+        return [(0,) * len(o.frames) if o.feature is FS.qItself else tuple(map(index, map(aliases, o.frames, o.frames)))
+                for o in self.objectives]
 
     def _objectives_key(self) -> tuple:
         """What the cached problem depends on besides the model: the objectives themselves (held,
@@ -495,8 +495,7 @@ class KOMO:
         if cached is not None and self._same_key(cached[0], key):
             return cached[1]
         plan = []
-        for obj in self.objectives:
-            fr = self._frame_indices(obj, M)
+        for obj, fr in zip(self.objectives, self._frame_indices(M)):
             s = self._eval_slices(obj) + 1
             terms = []
             if len(s):
@@ -610,36 +609,29 @@ class KOMO:
         cached = M.__dict__.get("_program")
         if cached is not None and self._same_key(cached[0], key):
             return cached[1]
-        layout_key = self._layout_key(M)
+        frames = self._frame_indices(M)
+        layout_key = (self.fixed_end is None, tuple(zip(map(_LAYOUT_PART, self.objectives), frames)))
         layout = M._layouts.get(layout_key)
         if layout is None:
-            layout = M._layouts[layout_key] = self._layout(M)
+            layout = M._layouts[layout_key] = self._layout(M, frames)
             if len(M._layouts) > 64:
                 del M._layouts[next(iter(M._layouts))]
         prog = self._with_values(layout, M)
         M._program = (key, prog)
         return prog
 
-    def _layout_key(self, M: KinematicModel) -> tuple:
-        """What the program's layout depends on besides the model's structure: whether the end is
-        fixed, and each objective's layout part and frame indices (``_frame_indices``'s, in C-level maps)."""
-        index, aliases = M.index.__getitem__, self.C._joint_aliases.get
-        return self.fixed_end is None, tuple([
-            (o.layout_part,
-             (0,) * len(o.frames) if o.feature is FS.qItself else tuple(map(index, map(aliases, o.frames, o.frames))))
-            for o in self.objectives])
-
-    def _layout(self, M: KinematicModel) -> "_Program":
+    def _layout(self, M: KinematicModel, frames: list[tuple[int, ...]]) -> "_Program":
         """The program without values (scales, targets, limits, margins, bounds and the model's pair
-        arrays are empty)."""
+        arrays are empty); frames: each objective's frame indices (``_frame_indices``). Its key in
+        ``_program`` is whether the end is fixed and each objective's layout part with those indices."""
         ints, sl, cols = [], [], []
         numpy, numpy_row0, collisions, queries = [], [], [], []
         row0 = n_triplets = n_groups = 0
         off_sl = off_sc = off_tg = off_cols = 0
         kind_counts = []
         K = kernels
-        for i, obj in enumerate(self.objectives):
-            fr, scale = self._frame_indices(obj, M), obj.scale
+        for i, (obj, fr) in enumerate(zip(self.objectives, frames)):
+            scale = obj.scale
             s = self._eval_slices(obj) + 1
             ns = len(s)
             kind_counts.append((obj.type.value, ns * obj.rows))
@@ -828,7 +820,7 @@ class _Program:
     values: np.ndarray | None = None  # the scales, targets and limits concatenated (arrays' are views of it)
 
 
-_VALUE_PARTS, _TARGET = operator.attrgetter("value_parts"), operator.attrgetter("target")
+_VALUE_PARTS, _TARGET, _LAYOUT_PART = (operator.attrgetter(a) for a in ("value_parts", "target", "layout_part"))
 _FIRST, _SECOND = operator.itemgetter(0), operator.itemgetter(1)
 
 

@@ -299,16 +299,13 @@ def triplets_to_csr(n_rows, rows, cols, vals):
 
 @njit(cache=True)
 def inside_bounds(x, lo, hi, clearance):
-    """(x moved at least ``clearance`` inside [lo, hi], or to their middle where they are closer;
-    whether that moved it): ``ManipulationModelling``'s start inside the joint limits, element by
-    element as its numpy lines compute it."""
+    """x moved at least ``clearance`` inside [lo, hi], or to their middle where they are closer (a
+    new array): ``nlp.inside``, element by element as its numpy lines compute it."""
     out = np.empty_like(x)
-    moved = False
     for i in range(x.shape[0]):
         m = min(clearance, (hi[i] - lo[i]) / 2)
         out[i] = min(max(x[i], lo[i] + m), hi[i] - m)
-        moved |= out[i] != x[i]
-    return out, moved
+    return out
 
 
 @njit(cache=True, _nrt=False)

@@ -288,7 +288,7 @@ def inside(x0: np.ndarray, lo: np.ndarray, hi: np.ndarray, clearance: float) -> 
     are closer (a fixed variable, lo = hi, stays); 0: clipped to them. A copy."""
     x0 = np.asarray(x0, dtype=float)
     if backend.compiled():  # one call where the numpy lines are four (each costs in a cold cache)
-        return kernels.inside_bounds(x0, lo, hi, float(clearance))[0]
+        return kernels.inside_bounds(x0, lo, hi, float(clearance))
     if not clearance:
         return np.minimum(np.maximum(x0, lo), hi)
     m = np.minimum(clearance, (hi - lo) / 2)
