@@ -109,6 +109,39 @@ def test_compiled_solver_takes_the_python_solvers_steps(monkeypatch):
     assert any(coal_calls)  # the object-mode path ran
 
 
+def test_a_first_inner_loop_that_leaves_the_violation_sets_no_multipliers(monkeypatch):
+    """The top-box cell's 'yx' grasp from its 'xz' grasp starts with a scalar product at ~1 that
+    must be 0, where its gradient vanishes: the first inner loop hardly moves it. Multipliers set
+    from there (2 mu h, as large as the penalty) drive the product past 0 to -1 and cost outer
+    iterations; the solver raises the penalty instead (``kernels.FIRST_PROGRESS``): feasible
+    both ways, in far fewer evaluations. The same in the compiled solver and nlp's Python loop."""
+    from manip_env import scene_path
+    from planners import ST, Config, ManipulationModelling
+    from planners.komo import komo
+    from planners.optim import nlp
+
+    C = Config()
+    C.add_file(scene_path("panda_single"))
+    C.add_frame("box").set_position([-0.25, 0.1, 1.0]).set_shape(ST.ssBox, size=[0.06, 0.06, 0.06, 0.005]).set_contact(1)
+
+    def grasp(orientation: str) -> ManipulationModelling:
+        m = ManipulationModelling()
+        m.setup_inverse_kinematics(C)
+        m.grasp_top_box(1.0, "l_gripper", "box", orientation)
+        m.solve()
+        return m
+
+    for orientation in ["xy", "xz"]:
+        C.set_joint_state(grasp(orientation).path[0])
+    compiled = grasp("yx")
+    monkeypatch.setattr(komo._Problem, "solve_compiled", lambda self, *a: None)  # nlp's Python loop
+    python = grasp("yx")
+    monkeypatch.setattr(nlp, "FIRST_PROGRESS", np.inf)  # multipliers after every outer iteration
+    always = grasp("yx")
+    assert compiled.feasible and python.feasible and always.feasible
+    assert compiled.ret.evals == python.ret.evals <= 10 < 15 <= always.ret.evals
+
+
 def test_banded_cholesky_solves_as_lapack():
     """optim.kernels.banded_cholesky_solve: scipy's solveh_banded's answers on random banded
     positive definite systems, and LinAlgError on an indefinite one."""

@@ -24,6 +24,7 @@ from planners.optim.kernels import (
     DAMPING_UP,
     ESCAPE_SHARE,
     FEASIBILITY_TOLERANCE,
+    FIRST_PROGRESS,
     STALL_DECREASE,
     STALL_EVALS,
     STEP_TRIES,
@@ -172,6 +173,20 @@ def _unpack(si, sf, sb, li, lf, q0, rel_R, rel_p, moved, moved_poses, o_float, v
     return model, objectives, queries
 
 
+@njit(cache=True)
+def _violation(r, kinds):
+    """The largest violation of the equalities (kinds 1) and inequalities (2); inf where a residual is NaN."""
+    violation = 0.0
+    for i in range(r.shape[0]):
+        if r[i] != r[i]:  # NaN: never feasible (numba's max would drop it)
+            violation = np.inf
+        elif kinds[i] == 1:
+            violation = max(violation, abs(r[i]))
+        elif kinds[i] == 2:
+            violation = max(violation, r[i])
+    return violation
+
+
 @njit(cache=True, nogil=True)
 def solve(x0, lo, hi, kinds, opt, T, n, n_groups, n_triplets, si, sf, sb, li, lf, q0, rel_R, rel_p, moved, moved_poses,
           o_float, values, c_margin, stop, shift_vars, shifts, clearance):
@@ -237,8 +252,10 @@ def solve(x0, lo, hi, kinds, opt, T, n, n_groups, n_triplets, si, sf, sb, li, lf
             if F_a <= F:
                 x, r, J, F, indptr, indices, data = xa, r_a, J_a, F_a, ip_a, ix_a, d_a
                 out, trial, start = trial, out, a + 1
+    wait = stuck > 0.0  # a stuck start: no multipliers before progress (FIRST_PROGRESS)
     for _ in range(stop_outers):
         evals_before = evals
+        start_violation = _violation(r, kinds) if wait else 0.0
         F = merit(r, kinds, lam, mu)
         for _ in range(stop_inners):
             F_prev = F
@@ -270,14 +287,7 @@ def solve(x0, lo, hi, kinds, opt, T, n, n_groups, n_triplets, si, sf, sb, li, lf
                 break
             if F_prev - F < rel_dec * abs(F_prev):
                 break
-        violation = 0.0
-        for i in range(rows):
-            if r[i] != r[i]:  # NaN: never feasible (numba's max would drop it)
-                violation = np.inf
-            elif kinds[i] == 1:
-                violation = max(violation, abs(r[i]))
-            elif kinds[i] == 2:
-                violation = max(violation, r[i])
+        violation = _violation(r, kinds)
         if violation <= FEASIBILITY_TOLERANCE or evals >= stop_evals or stop[0] != 0:
             break
         if evals == evals_before and mu >= mu_max:
@@ -288,13 +298,17 @@ def solve(x0, lo, hi, kinds, opt, T, n, n_groups, n_triplets, si, sf, sb, li, lf
             stall, stall_ref = 0, violation
         if stop_stall > 0 and stall >= stop_stall:
             break
-        for i in range(rows):
-            if kinds[i] != 0:
-                lam[i] += 2 * mu * r[i]
-                if kinds[i] == 2:
-                    lam[i] = max(lam[i], 0.0)
-                lam[i] = min(max(lam[i], -lam_max), lam_max)
-        if violation > 0.25 * prev_violation:
+        if not wait or violation <= FIRST_PROGRESS * start_violation:
+            wait = False
+            for i in range(rows):
+                if kinds[i] != 0:
+                    lam[i] += 2 * mu * r[i]
+                    if kinds[i] == 2:
+                        lam[i] = max(lam[i], 0.0)
+                    lam[i] = min(max(lam[i], -lam_max), lam_max)
+            if violation > 0.25 * prev_violation:
+                mu = min(mu * mu_inc, mu_max)
+        else:
             mu = min(mu * mu_inc, mu_max)
         prev_violation = violation
         damping = max(damping, damping0 * 0.1)

@@ -23,6 +23,13 @@ DAMPING_DOWN, DAMPING_UP, STEP_TRIES = 0.5, 10.0, 6
 # see SolverOptions.stop_stall (4 evaluations, not 2: 5-7 % fewer in the endless cell's
 # infeasible draws, no bench_planning solve that ends feasible cut short)
 STALL_DECREASE, STALL_EVALS = 0.01, 4
+# From a start stuck on an equality (see DEAD_RESIDUAL) the first multipliers are set only after an
+# outer iteration that brought the largest violation below FIRST_PROGRESS of what it started from;
+# until then the penalty grows instead. Their estimate 2 mu h assumes the inner loop got near its
+# minimum: after one that left a scalar product at ~1 it is as large as the penalty and drives the
+# product past its target to the opposite side (the top-box cell's grasps from the last grasp:
+# 87 -> 63 evaluations).
+FIRST_PROGRESS = 0.9
 # A start is stuck on an equality whose scaled residual is above DEAD_RESIDUAL while no entry of its
 # Jacobian row reaches DEAD_SLOPE times it: a stationary point of that constraint (a scalar product
 # of two unit vectors at +-1, whose gradient vanishes), which a Gauss-Newton step cannot leave.

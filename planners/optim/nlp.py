@@ -37,6 +37,7 @@ from planners.optim.kernels import (
     DEAD_SLOPE,
     ESCAPE_SHARE,
     FEASIBILITY_TOLERANCE,
+    FIRST_PROGRESS,
     STALL_DECREASE,
     STALL_EVALS,
     STEP_TRIES,
@@ -332,9 +333,11 @@ def _solve_once(problem: Problem, x0: np.ndarray, options: SolverOptions, stop: 
     damping = options.damping
     prev_violation = stall_ref = np.inf
     stall = 0
+    wait = stuck > 0.0  # a stuck start: no multipliers before progress (kernels.FIRST_PROGRESS)
     for _outer in range(options.stop_outers):
         # --- inner: damped Gauss-Newton on the augmented Lagrangian ---------------------
         evals_before = evals
+        start_violation = _violation(r, merit) if wait else 0.0
         F = merit.value(r)
         for _ in range(options.stop_inners):
             F_prev = F
@@ -360,9 +363,7 @@ def _solve_once(problem: Problem, x0: np.ndarray, options: SolverOptions, stop: 
             if F_prev - F < options.inner_rel_decrease * abs(F_prev):  # inexact inner solve: move on
                 break
         # --- outer: multipliers and penalty ------------------------------------------------
-        h = r[merit.eq]
-        g = r[merit.ineq]
-        violation = max(np.max(np.abs(h), initial=0.0), np.max(g, initial=0.0))
+        violation = _violation(r, merit)
         if TRACE:
             print(f"outer {_outer}: evals {evals} mu {merit.mu:g} violation {violation:.3g} F {F:.5g} damping {damping:.2g}")
         if violation <= FEASIBILITY_TOLERANCE or evals >= options.stop_evals or stop[0]:
@@ -376,15 +377,24 @@ def _solve_once(problem: Problem, x0: np.ndarray, options: SolverOptions, stop: 
             stall_ref = violation
         if options.stop_stall and stall >= options.stop_stall:
             break  # stuck at the penalty cap: an infeasible local minimum
-        c = merit.eq | merit.ineq
-        merit.lam[c] += 2 * merit.mu * r[c]
-        merit.lam[merit.ineq] = np.maximum(merit.lam[merit.ineq], 0.0)
-        np.clip(merit.lam, -options.lambda_max, options.lambda_max, out=merit.lam)
-        if violation > 0.25 * prev_violation:
+        if not wait or violation <= FIRST_PROGRESS * start_violation:
+            wait = False
+            c = merit.eq | merit.ineq
+            merit.lam[c] += 2 * merit.mu * r[c]
+            merit.lam[merit.ineq] = np.maximum(merit.lam[merit.ineq], 0.0)
+            np.clip(merit.lam, -options.lambda_max, options.lambda_max, out=merit.lam)
+            if violation > 0.25 * prev_violation:
+                merit.mu = min(merit.mu * options.mu_inc, options.mu_max)
+        else:  # the inner loop hardly moved toward feasibility: the penalty grows, no multipliers yet
             merit.mu = min(merit.mu * options.mu_inc, options.mu_max)
         prev_violation = violation
         damping = max(damping, options.damping * 0.1)
     return _result(merit, r, x, evals, t0, start=start)
+
+
+def _violation(r: np.ndarray, merit: _Merit) -> float:
+    """The largest violation of the equalities and inequalities."""
+    return max(np.max(np.abs(r[merit.eq]), initial=0.0), np.max(r[merit.ineq], initial=0.0))
 
 
 def _stuck_penalty(r: np.ndarray, J, kinds: np.ndarray, mu: float) -> float:
