@@ -308,10 +308,10 @@ def top_box_cell(ry=None, helper=None) -> Stats:
             q = man.solve()[0]
         else:
             man.solve(verbose=0)
-            q = np.asarray(man.path[0])
+            q = None if man.path is None else np.asarray(man.path[0])  # (rai has returned no path at all)
         stats.times.append(time.perf_counter() - t)
         stats.total += 1
-        if man.feasible if ry is None else man.ret.feasible:
+        if man.feasible if ry is None else man.ret.feasible and q is not None:
             stats.feasible += 1
             reason = check_solution(p, q)
             if reason:

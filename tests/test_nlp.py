@@ -185,11 +185,12 @@ def test_the_dense_step_kernel_takes_the_numpy_step():
         lo, hi = -np.ones(nv), np.ones(nv)
         x = rng.uniform(-1, 1, nv)
         x[0] = lo[0]  # at a bound
+        work = kernels.new_step_work(R, nv)  # one solve's buffers, reused by both steps
         for max_step in (10.0, 0.05):
             options = nlp.SolverOptions(max_step=max_step)
             merit = nlp._Merit(kinds, options)
             merit.lam, merit.mu = lam, 3.0
-            step, grad = kernels.gauss_newton_step(J, r, kinds, lam, 3.0, x, lo, hi, 0.01, max_step)
+            step, grad = kernels.gauss_newton_step(J, r, kinds, lam, 3.0, x, lo, hi, 0.01, max_step, work)
             ref_step, ref_grad = nlp._step(J, r, merit, x, lo, hi, 0.01, options, False, kinds)
             np.testing.assert_allclose(grad, ref_grad, rtol=1e-10, atol=1e-12)
             np.testing.assert_allclose(step, ref_step, rtol=1e-8, atol=1e-10)

@@ -31,7 +31,9 @@ from planners.optim.kernels import (
     banded_gauss_newton_step,
     gauss_newton_step,
     inside_bounds,
+    largest_abs,
     merit,
+    new_step_work,
     residual_summary,
     stuck_penalty,
     triplets_to_csr,
@@ -84,10 +86,10 @@ def _new_out(rows, nv, n_triplets):
 
 
 @njit(cache=True, inline="always")
-def _step(J, indptr, indices, data, r, kinds, lam, mu, x, lo, hi, damping, max_step, n_triplets):
-    """The damped Gauss-Newton step and gradient: dense (n_triplets < 0) or banded (CSR)."""
+def _step(J, indptr, indices, data, r, kinds, lam, mu, x, lo, hi, damping, max_step, n_triplets, work):
+    """The damped Gauss-Newton step and gradient: dense (n_triplets < 0; in work) or banded (CSR)."""
     if n_triplets < 0:
-        return gauss_newton_step(J, r, kinds, lam, mu, x, lo, hi, damping, max_step)
+        return gauss_newton_step(J, r, kinds, lam, mu, x, lo, hi, damping, max_step, work)
     return banded_gauss_newton_step(indptr, indices, data, r, kinds, lam, mu, x, lo, hi, damping, max_step)
 
 
@@ -222,6 +224,8 @@ def solve(x0, lo, hi, kinds, opt, T, n, n_groups, n_triplets, si, sf, sb, li, lf
     st = new_state(T, model, objectives, n_groups, queries)
     s0 = 1 if nv == T * n else 0
     out, trial = _new_out(rows, nv, n_triplets), _new_out(rows, nv, n_triplets)
+    work = new_step_work(rows, nv) if n_triplets < 0 else new_step_work(0, 0)  # the dense steps' buffers
+    x_new = np.empty(nv)  # the trial point (swapped with x on acceptance)
     no_csr = (np.zeros(1, np.int64), np.zeros(0, np.int64), np.zeros(0))
     # each evaluation: _evaluate_into (no reference counts), then _finish only for coal or CSR; written
     # out at each call, as a helper (inlined or not) would count every array of its ~90 arguments.
@@ -259,13 +263,15 @@ def solve(x0, lo, hi, kinds, opt, T, n, n_groups, n_triplets, si, sf, sb, li, lf
         F = merit(r, kinds, lam, mu)
         for _ in range(stop_inners):
             F_prev = F
-            step, grad = _step(J, indptr, indices, data, r, kinds, lam, mu, x, lo, hi, damping, max_step, n_triplets)
-            big = np.max(np.abs(step)) if nv else 0.0
+            step, grad = _step(J, indptr, indices, data, r, kinds, lam, mu, x, lo, hi, damping, max_step, n_triplets,
+                               work)
+            big = largest_abs(step)
             accepted = False
             for _try in range(STEP_TRIES):
                 if evals >= stop_evals or big == 0 or stop[0] != 0:
                     break
-                x_new = x + step
+                for j in range(nv):
+                    x_new[j] = x[j] + step[j]
                 nt, k = _evaluate_into(x_new, T, n, model, n_groups, objectives, queries, st, s0, trial, dense)
                 ip_new, ix_new, d_new = no_csr if nt >= 0 and dense else _finish(
                     T, n, model, n_groups, objectives, st, trial, n_triplets, nt, k, no_csr)
@@ -273,7 +279,7 @@ def solve(x0, lo, hi, kinds, opt, T, n, n_groups, n_triplets, si, sf, sb, li, lf
                 evals += 1
                 F_new = merit(r_new, kinds, lam, mu)
                 if F_new <= F - 1e-4 * abs(grad @ step) or F_new < F - 1e-12:
-                    x, r, J, F = x_new, r_new, J_new, F_new
+                    x, x_new, r, J, F = x_new, x, r_new, J_new, F_new
                     indptr, indices, data = ip_new, ix_new, d_new
                     out, trial = trial, out
                     accepted = True
@@ -281,8 +287,8 @@ def solve(x0, lo, hi, kinds, opt, T, n, n_groups, n_triplets, si, sf, sb, li, lf
                     break
                 damping *= DAMPING_UP
                 step, grad = _step(J, indptr, indices, data, r, kinds, lam, mu, x, lo, hi, damping, max_step,
-                                   n_triplets)
-                big = np.max(np.abs(step)) if nv else 0.0
+                                   n_triplets, work)
+                big = largest_abs(step)
             if not accepted or big < stop_tol or evals >= stop_evals:
                 break
             if F_prev - F < rel_dec * abs(F_prev):

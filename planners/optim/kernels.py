@@ -80,34 +80,41 @@ def merit(r, kinds, lam, mu):
     return F
 
 
-@njit(cache=True)
-def _row_terms(r, kinds, lam, mu):
-    """Per row the gradient factor 2 w r + b and the normal-matrix weight 2 w."""
-    R = r.shape[0]
-    g, w2 = np.empty(R), np.empty(R)
-    for i in range(R):
+@njit(cache=True, _nrt=False)
+def _row_terms(r, kinds, lam, mu, g, w2):
+    """Per row the gradient factor 2 w r + b (into g) and the normal-matrix weight 2 w (into w2)."""
+    for i in range(r.shape[0]):
         w, b = _row_weight(kinds[i], r[i], lam[i], mu)
         g[i] = 2 * w * r[i] + b
         w2[i] = 2 * w
-    return g, w2
 
 
-@njit(cache=True)
-def _projected_rhs(grad, x, lo, hi, damping):
+@njit(cache=True, _nrt=False)
+def _projected_rhs(grad, x, lo, hi, damping, rhs, diag):
     """Projected Newton: variables at a bound that the gradient pushes outward stay fixed (no
-    right-hand side, a huge diagonal). Returns (rhs, diagonal added to the normal matrix)."""
-    n = grad.shape[0]
-    rhs, diag = np.empty(n), np.empty(n)
-    for j in range(n):
+    right-hand side, a huge diagonal). Into rhs and diag (the diagonal added to the normal matrix)."""
+    for j in range(grad.shape[0]):
         fixed = (x[j] <= lo[j] + 1e-9 and grad[j] > 0) or (x[j] >= hi[j] - 1e-9 and grad[j] < 0)
         rhs[j] = 0.0 if fixed else -grad[j]
         diag[j] = damping + (1e12 if fixed else 0.0)
-    return rhs, diag
+
+
+@njit(cache=True, _nrt=False)
+def largest_abs(a):
+    """np.max(np.abs(a)) without the temporary array (NaN where a has one), 0 where a is empty."""
+    big = 0.0
+    for j in range(a.shape[0]):
+        v = abs(a[j])
+        if v > big or v != v:
+            big = v
+            if v != v:
+                break
+    return big
 
 
 @njit(cache=True)
 def _capped_and_projected(step, x, lo, hi, max_step):
-    big = np.max(np.abs(step)) if step.shape[0] else 0.0
+    big = largest_abs(step)
     if big > max_step:
         step *= max_step / big
     for j in range(step.shape[0]):
@@ -121,16 +128,26 @@ CHOLESKY_MAX = 48  # up to this many variables our Cholesky beats LAPACK's LU (n
 
 
 @njit(cache=True)
-def gauss_newton_step(J, r, kinds, lam, mu, x, lo, hi, damping, max_step):
+def new_step_work(rows, nv):
+    """``gauss_newton_step``'s buffers for rows residuals and nv variables: a solve's steps reuse
+    them (each array allocated costs ~0.1 us, and its first lines are written when allocated)."""
+    return (np.empty(rows), np.empty(rows), np.empty(nv), np.empty((nv, nv)), np.empty(nv, np.int64), np.empty(nv),
+            np.empty(nv))
+
+
+@njit(cache=True)
+def gauss_newton_step(J, r, kinds, lam, mu, x, lo, hi, damping, max_step, work):
     """The damped Gauss-Newton step on the augmented Lagrangian, as ``nlp._solve_once`` takes it
     for dense Jacobians: variables at a bound that the gradient pushes outward stay fixed, the step
-    is capped at max_step and projected onto the bounds. Returns (step, gradient).
+    is capped at max_step and projected onto the bounds. Returns (step, gradient), arrays of work
+    (``new_step_work``) up to CHOLESKY_MAX variables: the next step overwrites them.
 
     The normal matrix is built in loops over each weighted row's nonzero entries (a waypoint
     problem's rows touch one slice's joints: 4 of 20 columns in the endless cell's) up to
     SMALL_DENSE variables or below SPARSE_DENSITY nonzeros, by BLAS otherwise; it is solved by a
     Cholesky up to CHOLESKY_MAX variables, by LAPACK above."""
-    g, w2 = _row_terms(r, kinds, lam, mu)
+    g, w2, grad, H, cols, rhs, diag = work
+    _row_terms(r, kinds, lam, mu, g, w2)
     R, nv = J.shape
     sparse = nv <= SMALL_DENSE
     if not sparse:
@@ -141,8 +158,10 @@ def gauss_newton_step(J, r, kinds, lam, mu, x, lo, hi, damping, max_step):
                     nnz += J[i, a] != 0.0
         sparse = nnz < SPARSE_DENSITY * R * nv
     if sparse:  # rows without weight (inactive inequalities) and zero entries skipped
-        grad, H = np.zeros(nv), np.zeros((nv, nv))
-        cols = np.empty(nv, np.int64)
+        for a in range(nv):
+            grad[a] = 0.0
+            for b in range(nv):
+                H[a, b] = 0.0
         for i in range(R):
             if g[i] == 0.0 and w2[i] == 0.0:
                 continue
@@ -164,16 +183,20 @@ def gauss_newton_step(J, r, kinds, lam, mu, x, lo, hi, damping, max_step):
     else:
         grad = J.T @ g
         H = (J.T * w2) @ J
-    rhs, diag = _projected_rhs(grad, x, lo, hi, damping)
+    _projected_rhs(grad, x, lo, hi, damping, rhs, diag)
     for j in range(nv):
         H[j, j] += diag[j]
-    step = _cholesky_solve(H, rhs) if nv <= CHOLESKY_MAX else np.linalg.solve(H, rhs)
+    if nv <= CHOLESKY_MAX:
+        _cholesky_solve(H, rhs)
+        step = rhs
+    else:
+        step = np.linalg.solve(H, rhs)
     return _capped_and_projected(step, x, lo, hi, max_step), grad
 
 
 @njit(cache=True)
-def _cholesky_solve(H, b):
-    """Solve H x = b for a symmetric positive definite H (overwritten by its Cholesky factor);
+def _cholesky_solve(H, y):
+    """Solve H x = y in place (y becomes x) for a symmetric positive definite H (overwritten by its Cholesky factor);
     raises LinAlgError where H is not positive definite, as np.linalg.solve does where singular.
     (``banded_cholesky_solve`` on the full band took 2.5 us at 7 variables, this 1.5 us.)"""
     n = H.shape[0]
@@ -190,7 +213,6 @@ def _cholesky_solve(H, b):
             for k in range(j):
                 t -= H[i, k] * H[j, k]
             H[i, j] = t / d
-    y = b.copy()
     for i in range(n):  # L y = b
         for k in range(i):
             y[i] -= H[i, k] * y[k]
@@ -199,7 +221,6 @@ def _cholesky_solve(H, b):
         for k in range(i + 1, n):
             y[i] -= H[k, i] * y[k]
         y[i] /= H[i, i]
-    return y
 
 
 @njit(cache=True)
@@ -209,12 +230,14 @@ def banded_gauss_newton_step(indptr, indices, data, r, kinds, lam, mu, x, lo, hi
     Cholesky. Raises LinAlgError where the band is too wide or the matrix not positive definite
     (the caller falls back to nlp's loop)."""
     n = x.shape[0]
-    g, w2 = _row_terms(r, kinds, lam, mu)
+    g, w2 = np.empty(r.shape[0]), np.empty(r.shape[0])
+    _row_terms(r, kinds, lam, mu, g, w2)
     grad = np.zeros(n)
     for i in range(indptr.shape[0] - 1):
         for k in range(indptr[i], indptr[i + 1]):
             grad[indices[k]] += data[k] * g[i]
-    rhs, diag = _projected_rhs(grad, x, lo, hi, damping)
+    rhs, diag = np.empty(n), np.empty(n)
+    _projected_rhs(grad, x, lo, hi, damping, rhs, diag)
     ab = banded_normal_matrix(indptr, indices, data, w2, n, diag)
     if ab.shape[0] == 0:
         raise np.linalg.LinAlgError("the normal matrix is not banded")

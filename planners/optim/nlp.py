@@ -414,7 +414,8 @@ def _step(J, r, merit: _Merit, x, lo, hi, damping: float, options: SolverOptions
     if compiled and isinstance(J, np.ndarray):
         try:
             step, grad = kernels.gauss_newton_step(J, r, kinds, merit.lam, float(merit.mu), x, lo, hi,
-                                                   float(damping), options.max_step)
+                                                   float(damping), options.max_step,
+                                                   kernels.new_step_work(len(r), len(x)))
         except np.linalg.LinAlgError:  # singular: the numpy path below falls back to least squares
             step = None
     if step is None:
