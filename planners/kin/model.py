@@ -140,6 +140,7 @@ class KinematicModel:
         self._values_memo: list = [None]  # _set_values' last (inputs, outputs) (structure: shared)
         self._bounds_memo: list = [None]  # KOMO's last (joint limits, variable bounds) without a fixed end (shared)
         self._wrist_dofs: dict = {}  # ManipulationModelling's wrist DOF by gripper frame (shared)
+        self._wrist_shifts: dict = {}  # ManipulationModelling's wrist shifts by (wrist DOF, slices, turns) (shared)
         self.anc_stack = np.stack([mo.anc for mo in modes])  # [modes, F, D] which DOFs move each frame
         self._link_orders = np.stack(self.mode_link_order)  # [modes, F] as kernels.mode_transforms takes them
         self._parents = np.stack(self.mode_parents).astype(np.int64)

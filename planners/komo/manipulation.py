@@ -345,13 +345,10 @@ class ManipulationModelling:
         wrist-turned starts and from the start as given, in parallel threads (the first feasible
         in that order is kept: as if one after the other); ``wrist_turns=()`` turns all three off."""
         k = self.komo
-        x0 = k._x.copy() if k.n_vars else None  # n_vars builds the model and its start
+        x0 = k._x if k.n_vars else None  # n_vars builds the model and its start (solving replaces k._x)
         grasp = x0 is not None and bool(self.wrist_turns) and bool(self._grippers)
         wrist = self._wrist_dof() if grasp else None
-        shifts = None
-        if wrist is not None:  # the wrist's variable in every slice, turned by each of the turns
-            n = k._compile().n
-            shifts = (np.arange(wrist, k.T * n, n), np.array(self.wrist_turns))
+        shifts = None if wrist is None else self._wrist_shifts(wrist)
         path = k.solve(self.options, shifts, self.LIMIT_CLEARANCE if grasp else 0.0)  # (the solver moves the start)
         if grasp and not k.ret.feasible:  # the retries in parallel; the first feasible in their order wins
             inside = self._inside_limits(x0)
@@ -371,6 +368,17 @@ class ManipulationModelling:
             if verbose > 1 and not self.ret.feasible:
                 self.report(print_out=True)
         return path
+
+    def _wrist_shifts(self, wrist: int) -> tuple[np.ndarray, np.ndarray]:
+        """``nlp.solve``'s shifts: the wrist's variable in every slice, turned by each of the turns
+        (kept per model structure)."""
+        k = self.komo
+        M = k._compile()
+        key = (wrist, k.T, tuple(self.wrist_turns))
+        shifts = M._wrist_shifts.get(key)
+        if shifts is None:  # (writable, as the compiled solve's types want them; never written)
+            shifts = M._wrist_shifts[key] = (np.arange(wrist, k.T * M.n, M.n), np.array(self.wrist_turns, dtype=float))
+        return shifts
 
     def _wrist_turned(self, x0: np.ndarray, wrist: int, turn: float, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
         """x0 with the wrist joint turned by ``turn`` in every slice (within its limits)."""

@@ -111,6 +111,12 @@ class SolverOptions:
             value, least = getattr(self, name), 1 if name in counts else 0
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < least:
                 raise InvalidArgumentError(f"SolverOptions.{name} = {value!r}: must be an integer >= {least}")
+        # the options as compiled_solver.solve takes them (not a field: not compared, not in the repr;
+        # writable, as the kernel's type wants it, and never written)
+        object.__setattr__(self, "_compiled", np.array([
+            self.damping, self.stop_tolerance, self.lambda_max, self.stop_inners, self.stop_evals, self.mu_init,
+            self.mu_inc, self.mu_max, self.max_step, self.inner_rel_decrease, self.stop_outers, self.stop_stall],
+            dtype=float))
 
 
 @dataclass
@@ -306,8 +312,8 @@ def _solve_once(problem: Problem, x0: np.ndarray, options: SolverOptions, stop: 
     compiled = backend.compiled()
     stop = _NO_STOP if stop is None else stop
     if compiled and hasattr(problem, "solve_compiled"):  # the whole solve compiled, where the problem allows
-        kinds = np.ascontiguousarray(problem.kinds, dtype=np.int64)  # (the kernel moves x0 inside the bounds)
-        out = problem.solve_compiled(x0, lo, hi, kinds, _compiled_options(options), stop, shift_vars, offsets,
+        # (the problem's kinds are int64 already; the kernel moves x0 inside the bounds)
+        out = problem.solve_compiled(x0, lo, hi, problem.kinds, options._compiled, stop, shift_vars, offsets,
                                      clearance)
         if out is not None:
             x, evals, summary, start = out
@@ -429,14 +435,6 @@ def _step(J, r, merit: _Merit, x, lo, hi, damping: float, options: SolverOptions
             step *= options.max_step / big
         step = np.clip(x + step, lo, hi) - x  # projected onto the bounds
     return step, grad
-
-
-@functools.lru_cache(maxsize=64)
-def _compiled_options(options: SolverOptions) -> np.ndarray:
-    """The options as ``compiled_solver.solve`` takes them (one array per options: not to be written)."""
-    return np.array([options.damping, options.stop_tolerance, options.lambda_max, options.stop_inners,
-                     options.stop_evals, options.mu_init, options.mu_inc, options.mu_max, options.max_step,
-                     options.inner_rel_decrease, options.stop_outers, options.stop_stall], dtype=float)
 
 
 def _result(merit: _Merit | None, r: np.ndarray | None, x: np.ndarray, evals: int, t0: float,
