@@ -58,12 +58,19 @@ def quats_to_mats(Q):
     """Rotation matrices [N, 3, 3] of quaternions (w, x, y, z) [N, 4], normalized first."""
     out = np.empty((Q.shape[0], 3, 3))
     for k in range(Q.shape[0]):
-        n = np.sqrt(Q[k, 0] ** 2 + Q[k, 1] ** 2 + Q[k, 2] ** 2 + Q[k, 3] ** 2)
-        w, x, y, z = Q[k, 0] / n, Q[k, 1] / n, Q[k, 2] / n, Q[k, 3] / n
-        out[k, 0, 0], out[k, 0, 1], out[k, 0, 2] = 1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)
-        out[k, 1, 0], out[k, 1, 1], out[k, 1, 2] = 2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)
-        out[k, 2, 0], out[k, 2, 1], out[k, 2, 2] = 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
+        _quat_to_mat_into(Q[k], out, k)
     return out
+
+
+@njit(cache=True, _nrt=False)
+def _quat_to_mat_into(q, out, k):
+    """out[k] = the rotation of the quaternion q[:4] (w, x, y, z), normalized first
+    (``geom.rotations.quat_to_mat``'s arithmetic, term by term: the same bits)."""
+    n = np.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    w, x, y, z = q[0] / n, q[1] / n, q[2] / n, q[3] / n
+    out[k, 0, 0], out[k, 0, 1], out[k, 0, 2] = 1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)
+    out[k, 1, 0], out[k, 1, 1], out[k, 1, 2] = 2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)
+    out[k, 2, 0], out[k, 2, 1], out[k, 2, 2] = 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
 
 
 @njit(cache=True, _nrt=False)
@@ -173,13 +180,9 @@ def mode_transforms(orders, parents, rel_R, rel_p, switched, jpos, dof0, ndof, D
     M, F, Jn = orders.shape[0], parents.shape[1], dof0.shape[0]
     pre4, fix4 = np.empty((M, Jn, 4, 4)), np.empty((M, F, 4, 4))
     R, p = rel_R.copy(), rel_p.copy()
-    for k in range(moved.shape[0]):  # (geom.rotations.quat_to_mat's arithmetic, term by term: the same bits)
+    for k in range(moved.shape[0]):
         i, q = moved[k], moved_poses[k]
-        n = np.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
-        w, x, y, z = q[0] / n, q[1] / n, q[2] / n, q[3] / n
-        R[i, 0, 0], R[i, 0, 1], R[i, 0, 2] = 1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)
-        R[i, 1, 0], R[i, 1, 1], R[i, 1, 2] = 2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)
-        R[i, 2, 0], R[i, 2, 1], R[i, 2, 2] = 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
+        _quat_to_mat_into(q, R, i)
         p[i, 0], p[i, 1], p[i, 2] = q[4], q[5], q[6]
     for mi in range(M):
         if mi:
