@@ -4,6 +4,7 @@ import pytest
 from manip_env import scene_path
 from planners import FS, JT, KOMO, OT, ST, Config
 from planners.errors import InvalidArgumentError, NoDecisionVariablesError, UnknownNameError
+from planners.kin.model import KinematicModel
 
 
 @pytest.fixture(scope="module")
@@ -197,6 +198,28 @@ def test_problems_whose_shapes_differ_in_size_share_the_layout_not_the_sizes(C):
         programs.append(k._program())
     assert programs[0].arrays.o_int is programs[1].arrays.o_int  # one layout
     assert dists[0][0] == 0 and dists[1][0] > 0  # the big box collides with the hand, the small one not
+
+
+def test_the_fixed_transforms_of_every_mode_are_link_forms_bit_for_bit(C):
+    """``kin.kernels.mode_transforms`` (the compiled solve's fixed transforms, computed element by
+    element) gives each mode's ``link_form`` transforms, which the numpy forward kinematics uses,
+    bit for bit: three modes (two switches) with a moved frame's row replaced."""
+    from planners.kin import kernels as kin_kernels
+
+    D = C.copy()
+    k = komo(D, K=3.0, S=1)
+    k.add_rigid_switch(1.0, ["l_gripper", "box"])
+    k.add_rigid_switch(2.0, ["table", "box"])
+    k._compile()  # the model of the scene as it was: the moved one replaces rows of it
+    D.get_frame("box").set_position([-0.2, 0.15, 0.95]).set_quaternion([0.9, 0.1, 0.0, 0.3])
+    moved = KinematicModel(D, k.T, (), k.switches)
+    assert len(moved._moved[0]) == 1 and len(moved.mode_parents) == 3
+    jp, dof0, ndof = moved.joint_layout
+    pre4, fix4 = kin_kernels.mode_transforms(moved._link_orders, moved._parents, *moved._base_rel, moved._switched,
+                                             jp, dof0, ndof, moved.D, *moved._moved)
+    for mi in range(3):
+        pre, fix = moved._homogeneous(mi)  # link_form's, from the relative poses with the row replaced
+        assert np.array_equal(pre4[mi], pre) and np.array_equal(fix4[mi], fix), mi
 
 
 def test_the_compiled_solves_packed_inputs_unpack_to_the_kernels_model_objectives_and_queries(C):

@@ -174,9 +174,11 @@ def slide(rel_R, rel_p, idx, axes, q):
 @njit(cache=True)
 def mode_transforms(orders, parents, rel_R, rel_p, switched, jpos, dof0, ndof, D, moved, moved_poses):
     """Every mode's fixed transforms as ``forward`` takes them (``link_form``'s pre4 [modes, Jn,
-    4, 4] and fix4 [modes, F, 4, 4]); mode mi > 0 re-parents switched[mi - 1] with zero relative
-    transform, on top of the modes before it. The frames ``moved`` [k] have the relative poses
-    ``moved_poses`` [k, 7] (quaternion, position) in place of rel_R's and rel_p's rows."""
+    4, 4] and fix4 [modes, F, 4, 4], the same bits); mode mi > 0 re-parents switched[mi - 1] with
+    zero relative transform, on top of the modes before it. The frames ``moved`` [k] have the
+    relative poses ``moved_poses`` [k, 7] (quaternion, position) in place of rel_R's and rel_p's
+    rows. Only the transforms, element by element (no views, four arrays): it runs in every
+    compiled solve, where link_form's temporaries and views cost ~45 us in a cold cache."""
     M, F, Jn = orders.shape[0], parents.shape[1], dof0.shape[0]
     pre4, fix4 = np.empty((M, Jn, 4, 4)), np.empty((M, F, 4, 4))
     R, p = rel_R.copy(), rel_p.copy()
@@ -187,11 +189,43 @@ def mode_transforms(orders, parents, rel_R, rel_p, switched, jpos, dof0, ndof, D
     for mi in range(M):
         if mi:
             c = switched[mi - 1]
-            R[c] = np.eye(3)
-            p[c] = 0.0
-        out = link_form(orders[mi], parents[mi], R, p, jpos, dof0, ndof, D)
-        pre4[mi], fix4[mi] = out[7], out[8]
+            for a in range(3):
+                p[c, a] = 0.0
+                for b in range(3):
+                    R[c, a, b] = 1.0 if a == b else 0.0
+        _transforms_into(orders[mi], parents[mi], R, p, jpos, pre4[mi], fix4[mi])
     return pre4, fix4
+
+
+@njit(cache=True, _nrt=False)
+def _transforms_into(order, parent, rel_R, rel_p, jpos, pre4, fix4):
+    """``link_form``'s pre4 and fix4 into pre4 [Jn, 4, 4] and fix4 [F, 4, 4] (its arithmetic term by
+    term: the same bits), a frame's fixed transform read back from fix4 for its children."""
+    F = parent.shape[0]
+    for k in range(order.shape[0]):
+        i = order[k]
+        par, ji = parent[i], jpos[i]
+        out = pre4[ji] if ji >= 0 else fix4[i]  # where the pose relative to the link goes
+        if par == F:  # below the world: the relative pose itself
+            for a in range(3):
+                out[a, 3] = rel_p[i, a]
+                for b in range(3):
+                    out[a, b] = rel_R[i, a, b]
+        else:  # the parent's fixed transform, then the relative pose
+            for a in range(3):
+                v = fix4[par, a, 3]
+                for b in range(3):
+                    v += fix4[par, a, b] * rel_p[i, b]
+                    acc = 0.0
+                    for c in range(3):
+                        acc += fix4[par, a, c] * rel_R[i, c, b]
+                    out[a, b] = acc
+                out[a, 3] = v
+        out[3, 0], out[3, 1], out[3, 2], out[3, 3] = 0.0, 0.0, 0.0, 1.0
+        if ji >= 0:  # a joint frame's own pose is post-joint: its fixed transform is identity
+            for a in range(4):
+                for b in range(4):
+                    fix4[i, a, b] = 1.0 if a == b else 0.0
 
 
 @njit(cache=True)
