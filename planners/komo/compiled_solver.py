@@ -191,7 +191,7 @@ def _violation(r, kinds):
 
 @njit(cache=True, nogil=True)
 def solve(x0, lo, hi, kinds, opt, T, n, n_groups, n_triplets, si, sf, sb, li, lf, q0, rel_R, rel_p, moved, moved_poses,
-          o_float, values, c_margin, stop, shift_vars, shifts, clearance):
+          o_float, values, c_margin, stop, shift_vars, shifts, clearance, result):
     """Run the solver from x0 moved at least ``clearance`` inside its bounds (``nlp.inside``; 0:
     clipped to them); si, sf, sb: the model's structure packed (``pack_structure``), li, lf: the
     program's layout (``pack_layout``), then the values: the prefix state q0, the frames' relative
@@ -208,9 +208,9 @@ def solve(x0, lo, hi, kinds, opt, T, n, n_groups, n_triplets, si, sf, sb, li, lf
     variables shift_vars all shifted by each of shifts (those that stay within the bounds),
     evaluated where x is stuck on an equality (``optim.kernels.stuck_penalty``): the solve goes on
     from the one of lowest merit if that is below x's by ESCAPE_SHARE of the stuck rows' penalty.
-    Returns (x, evals, the residuals' summary as ``optim.kernels.residual_summary`` gives it, the
-    start it went on from: 0 for x, i for the shift shifts[i - 1]): one array (boxing each returned
-    array costs a Python call)."""
+    Writes into result [nv + 8]: x, evals, the start it went on from (0 for x, i for the shift
+    shifts[i - 1]) and the residuals' summary as ``optim.kernels.residual_summary`` gives it (6);
+    returns nothing (boxing a returned array and tuple cost ~7 us in a cold cache)."""
     model, objectives, queries = _unpack(si, sf, sb, li, lf, q0, rel_R, rel_p, moved, moved_poses, o_float, values,
                                          c_margin)
     damping0, stop_tol, lam_max, stop_inners, stop_evals = opt[0], opt[1], opt[2], int(opt[3]), int(opt[4])
@@ -318,4 +318,9 @@ def solve(x0, lo, hi, kinds, opt, T, n, n_groups, n_triplets, si, sf, sb, li, lf
             mu = min(mu * mu_inc, mu_max)
         prev_violation = violation
         damping = max(damping, damping0 * 0.1)
-    return x, evals, residual_summary(r, kinds, lam, mu), start
+    summary = residual_summary(r, kinds, lam, mu)
+    for j in range(nv):
+        result[j] = x[j]
+    result[nv], result[nv + 1] = evals, start
+    for j in range(6):
+        result[nv + 2 + j] = summary[j]

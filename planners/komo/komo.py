@@ -905,10 +905,14 @@ class _Problem:
         if not self.runs_compiled():
             return None
         compiled_solver.SOLVING.model = self.model
+        nv = len(x)
+        result = np.empty(nv + 8)
         try:
-            return compiled_solver.solve(x, lo, hi, kinds, opt, *self.kernel_args, stop, shift_vars, shifts,
-                                         float(clearance))
+            compiled_solver.solve(x, lo, hi, kinds, opt, *self.kernel_args, stop, shift_vars, shifts, float(clearance),
+                                  result)
         except np.linalg.LinAlgError:  # a singular step (NaNs) or one the banded Cholesky cannot factor
             return None
         finally:
             compiled_solver.SOLVING.model = None
+        evals, start, *summary = result[nv:].tolist()
+        return result[:nv], int(evals), tuple(summary), int(start)
