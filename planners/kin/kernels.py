@@ -113,94 +113,12 @@ def _quat_jac(q, W, out):
 
 
 # --- forward kinematics -------------------------------------------------------------------
-@njit(cache=True)
-def link_form(order, parent, rel_R, rel_p, jpos, dof0, ndof, D):
-    """Every frame as (link, fixed transform): the link is its nearest joint-frame ancestor-or-self
-    (``jpos[f]`` >= 0: its position among the joints; Jn: the world). Frames in ``order`` (parents
-    first). Returns frame_link [F], fix_R [F, 3, 3], fix_p [F, 3], per joint its link and the fixed
-    transform from there to its pre-joint pose, anc [F, D]: which DOFs move each frame, and the
-    fixed transforms as 4x4 matrices (joints [Jn, 4, 4], frames [F, 4, 4])."""
-    F, Jn = parent.shape[0], dof0.shape[0]
-    frame_link = np.full(F, Jn)
-    fix_R, fix_p = np.empty((F, 3, 3)), np.empty((F, 3))
-    pre_R, pre_p, joint_link = np.empty((Jn, 3, 3)), np.empty((Jn, 3)), np.full(Jn, Jn)
-    anc = np.zeros((F, D), dtype=np.bool_)
-    pre4, fix4 = np.zeros((Jn, 4, 4)), np.zeros((F, 4, 4))
-    Rr, pr = np.empty((3, 3)), np.empty(3)  # the frame's pose relative to its link
-    for i in order:
-        par = parent[i]
-        if par == F:  # below the world: the relative pose itself
-            link = Jn
-            Rr[:], pr[:] = rel_R[i], rel_p[i]
-        else:  # the parent's fixed transform, then the relative pose (written out: no temporaries)
-            link = frame_link[par]
-            anc[i] = anc[par]
-            for a in range(3):
-                pr[a] = fix_p[par, a]
-                for b in range(3):
-                    pr[a] += fix_R[par, a, b] * rel_p[i, b]
-                    acc = 0.0
-                    for c in range(3):
-                        acc += fix_R[par, a, c] * rel_R[i, c, b]
-                    Rr[a, b] = acc
-        ji = jpos[i]
-        if ji >= 0:  # a joint frame's own pose is post-joint: its fixed transform is identity
-            pre_R[ji], pre_p[ji], joint_link[ji] = Rr, pr, link
-            frame_link[i] = ji
-            for a in range(3):
-                fix_p[i, a] = 0.0
-                for b in range(3):
-                    fix_R[i, a, b] = 1.0 if a == b else 0.0
-            anc[i, dof0[ji]:dof0[ji] + ndof[ji]] = True
-        else:
-            frame_link[i], fix_R[i], fix_p[i] = link, Rr, pr
-    for f in range(F):
-        fix4[f, :3, :3], fix4[f, :3, 3], fix4[f, 3, 3] = fix_R[f], fix_p[f], 1.0
-    for j in range(Jn):
-        pre4[j, :3, :3], pre4[j, :3, 3], pre4[j, 3, 3] = pre_R[j], pre_p[j], 1.0
-    return frame_link, fix_R, fix_p, pre_R, pre_p, joint_link, anc, pre4, fix4
-
-
-@njit(cache=True)
-def slide(rel_R, rel_p, idx, axes, q):
-    """Fold slider joints into their frames' relative poses (in place): frame idx[k] shifts by
-    q[k] along its axis axes[k] (in the frame's pre-joint coordinates)."""
-    for k in range(idx.shape[0]):
-        i = idx[k]
-        for a in range(3):
-            rel_p[i, a] += q[k] * (rel_R[i, a, 0] * axes[k, 0] + rel_R[i, a, 1] * axes[k, 1] + rel_R[i, a, 2] * axes[k, 2])
-
-
-@njit(cache=True)
-def mode_transforms(orders, parents, rel_R, rel_p, switched, jpos, dof0, ndof, D, moved, moved_poses):
-    """Every mode's fixed transforms as ``forward`` takes them (``link_form``'s pre4 [modes, Jn,
-    4, 4] and fix4 [modes, F, 4, 4], the same bits); mode mi > 0 re-parents switched[mi - 1] with
-    zero relative transform, on top of the modes before it. The frames ``moved`` [k] have the
-    relative poses ``moved_poses`` [k, 7] (quaternion, position) in place of rel_R's and rel_p's
-    rows. Only the transforms, element by element (no views, four arrays): it runs in every
-    compiled solve, where link_form's temporaries and views cost ~45 us in a cold cache."""
-    M, F, Jn = orders.shape[0], parents.shape[1], dof0.shape[0]
-    pre4, fix4 = np.empty((M, Jn, 4, 4)), np.empty((M, F, 4, 4))
-    R, p = rel_R.copy(), rel_p.copy()
-    for k in range(moved.shape[0]):
-        i, q = moved[k], moved_poses[k]
-        _quat_to_mat_into(q, R, i)
-        p[i, 0], p[i, 1], p[i, 2] = q[4], q[5], q[6]
-    for mi in range(M):
-        if mi:
-            c = switched[mi - 1]
-            for a in range(3):
-                p[c, a] = 0.0
-                for b in range(3):
-                    R[c, a, b] = 1.0 if a == b else 0.0
-        _transforms_into(orders[mi], parents[mi], R, p, jpos, pre4[mi], fix4[mi])
-    return pre4, fix4
-
-
 @njit(cache=True, _nrt=False)
 def _transforms_into(order, parent, rel_R, rel_p, jpos, pre4, fix4):
-    """``link_form``'s pre4 and fix4 into pre4 [Jn, 4, 4] and fix4 [F, 4, 4] (its arithmetic term by
-    term: the same bits), a frame's fixed transform read back from fix4 for its children."""
+    """Every frame's fixed transform from its link into fix4 [F, 4, 4] (identity for joint frames,
+    whose own pose is post-joint) and each joint frame's from its link to its pre-joint pose into
+    pre4 [Jn, 4, 4] (the link: the nearest joint-frame ancestor-or-self, see ``link_form``); frames
+    in ``order``, parents first, a frame's transform read back from fix4 for its children."""
     F = parent.shape[0]
     for k in range(order.shape[0]):
         i = order[k]
@@ -226,6 +144,68 @@ def _transforms_into(order, parent, rel_R, rel_p, jpos, pre4, fix4):
             for a in range(4):
                 for b in range(4):
                     fix4[i, a, b] = 1.0 if a == b else 0.0
+
+
+@njit(cache=True)
+def link_form(order, parent, rel_R, rel_p, jpos, dof0, ndof, D):
+    """Every frame as (link, fixed transform): the link is its nearest joint-frame ancestor-or-self
+    (``jpos[f]`` >= 0: its position among the joints; Jn: the world). Frames in ``order`` (parents
+    first). Returns frame_link [F], fix_R [F, 3, 3], fix_p [F, 3], per joint its link and the fixed
+    transform from there to its pre-joint pose, anc [F, D]: which DOFs move each frame, and the
+    fixed transforms as 4x4 matrices (joints [Jn, 4, 4], frames [F, 4, 4]; ``_transforms_into``'s)."""
+    F, Jn = parent.shape[0], dof0.shape[0]
+    pre4, fix4 = np.empty((Jn, 4, 4)), np.empty((F, 4, 4))
+    _transforms_into(order, parent, rel_R, rel_p, jpos, pre4, fix4)
+    frame_link, joint_link = np.full(F, Jn), np.full(Jn, Jn)
+    anc = np.zeros((F, D), dtype=np.bool_)
+    for i in order:
+        par, ji = parent[i], jpos[i]
+        link = Jn
+        if par != F:
+            link = frame_link[par]
+            anc[i] = anc[par]
+        if ji >= 0:  # a joint frame is its own link; its DOFs move it
+            joint_link[ji], frame_link[i] = link, ji
+            anc[i, dof0[ji]:dof0[ji] + ndof[ji]] = True
+        else:
+            frame_link[i] = link
+    return (frame_link, np.ascontiguousarray(fix4[:, :3, :3]), np.ascontiguousarray(fix4[:, :3, 3]),
+            np.ascontiguousarray(pre4[:, :3, :3]), np.ascontiguousarray(pre4[:, :3, 3]), joint_link, anc, pre4, fix4)
+
+
+@njit(cache=True)
+def slide(rel_R, rel_p, idx, axes, q):
+    """Fold slider joints into their frames' relative poses (in place): frame idx[k] shifts by
+    q[k] along its axis axes[k] (in the frame's pre-joint coordinates)."""
+    for k in range(idx.shape[0]):
+        i = idx[k]
+        for a in range(3):
+            rel_p[i, a] += q[k] * (rel_R[i, a, 0] * axes[k, 0] + rel_R[i, a, 1] * axes[k, 1] + rel_R[i, a, 2] * axes[k, 2])
+
+
+@njit(cache=True)
+def mode_transforms(orders, parents, rel_R, rel_p, switched, jpos, dof0, ndof, D, moved, moved_poses):
+    """Every mode's fixed transforms as ``forward`` takes them (``_transforms_into``'s pre4 [modes,
+    Jn, 4, 4] and fix4 [modes, F, 4, 4]); mode mi > 0 re-parents switched[mi - 1] with
+    zero relative transform, on top of the modes before it. The frames ``moved`` [k] have the
+    relative poses ``moved_poses`` [k, 7] (quaternion, position) in place of rel_R's and rel_p's
+    rows. Only the transforms (``_transforms_into``, no link form): it runs in every compiled solve."""
+    M, F, Jn = orders.shape[0], parents.shape[1], dof0.shape[0]
+    pre4, fix4 = np.empty((M, Jn, 4, 4)), np.empty((M, F, 4, 4))
+    R, p = rel_R.copy(), rel_p.copy()
+    for k in range(moved.shape[0]):
+        i, q = moved[k], moved_poses[k]
+        _quat_to_mat_into(q, R, i)
+        p[i, 0], p[i, 1], p[i, 2] = q[4], q[5], q[6]
+    for mi in range(M):
+        if mi:
+            c = switched[mi - 1]
+            for a in range(3):
+                p[c, a] = 0.0
+                for b in range(3):
+                    R[c, a, b] = 1.0 if a == b else 0.0
+        _transforms_into(orders[mi], parents[mi], R, p, jpos, pre4[mi], fix4[mi])
+    return pre4, fix4
 
 
 @njit(cache=True)
