@@ -792,7 +792,7 @@ class PairWork(NamedTuple):
     K: np.ndarray
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def new_pair_work(slice_mode, q):
     """``queries_into``'s buffers for the queries q (PairQueries) on slices of these modes:
     room for every distance query and every pair of every slice of every collision objective."""

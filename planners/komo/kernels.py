@@ -448,7 +448,7 @@ def evaluate(st, m, o, n, T, n_groups, w, out):
 _COEF = np.array([[1.0, 0.0, 0.0], [1.0, -1.0, 0.0], [1.0, -2.0, 1.0]])  # finite differences of order 0, 1, 2
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def new_evaluate_work(D, o, n_groups):
     """``evaluate``'s buffers for D DOFs and the objectives o: the shape groups' values [n_groups]
     and Jacobians [n_groups, D], the feature scratch (``new_scratch``), one feature's value, its
@@ -459,7 +459,7 @@ def new_evaluate_work(D, o, n_groups):
             np.empty((dmax, D)), np.empty(dmax), np.empty((rmax, D)))
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def new_state(T, m, o, n_groups, q):
     """An evaluation's State buffers for T slices (and the prefix) of the model m (Model), the
     objectives o (Objectives, n_groups shape groups) and their pair queries q (PairQueries)."""
