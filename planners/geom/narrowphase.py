@@ -793,12 +793,20 @@ class PairWork(NamedTuple):
 
 
 @njit(cache=True, inline="always")
-def new_pair_work(slice_mode, q):
-    """``queries_into``'s buffers for the queries q (PairQueries) on slices of these modes:
-    room for every distance query and every pair of every slice of every collision objective."""
+def pair_room(slice_mode, q):
+    """How many pair queries the queries q (PairQueries) can make on slices of these modes: every
+    distance query and every pair of every slice of every collision objective."""
     n = q.q_s.shape[0]
     for s in q.c_slices:
         n += q.pair_ptr[slice_mode[s] + 1] - q.pair_ptr[slice_mode[s]]
+    return n
+
+
+@njit(cache=True, inline="always")
+def new_pair_work(slice_mode, q):
+    """``queries_into``'s buffers for the queries q (PairQueries) on slices of these modes (room
+    for ``pair_room`` queries)."""
+    n = pair_room(slice_mode, q)
     S, K = new_pair_scratch()
     room = PairAnswers(np.empty(n, np.int64), np.empty(n, np.int64), np.empty(n, np.int64), np.empty(n, np.int64),
                        np.empty(n), np.empty(n), np.empty(n), np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3)),

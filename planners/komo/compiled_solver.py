@@ -13,11 +13,8 @@ import threading
 
 import numpy as np
 from numba import njit, objmode
-from numba.core import cgutils, types
-from numba.core.imputils import impl_ret_borrowed
-from numba.extending import intrinsic
-from numba.np.arrayobj import make_array, populate_array
 
+from planners.buffers import carve
 from planners.geom.narrowphase import PairQueries, pair_answers
 from planners.kin.collision import answer_open_pairs
 from planners.kin.kernels import mode_transforms
@@ -114,54 +111,23 @@ def pack(ints: list, floats: list, bools: list) -> tuple[np.ndarray, np.ndarray,
             np.concatenate([np.zeros(0, dtype=bool)] + [a.ravel() for a in bools]).astype(bool))
 
 
-@intrinsic
-def _carve(typingctx, buf, start, shape):
-    """The C-contiguous view of buf (1-D) from element ``start`` with ``shape`` (a tuple of
-    ints), as ``buf[start:start + prod(shape)].reshape(shape)`` but without its checks and
-    normalizations (``pack``'s directory is ours): a handful of instructions where the slice
-    and reshape took ~100, in code that runs once per solve from a cold cache."""
-    if not (isinstance(buf, types.Array) and buf.ndim == 1 and buf.layout == "C"
-            and isinstance(start, types.Integer) and isinstance(shape, types.UniTuple)
-            and isinstance(shape.dtype, types.Integer)):
-        return None
-    nd = shape.count
-    view = types.Array(buf.dtype, nd, "C")
-
-    def codegen(context, builder, sig, args):
-        src = make_array(sig.args[0])(context, builder, value=args[0])
-        intp = context.get_value_type(types.intp)
-        shapes = [context.cast(builder, v, shape.dtype, types.intp) for v in cgutils.unpack_tuple(builder, args[2], nd)]
-        strides, stride = [None] * nd, src.itemsize
-        for i in reversed(range(nd)):  # C order: the last axis is contiguous
-            strides[i] = stride
-            stride = builder.mul(stride, shapes[i])
-        data = builder.gep(src.data, [context.cast(builder, args[1], start, types.intp)], inbounds=True)
-        out = make_array(view)(context, builder)
-        populate_array(out, data=data, shape=cgutils.pack_array(builder, shapes, intp),
-                       strides=cgutils.pack_array(builder, strides, intp), itemsize=src.itemsize,
-                       meminfo=src.meminfo, parent=src.parent)
-        return impl_ret_borrowed(context, builder, view, out._getvalue())
-
-    return view(buf, start, shape), codegen
-
-
 @njit(cache=True, inline="always")
 def _view1(buf, d, k):
     """Array k of a ``pack`` (d: its int buffer) in buf, 1-D (a view)."""
     e = 1 + 5 * k
-    return _carve(buf, d[e], (d[e + 1],))
+    return carve(buf, d[e], (d[e + 1],))
 
 
 @njit(cache=True, inline="always")
 def _view2(buf, d, k):
     e = 1 + 5 * k
-    return _carve(buf, d[e], (d[e + 1], d[e + 2]))
+    return carve(buf, d[e], (d[e + 1], d[e + 2]))
 
 
 @njit(cache=True, inline="always")
 def _view3(buf, d, k):
     e = 1 + 5 * k
-    return _carve(buf, d[e], (d[e + 1], d[e + 2], d[e + 3]))
+    return carve(buf, d[e], (d[e + 1], d[e + 2], d[e + 3]))
 
 
 def pack_structure(model: Model, queries: PairQueries, modes: tuple) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -200,9 +166,9 @@ def _unpack(si, sf, sb, li, lf, q0, rel_R, rel_p, moved, moved_poses, o_float, v
     sizes = _view1(li, li, 10)
     n_sc, n_tg, n_lim = sizes[0], sizes[1], sizes[2]
     n_hi = values.shape[0] - n_sc - n_tg - n_lim
-    objectives = Objectives(_view2(li, li, 0), o_float, _view1(li, li, 1), _carve(values, 0, (n_sc,)),
-                            _carve(values, n_sc, (n_tg,)), _view1(li, li, 2), _carve(values, n_sc + n_tg, (n_lim,)),
-                            _carve(values, n_sc + n_tg + n_lim, (n_hi,)))
+    objectives = Objectives(_view2(li, li, 0), o_float, _view1(li, li, 1), carve(values, 0, (n_sc,)),
+                            carve(values, n_sc, (n_tg,)), _view1(li, li, 2), carve(values, n_sc + n_tg, (n_lim,)),
+                            carve(values, n_sc + n_tg + n_lim, (n_hi,)))
     queries = PairQueries(_view1(li, li, 3), _view1(li, li, 4), _view1(li, li, 5), _view1(li, li, 6),
                           _view1(lf, li, 11), _view1(lf, li, 12), _view1(li, li, 7), _view1(li, li, 8),
                           _view1(li, li, 9), c_margin, _view1(sf, si, 18), _view1(si, si, 8), _view2(si, si, 9),

@@ -15,7 +15,8 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from planners.geom.narrowphase import new_pair_work, pair_answers, queries_into
+from planners.buffers import take
+from planners.geom.narrowphase import PAIR_SCRATCH_ROWS, PairAnswers, PairWork, pair_answers, pair_room, queries_into
 from planners.kin.kernels import (
     _jac_point,
     _jac_rot,
@@ -24,7 +25,6 @@ from planners.kin.kernels import (
     _skew_mul,
     add_pair_jacobian,
     forward_into,
-    new_forward_scratch,
 )
 
 
@@ -79,7 +79,7 @@ class State(NamedTuple):
     dof_o: np.ndarray
     fk: tuple  # kin.kernels.new_forward_scratch
     pairs: tuple  # narrowphase.PairWork
-    work: tuple  # evaluate's (new_evaluate_work)
+    work: tuple  # evaluate's (see new_state)
 
 
 class Out(NamedTuple):
@@ -105,7 +105,7 @@ CAMERA_LOOK_AT, SHAPES = 14, 15
 @njit(cache=True, _nrt=False)
 def _position_rel(s, a, b, R, p, mode, anc, dof_a, dof_o, dof_rot, v_out, J_out, S):
     """Position of frame a in frame b's coordinates, and its Jacobian [3, D]; S: scratch
-    (``new_scratch``; slots 0-3)."""
+    (``new_state``'s feature scratch; slots 0-3)."""
     D = J_out.shape[1]
     Ja, Jb, Wb, vW = S[0, :3, :D], S[1, :3, :D], S[2, :3, :D], S[3, :3, :D]
     _jac_point(s, a, p[s, a], mode, anc, dof_a, dof_o, dof_rot, Ja)
@@ -164,18 +164,11 @@ def _vector(s, f, axis, R, mode, anc, dof_a, dof_rot, e_out, J_out, S):
             J_out[i, d] = -J_out[i, d]
 
 
-@njit(cache=True)
-def new_scratch(D):
-    """The scratch ``feature`` and its helpers work in: 8 slots of [4, max(D, 4)] (helpers use
-    slots 0-3, ``feature`` its own temporaries 4-7), so an evaluation allocates no temporaries."""
-    return np.empty((8, 4, max(D, 4)))
-
-
 @njit(cache=True, _nrt=False)
 def feature(fid, s, f0, f1, ia, ib, cols, lo, hi, R, p, vals, mode, anc, dof_a, dof_o, dof_rot, phi, J, Jprev, S):
     """One feature at slice s into phi [dim], J [dim, D] and (AlignYWithDiff only) Jprev, the
     block of slice s - 1. ia, ib: axes of vector features; cols, lo, hi: qItself/jointLimits;
-    S: scratch (``new_scratch``)."""
+    S: scratch (``new_state``'s feature scratch)."""
     D = J.shape[1]
     if fid == POSITION or fid == POSITION_DIFF:
         _jac_point(s, f0, p[s, f0], mode, anc, dof_a, dof_o, dof_rot, J)
@@ -449,24 +442,62 @@ _COEF = np.array([[1.0, 0.0, 0.0], [1.0, -1.0, 0.0], [1.0, -2.0, 1.0]])  # finit
 
 
 @njit(cache=True, inline="always")
-def new_evaluate_work(D, o, n_groups):
-    """``evaluate``'s buffers for D DOFs and the objectives o: the shape groups' values [n_groups]
-    and Jacobians [n_groups, D], the feature scratch (``new_scratch``), one feature's value, its
-    Jacobian and that of the slice before, the finite difference and the scaled Jacobian."""
-    dmax = max(7, np.max(o.o_int[:, O_DIM])) if o.o_int.shape[0] else 7
-    rmax = max(dmax, np.max(o.o_int[:, O_ROWS]) if o.o_int.shape[0] else 1)
-    return (np.zeros(n_groups), np.zeros((n_groups, D)), new_scratch(D), np.empty(dmax), np.empty((dmax, D)),
-            np.empty((dmax, D)), np.empty(dmax), np.empty((rmax, D)))
-
-
-@njit(cache=True, inline="always")
 def new_state(T, m, o, n_groups, q):
     """An evaluation's State buffers for T slices (and the prefix) of the model m (Model), the
-    objectives o (Objectives, n_groups shape groups) and their pair queries q (PairQueries)."""
-    S, D, F = T + 1, m.dof_kind.shape[0], m.frame_link.shape[1]
-    return State(np.empty((S, D)), np.empty((S, F, 3, 3)), np.empty((S, F, 3)), np.zeros((S, D, 3)),
-                 np.zeros((S, D, 3)), new_forward_scratch(m.joint_dof0.shape[0]), new_pair_work(m.slice_mode, q),
-                 new_evaluate_work(D, o, n_groups))
+    objectives o (Objectives, n_groups shape groups) and their pair queries q (PairQueries): the
+    float arrays views of one buffer, the index arrays of another (``buffers.take``; three
+    allocations, not 33). ``work`` holds ``evaluate``'s: the shape groups' values [n_groups] and
+    Jacobians [n_groups, D], the feature scratch (8 slots of [4, max(D, 4)]: helpers use slots
+    0-3, ``feature`` its own temporaries 4-7), one feature's value, its Jacobian and that of the
+    slice before, the finite difference and the scaled Jacobian."""
+    S, D, F, Jn = T + 1, m.dof_kind.shape[0], m.frame_link.shape[1], m.joint_dof0.shape[0]
+    dmax = max(7, np.max(o.o_int[:, O_DIM])) if o.o_int.shape[0] else 7
+    rmax = max(dmax, np.max(o.o_int[:, O_ROWS]) if o.o_int.shape[0] else 1)
+    n, P, W = pair_room(m.slice_mode, q), q.pairs.shape[0], max(D, 4)
+    zeros = 2 * S * D * 3 + n_groups * (1 + D)  # the DOF axes and origins, the groups' values and Jacobians
+    floats = (zeros + S * D + S * F * 12 + (2 * Jn + 1) * 16 + 28 + n * 12 + P + PAIR_SCRATCH_ROWS * 8
+              + 32 * W + dmax * (2 + 2 * D) + rmax * D)
+    fb, ib = np.empty(floats), np.empty(4 * n + 8, np.int64)
+    for i in range(zeros):
+        fb[i] = 0.0
+    dof_a, at = take(fb, 0, (S, D, 3))
+    dof_o, at = take(fb, at, (S, D, 3))
+    g_phi, at = take(fb, at, (n_groups,))
+    g_J, at = take(fb, at, (n_groups, D))
+    vals, at = take(fb, at, (S, D))
+    R, at = take(fb, at, (S, F, 3, 3))
+    p, at = take(fb, at, (S, F, 3))
+    T4, at = take(fb, at, (Jn + 1, 4, 4))  # forward_into's scratch (kin.kernels.new_forward_scratch)
+    Tpre, at = take(fb, at, (Jn, 4, 4))
+    Jt, at = take(fb, at, (4, 4))
+    Jl, at = take(fb, at, (3, 3))
+    Jv, at = take(fb, at, (3,))
+    const, at = take(fb, at, (n,))  # the pair queries' (narrowphase.new_pair_work)
+    below, at = take(fb, at, (n,))
+    dist, at = take(fb, at, (n,))
+    pa, at = take(fb, at, (n, 3))
+    pb, at = take(fb, at, (n, 3))
+    normal, at = take(fb, at, (n, 3))
+    gap, at = take(fb, at, (P,))
+    PS, at = take(fb, at, (PAIR_SCRATCH_ROWS, 8))
+    scratch, at = take(fb, at, (8, 4, W))
+    phi, at = take(fb, at, (dmax,))
+    Jf, at = take(fb, at, (dmax, D))
+    Jp, at = take(fb, at, (dmax, D))
+    acc, at = take(fb, at, (dmax,))
+    B, at = take(fb, at, (rmax, D))
+    s_, k = take(ib, 0, (n,))
+    a_, k = take(ib, k, (n,))
+    b_, k = take(ib, k, (n,))
+    group, k = take(ib, k, (n,))
+    K, k = take(ib, k, (2, 4))
+    for i in range(8):
+        ib[k - 8 + i] = 0
+    if at != floats or k != ib.shape[0]:  # (the sizes above and the views taken disagree)
+        raise AssertionError("new_state: its buffers' sizes do not match the views taken")
+    room = PairAnswers(s_, a_, b_, group, const, below, dist, pa, pb, normal, np.empty(n, np.bool_))
+    return State(vals, R, p, dof_a, dof_o, (T4, Tpre, Jt, Jl, Jv), PairWork(room, gap, PS, K),
+                 (g_phi, g_J, scratch, phi, Jf, Jp, acc, B))
 
 
 @njit(cache=True)
