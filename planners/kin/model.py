@@ -25,6 +25,7 @@ if TYPE_CHECKING:  # annotations only
 _POS, _QUAT, _Q, _LIMITS = (operator.attrgetter(a) for a in ("pos", "quat", "q", "limits"))  # C-level reads
 _STRUCTURES: dict[tuple, dict] = {}  # KinematicModel structures by Config structure (oldest dropped first)
 _NOT_MOVED = (np.zeros(0, dtype=np.int64), np.zeros((0, 7)))  # KinematicModel._moved where no rows are replaced
+_NO_DOFS = np.zeros(0)  # z0 without stable DOFs (shared: nothing can be written into it)
 
 
 @dataclass
@@ -138,6 +139,7 @@ class KinematicModel:
         self._layouts: dict = {}  # KOMO._program's layouts, by their objectives (structure: shared)
         self._sized: dict = {}  # _sized_structure's dicts by the shapes' sizes (structure: shared)
         self._values_memo: list = [None]  # _set_values' last (inputs, outputs) (structure: shared)
+        self._moved_rows: list = [None]  # _set_values' last moved frames and their index array (shared; never written)
         self._bounds_memo: list = [None]  # KOMO's last (joint limits, variable bounds) without a fixed end (shared)
         self._wrist_dofs: dict = {}  # ManipulationModelling's wrist DOF by gripper frame (shared)
         self._wrist_shifts: dict = {}  # ManipulationModelling's wrist shifts by (wrist DOF, slices, turns) (shared)
@@ -193,7 +195,7 @@ class KinematicModel:
         transforms as ``kernels.forward`` takes them (the link form of every mode, ``modes``, is
         built from the same poses on first use: the compiled path needs only the transforms)."""
         active = list(map(C._frames.__getitem__, self.active_names))  # the frames' own names (structure)
-        self.z0 = np.concatenate([C._frame_data(s).q for s in self.stable_names]) if self.stable_names else np.zeros(0)
+        self.z0 = np.concatenate([C._frame_data(s).q for s in self.stable_names]) if self.stable_names else _NO_DOFS
         # the poses and joint values as the frames hold them: read-only arrays, replaced (not
         # written) when a frame changes, so the same arrays are the same values (a chain of
         # problems on one Config, or Configs of one scene)
@@ -221,7 +223,10 @@ class KinematicModel:
                 # ``_kernel_arrays`` on first use), and the memo stays the model they replace rows of
                 self._base_rel, _, self.joint_limits = last[1][:3]
                 poses = [a for i in changed for a in (inputs[1][i], inputs[0][i])]
-                self._moved = (np.array(changed, dtype=np.int64), np.concatenate(poses, dtype=float).reshape(-1, 7))
+                rows = self._moved_rows[0]  # (the frames, their index array) of the last model with moved rows
+                if rows is None or rows[0] != changed:  # (each numpy call costs ~10 us after a MuJoCo check)
+                    rows = self._moved_rows[0] = (changed, np.array(changed, dtype=np.int64))
+                self._moved = (rows[1], np.concatenate(poses, dtype=float).reshape(-1, 7))
                 return
         # the active DOFs' limits [n, 2] (KOMO.bounds reads them; -inf, inf where a joint has none)
         self.joint_limits = np.concatenate([np.zeros((0, 2))] + [

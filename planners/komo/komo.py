@@ -682,7 +682,7 @@ class KOMO:
                        [k for k, i in enumerate(compiled) if self.objectives[i].value_parts[1] is not None])
         return _Program(arrays, n_triplets, numpy, numpy_row0, row0, collisions, distance_queries, n_groups,
                         None, (kinds, None), compiled, sizes, value_order, {},
-                        compiled_solver.pack_layout(arrays, distance_queries, collisions, sizes))
+                        compiled_solver.pack_layout(arrays, distance_queries, collisions, sizes), [None])
 
     def _with_values(self, layout: "_Program", M: KinematicModel) -> "_Program":
         """The layout with these objectives' scales, targets, joint limits and margins, the bounds
@@ -701,15 +701,16 @@ class KOMO:
         lo, hi = list(map(_FIRST, limits)), list(map(_SECOND, limits))
         prog = object.__new__(_Program)  # a shallow copy (copy.copy of a dataclass costs ~10 us)
         prog.__dict__ = layout.__dict__.copy()
-        # scales, targets, lower and upper limits: views of one buffer (one concatenation, not four)
-        n_sc, n_tg, n_lim = layout.value_sizes
-        b = np.concatenate(sc + tg + lo + hi) if sc else np.zeros(0)  # (every compiled objective has scales)
-        a = layout.arrays  # (NamedTuple._replace takes longer than building it anew)
-        prog.values = b
-        prog.arrays = kernels.Objectives(a.o_int, o_float, a.sl_flat, b[:n_sc], b[n_sc:n_sc + n_tg], a.cols_flat,
-                                         b[n_sc + n_tg:n_sc + n_tg + n_lim], b[n_sc + n_tg + n_lim:])
+        # the scales, targets, lower and upper limits in one buffer (one concatenation, not four;
+        # ``arrays`` holds views of it, made where they are read: the compiled solve reads the buffer)
+        prog.values = np.concatenate(sc + tg + lo + hi) if sc else np.zeros(0)  # (every compiled objective has scales)
+        prog.o_float = o_float
         c = layout.collisions
-        prog.collisions = c[:3] + (np.array([self.objectives[i].data.get("margin", 0.0) for i in c[3]], dtype=float),)
+        margins = [self.objectives[i].data.get("margin", 0.0) for i in c[3]]
+        last = layout.margins[0]  # (the margins, their array) of the last program of this layout
+        if last is None or last[0] != margins:  # (each numpy call costs ~10 us after a MuJoCo check)
+            last = layout.margins[0] = (margins, np.array(margins, dtype=float))
+        prog.collisions = c[:3] + (last[1],)
         prog.kinds_bounds = (layout.kinds_bounds[0], self._solver_bounds(M))
         prog.pair_arrays = M.pair_arrays  # their box columns depend on the shapes' sizes
         return prog
@@ -802,7 +803,9 @@ class KOMO:
 
 @dataclass
 class _Program:
-    arrays: tuple  # objective table, 1/tau^order, slices, scales, targets, joint columns, lower, upper limits
+    # ``arrays`` (made on first read): objective table, 1/tau^order, slices, scales, targets, joint
+    # columns, lower and upper limits; the layout's have no values
+    layout_arrays: tuple
     n_triplets: int  # Jacobian entries the kernel may emit (sparse problems)
     numpy: list[int]  # objectives the kernels leave to features.py (shapes at order > 0)
     row0: list[int]  # their first rows
@@ -817,7 +820,20 @@ class _Program:
     value_order: tuple  # the objectives with targets, and the positions in ``compiled`` of those with limits
     inverse_taus: dict  # 1 / tau^order of each objective in ``compiled`` by tau (read-only)
     packed: tuple  # the layout as compiled_solver.solve takes it (``compiled_solver.pack_layout``)
+    margins: list  # [(margins, their array)]: the last program's collision margins (the layout's; never written)
     values: np.ndarray | None = None  # the scales, targets and limits concatenated (arrays' are views of it)
+    o_float: np.ndarray | None = None  # 1 / tau^order of each compiled objective
+
+    def __getattr__(self, name: str):
+        """``arrays`` of a program with values (``KOMO._with_values``), made on first read."""
+        if name != "arrays" or self.values is None:
+            raise AttributeError(name)
+        a, b = self.__dict__["layout_arrays"], self.values
+        n_sc, n_tg, n_lim = self.value_sizes
+        arrays = self.__dict__["arrays"] = kernels.Objectives(
+            a.o_int, self.o_float, a.sl_flat, b[:n_sc], b[n_sc:n_sc + n_tg], a.cols_flat,
+            b[n_sc + n_tg:n_sc + n_tg + n_lim], b[n_sc + n_tg + n_lim:])
+        return arrays
 
 
 _VALUE_PARTS, _TARGET, _LAYOUT_PART = (operator.attrgetter(a) for a in ("value_parts", "target", "layout_part"))
@@ -883,7 +899,7 @@ class _Problem:
                     modes = (M._link_orders, M._parents, M._switched, M.joint_layout[0])
                     packed.append(compiled_solver.pack_structure(*komo._kernel_inputs(M, prog), modes))
                 self.kernel_args = (komo.T, M.n, prog.n_groups, -1 if dense else prog.n_triplets, *packed[0],
-                                    *prog.packed, M.q0, *M._base_rel, *M._moved, prog.arrays.o_float, prog.values,
+                                    *prog.packed, M.q0, *M._base_rel, *M._moved, prog.o_float, prog.values,
                                     prog.collisions[3])
         else:
             self.kinds, self.bounds = komo.kinds(), komo.bounds()
@@ -914,5 +930,5 @@ class _Problem:
             return None
         finally:
             compiled_solver.SOLVING.model = None
-        evals, start, *summary = result[nv:].tolist()
+        evals, start, *summary = result.tolist()[nv:]  # (one numpy call: each costs ~10 us after a MuJoCo check)
         return result[:nv], int(evals), tuple(summary), int(start)
