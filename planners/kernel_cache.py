@@ -16,7 +16,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).parent
 KERNEL_FILES = ("kin/kernels.py", "geom/narrowphase.py", "komo/kernels.py", "komo/compiled_solver.py", "optim/kernels.py",
-                "motion/kernels.py")
+                "motion/kernels.py", "buffers.py")
 
 
 def _probe():  # a function for numba's cache locators

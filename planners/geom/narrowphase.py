@@ -89,13 +89,17 @@ def sphere_box_gap(p, R, si, ia, ib, f, sign, half, u, rad):
 
 
 @njit(cache=True, _nrt=False)
-def _slice_gaps(p, R, si, a, b, radius, box_col, box_frame, box_sign, box_half, box_rad, gap):
-    """gap [P]: lower bounds of the pair distances at slice si (see ``sphere_box_gaps``)."""
+def _slice_gaps(p, R, si, a, b, radius, box_col, box_frame, box_sign, box_half, box_rad, gap, cutoff):
+    """gap [P]: lower bounds of the pair distances at slice si (see ``sphere_box_gaps``); a pair
+    whose bounding spheres are already ``cutoff`` apart keeps that bound (the box refinement could
+    only raise it: the queries compare it with their margin, ``cutoff``)."""
     for k in range(a.shape[0]):
         gap[k] = sphere_gap(p, si, a[k], b[k], radius)
     for u in range(box_col.shape[0]):
         k = box_col[u]
-        gap[k] = max(gap[k], sphere_box_gap(p, R, si, a[k], b[k], box_frame[u], box_sign[u], box_half, u, box_rad[u]))
+        if gap[k] < cutoff:
+            gap[k] = max(gap[k], sphere_box_gap(p, R, si, a[k], b[k], box_frame[u], box_sign[u], box_half, u,
+                                                box_rad[u]))
 
 
 @njit(cache=True)
@@ -104,7 +108,7 @@ def sphere_box_gaps(p, R, s, a, b, radius, box_col, box_frame, box_sign, box_hal
     spheres, refined for a sphere against an oriented box in the pair columns that have a box."""
     gap = np.empty((s.shape[0], a.shape[0]))
     for i in range(s.shape[0]):
-        _slice_gaps(p, R, s[i], a, b, radius, box_col, box_frame, box_sign, box_half, box_rad, gap[i])
+        _slice_gaps(p, R, s[i], a, b, radius, box_col, box_frame, box_sign, box_half, box_rad, gap[i], np.inf)
     return gap
 
 
@@ -851,7 +855,7 @@ def queries_into(p, R, slice_mode, q, wk):
             mo = slice_mode[si]
             p0, p1, b0, b1 = q.pair_ptr[mo], q.pair_ptr[mo + 1], q.box_ptr[mo], q.box_ptr[mo + 1]
             _slice_gaps(p, R, si, pairs[p0:p1, 0], pairs[p0:p1, 1], q.radius, q.box_col[b0:b1], q.box_frame[b0:b1],
-                        q.box_sign[b0:b1], q.box_half[b0:b1], q.box_rad[b0:b1], gap)
+                        q.box_sign[b0:b1], q.box_half[b0:b1], q.box_rad[b0:b1], gap, q.c_margin[k])
             for j in range(p1 - p0):
                 if gap[j] < q.c_margin[k]:
                     fa, fb = pairs[p0 + j, 0], pairs[p0 + j, 1]
