@@ -491,10 +491,10 @@ def new_state(T, m, o, n_groups, q):
     b_, k = take(ib, k, (n,))
     group, k = take(ib, k, (n,))
     K, k = take(ib, k, (2, 4))
-    for i in range(8):
-        ib[k - 8 + i] = 0
     if at != floats or k != ib.shape[0]:  # (the sizes above and the views taken disagree)
         raise AssertionError("new_state: its buffers' sizes do not match the views taken")
+    for i in range(8):
+        ib[k - 8 + i] = 0
     room = PairAnswers(s_, a_, b_, group, const, below, dist, pa, pb, normal, np.empty(n, np.bool_))
     return State(vals, R, p, dof_a, dof_o, (T4, Tpre, Jt, Jl, Jv), PairWork(room, gap, PS, K),
                  (g_phi, g_J, scratch, phi, Jf, Jp, acc, B))
