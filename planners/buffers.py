@@ -47,7 +47,8 @@ def carve(typingctx, buf, start, shape):
 @njit(cache=True, inline="always")
 def take(buf, at, shape):
     """(the view of buf at element ``at`` with ``shape``, the element after it): consecutive
-    views of a buffer sized for all of them."""
+    views of a buffer sized for all of them, without a bounds check (``komo.kernels.new_state``
+    checks where its views end against its buffers' sizes before writing through them)."""
     n = 1
     for s in shape:
         n *= s

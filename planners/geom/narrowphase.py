@@ -14,6 +14,8 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
+from planners.buffers import take
+
 
 class PairQueries(NamedTuple):
     """What a problem asks of the pair queries: distance objectives (q_*: slice, shapes, group,
@@ -295,11 +297,23 @@ def box_box_distance(Ra, ca, ha, Rb, cb, hb):
 PAIR_SCRATCH_ROWS = 48
 
 
+@njit(cache=True, inline="always")
+def take_pair_scratch(fb, at, ib, k):
+    """The scratch of the pair queries as views of fb (floats [PAIR_SCRATCH_ROWS, 8], from element
+    ``at``) and ib (indices [2, 4], from element ``k``: the caller zeroes them once it has checked
+    its buffers' sizes); and the elements after them."""
+    S, at = take(fb, at, (PAIR_SCRATCH_ROWS, 8))
+    K, k = take(ib, k, (2, 4))
+    return S, K, at, k
+
+
 @njit(cache=True)
 def new_pair_scratch():
-    """The scratch of the pair queries: floats [PAIR_SCRATCH_ROWS, 8] and indices [2, 4] (a query
-    allocates no arrays)."""
-    return np.empty((PAIR_SCRATCH_ROWS, 8)), np.zeros((2, 4), np.int64)
+    """The scratch of the pair queries (``take_pair_scratch``; a query allocates no arrays), in
+    buffers of its own."""
+    S, K, _, _ = take_pair_scratch(np.empty(PAIR_SCRATCH_ROWS * 8), 0, np.empty(8, np.int64), 0)
+    K[:] = 0
+    return S, K
 
 
 @njit(cache=True, error_model="numpy", _nrt=False)
@@ -807,15 +821,43 @@ def pair_room(slice_mode, q):
 
 
 @njit(cache=True, inline="always")
-def new_pair_work(slice_mode, q):
-    """``queries_into``'s buffers for the queries q (PairQueries) on slices of these modes (room
-    for ``pair_room`` queries)."""
+def pair_work_sizes(slice_mode, q):
+    """(the room n, floats, indices) that ``take_pair_work`` takes for the queries q (PairQueries)
+    on slices of these modes."""
     n = pair_room(slice_mode, q)
-    S, K = new_pair_scratch()
-    room = PairAnswers(np.empty(n, np.int64), np.empty(n, np.int64), np.empty(n, np.int64), np.empty(n, np.int64),
-                       np.empty(n), np.empty(n), np.empty(n), np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3)),
-                       np.empty(n, np.bool_))
-    return PairWork(room, np.empty(q.pairs.shape[0]), S, K)
+    return n, 12 * n + q.pairs.shape[0] + PAIR_SCRATCH_ROWS * 8, 4 * n + 8
+
+
+@njit(cache=True, inline="always")
+def take_pair_work(fb, at, ib, k, n, P):
+    """``queries_into``'s buffers (PairWork: room for n queries, the lower bounds of P pairs, the
+    pair scratch, its indices not zeroed: ``take_pair_scratch``) as views of fb (floats, from
+    element ``at``) and ib (indices, from ``k``), the answers' done flags an array of their own;
+    and the elements after them."""
+    const, at = take(fb, at, (n,))
+    below, at = take(fb, at, (n,))
+    dist, at = take(fb, at, (n,))
+    pa, at = take(fb, at, (n, 3))
+    pb, at = take(fb, at, (n, 3))
+    normal, at = take(fb, at, (n, 3))
+    gap, at = take(fb, at, (P,))
+    s, k = take(ib, k, (n,))
+    a, k = take(ib, k, (n,))
+    b, k = take(ib, k, (n,))
+    group, k = take(ib, k, (n,))
+    S, K, at, k = take_pair_scratch(fb, at, ib, k)
+    room = PairAnswers(s, a, b, group, const, below, dist, pa, pb, normal, np.empty(n, np.bool_))
+    return PairWork(room, gap, S, K), at, k
+
+
+@njit(cache=True, inline="always")
+def new_pair_work(slice_mode, q):
+    """``queries_into``'s buffers for the queries q (PairQueries) on slices of these modes
+    (``take_pair_work``: room for ``pair_room`` queries), in buffers of their own."""
+    n, floats, ints = pair_work_sizes(slice_mode, q)
+    wk = take_pair_work(np.empty(floats), 0, np.empty(ints, np.int64), 0, n, q.pairs.shape[0])[0]
+    wk.K[:] = 0
+    return wk
 
 
 @njit(cache=True)

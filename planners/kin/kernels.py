@@ -13,6 +13,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from planners.buffers import take
+
 DOF_T, DOF_R, DOF_V = 0, 1, 2  # translation, hinge rotation, rotation-vector component
 
 
@@ -225,12 +227,29 @@ def forward(vals, slice_mode, dof_kind, dof_axis, dof_joint, joint_dof0, joint_n
     return R, p, dof_a, dof_o
 
 
+@njit(cache=True, inline="always")
+def forward_scratch_size(Jn):
+    """How many floats ``take_forward_scratch`` takes for Jn joints."""
+    return (2 * Jn + 1) * 16 + 28
+
+
+@njit(cache=True, inline="always")
+def take_forward_scratch(fb, at, Jn):
+    """``forward_into``'s scratch for Jn joints as views of fb from element ``at``: their transforms
+    (and the world's) [Jn + 1, 4, 4], those before their joint [Jn, 4, 4], one joint's own [4, 4],
+    a rotation-vector Jacobian [3, 3] and a vector [3]; and the element after them."""
+    T, at = take(fb, at, (Jn + 1, 4, 4))
+    Tpre, at = take(fb, at, (Jn, 4, 4))
+    Jt, at = take(fb, at, (4, 4))
+    Jl, at = take(fb, at, (3, 3))
+    Jv, at = take(fb, at, (3,))
+    return (T, Tpre, Jt, Jl, Jv), at
+
+
 @njit(cache=True)
 def new_forward_scratch(Jn):
-    """``forward_into``'s scratch for Jn joints: their transforms (and the world's) [Jn + 1, 4, 4],
-    those before their joint [Jn, 4, 4], one joint's own [4, 4], a rotation-vector Jacobian [3, 3]
-    and a vector [3]."""
-    return np.empty((Jn + 1, 4, 4)), np.empty((Jn, 4, 4)), np.empty((4, 4)), np.empty((3, 3)), np.empty(3)
+    """``forward_into``'s scratch for Jn joints (``take_forward_scratch``), in a buffer of its own."""
+    return take_forward_scratch(np.empty(forward_scratch_size(Jn)), 0, Jn)[0]
 
 
 @njit(cache=True, _nrt=False)

@@ -16,7 +16,7 @@ import numpy as np
 from numba import njit
 
 from planners.buffers import take
-from planners.geom.narrowphase import PAIR_SCRATCH_ROWS, PairAnswers, PairWork, pair_answers, pair_room, queries_into
+from planners.geom.narrowphase import pair_answers, pair_work_sizes, queries_into, take_pair_work
 from planners.kin.kernels import (
     _jac_point,
     _jac_rot,
@@ -25,6 +25,8 @@ from planners.kin.kernels import (
     _skew_mul,
     add_pair_jacobian,
     forward_into,
+    forward_scratch_size,
+    take_forward_scratch,
 )
 
 
@@ -453,11 +455,12 @@ def new_state(T, m, o, n_groups, q):
     S, D, F, Jn = T + 1, m.dof_kind.shape[0], m.frame_link.shape[1], m.joint_dof0.shape[0]
     dmax = max(7, np.max(o.o_int[:, O_DIM])) if o.o_int.shape[0] else 7
     rmax = max(dmax, np.max(o.o_int[:, O_ROWS]) if o.o_int.shape[0] else 1)
-    n, P, W = pair_room(m.slice_mode, q), q.pairs.shape[0], max(D, 4)
+    n, pair_floats, pair_ints = pair_work_sizes(m.slice_mode, q)
+    W = max(D, 4)
     zeros = 2 * S * D * 3 + n_groups * (1 + D)  # the DOF axes and origins, the groups' values and Jacobians
-    floats = (zeros + S * D + S * F * 12 + (2 * Jn + 1) * 16 + 28 + n * 12 + P + PAIR_SCRATCH_ROWS * 8
-              + 32 * W + dmax * (2 + 2 * D) + rmax * D)
-    fb, ib = np.empty(floats), np.empty(4 * n + 8, np.int64)
+    floats = (zeros + S * D + S * F * 12 + forward_scratch_size(Jn) + pair_floats + 32 * W + dmax * (2 + 2 * D)
+              + rmax * D)
+    fb, ib = np.empty(floats), np.empty(pair_ints, np.int64)
     for i in range(zeros):
         fb[i] = 0.0
     dof_a, at = take(fb, 0, (S, D, 3))
@@ -467,37 +470,21 @@ def new_state(T, m, o, n_groups, q):
     vals, at = take(fb, at, (S, D))
     R, at = take(fb, at, (S, F, 3, 3))
     p, at = take(fb, at, (S, F, 3))
-    T4, at = take(fb, at, (Jn + 1, 4, 4))  # forward_into's scratch (kin.kernels.new_forward_scratch)
-    Tpre, at = take(fb, at, (Jn, 4, 4))
-    Jt, at = take(fb, at, (4, 4))
-    Jl, at = take(fb, at, (3, 3))
-    Jv, at = take(fb, at, (3,))
-    const, at = take(fb, at, (n,))  # the pair queries' (narrowphase.new_pair_work)
-    below, at = take(fb, at, (n,))
-    dist, at = take(fb, at, (n,))
-    pa, at = take(fb, at, (n, 3))
-    pb, at = take(fb, at, (n, 3))
-    normal, at = take(fb, at, (n, 3))
-    gap, at = take(fb, at, (P,))
-    PS, at = take(fb, at, (PAIR_SCRATCH_ROWS, 8))
+    fk, at = take_forward_scratch(fb, at, Jn)
+    pairs, at, k = take_pair_work(fb, at, ib, 0, n, q.pairs.shape[0])
     scratch, at = take(fb, at, (8, 4, W))
     phi, at = take(fb, at, (dmax,))
     Jf, at = take(fb, at, (dmax, D))
     Jp, at = take(fb, at, (dmax, D))
     acc, at = take(fb, at, (dmax,))
     B, at = take(fb, at, (rmax, D))
-    s_, k = take(ib, 0, (n,))
-    a_, k = take(ib, k, (n,))
-    b_, k = take(ib, k, (n,))
-    group, k = take(ib, k, (n,))
-    K, k = take(ib, k, (2, 4))
     if at != floats or k != ib.shape[0]:  # (the sizes above and the views taken disagree)
         raise AssertionError("new_state: its buffers' sizes do not match the views taken")
-    for i in range(8):
-        ib[k - 8 + i] = 0
-    room = PairAnswers(s_, a_, b_, group, const, below, dist, pa, pb, normal, np.empty(n, np.bool_))
-    return State(vals, R, p, dof_a, dof_o, (T4, Tpre, Jt, Jl, Jv), PairWork(room, gap, PS, K),
-                 (g_phi, g_J, scratch, phi, Jf, Jp, acc, B))
+    K = pairs.K  # (zeroed once the sizes are checked: nothing is written past the buffers)
+    for i in range(K.shape[0]):
+        for j in range(K.shape[1]):
+            K[i, j] = 0
+    return State(vals, R, p, dof_a, dof_o, fk, pairs, (g_phi, g_J, scratch, phi, Jf, Jp, acc, B))
 
 
 @njit(cache=True)
